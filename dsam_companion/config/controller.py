@@ -1,0 +1,138 @@
+"""Controller parameter set: NMPC-FF (Tables 5-4, 5-6, B-1), arm model, contact model, tilt-
+prioritised attitude gains (5-2, 5-7), INDI filters (5-3 in rad/s, 5-8 in Hz), allocation, rates.
+
+Weights are the diagonals of the thesis's weighting matrices. Naming follows the cost text
+(4-19 ... 4-28): ``Q_n_E`` is the end-effector direction weight that the tables call Q_q,E.
+``Q_eta_ddot`` (listed in the tables, not defined in the cost text) penalises the modelled joint
+acceleration of eq. 4-13.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import ClassVar
+
+import numpy as np
+
+from .core import Frequency, ParamsBase, load_params, param_error, resolve_param_file, section, spec
+
+
+@dataclass(frozen=True)
+class RatesParams(ParamsBase):
+    _section: ClassVar[str] = "rates"
+    nmpc_rate_hz: float = spec("float", gt=0.0, unit="Hz", doc="NMPC solve rate (the thesis's f_outer = 100 Hz)")
+    inner_rate_hz: float = spec("float", gt=0.0, unit="Hz", doc="INDI / allocation loop rate (f_inner = 500 Hz)")
+
+    @property
+    def inner_ticks_per_nmpc(self) -> int:
+        return round(self.inner_rate_hz / self.nmpc_rate_hz)
+
+    def check(self) -> None:
+        ratio = self.inner_rate_hz / self.nmpc_rate_hz
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise param_error(self.key("inner_rate_hz"), "must be a whole multiple of nmpc_rate_hz")
+
+
+@dataclass(frozen=True)
+class NmpcWeights(ParamsBase):
+    _section: ClassVar[str] = "nmpc.weights"
+    Q_p_E: np.ndarray = spec("array", shape=(3,), ge=0.0, doc="end-effector position (4-25)")
+    Q_n_E: np.ndarray = spec("array", shape=(3,), ge=0.0, doc="end-effector direction (4-26); tables: Q_q,E")
+    Q_p_B: np.ndarray = spec("array", shape=(3,), ge=0.0, doc="base position (4-19)")
+    Q_v: np.ndarray = spec("array", shape=(3,), ge=0.0, doc="base velocity (4-20)")
+    Q_q_B: np.ndarray = spec("array", shape=(3,), ge=0.0, doc="base attitude (4-21)")
+    Q_omega: np.ndarray = spec("array", shape=(3,), ge=0.0, doc="body rate (4-22)")
+    Q_eta: np.ndarray = spec("array", shape=(2,), ge=0.0, doc="joint angles (4-23)")
+    Q_eta_dot: np.ndarray = spec("array", shape=(2,), ge=0.0, doc="joint rates (4-24)")
+    Q_eta_ddot: np.ndarray = spec("array", shape=(2,), ge=0.0, doc="modelled joint acceleration of eq. 4-13")
+    Q_u: np.ndarray = spec("array", shape=(4,), ge=0.0, doc="rotor-speed input (4-27)")
+    Q_f: float = spec("float", ge=0.0, doc="contact-force error (4-28)")
+
+
+@dataclass(frozen=True)
+class NmpcParams(ParamsBase):
+    _section: ClassVar[str] = "nmpc"
+    horizon_steps: int = spec("int", ge=1, le=200, doc="N")
+    step_s: float = spec("float", gt=0.0, le=1.0, unit="s", doc="Delta t_NMPC")
+    weights: NmpcWeights = section()
+
+
+@dataclass(frozen=True)
+class ArmModelParams(ParamsBase):
+    _section: ClassVar[str] = "arm_model"
+    kp_arm_per_s2: float = spec("float", gt=0.0, unit="1/s^2", doc="k_p,arm of the PD arm model (4-13)")
+    kd_arm_per_s: float = spec("float", ge=0.0, unit="1/s", doc="k_d,arm of the PD arm model (4-13)")
+
+
+@dataclass(frozen=True)
+class ContactModelParams(ParamsBase):
+    _section: ClassVar[str] = "contact"
+    k_p_contact_n_per_m: float = spec("float", ge=0.0, unit="N/m", doc="linear spring of the force cost (4-6)")
+    transition_width_m: float = spec("float", gt=0.0, unit="m", doc="w_t of the contact indicator (4-8)")
+
+
+@dataclass(frozen=True)
+class AttitudeParams(ParamsBase):
+    _section: ClassVar[str] = "attitude"
+    k_q_red: float = spec("float", ge=0.0, unit="1/s^2", doc="reduced-attitude (tilt) gain (4-61)")
+    k_q_yaw: float = spec("float", ge=0.0, unit="1/s^2", doc="yaw gain (4-61)")
+    K_rate: np.ndarray = spec("array", shape=(3,), ge=0.0, unit="1/s", doc="rate gains roll, pitch, yaw")
+    use_mpc_feedforward: bool = spec("bool", doc="add the NMPC angular-acceleration feed-forward in 4-61")
+
+
+@dataclass(frozen=True)
+class FilterParams(ParamsBase):
+    _section: ClassVar[str] = "filters"
+    f_att_cutoff: Frequency = spec("frequency", doc="attitude INDI filter (angular acceleration, rotor speeds)")
+    f_outer_cutoff: Frequency = spec("frequency", doc="position INDI filter (linear acceleration)")
+    f_allo_cutoff: Frequency = spec("frequency", doc="allocation rotor-speed filter")
+
+
+@dataclass(frozen=True)
+class AllocationParams(ParamsBase):
+    _section: ClassVar[str] = "allocation"
+    tolerance_rad_s: float = spec("float", gt=0.0, unit="rad/s", doc="Newton convergence epsilon (4-70)")
+    max_iterations: int = spec("int", ge=1, le=100, doc="Newton iteration limit")
+
+
+@dataclass(frozen=True)
+class ControllerParams(ParamsBase):
+    name: str = spec("str")
+    description: str = spec("str")
+    rates: RatesParams = section()
+    nmpc: NmpcParams = section()
+    arm_model: ArmModelParams = section()
+    contact: ContactModelParams = section()
+    attitude: AttitudeParams = section()
+    filters: FilterParams = section()
+    allocation: AllocationParams = section()
+
+    @property
+    def source(self) -> str:
+        return getattr(self, "_source", "<in-memory>")
+
+    @property
+    def assumptions(self) -> dict[str, str]:
+        return dict(getattr(self, "_assumptions", {}))
+
+    def _set_provenance(self, source: str, assumptions: dict[str, str]) -> None:
+        object.__setattr__(self, "_source", source)
+        object.__setattr__(self, "_assumptions", assumptions)
+
+    def check(self) -> None:
+        # All INDI filters run in the inner loop.
+        nyquist_hz = 0.5 * self.rates.inner_rate_hz
+        for name in ("f_att_cutoff", "f_outer_cutoff", "f_allo_cutoff"):
+            f: Frequency = getattr(self.filters, name)
+            if f.hz >= nyquist_hz:
+                raise param_error(
+                    f"filters.{name}",
+                    f"cut-off {f} = {f.hz:.3f} Hz must be below the Nyquist frequency {nyquist_hz:g} Hz "
+                    f"of its {self.rates.inner_rate_hz:g} Hz loop",
+                )
+
+
+def load_controller(name_or_path: str | Path) -> ControllerParams:
+    """Load ``params/controller/<name>.toml`` (or a path)."""
+    return load_params(ControllerParams, resolve_param_file("controller", name_or_path))

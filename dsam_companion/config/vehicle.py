@@ -1,0 +1,141 @@
+"""Vehicle parameter set: masses, inertias, arm geometry, rotors, joint limits.
+
+Frames (thesis 2-1): I world (z up, gravity along -z), B base body frame (origin at the base
+CoG, x forward), R arm root (fixed in B at ``p_br_body_m``), A arm frame (rotated by
+R_BA(eta) = R_y(eta1) R_x(eta2), origin at the root), E end effector (translated along A by
+``p_re_arm_m``, same orientation as A).
+
+Rotor convention (thesis 2-4, with the erratum in SEED_NOTES #10): rotor i's thrust axis in B
+is R_x(theta_i) e3 = [0, sin theta_i, cos theta_i]; ``spin_dir`` n_i = +1 means the rotor's drag
+(and spin-up) reaction torque on the base points along +thrust axis (the thesis's "CCW"),
+-1 the opposite ("CW").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import ClassVar
+
+import numpy as np
+
+from .core import ParamsBase, load_params, param_error, param_warning, resolve_param_file, section, spec
+
+
+def _check_inertia(key: str, inertia: np.ndarray) -> None:
+    if not np.allclose(inertia, inertia.T, rtol=1e-9, atol=1e-15):
+        raise param_error(key, "inertia tensor must be symmetric")
+    eig = np.linalg.eigvalsh(inertia)
+    if np.min(eig) <= 0.0:
+        raise param_error(key, f"inertia tensor must be positive definite (eigenvalues {np.round(eig, 8).tolist()})")
+    a, b, c = np.sort(eig)
+    if a + b < c * (1.0 - 1e-12):
+        param_warning(
+            key,
+            f"principal moments {eig.tolist()} break the triangle inequality (I1 + I2 >= I3): "
+            "no rigid body has this inertia; kept as given",
+        )
+
+
+@dataclass(frozen=True)
+class BaseParams(ParamsBase):
+    _section: ClassVar[str] = "base"
+    mass_kg: float = spec("float", gt=0.0, unit="kg", doc="quadrotor base mass m_B")
+    inertia_body_kgm2: np.ndarray = spec(
+        "array", shape=(3, 3), unit="kg m^2", doc="base inertia about its CoG, in B"
+    )
+
+    def check(self) -> None:
+        _check_inertia(self.key("inertia_body_kgm2"), self.inertia_body_kgm2)
+
+
+@dataclass(frozen=True)
+class ArmParams(ParamsBase):
+    _section: ClassVar[str] = "arm"
+    mass_kg: float = spec("float", gt=0.0, unit="kg", doc="arm link mass m_A")
+    inertia_arm_kgm2: np.ndarray = spec("array", shape=(3, 3), unit="kg m^2", doc="arm inertia about its CoG, in A")
+    p_br_body_m: np.ndarray = spec("array", shape=(3,), unit="m", doc="base CoG -> arm root, in B")
+    p_ra_arm_m: np.ndarray = spec("array", shape=(3,), unit="m", doc="arm root -> arm CoG, in A")
+    p_re_arm_m: np.ndarray = spec("array", shape=(3,), unit="m", doc="arm root -> end effector, in A")
+    joint_min_rad: np.ndarray = spec("array", shape=(2,), unit="rad", doc="lower joint limits [eta1, eta2]")
+    joint_max_rad: np.ndarray = spec("array", shape=(2,), unit="rad", doc="upper joint limits [eta1, eta2]")
+
+    def check(self) -> None:
+        _check_inertia(self.key("inertia_arm_kgm2"), self.inertia_arm_kgm2)
+        if np.any(self.joint_min_rad >= self.joint_max_rad):
+            raise param_error(self.key("joint_max_rad"), "each upper joint limit must exceed the lower one")
+        if np.linalg.norm(self.p_re_arm_m) <= 0.0:
+            raise param_error(self.key("p_re_arm_m"), "the end effector must be away from the arm root")
+
+
+@dataclass(frozen=True)
+class RotorParams(ParamsBase):
+    _section: ClassVar[str] = "rotors"
+    position_body_m: np.ndarray = spec("array", shape=(4, 3), unit="m", doc="rotor hub positions in B")
+    tilt_deg: np.ndarray = spec("array", shape=(4,), ge=-60.0, le=60.0, unit="deg", doc="tilt about body x")
+    spin_dir: np.ndarray = spec("array", shape=(4,), choices=(-1.0, 1.0), doc="n_i: +1 'CCW', -1 'CW'")
+    thrust_coeff_n_per_rad2_s2: np.ndarray = spec("array", shape=(4,), gt=0.0, unit="N/(rad/s)^2", doc="b_i")
+    drag_coeff_nm_per_rad2_s2: np.ndarray = spec("array", shape=(4,), gt=0.0, unit="N m/(rad/s)^2", doc="d_i")
+    inertia_kgm2: np.ndarray = spec("array", shape=(4,), ge=0.0, unit="kg m^2", doc="rotor + motor bell, about spin axis")
+    time_constant_s: np.ndarray = spec("array", shape=(4,), gt=0.0, unit="s", doc="first-order motor time constant")
+    speed_min_rad_s: float = spec("float", ge=0.0, unit="rad/s")
+    speed_max_rad_s: float = spec("float", gt=0.0, unit="rad/s")
+
+    @property
+    def tilt_rad(self) -> np.ndarray:
+        return np.deg2rad(self.tilt_deg)
+
+    def check(self) -> None:
+        if self.speed_min_rad_s >= self.speed_max_rad_s:
+            raise param_error(self.key("speed_max_rad_s"), "must exceed speed_min_rad_s")
+
+
+@dataclass(frozen=True)
+class VehicleParams(ParamsBase):
+    """A complete vehicle. Vary it with :func:`dsam_companion.config.vary` or
+    ``dataclasses.replace`` (validated the same way)."""
+
+    name: str = spec("str")
+    description: str = spec("str")
+    gravity_mps2: float = spec("float", gt=0.0, unit="m/s^2")
+    base: BaseParams = section()
+    arm: ArmParams = section()
+    rotors: RotorParams = section()
+
+    @property
+    def total_mass_kg(self) -> float:
+        return self.base.mass_kg + self.arm.mass_kg
+
+    @property
+    def source(self) -> str:
+        return getattr(self, "_source", "<in-memory>")
+
+    @property
+    def assumptions(self) -> dict[str, str]:
+        return dict(getattr(self, "_assumptions", {}))
+
+    def _set_provenance(self, source: str, assumptions: dict[str, str]) -> None:
+        object.__setattr__(self, "_source", source)
+        object.__setattr__(self, "_assumptions", assumptions)
+
+    def check(self) -> None:
+        r = self.rotors
+        max_lift_n = float(np.sum(r.thrust_coeff_n_per_rad2_s2 * np.cos(r.tilt_rad)) * r.speed_max_rad_s**2)
+        weight_n = self.total_mass_kg * self.gravity_mps2
+        if max_lift_n <= weight_n:
+            raise param_error(
+                "rotors.speed_max_rad_s",
+                f"the rotors cannot hover the vehicle: maximum vertical thrust {max_lift_n:.3f} N at "
+                f"{r.speed_max_rad_s:g} rad/s is not above the weight {weight_n:.3f} N",
+            )
+        min_lift_n = float(np.sum(r.thrust_coeff_n_per_rad2_s2 * np.cos(r.tilt_rad)) * r.speed_min_rad_s**2)
+        if min_lift_n >= weight_n:
+            raise param_error(
+                "rotors.speed_min_rad_s",
+                f"the rotors cannot hover the vehicle: minimum thrust {min_lift_n:.3f} N exceeds the weight {weight_n:.3f} N",
+            )
+
+
+def load_vehicle(name_or_path: str | Path) -> VehicleParams:
+    """Load ``params/vehicle/<name>.toml`` (or a path)."""
+    return load_params(VehicleParams, resolve_param_file("vehicle", name_or_path))
