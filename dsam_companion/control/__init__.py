@@ -1,0 +1,1 @@
+"""Controllers: NMPC-FF, INDI, tilt-prioritised attitude, allocation, schemes."""

@@ -1,0 +1,1 @@
+"""State estimation: EKF, low-pass filters, external-wrench estimate."""

@@ -1,0 +1,1 @@
+"""Transport: MAVLink dialect and link, Zenoh mocap, flight log."""

@@ -1,0 +1,1 @@
+"""SITL: independent numpy physics of the DSAM (plant, rotors, servos, world, sensors)."""
