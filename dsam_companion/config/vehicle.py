@@ -6,9 +6,13 @@ R_BA(eta) = R_y(eta1) R_x(eta2), origin at the root), E end effector (translated
 ``p_re_arm_m``, same orientation as A).
 
 Rotor convention (thesis 2-4, with the erratum in SEED_NOTES #10): rotor i's thrust axis in B
-is R_x(theta_i) e3 = [0, sin theta_i, cos theta_i]; ``spin_dir`` n_i = +1 means the rotor's drag
-(and spin-up) reaction torque on the base points along +thrust axis (the thesis's "CCW"),
--1 the opposite ("CW").
+is R_x(theta_i) e3 = [0, sin theta_i, cos theta_i]; ``spin_dir`` n_i is the sign of the rotor's
+drag (and spin-up) reaction torque on the base along its thrust axis. A rotor turning
+counter-clockwise seen from above (angular velocity along +axis) pushes the base the other way:
+n_i = -1 for the thesis's 'CCW' rotors 1, 2 and +1 for its 'CW' rotors 3, 4. (Eq. 2-19 prints
+n_i = +1 for CCW; with the thrust moment arms included, that sign would make the tilt-induced
+yaw torque cancel most of the drag yaw torque instead of adding to it, which defeats the purpose
+of tilting for heading authority — see the vehicle files' assumptions.)
 """
 
 from __future__ import annotations
@@ -27,7 +31,9 @@ def _check_inertia(key: str, inertia: np.ndarray) -> None:
         raise param_error(key, "inertia tensor must be symmetric")
     eig = np.linalg.eigvalsh(inertia)
     if np.min(eig) <= 0.0:
-        raise param_error(key, f"inertia tensor must be positive definite (eigenvalues {np.round(eig, 8).tolist()})")
+        raise param_error(
+            key, f"inertia tensor must be positive definite (eigenvalues {np.round(eig, 8).tolist()})"
+        )
     a, b, c = np.sort(eig)
     if a + b < c * (1.0 - 1e-12):
         param_warning(
@@ -53,7 +59,9 @@ class BaseParams(ParamsBase):
 class ArmParams(ParamsBase):
     _section: ClassVar[str] = "arm"
     mass_kg: float = spec("float", gt=0.0, unit="kg", doc="arm link mass m_A")
-    inertia_arm_kgm2: np.ndarray = spec("array", shape=(3, 3), unit="kg m^2", doc="arm inertia about its CoG, in A")
+    inertia_arm_kgm2: np.ndarray = spec(
+        "array", shape=(3, 3), unit="kg m^2", doc="arm inertia about its CoG, in A"
+    )
     p_br_body_m: np.ndarray = spec("array", shape=(3,), unit="m", doc="base CoG -> arm root, in B")
     p_ra_arm_m: np.ndarray = spec("array", shape=(3,), unit="m", doc="arm root -> arm CoG, in A")
     p_re_arm_m: np.ndarray = spec("array", shape=(3,), unit="m", doc="arm root -> end effector, in A")
@@ -73,11 +81,17 @@ class RotorParams(ParamsBase):
     _section: ClassVar[str] = "rotors"
     position_body_m: np.ndarray = spec("array", shape=(4, 3), unit="m", doc="rotor hub positions in B")
     tilt_deg: np.ndarray = spec("array", shape=(4,), ge=-60.0, le=60.0, unit="deg", doc="tilt about body x")
-    spin_dir: np.ndarray = spec("array", shape=(4,), choices=(-1.0, 1.0), doc="n_i: +1 'CCW', -1 'CW'")
+    spin_dir: np.ndarray = spec(
+        "array", shape=(4,), choices=(-1.0, 1.0), doc="n_i: reaction-torque sign along the axis"
+    )
     thrust_coeff_n_per_rad2_s2: np.ndarray = spec("array", shape=(4,), gt=0.0, unit="N/(rad/s)^2", doc="b_i")
     drag_coeff_nm_per_rad2_s2: np.ndarray = spec("array", shape=(4,), gt=0.0, unit="N m/(rad/s)^2", doc="d_i")
-    inertia_kgm2: np.ndarray = spec("array", shape=(4,), ge=0.0, unit="kg m^2", doc="rotor + motor bell, about spin axis")
-    time_constant_s: np.ndarray = spec("array", shape=(4,), gt=0.0, unit="s", doc="first-order motor time constant")
+    inertia_kgm2: np.ndarray = spec(
+        "array", shape=(4,), ge=0.0, unit="kg m^2", doc="rotor + motor bell, about spin axis"
+    )
+    time_constant_s: np.ndarray = spec(
+        "array", shape=(4,), gt=0.0, unit="s", doc="first-order motor time constant"
+    )
     speed_min_rad_s: float = spec("float", ge=0.0, unit="rad/s")
     speed_max_rad_s: float = spec("float", gt=0.0, unit="rad/s")
 
