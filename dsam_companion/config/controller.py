@@ -21,8 +21,12 @@ from .core import Frequency, ParamsBase, load_params, param_error, resolve_param
 @dataclass(frozen=True)
 class RatesParams(ParamsBase):
     _section: ClassVar[str] = "rates"
-    nmpc_rate_hz: float = spec("float", gt=0.0, unit="Hz", doc="NMPC solve rate (the thesis's f_outer = 100 Hz)")
-    inner_rate_hz: float = spec("float", gt=0.0, unit="Hz", doc="INDI / allocation loop rate (f_inner = 500 Hz)")
+    nmpc_rate_hz: float = spec(
+        "float", gt=0.0, unit="Hz", doc="NMPC solve rate (the thesis's f_outer = 100 Hz)"
+    )
+    inner_rate_hz: float = spec(
+        "float", gt=0.0, unit="Hz", doc="INDI / allocation loop rate (f_inner = 500 Hz)"
+    )
 
     @property
     def inner_ticks_per_nmpc(self) -> int:
@@ -55,6 +59,9 @@ class NmpcParams(ParamsBase):
     _section: ClassVar[str] = "nmpc"
     horizon_steps: int = spec("int", ge=1, le=200, doc="N")
     step_s: float = spec("float", gt=0.0, le=1.0, unit="s", doc="Delta t_NMPC")
+    rotor_speed_cost_scale_rad_s: float = spec(
+        "float", gt=0.0, unit="rad/s", doc="rotor-speed errors are divided by this before Q_u weighs them"
+    )
     weights: NmpcWeights = section()
 
 
@@ -68,7 +75,9 @@ class ArmModelParams(ParamsBase):
 @dataclass(frozen=True)
 class ContactModelParams(ParamsBase):
     _section: ClassVar[str] = "contact"
-    k_p_contact_n_per_m: float = spec("float", ge=0.0, unit="N/m", doc="linear spring of the force cost (4-6)")
+    k_p_contact_n_per_m: float = spec(
+        "float", ge=0.0, unit="N/m", doc="linear spring of the force cost (4-6)"
+    )
     transition_width_m: float = spec("float", gt=0.0, unit="m", doc="w_t of the contact indicator (4-8)")
 
 
@@ -84,7 +93,9 @@ class AttitudeParams(ParamsBase):
 @dataclass(frozen=True)
 class FilterParams(ParamsBase):
     _section: ClassVar[str] = "filters"
-    f_att_cutoff: Frequency = spec("frequency", doc="attitude INDI filter (angular acceleration, rotor speeds)")
+    f_att_cutoff: Frequency = spec(
+        "frequency", doc="attitude INDI filter (angular acceleration, rotor speeds)"
+    )
     f_outer_cutoff: Frequency = spec("frequency", doc="position INDI filter (linear acceleration)")
     f_allo_cutoff: Frequency = spec("frequency", doc="allocation rotor-speed filter")
 
