@@ -52,7 +52,13 @@ class ParameterError(ValueError):
 
 class ParameterWarning(UserWarning):
     """A value that is usable but physically suspicious (for example an inertia tensor that no
-    rigid body can have)."""
+    rigid body can have). Attributes like :class:`ParameterError`."""
+
+    def __init__(self, file: str | Path, key: str, message: str):
+        self.file = str(file)
+        self.key = key
+        self.message = message
+        super().__init__(f"{self.file}: '{key}': {message}")
 
 
 def param_error(key: str, rule: str) -> ParameterError:
@@ -61,7 +67,7 @@ def param_error(key: str, rule: str) -> ParameterError:
 
 
 def param_warning(key: str, message: str) -> None:
-    warnings.warn(ParameterWarning(f"{_current_file.get()}: '{key}': {message}"), stacklevel=3)
+    warnings.warn(ParameterWarning(_current_file.get(), key, message), stacklevel=3)
 
 
 # --------------------------------------------------------------------------------------------
@@ -186,11 +192,17 @@ class Spec:
                 val, unit = value["value"], value["unit"]
             else:
                 raise param_error(
-                    key, 'must be a frequency with its unit, e.g. { value = 60.0, unit = "rad/s" } or unit = "Hz"'
+                    key,
+                    'must be a frequency with its unit, e.g. { value = 60.0, unit = "rad/s" } or unit = "Hz"',
                 )
             if unit not in Frequency.UNITS:
                 raise param_error(key, f"unit must be one of {list(Frequency.UNITS)}, got {unit!r}")
-            if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val) or val <= 0:
+            if (
+                isinstance(val, bool)
+                or not isinstance(val, (int, float))
+                or not math.isfinite(val)
+                or val <= 0
+            ):
                 raise param_error(key, f"value must be a finite number > 0, got {val!r}")
             return Frequency(float(val), unit)
         raise AssertionError(f"unknown spec kind {k}")
@@ -211,7 +223,9 @@ def _shape(s: tuple[int, ...]) -> str:
 
 
 def _fmt(arr: np.ndarray) -> str:
-    return np.array2string(np.asarray(arr), precision=6, separator=", ") if np.ndim(arr) else f"{float(arr):g}"
+    return (
+        np.array2string(np.asarray(arr), precision=6, separator=", ") if np.ndim(arr) else f"{float(arr):g}"
+    )
 
 
 def _as_float_array(value: Any, key: str) -> np.ndarray:
@@ -254,7 +268,9 @@ class ParamsBase:
     def __post_init__(self) -> None:
         for f in fields(self):
             if "spec" in f.metadata:
-                object.__setattr__(self, f.name, f.metadata["spec"].coerce(getattr(self, f.name), self.key(f.name)))
+                object.__setattr__(
+                    self, f.name, f.metadata["spec"].coerce(getattr(self, f.name), self.key(f.name))
+                )
             elif "section" in f.metadata:
                 if not isinstance(getattr(self, f.name), ParamsBase):
                     raise param_error(self.key(f.name), "must be a table")
@@ -318,7 +334,9 @@ def _field_type(cls: type, f: dataclasses.Field) -> type[ParamsBase]:
     hints = typing.get_type_hints(cls)
     t = hints[f.name]
     if not (isinstance(t, type) and issubclass(t, ParamsBase)):
-        raise AssertionError(f"section field {cls.__name__}.{f.name} must be annotated with a ParamsBase type")
+        raise AssertionError(
+            f"section field {cls.__name__}.{f.name} must be annotated with a ParamsBase type"
+        )
     return t
 
 
@@ -425,12 +443,16 @@ def load_params(cls: type[T], path: str | Path) -> T:
     top = loaded.chain[-1]
     token = _current_file.set(str(top))
     try:
-        obj = cls.from_mapping(loaded.data)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", ParameterWarning)
+            obj = cls.from_mapping(loaded.data)
         all_keys = set(_flatten_keys(loaded.data))
         for key in loaded.assumptions:
             if key not in all_keys:
                 raise ParameterError(
-                    _source_for(f"assumptions.{key}", loaded), f"assumptions.{key}", "names a key that does not exist"
+                    _source_for(f"assumptions.{key}", loaded),
+                    f"assumptions.{key}",
+                    "names a key that does not exist",
                 )
     except ParameterError as exc:
         if exc.file == str(top) and exc.key not in ("<top>",):
@@ -439,6 +461,12 @@ def load_params(cls: type[T], path: str | Path) -> T:
         raise
     finally:
         _current_file.reset(token)
+    for w in caught:
+        if isinstance(w.message, ParameterWarning):
+            m = w.message
+            warnings.warn(ParameterWarning(_source_for(m.key, loaded), m.key, m.message), stacklevel=2)
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     if hasattr(obj, "_set_provenance"):
         obj._set_provenance(str(top), dict(loaded.assumptions))
     return obj
@@ -463,5 +491,7 @@ def resolve_param_file(kind: str, name_or_path: str | Path) -> Path:
     candidate = params_dir() / kind / f"{name_or_path}.toml"
     if not candidate.is_file():
         available = sorted(q.stem for q in (params_dir() / kind).glob("*.toml"))
-        raise ParameterError(candidate, "<file>", f"no {kind} parameter set named {name_or_path!r}; available: {available}")
+        raise ParameterError(
+            candidate, "<file>", f"no {kind} parameter set named {name_or_path!r}; available: {available}"
+        )
     return candidate
