@@ -1,0 +1,257 @@
+"""From an end-effector reference to base-position, base-attitude and joint references with
+consistent velocities and accelerations (the feed-forward the NMPC tracks).
+
+The thesis uses the planner of its reference [63]; this is an inverse-kinematics solution
+consistent with the model instead:
+
+1. heading: psi = atan2(n_e,y, n_e,x), or the given psi when n_e is (near) vertical;
+2. joints: eta1 from the trajectory's schedule, eta2 = 0 (as in every experiment of the thesis);
+3. base attitude: body z along the thrust the whole vehicle needs,
+   T = m a_com + m g e3 - i_c f_n e_n  (composite CoG acceleration, reference contact force on
+   the vehicle), body x in the heading plane (as 4-58 ... 4-60);
+4. base position: p_b = p_e - R_IB (p_br + R_BA(eta) p_re);
+5. 3. and 4. depend on each other through a_com: a fixed-point iteration on a fine time grid,
+   with velocities and accelerations from central differences of the grid (so they are
+   consistent with the positions to O(dt^2)); angular velocity omega_b = vee(R^T R_dot).
+   The iteration is smoothed at ``smoothing_hz`` (2 Hz): the attitude-acceleration coupling
+   makes plain iteration diverge above ~1 Hz. Measured residual (tests): the force the base
+   must produce deviates from body z by < 2.5 % of the thrust (worst during min-jerk approaches),
+   < 0.6 % on the eight.
+
+Rotor-speed references are the G~1^-1 speeds of the reference's own inverse dynamics
+(M v_dot + h - J_E^T F over the six base rows), clipped to the rotor limits.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import butter, sosfiltfilt
+
+from ..config.vehicle import VehicleParams
+from ..model import DSAMModel
+from ..model.contact import contact_indicator
+from .trajectories import Trajectory
+
+NX = 17  # [p_b, v_b, q_b (wxyz), omega_b, eta, eta_dot]
+
+
+def rot_to_quat(R: np.ndarray) -> np.ndarray:
+    """[w, x, y, z] of a rotation matrix (Shepperd's method), w >= 0."""
+    tr = np.trace(R)
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s])
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
+        q = np.array([(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s])
+    elif R[1, 1] > R[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
+        q = np.array([(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s])
+    else:
+        s = 2.0 * np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
+        q = np.array([(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s])
+    q /= np.linalg.norm(q)
+    return q if q[0] >= 0 else -q
+
+
+def attitude_from_thrust(thrust_dir_world: np.ndarray, psi_rad: float) -> np.ndarray:
+    """R_IB with body z along the thrust and body x in the vertical plane of heading psi."""
+    z = thrust_dir_world / np.linalg.norm(thrust_dir_world)
+    x_c = np.array([np.cos(psi_rad), np.sin(psi_rad), 0.0])
+    y = np.cross(z, x_c)
+    y /= np.linalg.norm(y)
+    x = np.cross(y, z)
+    return np.column_stack([x, y, z])
+
+
+def _ry(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+@dataclass(frozen=True)
+class ReferenceTable:
+    """A sampled full-state reference on a uniform grid; ``window`` interpolates it."""
+
+    t_s: np.ndarray  # (K,)
+    x_ref: np.ndarray  # (K, 17)
+    a_b_world_mps2: np.ndarray  # (K, 3) base acceleration
+    omega_dot_b_body_rad_s2: np.ndarray  # (K, 3)
+    eta_ddot_rad_s2: np.ndarray  # (K, 2)
+    u_ref: np.ndarray  # (K, 6): rotor speeds (rad/s), eta_r (rad)
+    p_e_ref_world_m: np.ndarray  # (K, 3)
+    n_e_ref_world: np.ndarray  # (K, 3)
+    f_ref_world_n: np.ndarray  # (K, 3): reference contact force on the vehicle, i_c f_n e_n
+    f_n_ref_n: np.ndarray  # (K,) reference normal-force magnitude (not scaled by i_c)
+    contact_indicator: np.ndarray  # (K,)
+    p_c_world_m: np.ndarray  # (K, 3)
+    e_n_world: np.ndarray  # (K, 3)
+
+    @property
+    def dt_s(self) -> float:
+        return float(self.t_s[1] - self.t_s[0])
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t_s[-1])
+
+    def window(self, t0_s: float, n_stages: int, step_s: float) -> ReferenceWindow:
+        """The reference at t0 + k step for k = 0 ... n_stages-1 (clamped at the end)."""
+        ts = t0_s + step_s * np.arange(n_stages)
+        return self.at(ts)
+
+    def at(self, ts) -> ReferenceWindow:
+        ts = np.atleast_1d(np.asarray(ts, dtype=float))
+        u = np.clip(ts / self.dt_s, 0.0, len(self.t_s) - 1.000001)
+        i = np.floor(u).astype(int)
+        w = (u - i)[:, None]
+
+        def lerp(a):
+            return (1 - w) * a[i] + w * a[i + 1]
+
+        x = lerp(self.x_ref)
+        x[:, 6:10] /= np.linalg.norm(x[:, 6:10], axis=1, keepdims=True)
+        n = lerp(self.n_e_ref_world)
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        return ReferenceWindow(
+            t_s=ts,
+            x_ref=x,
+            a_b_world_mps2=lerp(self.a_b_world_mps2),
+            omega_dot_b_body_rad_s2=lerp(self.omega_dot_b_body_rad_s2),
+            eta_ddot_rad_s2=lerp(self.eta_ddot_rad_s2),
+            u_ref=lerp(self.u_ref),
+            p_e_ref_world_m=lerp(self.p_e_ref_world_m),
+            n_e_ref_world=n,
+            f_ref_world_n=lerp(self.f_ref_world_n),
+            f_n_ref_n=lerp(self.f_n_ref_n[:, None])[:, 0],
+            contact_indicator=lerp(self.contact_indicator[:, None])[:, 0],
+            p_c_world_m=lerp(self.p_c_world_m),
+            e_n_world=lerp(self.e_n_world),
+        )
+
+
+@dataclass(frozen=True)
+class ReferenceWindow:
+    """Per-stage reference arrays (stage first), the input the NMPC and the inner loops take."""
+
+    t_s: np.ndarray
+    x_ref: np.ndarray
+    a_b_world_mps2: np.ndarray
+    omega_dot_b_body_rad_s2: np.ndarray
+    eta_ddot_rad_s2: np.ndarray
+    u_ref: np.ndarray
+    p_e_ref_world_m: np.ndarray
+    n_e_ref_world: np.ndarray
+    f_ref_world_n: np.ndarray
+    f_n_ref_n: np.ndarray
+    contact_indicator: np.ndarray
+    p_c_world_m: np.ndarray
+    e_n_world: np.ndarray
+
+
+def _vee(S: np.ndarray) -> np.ndarray:
+    return 0.5 * np.stack(
+        [S[..., 2, 1] - S[..., 1, 2], S[..., 0, 2] - S[..., 2, 0], S[..., 1, 0] - S[..., 0, 1]], -1
+    )
+
+
+def build_reference(
+    trajectory: Trajectory,
+    vehicle: VehicleParams,
+    duration_s: float,
+    *,
+    dt_s: float = 0.005,
+    transition_width_m: float = 0.01,
+    iterations: int = 5,
+    smoothing_hz: float = 2.0,
+    model: DSAMModel | None = None,
+) -> ReferenceTable:
+    """Sample ``trajectory`` on [0, duration_s] and solve for the full-state reference."""
+    if duration_s <= 0 or dt_s <= 0:
+        raise ValueError("duration_s and dt_s must be positive")
+    model = model or DSAMModel(vehicle)
+    K = int(round(duration_s / dt_s)) + 1
+    t = dt_s * np.arange(K)
+    targets = [trajectory(float(tk)) for tk in t]
+    p_e = np.array([g.p_e_world_m for g in targets])
+    n_e = np.array([g.n_e_world for g in targets])
+    eta1 = np.array([g.eta1_rad for g in targets])
+    f_n = np.array([g.f_n_ref_n for g in targets])
+    p_c = np.array([g.p_c_world_m for g in targets])
+    e_n = np.array([g.e_n_world for g in targets])
+    psi = np.empty(K)
+    for k, g in enumerate(targets):
+        horiz = np.hypot(g.n_e_world[0], g.n_e_world[1])
+        psi[k] = np.arctan2(g.n_e_world[1], g.n_e_world[0]) if horiz > 1e-3 else g.psi_rad
+    psi = np.unwrap(psi)
+    d_pen_ref = np.einsum("ij,ij->i", p_c - p_e, e_n)
+    i_c = np.array([float(contact_indicator(d, transition_width_m)) for d in d_pen_ref])
+    f_ref = (i_c * f_n)[:, None] * e_n
+
+    arm = vehicle.arm
+    m_b, m_a = vehicle.base.mass_kg, arm.mass_kg
+    m = m_b + m_a
+    g_vec = np.array([0.0, 0.0, vehicle.gravity_mps2])
+    R_BA = np.array([_ry(a) for a in eta1])  # eta2 = 0
+    r_be = arm.p_br_body_m + np.einsum("kij,j->ki", R_BA, arm.p_re_arm_m)
+    r_ba = arm.p_br_body_m + np.einsum("kij,j->ki", R_BA, arm.p_ra_arm_m)
+
+    # The composite CoG sits at p_e - R c with c = r_be - (m_a/m) r_ba (body frame), so a_com
+    # contains d^2(R c)/dt^2: the attitude appears on both sides. Plain iteration amplifies the
+    # grid's highest frequencies (second differences), so each iterate's thrust direction is
+    # passed through a zero-phase low-pass (smoothing_hz) before the attitude is rebuilt.
+    sos = butter(2, smoothing_hz, fs=1.0 / dt_s, output="sos")
+    R = np.array([attitude_from_thrust(np.array([0.0, 0.0, 1.0]), ps) for ps in psi])
+    for _ in range(iterations):
+        p_b = p_e - np.einsum("kij,kj->ki", R, r_be)
+        p_com = p_b + (m_a / m) * np.einsum("kij,kj->ki", R, r_ba)
+        a_com = np.gradient(np.gradient(p_com, dt_s, axis=0), dt_s, axis=0)
+        thrust = m * a_com + m * g_vec - f_ref
+        thrust = sosfiltfilt(sos, thrust, axis=0, padtype="constant") if K > 30 else thrust
+        R = np.array([attitude_from_thrust(thrust[k], psi[k]) for k in range(K)])
+    p_b = p_e - np.einsum("kij,kj->ki", R, r_be)
+    v_b = np.gradient(p_b, dt_s, axis=0)
+    a_b = np.gradient(v_b, dt_s, axis=0)
+    R_dot = np.gradient(R, dt_s, axis=0)
+    omega = _vee(np.einsum("kji,kjl->kil", R, R_dot))
+    omega_dot = np.gradient(omega, dt_s, axis=0)
+    eta = np.c_[eta1, np.zeros(K)]
+    eta_dot = np.gradient(eta, dt_s, axis=0)
+    eta_ddot = np.gradient(eta_dot, dt_s, axis=0)
+    quat = np.array([rot_to_quat(Rk) for Rk in R])
+    for k in range(1, K):  # continuous sign
+        if quat[k] @ quat[k - 1] < 0:
+            quat[k] = -quat[k]
+    x_ref = np.c_[p_b, v_b, quat, omega, eta, eta_dot]
+
+    # rotor-speed references from the reference's inverse dynamics
+    rotors = model.rotors
+    w_lo, w_hi = vehicle.rotors.speed_min_rad_s, vehicle.rotors.speed_max_rad_s
+    u_ref = np.empty((K, 6))
+    for k in range(K):
+        q = np.r_[p_b[k], quat[k], eta[k]]
+        v = np.r_[v_b[k], omega[k], eta_dot[k]]
+        vdot = np.r_[a_b[k], omega_dot[k], eta_ddot[k]]
+        J = model.ee_jacobian(q)
+        gen = model.mass_matrix(q) @ vdot + model.bias(q, v) - J[:3].T @ f_ref[k]
+        force_body_z = (R[k].T @ gen[:3])[2]
+        w2 = rotors.speeds_squared_for(gen[3:6], force_body_z)
+        u_ref[k, :4] = np.sqrt(np.clip(w2, w_lo**2, w_hi**2))
+        u_ref[k, 4:] = eta[k]
+    return ReferenceTable(
+        t_s=t,
+        x_ref=x_ref,
+        a_b_world_mps2=a_b,
+        omega_dot_b_body_rad_s2=omega_dot,
+        eta_ddot_rad_s2=eta_ddot,
+        u_ref=u_ref,
+        p_e_ref_world_m=p_e,
+        n_e_ref_world=n_e,
+        f_ref_world_n=f_ref,
+        f_n_ref_n=f_n,
+        contact_indicator=i_c,
+        p_c_world_m=p_c,
+        e_n_world=e_n,
+    )

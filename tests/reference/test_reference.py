@@ -1,0 +1,163 @@
+"""Reference trajectories: the thesis's numbers, smoothness, and a full-state reference that is
+kinematically exact and dynamically consistent with the model."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from dsam_companion.config import ParameterWarning, load_vehicle
+from dsam_companion.model import DSAMModel
+from dsam_companion.reference import (
+    blackboard_line,
+    build_reference,
+    eight,
+    fixed_end_effector,
+    min_jerk,
+    surface_writing,
+    warped_time,
+)
+
+
+@pytest.fixture(scope="module")
+def vehicle():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ParameterWarning)
+        return load_vehicle("sim_nominal")
+
+
+def sampled(traj, t_end, dt=1e-3):
+    t = np.arange(0.0, t_end + dt / 2, dt)
+    p = np.array([traj(tk).p_e_world_m for tk in t])
+    v = np.gradient(p, dt, axis=0)
+    a = np.gradient(v, dt, axis=0)
+    return t, p, v, a
+
+
+def test_min_jerk_and_warped_time_are_smooth():
+    u = np.linspace(0, 1, 1001)
+    s = np.array([min_jerk(x) for x in u])
+    assert s[0] == 0.0 and s[-1] == 1.0 and np.all(np.diff(s) >= 0)
+    t = np.linspace(0, 10, 10001)
+    tau = np.array([warped_time(x, 1.0, 8.0, 2.0) for x in t])
+    rate = np.gradient(tau, t)
+    assert rate[0] == pytest.approx(0, abs=1e-9) and rate[-1] == pytest.approx(0, abs=1e-9)
+    assert rate[t.searchsorted(5.0)] == pytest.approx(1.0, abs=1e-6)
+    assert tau[-1] == pytest.approx(6.0)  # duration - ramp
+    assert np.max(np.abs(np.diff(rate))) < 2e-3  # continuous rate
+
+
+def test_eight_peak_speed_and_smooth_ends():
+    """Erratum 7: peak speed ~ 1.8 m/s as quoted; starts and ends at rest."""
+    traj = eight()
+    t, p, v, a = sampled(traj, 22.0)
+    speed = np.linalg.norm(v, axis=1)
+    assert speed.max() == pytest.approx(2 * np.pi * 0.2 * np.sqrt(2), rel=0.01)  # 1.78 m/s
+    assert 1.7 < speed.max() < 1.85
+    assert speed[0] < 1e-6 and speed[-1] < 1e-6
+    assert np.linalg.norm(a, axis=1).max() < 6.0  # no jumps (the thesis quotes 3.3 m/s^2 peak)
+    np.testing.assert_allclose(p[0], 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("surface", ["vertical", "horizontal", "inclined"])
+def test_writing_references_follow_the_thesis(surface):
+    traj = surface_writing(surface=surface)
+    t, p, v, a = sampled(traj, 25.0)
+    g = traj(10.0)
+    # the writing reference sits 1 cm behind the surface during the writing phase
+    d_pen = (g.p_c_world_m - g.p_e_world_m) @ g.e_n_world
+    assert d_pen == pytest.approx(0.01, abs=1e-6)
+    speed = np.linalg.norm(v, axis=1)
+    assert speed[0] < 1e-5  # starts at rest (min-jerk approach; one-sided difference at t = 0)
+    writing = t > 5.0
+    assert 0.24 < speed[writing].max() < 0.30  # thesis: sliding velocities up to 0.27 m/s
+    assert np.linalg.norm(a, axis=1).max() < 1.5
+    assert np.linalg.norm(g.n_e_world) == pytest.approx(1.0)
+    assert g.f_n_ref_n == 1.0
+
+
+def test_vertical_wall_values():
+    g = surface_writing(surface="vertical")(4.0)
+    np.testing.assert_allclose(g.p_e_world_m, [0.0, 0.96, 0.0], atol=1e-12)
+    np.testing.assert_allclose(g.e_n_world, [0.0, -1.0, 0.0])
+    assert g.p_c_world_m[1] == 0.95 and g.psi_rad == pytest.approx(np.pi / 2) and g.eta1_rad == 0.0
+
+
+def test_blackboard_line_holds_at_minus_20_cm():
+    traj = blackboard_line()
+    for tk in (9.0, 12.0, 17.5):
+        assert traj(tk).p_e_world_m[0] == pytest.approx(-0.2, abs=1e-12)
+    assert traj(30.0).p_e_world_m[0] == pytest.approx(0.2, abs=1e-12)
+
+
+def test_fixed_end_effector_keeps_the_point():
+    traj = fixed_end_effector()
+    ps = np.array([traj(tk).p_e_world_m for tk in np.linspace(0, 22, 50)])
+    np.testing.assert_allclose(ps, 0.0)
+    assert max(abs(traj(tk).eta1_rad) for tk in np.linspace(0, 22, 200)) == pytest.approx(0.5, rel=0.01)
+
+
+@pytest.fixture(scope="module")
+def eight_reference(vehicle):
+    return build_reference(eight(), vehicle, 22.0)
+
+
+@pytest.fixture(scope="module")
+def wall_reference(vehicle):
+    return build_reference(surface_writing(surface="vertical"), vehicle, 25.0)
+
+
+@pytest.mark.parametrize("which", ["eight_reference", "wall_reference"])
+def test_full_state_reference_is_consistent(which, request, vehicle):
+    ref = request.getfixturevalue(which)
+    model = DSAMModel(vehicle)
+    idx = np.linspace(0, len(ref.t_s) - 1, 40).astype(int)
+    worst_lateral = 0.0
+    for k in idx:
+        x = ref.x_ref[k]
+        q = np.r_[x[0:3], x[6:10], x[13:15]]
+        v = np.r_[x[3:6], x[10:13], x[15:17]]
+        # kinematically exact: the base and joint references put the EE on its reference
+        p_e, R_IE = model.ee_pose(q)
+        np.testing.assert_allclose(p_e, ref.p_e_ref_world_m[k], atol=1e-9)
+        assert np.linalg.norm(x[6:10]) == pytest.approx(1.0, abs=1e-12)
+        # dynamically consistent: the force the base must produce is along body z
+        vdot = np.r_[ref.a_b_world_mps2[k], ref.omega_dot_b_body_rad_s2[k], ref.eta_ddot_rad_s2[k]]
+        gen = (
+            model.mass_matrix(q) @ vdot + model.bias(q, v) - model.ee_jacobian(q)[:3].T @ ref.f_ref_world_n[k]
+        )
+        R_IB = model.ee_pose(np.r_[q[:7], 0.0, 0.0])[1]
+        f_body = R_IB.T @ gen[:3]
+        worst_lateral = max(worst_lateral, np.linalg.norm(f_body[:2]) / f_body[2])
+    assert worst_lateral < 0.025
+
+
+def test_reference_velocities_match_positions(eight_reference):
+    ref = eight_reference
+    dt = ref.dt_s
+    fd = np.gradient(ref.x_ref[:, 0:3], dt, axis=0)
+    np.testing.assert_allclose(ref.x_ref[:, 3:6], fd, atol=1e-9)
+    fd_eta = np.gradient(ref.x_ref[:, 13:15], dt, axis=0)
+    np.testing.assert_allclose(ref.x_ref[:, 15:17], fd_eta, atol=1e-9)
+    speed = np.linalg.norm(ref.x_ref[:, 3:6], axis=1)
+    assert speed[0] < 1e-3 and speed[-1] < 1e-3
+
+
+def test_contact_reference_force_and_indicator(wall_reference):
+    ref = wall_reference
+    k_free = np.searchsorted(ref.t_s, 0.5)
+    k_contact = np.searchsorted(ref.t_s, 10.0)
+    assert ref.contact_indicator[k_free] == 0.0 and ref.contact_indicator[k_contact] == 1.0
+    np.testing.assert_allclose(ref.f_ref_world_n[k_contact], [0.0, -1.0, 0.0])
+    # the base leans towards the wall to push: body z has a +y component in contact
+    w = ref.window(10.0, 21, 0.05)
+    assert w.x_ref.shape == (21, 17) and w.u_ref.shape == (21, 6)
+    np.testing.assert_allclose(w.t_s[-1], 11.0)
+    assert np.all(w.u_ref[:, :4] > 500) and np.all(w.u_ref[:, :4] < 2000)
+
+
+def test_window_clamps_past_the_end(eight_reference):
+    w = eight_reference.window(eight_reference.duration_s + 5.0, 3, 0.05)
+    np.testing.assert_allclose(w.x_ref[0], eight_reference.x_ref[-1], atol=1e-9)
