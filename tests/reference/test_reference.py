@@ -72,7 +72,12 @@ def test_writing_references_follow_the_thesis(surface):
     speed = np.linalg.norm(v, axis=1)
     assert speed[0] < 1e-5  # starts at rest (min-jerk approach; one-sided difference at t = 0)
     writing = t > 5.0
-    assert 0.24 < speed[writing].max() < 0.30  # thesis: sliding velocities up to 0.27 m/s
+    if surface == "inclined":
+        # 5-9 as printed peaks at 0.3 * 0.3 pi * sqrt(2) = 0.40 m/s (the text's 0.27 m/s is
+        # copied from the other two tasks)
+        assert speed[writing].max() == pytest.approx(0.3 * 0.3 * np.pi * np.sqrt(2), rel=0.01)
+    else:
+        assert 0.24 < speed[writing].max() < 0.30  # thesis: sliding velocities up to 0.27 m/s
     assert np.linalg.norm(a, axis=1).max() < 1.5
     assert np.linalg.norm(g.n_e_world) == pytest.approx(1.0)
     assert g.f_n_ref_n == 1.0
