@@ -100,7 +100,7 @@ class Frequency:
 
 @dataclass(frozen=True)
 class Spec:
-    kind: str  # float | int | bool | str | array | frequency | str_list
+    kind: str  # float | int | bool | str | array | frequency | str_list | table
     shape: tuple[int, ...] | None = None
     gt: float | None = None
     ge: float | None = None
@@ -152,6 +152,28 @@ class Spec:
             if self.choices is not None and value not in self.choices:
                 raise param_error(key, f"must be one of {list(self.choices)}, got {value!r}")
             return value
+        if k == "table":
+            # a free-form table of scalars / arrays / strings (e.g. keyword arguments); the owning
+            # section's check() validates its keys against what consumes them
+            if not isinstance(value, Mapping):
+                raise param_error(key, "must be a table")
+            out = {}
+            for name, item in value.items():
+                if isinstance(item, Mapping):
+                    raise param_error(f"{key}.{name}", "nested tables are not allowed here")
+                if isinstance(item, float) and not math.isfinite(item):
+                    raise param_error(f"{key}.{name}", f"must be finite, got {item}")
+                if isinstance(item, list) and item and (
+                    all(isinstance(x, str) for x in item) or all(isinstance(x, bool) for x in item)
+                ):
+                    item = tuple(item)
+                elif isinstance(item, list):
+                    arr = _as_float_array(item, f"{key}.{name}") if item else np.zeros(0)
+                    if not np.all(np.isfinite(arr)):
+                        raise param_error(f"{key}.{name}", "every element must be finite")
+                    item = tuple(arr.tolist())
+                out[name] = item
+            return dict(out)
         if k == "str_list":
             if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
                 raise param_error(key, "must be a list of strings")

@@ -1,0 +1,1 @@
+"""Companion runtime: the flight loop, state machine, failsafes, systemd service, CLI."""
