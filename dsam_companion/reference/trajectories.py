@@ -138,8 +138,12 @@ def surface_writing(
     ``"inclined"``: 5-9/5-10/5-11 with 0.3 pi rad/s (erratum 8): the eight in the 45 deg plane
     through [0, 0.46, -0.46], e_n = [0, -1, 1]/sqrt 2, n_e = [0, 1, -1]/sqrt 2, eta1 = pi/4. As
     printed the reference lies exactly on that plane (d_pen = 0, contact indicator 1/2); like the
-    other two tasks we place the surface ``behind_m`` = 1 cm in front of the reference instead.
-    The writing phase starts from rest at t_write with the warped phase (no velocity jump).
+    other two tasks we place the surface 1 cm in front of the reference instead.
+    The surfaces stay where the thesis puts them; the reference plane lies ``behind_m`` (default
+    1 cm, the thesis's value) behind the surface: the reference penetration depth (4-7), reached
+    at the end of the approach. ``amplitude_m = 0`` gives
+    a point contact (Fig. 5-35). The writing phase starts from rest at t_write with the warped
+    phase (no velocity jump).
     """
     if surface == "vertical":
         e_n = np.array([0.0, -1.0, 0.0])
@@ -153,7 +157,7 @@ def surface_writing(
         eta1, psi = np.pi / 2, np.pi / 2
     elif surface == "inclined":
         e_n = np.array([0.0, -SQRT1_2, SQRT1_2])
-        p_c = np.array([0.0, 0.46, -0.46]) + behind_m * e_n
+        p_c = np.array([0.0, 0.46, -0.46]) + 0.01 * e_n
         n_e = np.array([0.0, SQRT1_2, -SQRT1_2])
         eta1, psi = np.pi / 4, np.pi / 2
     else:
@@ -185,6 +189,7 @@ def surface_writing(
             a = 0.46 * np.sin(0.5 * np.pi * s_move)
             d = SQRT1_2 * amplitude_m * np.sin(ph)
             p = np.array([amplitude_m * np.sin(ph) * np.cos(ph), a + d, -a + d])
+        p = p + (0.01 - behind_m) * s_move * e_n  # the printed references are 1 cm behind
         return EETarget(p, n_e, eta1, psi, f_n_ref_n, p_c, e_n)
 
     return at

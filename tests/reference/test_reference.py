@@ -166,3 +166,12 @@ def test_contact_reference_force_and_indicator(wall_reference):
 def test_window_clamps_past_the_end(eight_reference):
     w = eight_reference.window(eight_reference.duration_s + 5.0, 3, 0.05)
     np.testing.assert_allclose(w.x_ref[0], eight_reference.x_ref[-1], atol=1e-9)
+
+
+@pytest.mark.parametrize("surface", ["vertical", "horizontal", "inclined"])
+@pytest.mark.parametrize("behind", [0.0, 0.03])
+def test_reference_penetration_depth_is_a_parameter(surface, behind):
+    a = surface_writing(surface=surface)(10.0)
+    b = surface_writing(surface=surface, behind_m=behind)(10.0)
+    np.testing.assert_allclose(b.p_c_world_m, a.p_c_world_m)  # the surface does not move
+    assert (b.p_c_world_m - b.p_e_world_m) @ b.e_n_world == pytest.approx(behind, abs=1e-9)
