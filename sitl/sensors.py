@@ -69,17 +69,18 @@ class RotorSample:
 
 
 class _NormalStream:
-    """Standard normal numbers drawn in blocks (one generator call per block, not per sample)."""
+    """Standard normal numbers drawn in blocks (one generator call per block, not per sample);
+    rows come back as Python lists of floats for cheap scalar use."""
 
     def __init__(self, rng: np.random.Generator, width: int):
         self._rng = rng
         self._width = width
-        self._block = np.empty((0, width))
+        self._block: list = []
         self._i = 0
 
-    def next(self) -> np.ndarray:
-        if self._i >= self._block.shape[0]:
-            self._block = self._rng.standard_normal((_NOISE_BLOCK, self._width))
+    def next(self) -> list:
+        if self._i >= len(self._block):
+            self._block = self._rng.standard_normal((_NOISE_BLOCK, self._width)).tolist()
             self._i = 0
         row = self._block[self._i]
         self._i += 1
@@ -99,15 +100,28 @@ class ImuModel:
     def __init__(self, params: ImuParams, rng: np.random.Generator):
         self.params = params
         self._normal = _NormalStream(rng, 12)
-        self.gyro_bias_rad_s = np.array(params.gyro_bias_initial_rad_s, dtype=float)
-        self.accel_bias_mps2 = np.array(params.accel_bias_initial_mps2, dtype=float)
+        self._bg = [float(x) for x in params.gyro_bias_initial_rad_s]
+        self._ba = [float(x) for x in params.accel_bias_initial_mps2]
         self._gyro_std = params.gyro_noise_std_rad_s
         self._accel_std = params.accel_noise_std_mps2
+        self._rw_g = params.gyro_bias_random_walk_rad_s2_sqrt_hz
+        self._rw_a = params.accel_bias_random_walk_mps3_sqrt_hz
+        self._delay = params.delay_s
         self._t_last: float | None = None
 
     @property
     def period_s(self) -> float:
         return 1.0 / self.params.rate_hz
+
+    @property
+    def gyro_bias_rad_s(self) -> np.ndarray:
+        """The true current gyro bias (ground truth)."""
+        return np.array(self._bg)
+
+    @property
+    def accel_bias_mps2(self) -> np.ndarray:
+        """The true current accelerometer bias (ground truth)."""
+        return np.array(self._ba)
 
     def measure(
         self,
@@ -118,23 +132,54 @@ class ImuModel:
         gravity_mps2: float,
     ) -> ImuSample:
         """One sample of the true state at physical time ``t_s``; stamped ``t_s + delay_s``."""
-        p = self.params
+        R = np.asarray(R_IB, dtype=float)
+        if R.shape != (3, 3):
+            raise ValueError(f"R_IB must be 3x3, got {R.shape}")
+        w = _check_vec("omega_b_body", omega_b_body, 3)
+        a = _check_vec("a_b_world", a_b_world, 3)
+        return self.measure_floats(
+            float(t_s),
+            tuple(float(x) for x in R.ravel()),
+            w[0],
+            w[1],
+            w[2],
+            a[0],
+            a[1],
+            a[2],
+            float(gravity_mps2),
+        )
+
+    def measure_floats(self, t_s, R, wx, wy, wz, ax, ay, az, g) -> ImuSample:
+        """:meth:`measure` with R_IB as 9 floats (row major) and scalar vectors (the plant's path)."""
         z = self._normal.next()
+        bg = self._bg
+        ba = self._ba
         if self._t_last is not None:
             dt = t_s - self._t_last
             if dt < 0.0:
                 raise ValueError(f"IMU time went backwards: {t_s} after {self._t_last}")
             sq = math.sqrt(dt)
-            self.gyro_bias_rad_s += (p.gyro_bias_random_walk_rad_s2_sqrt_hz * sq) * z[6:9]
-            self.accel_bias_mps2 += (p.accel_bias_random_walk_mps3_sqrt_hz * sq) * z[9:12]
+            kg = self._rw_g * sq
+            ka = self._rw_a * sq
+            bg[0] += kg * z[6]
+            bg[1] += kg * z[7]
+            bg[2] += kg * z[8]
+            ba[0] += ka * z[9]
+            ba[1] += ka * z[10]
+            ba[2] += ka * z[11]
         self._t_last = t_s
-        R = np.asarray(R_IB, dtype=float)
-        a = np.asarray(a_b_world, dtype=float)
-        f_world = np.array([a[0], a[1], a[2] + gravity_mps2])
-        f_body = R.T @ f_world
-        gyro = np.asarray(omega_b_body, dtype=float) + self.gyro_bias_rad_s + self._gyro_std * z[0:3]
-        acc = f_body + self.accel_bias_mps2 + self._accel_std * z[3:6]
-        return ImuSample(t_s + p.delay_s, gyro, acc)
+        az = az + g
+        sg = self._gyro_std
+        sa = self._accel_std
+        gyro = np.array([wx + bg[0] + sg * z[0], wy + bg[1] + sg * z[1], wz + bg[2] + sg * z[2]])
+        acc = np.array(
+            [
+                R[0] * ax + R[3] * ay + R[6] * az + ba[0] + sa * z[3],
+                R[1] * ax + R[4] * ay + R[7] * az + ba[1] + sa * z[4],
+                R[2] * ax + R[5] * ay + R[8] * az + ba[2] + sa * z[5],
+            ]
+        )
+        return ImuSample(t_s + self._delay, gyro, acc)
 
 
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -195,6 +240,14 @@ class MocapModel:
     def period_s(self) -> float:
         return self._period
 
+    @property
+    def next_event_s(self) -> float:
+        """Earliest time at which :meth:`measure` can capture or deliver something."""
+        t = -math.inf if self._next_capture_s is None else self._next_capture_s - 1e-9
+        if self._pending:
+            t = min(t, self._pending[0].t_arrival_s)
+        return t
+
     def _occluded(self, t: float) -> bool:
         for t0, t1 in self.params.occlusion_windows_s:
             if t0 <= t < t1:
@@ -232,12 +285,12 @@ class MocapModel:
             nan3 = np.full(3, np.nan)
             self._pending.append(MocapSample(t_cap, t_arr, self._frame, True, nan3, np.full(4, np.nan)))
             return
-        pos = _check_vec("p_b_world", p_b_world, 3) + p.position_noise_std_m * z[0:3]
+        pos = _check_vec("p_b_world", p_b_world, 3) + p.position_noise_std_m * np.array(z[0:3])
         q = _check_vec("q_IB_wxyz", q_IB_wxyz, 4)
         if self._has_offset:
             q = _quat_mul(q, self._q_off)
         if p.attitude_noise_std_rad > 0.0:
-            q = _quat_mul(q, _quat_exp(p.attitude_noise_std_rad * z[3:6]))
+            q = _quat_mul(q, _quat_exp(p.attitude_noise_std_rad * np.array(z[3:6])))
         q = q / np.linalg.norm(q)
         if q[0] < 0.0:
             q = -q
@@ -262,7 +315,7 @@ class JointEncoderModel:
     ) -> JointSample:
         eta = np.asarray(eta_rad, dtype=float)
         if self.params.noise_std_rad > 0.0:
-            eta = eta + self.params.noise_std_rad * self._normal.next()
+            eta = eta + self.params.noise_std_rad * np.array(self._normal.next())
         q = self.tick_rad * np.round(eta / self.tick_rad)
         etad = None if eta_dot_rad_s is None else np.array(eta_dot_rad_s, dtype=float)
         return JointSample(t_s + self.params.delay_s, q, etad)
@@ -279,11 +332,16 @@ class RotorTelemetryModel:
     def period_s(self) -> float:
         return 1.0 / self.params.rate_hz
 
-    def measure(self, t_s: float, omega_rad_s: np.ndarray) -> RotorSample:
+    def measure(self, t_s: float, omega_rad_s) -> RotorSample:
         p = self.params
-        w = np.array(omega_rad_s, dtype=float)
+        w = [float(x) for x in omega_rad_s]
+        if len(w) != 4:
+            raise ValueError(f"omega_rad_s must have 4 entries, got {len(w)}")
         if p.noise_std_rad_s > 0.0:
-            w = w + p.noise_std_rad_s * self._normal.next()
-        if p.resolution_rad_s > 0.0:
-            w = p.resolution_rad_s * np.round(w / p.resolution_rad_s)
-        return RotorSample(t_s + p.delay_s, w)
+            z = self._normal.next()
+            s = p.noise_std_rad_s
+            w = [w[i] + s * z[i] for i in range(4)]
+        r = p.resolution_rad_s
+        if r > 0.0:
+            w = [r * round(x / r) for x in w]
+        return RotorSample(t_s + p.delay_s, np.array(w))
