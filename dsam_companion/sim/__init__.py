@@ -1,0 +1,1 @@
+"""Experiments in simulation: in-process closed-loop runner, metrics, plots, the dsam-sim CLI."""

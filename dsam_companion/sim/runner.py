@@ -1,0 +1,345 @@
+"""In-process closed loop: SITL plant + state feedback + a control scheme + a reference, one
+process, no transport. Used by the tests and by ``dsam-sim``.
+
+Per inner tick (500 Hz): read the plant's state -> ControlInput -> ``scheme.tick`` -> plant steps
+one inner period with the commands held -> one record row. State feedback ``truth`` gives the
+controller the plant's true state, and an accelerometer/gyro built from it (specific force
+R_IB^T (a_b - g_I), body rate) without noise; ``ekf`` runs the EKF on the SITL's noisy sensors.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import itertools
+import json
+import math
+import sys
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..config.controller import ControllerParams, load_controller
+from ..config.core import ParameterError, ParameterWarning
+from ..config.experiment import ExperimentParams
+from ..config.sitl import SitlParams, load_sitl
+from ..config.vehicle import VehicleParams, load_vehicle
+from ..control.nmpc import NmpcReference
+from ..control.schemes import ControlInput, Scheme, build_scheme
+from ..model import DSAMModel
+from ..reference import ReferenceTable, build_reference, trajectories
+from .metrics import DIVERGENCE_EE_ERROR_M, compute_metrics, is_diverged_state
+from .record import FlightRecord
+
+
+def quiet_load_vehicle(name: str) -> VehicleParams:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ParameterWarning)
+        return load_vehicle(name)
+
+
+def make_trajectory(exp: ExperimentParams) -> trajectories.Trajectory:
+    """The experiment's trajectory function, its arguments checked against the signature."""
+    fn = getattr(trajectories, exp.trajectory.kind)
+    sig = inspect.signature(fn)
+    for key in exp.trajectory.args:
+        if key not in sig.parameters:
+            allowed = ", ".join(sig.parameters)
+            raise ParameterError(
+                exp.source,
+                f"trajectory.args.{key}",
+                f"unknown argument of {exp.trajectory.kind} (allowed: {allowed})",
+            )
+    try:
+        return fn(**exp.trajectory.args)
+    except (TypeError, ValueError) as exc:
+        raise ParameterError(exp.source, "trajectory.args", str(exc)) from None
+
+
+def sweep_cases(exp: ExperimentParams) -> list[dict[str, Any]]:
+    """The cartesian product of the sweep lists (one empty case without a sweep)."""
+    if not exp.sweep:
+        return [{}]
+    keys = list(exp.sweep)
+    return [
+        dict(zip(keys, values, strict=True)) for values in itertools.product(*(exp.sweep[k] for k in keys))
+    ]
+
+
+def apply_case(exp: ExperimentParams, case: dict[str, Any]) -> ExperimentParams:
+    """The experiment with one sweep case's values set (validated like a file)."""
+    args = dict(exp.trajectory.args)
+    scheme_kw: dict[str, Any] = {}
+    top: dict[str, Any] = {}
+    for key, value in case.items():
+        if key.startswith("trajectory.args."):
+            args[key.removeprefix("trajectory.args.")] = value
+        elif key.startswith("scheme."):
+            scheme_kw[key.removeprefix("scheme.")] = value
+        else:
+            top[key] = value
+    out = dataclasses.replace(
+        exp,
+        trajectory=dataclasses.replace(exp.trajectory, args=args),
+        scheme=dataclasses.replace(exp.scheme, **scheme_kw),
+        sweep={},
+        **top,
+    )
+    object.__setattr__(out, "_source", exp.source)
+    return out
+
+
+def case_label(case: dict[str, Any]) -> str:
+    if not case:
+        return ""
+    return "__".join(f"{k.split('.')[-1]}={v}" for k, v in case.items())
+
+
+@dataclass
+class RunResult:
+    scheme: str
+    metrics: dict[str, Any]
+    record: dict[str, np.ndarray]
+    out_dir: Path | None
+    events: list[str]
+
+
+class ReferenceProvider:
+    """reference(t) -> NmpcReference over the NMPC horizon, from a sampled ReferenceTable."""
+
+    def __init__(self, table: ReferenceTable, horizon_steps: int, step_s: float):
+        self.table = table
+        self.n = horizon_steps + 1
+        self.step_s = step_s
+
+    def __call__(self, t_s: float) -> NmpcReference:
+        w = self.table.window(t_s, self.n, self.step_s)
+        return NmpcReference(
+            x_ref=w.x_ref,
+            u_ref=w.u_ref,
+            p_E_ref=w.p_e_ref_world_m,
+            n_E_ref=w.n_e_ref_world,
+            F_ref=w.f_ref_world_n,
+            p_c=w.p_c_world_m,
+            e_n=w.e_n_world,
+        )
+
+
+class Progress:
+    def __init__(self, total_s: float, label: str, enabled: bool):
+        self.total = total_s
+        self.label = label
+        self.enabled = enabled and total_s >= 5.0
+        self._last = -1
+
+    def update(self, t_s: float) -> None:
+        if not self.enabled:
+            return
+        pct = int(100 * t_s / self.total)
+        if pct // 5 != self._last // 5:
+            self._last = pct
+            bar = "#" * (pct // 5) + "." * (20 - pct // 5)
+            sys.stderr.write(f"\r{self.label} [{bar}] {pct:3d}% ({t_s:5.1f}/{self.total:.1f} s)")
+            sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
+
+
+def run_closed_loop(
+    *,
+    scheme_name: str,
+    vehicle: VehicleParams,
+    controller: ControllerParams,
+    sitl: SitlParams,
+    reference: ReferenceTable,
+    duration_s: float,
+    coupling: str = "whole-body",
+    force_in_dynamics: bool = True,
+    force_in_cost: bool = True,
+    seed: int = 0,
+    progress_label: str | None = None,
+    nmpc_kwargs: dict | None = None,
+) -> tuple[FlightRecord, bool, Scheme]:
+    """Fly ``reference`` for ``duration_s`` with ground-truth state feedback; returns the record,
+    whether the run diverged (then stopped early) and the scheme."""
+    from sitl.plant import Plant  # the SITL stands beside the stack
+
+    model = DSAMModel(vehicle)
+    provider = ReferenceProvider(reference, controller.nmpc.horizon_steps, controller.nmpc.step_s)
+    scheme = build_scheme(
+        scheme_name,
+        vehicle,
+        controller,
+        provider,
+        coupling=coupling,
+        force_in_dynamics=force_in_dynamics,
+        force_in_cost=force_in_cost,
+        **(nmpc_kwargs or {}),
+    )
+    plant = Plant(vehicle, sitl, seed=seed)
+    x0 = reference.x_ref[0]
+    q0 = np.r_[x0[0:3], x0[6:10], x0[13:15]]
+    v0 = np.r_[x0[3:6], x0[10:13], x0[15:17]]
+    plant.reset(q0, v0)
+    dt = 1.0 / controller.rates.inner_rate_hz
+    n_ticks = int(round(duration_s / dt))
+    g_I = np.array([0.0, 0.0, -vehicle.gravity_mps2])
+    rec = FlightRecord()
+    progress = Progress(duration_s, progress_label or scheme_name, progress_label is not None)
+    diverged = False
+    for k in range(n_ticks):
+        t = k * dt
+        st = plant.state
+        q, v = st.q, st.v
+        R_IB = _rot(q[3:7])
+        f_body = R_IB.T @ (st.v_dot[0:3] - g_I)
+        ci = ControlInput(
+            q=q,
+            v=v,
+            specific_force_body_mps2=f_body,
+            gyro_body_rad_s=v[3:6],
+            rotor_speeds_rad_s=st.rotor_speed_rad_s,
+        )
+        cmd = scheme.tick(t, ci)
+        ref = reference.at(t)
+        p_e, R_IE = model.ee_pose(q)
+        rec.append(
+            t_s=t,
+            p_b_world_m=q[0:3],
+            q_IB_wxyz=q[3:7],
+            eta_rad=q[7:9],
+            p_e_world_m=p_e,
+            n_e_world=R_IE[:, 0],
+            p_e_ref_world_m=ref.p_e_ref_world_m[0],
+            n_e_ref_world=ref.n_e_ref_world[0],
+            f_n_ref_n=ref.f_n_ref_n[0],
+            contact_indicator_ref=ref.contact_indicator[0],
+            f_normal_world_n=st.contact.normal_force_world_n,
+            f_friction_world_n=st.contact.friction_force_world_n,
+            f_disturbance_world_n=st.disturbance_force_world_n,
+            rotor_cmd_rad_s=cmd.rotor_speeds_rad_s,
+            rotor_speed_rad_s=st.rotor_speed_rad_s,
+            joint_cmd_rad=cmd.joint_positions_rad,
+            nmpc_ok=float(cmd.diagnostics.nmpc_ok),
+            f_ext_est_world_n=cmd.diagnostics.wrench.force_world_n,
+        )
+        err = float(np.linalg.norm(p_e - ref.p_e_ref_world_m[0]))
+        if is_diverged_state(err, q[3:7], q, v, cmd.rotor_speeds_rad_s):
+            diverged = True
+            break
+        plant.step(cmd.rotor_speeds_rad_s, cmd.joint_positions_rad, dt_s=dt)
+        progress.update(t)
+    progress.close()
+    return rec, diverged, scheme
+
+
+def _rot(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def run_experiment(
+    exp: ExperimentParams,
+    scheme_name: str | None = None,
+    *,
+    out_dir: str | Path | None = None,
+    progress: bool = False,
+    plots: bool = True,
+) -> RunResult:
+    """Run one experiment case (no sweep) with one scheme; write the record, metrics.json and
+    the figures to ``out_dir`` when given."""
+    if exp.sweep:
+        raise ValueError("run_experiment runs one case; expand the sweep with sweep_cases/apply_case")
+    scheme_name = scheme_name or exp.default_scheme
+    vehicle = quiet_load_vehicle(exp.vehicle)
+    controller = load_controller(exp.controller)
+    sitl = load_sitl(exp.sitl)
+    traj = make_trajectory(exp)
+    horizon_s = controller.nmpc.horizon_steps * controller.nmpc.step_s
+    reference = build_reference(
+        traj,
+        vehicle,
+        exp.duration_s + horizon_s + 0.1,
+        transition_width_m=controller.contact.transition_width_m,
+    )
+    t0 = time.perf_counter()
+    rec, diverged, _ = run_closed_loop(
+        scheme_name=scheme_name,
+        vehicle=vehicle,
+        controller=controller,
+        sitl=sitl,
+        reference=reference,
+        duration_s=exp.duration_s,
+        coupling=exp.scheme.coupling,
+        force_in_dynamics=exp.scheme.force_in_dynamics,
+        force_in_cost=exp.scheme.force_in_cost,
+        seed=exp.seed,
+        progress_label=f"{exp.name} {scheme_name}" if progress else None,
+    )
+    wall = time.perf_counter() - t0
+    arrays = rec.arrays()
+    metrics = compute_metrics(
+        arrays,
+        speed_min_rad_s=vehicle.rotors.speed_min_rad_s,
+        speed_max_rad_s=vehicle.rotors.speed_max_rad_s,
+        t_eval_start_s=exp.metrics.t_eval_start_s,
+        contact_transient_s=exp.metrics.contact_transient_s,
+        diverged=diverged,
+        wall_time_s=wall,
+    )
+    metrics = {"experiment": exp.name, "scheme": scheme_name, **metrics}
+    out = None
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        rec.meta.update(
+            experiment=exp.name,
+            scheme=scheme_name,
+            vehicle=exp.vehicle,
+            controller=exp.controller,
+            sitl=exp.sitl,
+        )
+        rec.save(out / "record.npz")
+        (out / "metrics.json").write_text(json.dumps(_jsonable(metrics), indent=2) + "\n")
+        if plots:
+            from .plots import plot_all
+
+            plot_all([(scheme_name, arrays)], out / "figures", speed_max_rad_s=vehicle.rotors.speed_max_rad_s)
+    return RunResult(scheme_name, metrics, arrays, out, [])
+
+
+def _jsonable(d: dict) -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, float) and not math.isfinite(v):
+            out[k] = None
+        elif isinstance(v, (np.floating, np.integer)):
+            out[k] = v.item()
+        else:
+            out[k] = v
+    return out
+
+
+__all__ = [
+    "DIVERGENCE_EE_ERROR_M",
+    "ReferenceProvider",
+    "RunResult",
+    "apply_case",
+    "case_label",
+    "make_trajectory",
+    "run_closed_loop",
+    "run_experiment",
+    "sweep_cases",
+]
