@@ -1,0 +1,163 @@
+"""``dsam-sim``: run the thesis's simulation experiments.
+
+    dsam-sim list
+    dsam-sim run EXPERIMENT [--controller SCHEME] --out DIR
+    dsam-sim compare EXPERIMENT --out DIR [--jobs N]
+
+``run`` writes DIR/record.npz (the flight record), DIR/metrics.json and DIR/figures/*.png; an
+experiment with a sweep runs every case (in parallel processes) into DIR/<case>/ and writes
+DIR/sweep.md. ``compare`` runs the three schemes and writes DIR/<scheme>/..., DIR/comparison.md
+(a Markdown table of the metrics) and overlay figures in DIR/figures/.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+from ..config.core import ParameterError, params_dir
+from ..config.experiment import SCHEMES, load_experiment
+from .runner import apply_case, case_label, run_experiment, sweep_cases
+
+TABLE_KEYS = (
+    ("ee_pos_rmse_m", "EE pos RMSE [cm]", 100.0),
+    ("ee_pos_max_m", "EE pos max [cm]", 100.0),
+    ("ee_att_rmse_rad", "EE dir RMSE [deg]", 180.0 / math.pi),
+    ("ee_att_max_rad", "EE dir max [deg]", 180.0 / math.pi),
+    ("force_normal_mean_n", "F_n mean [N]", 1.0),
+    ("force_normal_rmse_n", "F_n RMSE [N]", 1.0),
+    ("rotor_saturation_fraction", "rotor sat. [%]", 100.0),
+    ("diverged", "diverged", None),
+    ("wall_time_s", "wall [s]", 1.0),
+)
+
+
+def _fmt(value, scale) -> str:
+    if scale is None:
+        return "yes" if value else "no"
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "–"
+    return f"{value * scale:.2f}"
+
+
+def markdown_table(rows: list[tuple[str, dict]], first_col: str) -> str:
+    head = f"| {first_col} | " + " | ".join(t for _, t, _ in TABLE_KEYS) + " |"
+    sep = "|" + "---|" * (len(TABLE_KEYS) + 1)
+    lines = [head, sep]
+    for label, m in rows:
+        lines.append(f"| {label} | " + " | ".join(_fmt(m.get(k), s) for k, _, s in TABLE_KEYS) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _run_case(args: tuple) -> dict:
+    name, case, scheme, out, progress = args
+    exp = apply_case(load_experiment(name), case)
+    res = run_experiment(exp, scheme, out_dir=out, progress=progress)
+    return res.metrics
+
+
+def cmd_list(_args) -> int:
+    for path in sorted((params_dir() / "experiments").glob("*.toml")):
+        try:
+            exp = load_experiment(path)
+        except ParameterError as exc:
+            print(f"{path.stem:28s} INVALID: {exc}")
+            continue
+        n = len(sweep_cases(exp))
+        extra = f" [{n} cases]" if n > 1 else ""
+        print(f"{exp.name:28s} {exp.description}{extra}")
+    return 0
+
+
+def cmd_run(args) -> int:
+    exp = load_experiment(args.experiment)
+    out = Path(args.out)
+    cases = sweep_cases(exp)
+    scheme = args.controller or exp.default_scheme
+    if len(cases) == 1 and not cases[0]:
+        res = run_experiment(exp, scheme, out_dir=out, progress=not args.quiet)
+        print(json.dumps(res.metrics, indent=2, default=str))
+        return 0
+    jobs = [(exp.name, c, scheme, out / (case_label(c) or "case"), False) for c in cases]
+    results = _parallel(jobs, args.jobs)
+    rows = [(case_label(c), m) for c, m in zip(cases, results, strict=True)]
+    (out / "sweep.md").write_text(
+        f"# {exp.name} ({scheme})\n\n{exp.description}\n\n" + markdown_table(rows, "case")
+    )
+    print((out / "sweep.md").read_text())
+    return 0
+
+
+def cmd_compare(args) -> int:
+    exp = load_experiment(args.experiment)
+    out = Path(args.out)
+    if exp.sweep:
+        print(
+            f"{exp.name} is a sweep: use `dsam-sim run {exp.name}` (each case runs its sweep)",
+            file=sys.stderr,
+        )
+        return 2
+    jobs = [(exp.name, {}, s, out / s, False) for s in SCHEMES]
+    results = _parallel(jobs, args.jobs)
+    rows = list(zip(SCHEMES, results, strict=True))
+    table = markdown_table(rows, "scheme")
+    (out / "comparison.md").write_text(f"# {exp.name}\n\n{exp.description}\n\n{table}")
+    from .plots import plot_all
+    from .record import load_record
+
+    records = [(s, load_record(out / s / "record.npz")) for s in SCHEMES]
+    plot_all(records, out / "figures")
+    print(table)
+    return 0
+
+
+def _parallel(jobs: list[tuple], n_jobs: int | None) -> list[dict]:
+    n = n_jobs or min(len(jobs), os.cpu_count() or 1)
+    if n <= 1 or len(jobs) == 1:
+        return [_run_case(j) for j in jobs]
+    # warm the compiled-NMPC cache once so the workers do not all compile it at the same time
+    _warm_cache(jobs[0])
+    with ProcessPoolExecutor(max_workers=n) as pool:
+        return list(pool.map(_run_case, jobs))
+
+
+def _warm_cache(job: tuple) -> None:
+    from ..config.controller import load_controller
+    from ..control.nmpc import NmpcFF
+    from .runner import quiet_load_vehicle
+
+    exp = apply_case(load_experiment(job[0]), job[1])
+    NmpcFF(quiet_load_vehicle(exp.vehicle), load_controller(exp.controller))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="dsam-sim", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    sub = parser.add_subparsers(dest="cmd", required=True)
+    sub.add_parser("list", help="the experiments with a one-line description each")
+    p_run = sub.add_parser("run", help="run one experiment (all its sweep cases)")
+    p_run.add_argument("experiment")
+    p_run.add_argument("--controller", choices=SCHEMES, help="scheme (default: the experiment's)")
+    p_run.add_argument("--out", required=True)
+    p_run.add_argument("--jobs", type=int, default=None, help="parallel processes for sweeps")
+    p_run.add_argument("--quiet", action="store_true", help="no progress bar")
+    p_cmp = sub.add_parser("compare", help="run the three schemes and compare them")
+    p_cmp.add_argument("experiment")
+    p_cmp.add_argument("--out", required=True)
+    p_cmp.add_argument("--jobs", type=int, default=None)
+    args = parser.parse_args(argv)
+    try:
+        return {"list": cmd_list, "run": cmd_run, "compare": cmd_compare}[args.cmd](args)
+    except ParameterError as exc:
+        print(f"dsam-sim: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
