@@ -259,11 +259,12 @@ class MocapModel:
         if self._next_capture_s is None:
             self._next_capture_s = t_s
         if t_s >= self._next_capture_s - 1e-9:
-            t_cap = self._next_capture_s
-            # next capture on the fixed grid (skip frames if called too rarely)
-            k = math.floor((t_s - t_cap) / self._period + 1e-9) + 1
-            self._next_capture_s = t_cap + k * self._period
-            self._capture(t_cap, p_b_world, q_IB_wxyz)
+            grid = self._next_capture_s
+            # next capture on the fixed grid (skip frames if called too rarely); the frame is
+            # stamped with the time of the pose it was given (the call time)
+            k = math.floor((t_s - grid) / self._period + 1e-9) + 1
+            self._next_capture_s = grid + k * self._period
+            self._capture(float(t_s), p_b_world, q_IB_wxyz)
         out: list[MocapSample] = []
         while self._pending and self._pending[0].t_arrival_s <= t_s + 1e-12:
             out.append(self._pending.popleft())
