@@ -278,7 +278,15 @@ class Plant:
 
     def set_servo_torque_enabled(self, enabled: bool) -> None:
         """Dynamixel Torque Enable: False makes the joints limp (friction and end stops only)."""
-        self.servos.torque_enabled = bool(enabled)
+        sv = self.servos
+        sv.torque_enabled = bool(enabled)
+        if not enabled:  # the motor current stops at once
+            sv.tau = [0.0, 0.0]
+            sv.tau_cmd = [0.0, 0.0]
+            sv.integ = [0.0, 0.0]
+        else:  # restart holding the present angles
+            sv.setpoint = [sv.quantise(self._q[7]), sv.quantise(self._q[8])]
+            sv.goal = list(sv.setpoint)
 
     # ------------------------------------------------------------------------------------------
     # stepping
