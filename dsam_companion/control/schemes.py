@@ -1,0 +1,506 @@
+"""The three control schemes of thesis Chapter 4 behind one transport-free interface.
+
+    scheme = build_scheme("nmpc-ff-cindi", vehicle, controller, reference, coupling="whole-body")
+    cmd = scheme.tick(t_s, ControlInput(q=..., v=..., specific_force_body_mps2=..., gyro_body_rad_s=...,
+                                        rotor_speeds_rad_s=...))
+    cmd.rotor_speeds_rad_s   # (4,) rad/s, to the ESCs
+    cmd.joint_positions_rad  # (2,) rad, to the servos
+
+Schemes (``SCHEME_NAMES``):
+
+* ``nmpc-ff`` (4-1): the NMPC's first input, held between solves: rotor speeds u0[0:4], joint
+  references u0[4:6].
+* ``nmpc-ff-indi`` (4-2): attitude INDI (whole-body 4-41 or decoupled 4-48) tracks the plan's
+  angular acceleration; arm PD acceleration 4-37 on the NMPC joint references; thrust = the
+  body-z thrust of the NMPC's rotor speeds, G~1[3] u0^2; Newton allocation 4-63 ... 4-70.
+* ``nmpc-ff-cindi`` (4-3): position INDI (whole-body 4-50 or decoupled 4-54) -> T_cmd (world) ->
+  tilt-prioritised attitude 4-57 ... 4-61 -> w_dot_cmd -> attitude INDI -> allocation, with the
+  eta1 correction 4-62 on the joint reference. The thrust asked of the allocation is T_cmd
+  projected on the current body z axis (the part the rotors can deliver now; the thesis does not
+  say which scalar it takes).
+
+``coupling`` ("whole-body" | "decoupled") switches BOTH INDI layers (the thesis's ablation).
+
+Multirate (``controller.rates``): ``tick`` is the 500 Hz inner loop and must be called once per
+inner period with strictly increasing ``t_s``; the NMPC is solved synchronously on ticks 0, n,
+2n, ... (n = inner_rate / nmpc_rate = 5), i.e. at 100 Hz, with x0 from that tick's state, the
+reference ``reference(t_s)`` and the external-force estimate (4-4) written into a copy of the
+reference's ``F_hat`` (the NMPC takes it there). Between solves the plan is held: the virtual inputs are the plan's first-interval accelerations (x_1 - x_0) / step_s, the
+attitude reference q_b^r, w^r is the plan's second state (4-3-3), and the NMPC input u0 is held.
+
+Signals and filters (one :class:`~dsam_companion.estimation.lowpass.FilterBank` at the inner rate):
+
+* group ``att`` (f_att): rotor speeds -> tau_b,f (4-42); base acceleration (world) -> v_dot_f;
+  d/dt gyro -> w_dot_f; d/dt eta_dot -> eta_ddot_f.
+* group ``outer`` (f_outer): thrust vector (world) -> T_f,outer; base acceleration (world),
+  d/dt gyro, d/dt eta_dot for 4-50/4-54; and for the wrench estimate 4-4/4-5: specific force (B),
+  rotor speeds, gyro.
+* group ``allo`` (f_allo): rotor speeds -> w_f,allo (4-66).
+
+The base acceleration in the world is a = R_IB f + g_I (f: the accelerometer's specific force,
+g_I = [0, 0, -g]); it and the thrust vector R_IB e3 G~1[3] w^2 are rotated to the world per sample
+BEFORE filtering, so that a world-fixed disturbance (gravity, wind, contact) comes out of the
+filter unchanged while the base rotates, and both sides of 4-50 have the same delay. (4-51 filters
+the rotor speeds and then squares; the two agree up to second order in the speed ripple.)
+
+Inputs of :class:`ControlInput`: the estimated state q (9), v (8) as the generalized coordinates
+and velocities of the conventions; the bias-corrected accelerometer (specific force, B, m/s^2) and
+gyro (B, rad/s); the measured rotor speeds (rad/s). Joint angles and rates are q[7:9] and v[6:8]
+(eta_ddot_f is the filtered derivative of v[6:8]); the gyro feeds w_dot_f and the rate term of
+4-61, the estimated attitude q[3:7] the attitude error.
+
+Failure handling: the NMPC defines its own fallback (shifted previous solution, then hover) and
+reports it (``ok``, ``status``, ``fallback_used``): the scheme uses whatever plan it returns and
+passes the flags through in :class:`Diagnostics`. A plan with non-finite numbers or wrong shapes
+is rejected (``nmpc_rejected``): the previous plan is kept; if there is none, a hover plan at the
+current joint angles (rotor speeds from G~1^-1, zero accelerations) is used. An exception raised
+by ``solve`` propagates (a bug, not a solver failure).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from ..config.controller import ControllerParams
+from ..config.vehicle import VehicleParams
+from ..estimation.lowpass import FilterBank, FilterGroup
+from ..estimation.wrench import WrenchEstimate, external_force_world, external_moment_body
+from ..model.rotors import rotor_maps
+from .allocation import AllocationResult, NewtonAllocator
+from .indi import (
+    NX,
+    X_ETA,
+    X_Q,
+    X_W,
+    MassMatrix,
+    VirtualInputs,
+    arm_pd_acceleration,
+    attitude_indi_decoupled,
+    attitude_indi_whole_body,
+    position_indi_decoupled,
+    position_indi_whole_body,
+    virtual_inputs_from_plan,
+)
+from .tilt import TiltPrioritizedAttitude, eta1_correction, quat_to_rot
+
+SCHEME_NAMES = ("nmpc-ff", "nmpc-ff-indi", "nmpc-ff-cindi")
+COUPLINGS = ("whole-body", "decoupled")
+
+
+class NmpcSolver(Protocol):
+    """What a scheme needs of the NMPC (``dsam_companion.control.nmpc.NmpcFF`` provides it)."""
+
+    def solve(self, x0: np.ndarray, ref: Any) -> Any:
+        """x0 (17,), ref an NmpcReference whose ``F_hat`` is the external-force estimate (world) ->
+        an object with ``u0`` (6,), ``x_traj`` (N+1, 17), ``ok``, ``status``, ``status_str``,
+        ``fallback_used``."""
+        ...
+
+
+ReferenceProvider = Callable[[float], Any]
+"""reference(t_s) -> NmpcReference: a dataclass with an ``F_hat`` field (the scheme replaces it with
+its own estimate 4-4 on a copy; the provider's object is not changed)."""
+
+
+# ------------------------------------------------------------------------------------------------
+# Interface types
+# ------------------------------------------------------------------------------------------------
+def _vec(name: str, x, n: int) -> np.ndarray:
+    a = np.asarray(x, dtype=float)
+    if a.shape != (n,):
+        raise ValueError(f"ControlInput.{name} must have shape ({n},), got {a.shape}")
+    return a
+
+
+@dataclass(frozen=True, slots=True)
+class ControlInput:
+    """One inner-loop sample of what the controller knows (see the module doc for frames)."""
+
+    q: np.ndarray  # (9,) [p_b world m, q_IB wxyz, eta rad]
+    v: np.ndarray  # (8,) [v_b world m/s, omega_b body rad/s, eta_dot rad/s]
+    specific_force_body_mps2: np.ndarray  # (3,) bias-corrected accelerometer, B
+    gyro_body_rad_s: np.ndarray  # (3,) bias-corrected gyro, B
+    rotor_speeds_rad_s: np.ndarray  # (4,) measured
+
+    def __post_init__(self):
+        q = _vec("q", self.q, 9)
+        v = _vec("v", self.v, 8)
+        f = _vec("specific_force_body_mps2", self.specific_force_body_mps2, 3)
+        g = _vec("gyro_body_rad_s", self.gyro_body_rad_s, 3)
+        w = _vec("rotor_speeds_rad_s", self.rotor_speeds_rad_s, 4)
+        if not np.isfinite(np.concatenate((q, v, f, g, w))).all():
+            for name, a in (("q", q), ("v", v), ("specific_force_body_mps2", f), ("gyro_body_rad_s", g)):
+                if not np.isfinite(a).all():
+                    raise ValueError(f"ControlInput.{name} must be finite, got {a}")
+            raise ValueError(f"ControlInput.rotor_speeds_rad_s must be finite, got {w}")
+        qw, qx, qy, qz = q[3:7].tolist()
+        nq = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        if abs(nq - 1.0) > 1e-3:
+            raise ValueError(f"ControlInput.q[3:7] must be a unit quaternion (|q| = {nq:.6f})")
+        object.__setattr__(self, "q", q)
+        object.__setattr__(self, "v", v)
+        object.__setattr__(self, "specific_force_body_mps2", f)
+        object.__setattr__(self, "gyro_body_rad_s", g)
+        object.__setattr__(self, "rotor_speeds_rad_s", w)
+
+    def nmpc_state(self) -> np.ndarray:
+        """x0 of the NMPC (4-11): [p_b, v_b, q_b, omega_b, eta, eta_dot] (17,)."""
+        q, v = self.q, self.v
+        return np.concatenate([q[0:3], v[0:3], q[3:7], v[3:6], q[7:9], v[6:8]])
+
+
+@dataclass(frozen=True, slots=True)
+class Diagnostics:
+    tick: int  # inner tick index (0, 1, ...)
+    nmpc_solved: bool  # the NMPC was solved in this tick
+    nmpc_ok: bool  # of the plan in use
+    nmpc_status: Any  # the plan's ``status_str`` (or ``status``)
+    nmpc_fallback_used: Any  # the plan's ``fallback_used`` (None, "shifted", "hover", ...)
+    nmpc_rejected: bool  # the scheme rejected the last returned plan (non-finite / bad shape)
+    plan_age_ticks: int  # inner ticks since the plan in use was returned
+    n_nmpc_solves: int
+    wrench: WrenchEstimate  # 4-4 / 4-5, updated at every NMPC tick
+    virtual_inputs: VirtualInputs
+    allocation: AllocationResult | None  # None for nmpc-ff
+    torque_cmd_body_nm: np.ndarray | None  # tau_b asked of the allocation
+    thrust_cmd_n: float | None  # body-z thrust asked of the allocation
+    omega_dot_cmd_body: np.ndarray | None  # the attitude INDI's virtual input
+    thrust_cmd_world_n: np.ndarray | None  # T_cmd of the position INDI (cindi only)
+    q_desired: np.ndarray | None  # tilt layer's q_d (cindi only)
+    rotor_saturated: np.ndarray  # (4,) bool
+    joint_saturated: np.ndarray  # (2,) bool: joint reference clipped to the joint limits
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    t_s: float
+    rotor_speeds_rad_s: np.ndarray  # (4,)
+    joint_positions_rad: np.ndarray  # (2,)
+    diagnostics: Diagnostics
+
+
+@dataclass(frozen=True)
+class _HoverPlan:
+    """Stand-in plan when the NMPC gave nothing usable and there is no previous plan."""
+
+    u0: np.ndarray
+    x_traj: np.ndarray
+    ok: bool = False
+    status: int = -1
+    status_str: str = "scheme_hover"
+    fallback_used: str = "scheme_hover"
+
+
+# ------------------------------------------------------------------------------------------------
+# The scheme
+# ------------------------------------------------------------------------------------------------
+class Scheme:
+    """One of ``SCHEME_NAMES`` for one vehicle (see the module doc). Not thread-safe."""
+
+    def __init__(
+        self,
+        name: str,
+        vehicle: VehicleParams,
+        controller: ControllerParams,
+        nmpc: NmpcSolver,
+        reference: ReferenceProvider,
+        *,
+        coupling: str = "whole-body",
+    ):
+        if name not in SCHEME_NAMES:
+            raise ValueError(f"unknown scheme {name!r}; choose one of {list(SCHEME_NAMES)}")
+        if coupling not in COUPLINGS:
+            raise ValueError(f"unknown coupling {coupling!r}; choose one of {list(COUPLINGS)}")
+        if not callable(getattr(nmpc, "solve", None)):
+            raise TypeError("nmpc must have a solve(x0, ref, f_hat_world) method")
+        if not callable(reference):
+            raise TypeError("reference must be a callable reference(t_s) -> NmpcReference")
+        self.name = name
+        self.coupling = coupling
+        self.whole_body = coupling == "whole-body"
+        self.vehicle = vehicle
+        self.controller = controller
+        self.nmpc = nmpc
+        self.reference = reference
+        self.ticks_per_nmpc = controller.rates.inner_ticks_per_nmpc
+        self.inner_rate_hz = controller.rates.inner_rate_hz
+        self.step_s = controller.nmpc.step_s
+        self.kp_arm = controller.arm_model.kp_arm_per_s2
+        self.kd_arm = controller.arm_model.kd_arm_per_s
+        maps = rotor_maps(vehicle)
+        self.G1 = maps.G1
+        self.G1_tilde = maps.G1_tilde
+        self._G1t_tau = np.ascontiguousarray(maps.G1_tilde[0:3])
+        self._G1t_thrust = np.ascontiguousarray(maps.G1_tilde[3])
+        self.total_mass_kg = vehicle.total_mass_kg
+        self._g_world = np.array([0.0, 0.0, -vehicle.gravity_mps2])
+        self._joint_min = np.asarray(vehicle.arm.joint_min_rad, dtype=float)
+        self._joint_max = np.asarray(vehicle.arm.joint_max_rad, dtype=float)
+        self._speed_min = vehicle.rotors.speed_min_rad_s
+        self._speed_max = vehicle.rotors.speed_max_rad_s
+        self.mass = MassMatrix(vehicle)
+        self.allocator = NewtonAllocator.from_params(vehicle, controller.allocation)
+        self.tilt = TiltPrioritizedAttitude(controller.attitude)
+        fp = controller.filters
+        self.filters = FilterBank(
+            self.inner_rate_hz,
+            [
+                FilterGroup(
+                    "att",
+                    fp.f_att_cutoff,
+                    values={"omega_p": 4, "acc_world": 3},
+                    rates={"gyro": 3, "eta_dot": 2},
+                ),
+                FilterGroup(
+                    "outer",
+                    fp.f_outer_cutoff,
+                    values={"thrust_world": 3, "acc_world": 3, "specific_force": 3, "omega_p": 4, "gyro": 3},
+                    rates={"gyro": 3, "eta_dot": 2},
+                ),
+                FilterGroup("allo", fp.f_allo_cutoff, values={"omega_p": 4}),
+            ],
+        )
+        fb = self.filters
+        self._s_att_w = fb.value_slice("att", "omega_p")
+        self._s_att_a = fb.value_slice("att", "acc_world")
+        self._s_att_wd = fb.rate_slice("att", "gyro")
+        self._s_att_ed = fb.rate_slice("att", "eta_dot")
+        self._s_out_T = fb.value_slice("outer", "thrust_world")
+        self._s_out_a = fb.value_slice("outer", "acc_world")
+        self._s_out_f = fb.value_slice("outer", "specific_force")
+        self._s_out_w = fb.value_slice("outer", "omega_p")
+        self._s_out_g = fb.value_slice("outer", "gyro")
+        self._s_out_wd = fb.rate_slice("outer", "gyro")
+        self._s_out_ed = fb.rate_slice("outer", "eta_dot")
+        self._s_allo_w = fb.value_slice("allo", "omega_p")
+        self.reset()
+
+    # -- state -----------------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget time, filters and plan (the next tick solves the NMPC and restarts the filters)."""
+        self.n_ticks = 0
+        self.n_nmpc_solves = 0
+        self._last_t_s = -math.inf
+        self.filters.initialised = False
+        self.plan = None
+        self._plan_tick = 0
+        self._vi = VirtualInputs(np.zeros(3), np.zeros(3), np.zeros(2))
+        self._rejected = False
+        self._wrench = WrenchEstimate(-math.inf, np.zeros(3), np.zeros(3))
+
+    @property
+    def wrench(self) -> WrenchEstimate:
+        return self._wrench
+
+    # -- helpers ---------------------------------------------------------------------------------
+    def _hover_plan(self, x0: np.ndarray) -> _HoverPlan:
+        from ..model.model import DSAMModel  # only on this rare path
+
+        try:
+            w = DSAMModel(self.vehicle).hover_rotor_speeds(x0[X_ETA])
+        except ValueError:
+            w = np.full(4, 0.5 * (self._speed_min + self._speed_max))
+        u0 = np.concatenate([w, x0[X_ETA]])
+        n = self.controller.nmpc.horizon_steps
+        return _HoverPlan(u0=u0, x_traj=np.tile(x0, (n + 1, 1)))
+
+    @staticmethod
+    def _plan_usable(sol: Any) -> bool:
+        try:
+            u0 = np.asarray(sol.u0, dtype=float)
+            x = np.asarray(sol.x_traj, dtype=float)
+        except (AttributeError, TypeError, ValueError):
+            return False
+        return (
+            u0.shape == (6,)
+            and x.ndim == 2
+            and x.shape[0] >= 2
+            and x.shape[1] == NX
+            and bool(np.isfinite(u0).all())
+            and bool(np.isfinite(x).all())
+        )
+
+    def _update_wrench(self, t_s: float, R_IB: np.ndarray, y: np.ndarray, M: np.ndarray) -> None:
+        w_f = y[self._s_out_w]
+        w2 = w_f * w_f
+        f_f = y[self._s_out_f]
+        force = external_force_world(R_IB, self.total_mass_kg, f_f, self.G1[3:6] @ w2)
+        arm_coupling = M[3:6, 0:3] @ (R_IB @ f_f)  # M12^T R_IB f: arm's static moment (see wrench.py)
+        moment = external_moment_body(
+            M[3:6, 3:6], y[self._s_out_wd], y[self._s_out_g], self._G1t_tau @ w2, arm_coupling
+        )
+        self._wrench = WrenchEstimate(t_s, force, moment)
+
+    def _solve_nmpc(self, t_s: float, inp: ControlInput) -> None:
+        x0 = inp.nmpc_state()
+        ref = self.reference(t_s)
+        if not (dataclasses.is_dataclass(ref) and hasattr(ref, "F_hat")):
+            raise TypeError(
+                f"reference(t_s) must return an NmpcReference (with F_hat), got {type(ref).__name__}"
+            )
+        ref = dataclasses.replace(ref, F_hat=self._wrench.force_world_n.copy())
+        sol = self.nmpc.solve(x0, ref)
+        self.n_nmpc_solves += 1
+        if self._plan_usable(sol):
+            self._rejected = False
+            self._use_plan(sol)
+        else:
+            self._rejected = True
+            if self.plan is None:
+                self._use_plan(self._hover_plan(x0))
+
+    def _use_plan(self, plan: Any) -> None:
+        x = np.asarray(plan.x_traj, dtype=float)
+        self.plan = plan
+        self._plan_tick = self.n_ticks
+        self._vi = virtual_inputs_from_plan(x, self.step_s)
+        self._u0 = np.array(plan.u0, dtype=float)
+        self._q_ref = x[1, X_Q].copy()  # q_b^r, omega_b^r: the plan's second state (4-3-3)
+        self._w_ref = x[1, X_W].copy()
+        self._thrust_plan = float(self._G1t_thrust @ (self._u0[0:4] * self._u0[0:4]))
+
+    def _joints(self, eta_r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        out = np.minimum(np.maximum(eta_r, self._joint_min), self._joint_max)
+        return out, out != eta_r
+
+    # -- the tick --------------------------------------------------------------------------------
+    def tick(self, t_s: float, inp: ControlInput) -> Command:
+        """One inner-loop period: filters, (every n-th tick) NMPC, inner laws, allocation."""
+        t_s = float(t_s)
+        if not math.isfinite(t_s) or t_s <= self._last_t_s:
+            raise ValueError(
+                f"tick times must be finite and strictly increasing (got {t_s} after {self._last_t_s})"
+            )
+        if not isinstance(inp, ControlInput):
+            raise TypeError(f"tick needs a ControlInput, got {type(inp).__name__}")
+        q, v = inp.q, inp.v
+        R = quat_to_rot(q[3:7])
+        f = inp.specific_force_body_mps2
+        w_meas = inp.rotor_speeds_rad_s
+        thrust_z = float(self._G1t_thrust @ (w_meas * w_meas))
+        y = self.filters.update(
+            omega_p=w_meas,
+            acc_world=R @ f + self._g_world,
+            gyro=inp.gyro_body_rad_s,
+            eta_dot=v[6:8],
+            thrust_world=R[:, 2] * thrust_z,
+            specific_force=f,
+        )
+        k = self.n_ticks
+        solve_now = k % self.ticks_per_nmpc == 0
+        M = self.mass(q)
+        if solve_now:
+            self._update_wrench(t_s, R, y, M)
+            self._solve_nmpc(t_s, inp)
+        plan = self.plan
+        u0 = self._u0
+        vi = self._vi
+
+        alloc = None
+        tau_cmd = None
+        thrust_cmd = None
+        wdot_cmd = None
+        T_cmd = None
+        q_d = None
+        if self.name == "nmpc-ff":
+            rotors = np.minimum(np.maximum(u0[0:4], self._speed_min), self._speed_max)
+            rotor_sat = rotors != u0[0:4]
+            eta_r = u0[4:6]
+        else:
+            if self.name == "nmpc-ff-indi":
+                wdot_cmd = vi.omega_dot_body
+                eta_r = u0[4:6]
+                thrust_cmd = self._thrust_plan
+            else:  # nmpc-ff-cindi
+                if self.whole_body:
+                    T_cmd = position_indi_whole_body(
+                        M,
+                        y[self._s_out_T],
+                        vi.v_dot_world,
+                        vi.omega_dot_body,
+                        vi.eta_ddot,
+                        y[self._s_out_a],
+                        y[self._s_out_wd],
+                        y[self._s_out_ed],
+                    )
+                else:
+                    T_cmd = position_indi_decoupled(
+                        M[0:3, 0:3], y[self._s_out_T], vi.v_dot_world, y[self._s_out_a]
+                    )
+                tc = self.tilt.command(
+                    q[3:7], inp.gyro_body_rad_s, T_cmd, self._q_ref, self._w_ref, vi.omega_dot_body
+                )
+                wdot_cmd = tc.omega_dot_cmd_body
+                q_d = tc.q_d
+                eta_r = eta1_correction(u0[4:6], wdot_cmd, vi.omega_dot_body, self.kp_arm)
+                thrust_cmd = float(T_cmd @ R[:, 2])
+            w_att = y[self._s_att_w]
+            tau_f = self._G1t_tau @ (w_att * w_att)
+            if self.whole_body:
+                eta_dd_cmd = arm_pd_acceleration(eta_r, q[7:9], v[6:8], self.kp_arm, self.kd_arm)
+                res = attitude_indi_whole_body(
+                    M,
+                    tau_f,
+                    wdot_cmd,
+                    eta_dd_cmd,
+                    vi.v_dot_world,
+                    y[self._s_att_wd],
+                    y[self._s_att_ed],
+                    y[self._s_att_a],
+                )
+            else:
+                res = attitude_indi_decoupled(M[3:6, 3:6], tau_f, wdot_cmd, y[self._s_att_wd])
+            tau_cmd = res.torque_body_nm
+            mu = np.array([tau_cmd[0], tau_cmd[1], tau_cmd[2], thrust_cmd])
+            alloc = self.allocator.allocate(mu, y[self._s_allo_w])
+            rotors = alloc.rotor_speeds_rad_s
+            rotor_sat = alloc.saturated
+        joints, joint_sat = self._joints(np.asarray(eta_r, dtype=float))
+
+        diag = Diagnostics(
+            tick=k,
+            nmpc_solved=solve_now,
+            nmpc_ok=bool(getattr(plan, "ok", False)),
+            nmpc_status=getattr(plan, "status_str", getattr(plan, "status", None)),
+            nmpc_fallback_used=getattr(plan, "fallback_used", None),
+            nmpc_rejected=self._rejected,
+            plan_age_ticks=k - self._plan_tick,
+            n_nmpc_solves=self.n_nmpc_solves,
+            wrench=self._wrench,
+            virtual_inputs=vi,
+            allocation=alloc,
+            torque_cmd_body_nm=tau_cmd,
+            thrust_cmd_n=thrust_cmd,
+            omega_dot_cmd_body=wdot_cmd,
+            thrust_cmd_world_n=T_cmd,
+            q_desired=q_d,
+            rotor_saturated=rotor_sat,
+            joint_saturated=joint_sat,
+        )
+        self.n_ticks = k + 1
+        self._last_t_s = t_s
+        return Command(t_s, rotors, joints, diag)
+
+
+def build_scheme(
+    name: str,
+    vehicle: VehicleParams,
+    controller: ControllerParams,
+    reference: ReferenceProvider,
+    *,
+    coupling: str = "whole-body",
+    nmpc: NmpcSolver | None = None,
+    **nmpc_kwargs,
+) -> Scheme:
+    """A :class:`Scheme`; without ``nmpc``, builds ``NmpcFF(vehicle, controller, **nmpc_kwargs)``."""
+    if nmpc is None:
+        from .nmpc import NmpcFF  # the real NMPC (compiles/loads its cached solver)
+
+        nmpc = NmpcFF(vehicle, controller, **nmpc_kwargs)
+    return Scheme(name, vehicle, controller, nmpc, reference, coupling=coupling)

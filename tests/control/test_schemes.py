@@ -1,0 +1,314 @@
+"""Schemes: multirate bookkeeping, command shapes, hover consistency, disturbance signs, NMPC
+failure paths and input validation.
+
+The NMPC here is a small stand-in with the interface of ``dsam_companion.control.nmpc.NmpcFF``
+(``solve(x0, ref) -> solution with u0, x_traj, ok, status, status_str, fallback_used``) that
+returns a plan with prescribed constant accelerations, so every number the schemes derive from the
+plan is known.
+"""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from dsam_companion.config.controller import load_controller
+from dsam_companion.config.vehicle import load_vehicle
+from dsam_companion.control.indi import X_ETA_DOT, X_V, X_W
+from dsam_companion.control.schemes import COUPLINGS, SCHEME_NAMES, Command, ControlInput, Scheme
+from dsam_companion.control.tilt import eta1_correction
+from dsam_companion.model.model import DSAMModel
+
+pytestmark = pytest.mark.filterwarnings("ignore::dsam_companion.config.core.ParameterWarning")
+
+ETA = np.array([0.3, 0.0])
+
+
+@dataclasses.dataclass
+class Ref:
+    x_ref: np.ndarray
+    F_hat: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
+
+
+@dataclasses.dataclass
+class Plan:
+    u0: np.ndarray
+    x_traj: np.ndarray
+    ok: bool = True
+    status: int = 0
+    status_str: str = "success"
+    fallback_used: str | None = None
+
+
+class StandInNmpc:
+    """Plans constant accelerations acc = [v_dot (3), omega_dot (3), eta_ddot (2)] from x0."""
+
+    def __init__(self, u0, acc=None, N=20, step_s=0.05):
+        self.u0 = np.asarray(u0, float)
+        self.acc = np.zeros(8) if acc is None else np.asarray(acc, float)
+        self.N, self.step_s = N, step_s
+        self.calls = []
+        self.script = {}  # call index -> Plan overrides (dict) or a callable returning a plan
+
+    def solve(self, x0, ref):
+        i = len(self.calls)
+        self.calls.append((np.array(x0), ref))
+        k = np.arange(self.N + 1)[:, None] * self.step_s
+        x = np.tile(x0, (self.N + 1, 1))
+        x[:, X_V] += k * self.acc[0:3]
+        x[:, X_W] += k * self.acc[3:6]
+        x[:, X_ETA_DOT] += k * self.acc[6:8]
+        plan = Plan(self.u0.copy(), x)
+        over = self.script.get(i)
+        if over is not None:
+            plan = dataclasses.replace(plan, **over)
+        return plan
+
+
+@pytest.fixture(scope="module")
+def vehicle():
+    return load_vehicle("sim_nominal")
+
+
+@pytest.fixture(scope="module")
+def controller():
+    return load_controller("sim")
+
+
+@pytest.fixture(scope="module")
+def model(vehicle):
+    return DSAMModel(vehicle)
+
+
+@pytest.fixture(scope="module")
+def w_hover(model):
+    return model.hover_rotor_speeds(ETA)
+
+
+def hover_input(vehicle, w_hover, *, extra_acc_world=(0.0, 0.0, 0.0), gyro=(0.0, 0.0, 0.0)):
+    q = np.r_[0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, ETA]
+    v = np.zeros(8)
+    f = np.array([0.0, 0.0, vehicle.gravity_mps2]) + np.asarray(extra_acc_world)  # level: body = world axes
+    return ControlInput(
+        q=q, v=v, specific_force_body_mps2=f, gyro_body_rad_s=gyro, rotor_speeds_rad_s=w_hover
+    )
+
+
+def make(name, vehicle, controller, w_hover, coupling="whole-body", acc=None, ref_log=None):
+    nmpc = StandInNmpc(np.r_[w_hover, ETA], acc)
+
+    def reference(t_s):
+        if ref_log is not None:
+            ref_log.append(t_s)
+        return Ref(x_ref=np.zeros(17))
+
+    return Scheme(name, vehicle, controller, nmpc, reference, coupling=coupling), nmpc
+
+
+def run(scheme, inp, n, t0=0.0):
+    dt = 1.0 / scheme.inner_rate_hz
+    return [scheme.tick(t0 + i * dt, inp) for i in range(n)]
+
+
+@pytest.mark.parametrize("name", SCHEME_NAMES)
+def test_nmpc_runs_exactly_every_fifth_tick(name, vehicle, controller, w_hover):
+    times = []
+    scheme, nmpc = make(name, vehicle, controller, w_hover, ref_log=times)
+    assert scheme.ticks_per_nmpc == 5
+    cmds = run(scheme, hover_input(vehicle, w_hover), 23)
+    solved = [c.diagnostics.nmpc_solved for c in cmds]
+    assert [i for i, s in enumerate(solved) if s] == [0, 5, 10, 15, 20]
+    assert len(nmpc.calls) == 5 and scheme.n_nmpc_solves == 5
+    np.testing.assert_allclose(times, [0.0, 0.01, 0.02, 0.03, 0.04], atol=1e-12)
+    assert [c.diagnostics.plan_age_ticks for c in cmds] == [i % 5 for i in range(23)]
+    assert [c.diagnostics.tick for c in cmds] == list(range(23))
+
+
+@pytest.mark.parametrize("coupling", COUPLINGS)
+@pytest.mark.parametrize("name", SCHEME_NAMES)
+def test_command_shapes_and_finite_outputs(name, coupling, vehicle, controller, w_hover):
+    scheme, _ = make(
+        name, vehicle, controller, w_hover, coupling, acc=[0.5, -0.2, 0.3, 2.0, -1.0, 0.5, 3.0, 1.0]
+    )
+    for cmd in run(scheme, hover_input(vehicle, w_hover, gyro=np.array([0.1, -0.2, 0.05])), 12):
+        assert isinstance(cmd, Command)
+        assert cmd.rotor_speeds_rad_s.shape == (4,) and cmd.joint_positions_rad.shape == (2,)
+        assert np.isfinite(cmd.rotor_speeds_rad_s).all() and np.isfinite(cmd.joint_positions_rad).all()
+        assert np.all(cmd.rotor_speeds_rad_s >= 0.0) and np.all(cmd.rotor_speeds_rad_s <= 2000.0)
+        d = cmd.diagnostics
+        assert d.rotor_saturated.shape == (4,) and d.joint_saturated.shape == (2,)
+        if name == "nmpc-ff":
+            assert d.allocation is None
+        else:
+            assert d.allocation is not None and d.torque_cmd_body_nm.shape == (3,)
+        if name == "nmpc-ff-cindi":
+            assert d.thrust_cmd_world_n.shape == (3,) and d.q_desired.shape == (4,)
+
+
+@pytest.mark.parametrize("coupling", COUPLINGS)
+@pytest.mark.parametrize("name", SCHEME_NAMES)
+def test_hover_plan_and_hover_measurements_give_hover_speeds(name, coupling, vehicle, controller, w_hover):
+    """Everything consistent with hover: each scheme asks exactly the hover speeds (signs and frames
+    of every filtered signal, of G~1 and of the INDI increments agree)."""
+    scheme, _ = make(name, vehicle, controller, w_hover, coupling)
+    cmds = run(scheme, hover_input(vehicle, w_hover), 7)
+    for cmd in cmds:
+        np.testing.assert_allclose(cmd.rotor_speeds_rad_s, w_hover, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(cmd.joint_positions_rad, ETA, atol=1e-12)
+        if cmd.diagnostics.allocation is not None:
+            assert cmd.diagnostics.allocation.converged
+
+
+def test_nmpc_ff_passes_the_nmpc_input_through(vehicle, controller, w_hover):
+    scheme, nmpc = make("nmpc-ff", vehicle, controller, w_hover)
+    nmpc.u0 = np.array([900.0, 1100.0, 2100.0, 1000.0, 0.2, 4.0])
+    cmd = run(scheme, hover_input(vehicle, w_hover), 1)[0]
+    np.testing.assert_allclose(cmd.rotor_speeds_rad_s, [900.0, 1100.0, 2000.0, 1000.0])
+    np.testing.assert_array_equal(cmd.diagnostics.rotor_saturated, [False, False, True, False])
+    np.testing.assert_allclose(cmd.joint_positions_rad, [0.2, math.pi])  # clipped to the joint limit
+    np.testing.assert_array_equal(cmd.diagnostics.joint_saturated, [False, True])
+
+
+def test_indi_follows_the_plans_angular_acceleration(vehicle, controller, w_hover):
+    """NMPC-FF-INDI: a plan with a roll acceleration and the vehicle still at rest -> the torque
+    increment is M22 (and the coupling) times that acceleration."""
+    alpha = np.array([4.0, 0.0, 0.0])
+    scheme, _ = make(
+        "nmpc-ff-indi", vehicle, controller, w_hover, "decoupled", acc=np.r_[0, 0, 0, alpha, 0, 0]
+    )
+    cmd = run(scheme, hover_input(vehicle, w_hover), 1)[0]
+    d = cmd.diagnostics
+    np.testing.assert_allclose(d.omega_dot_cmd_body, alpha, atol=1e-9)
+    M = DSAMModel(vehicle).mass_matrix(np.r_[0, 0, 1, 1, 0, 0, 0, ETA])
+    tau_f = DSAMModel(vehicle).rotors.G1_tilde[0:3] @ (w_hover**2)
+    np.testing.assert_allclose(d.torque_cmd_body_nm, tau_f + M[3:6, 3:6] @ alpha, atol=1e-9)
+    assert d.allocation.converged
+
+
+def test_indi_opposes_a_measured_angular_acceleration(vehicle, controller, w_hover):
+    """A gyro ramp (an unknown torque spinning the base up) with a hover plan: after the filter
+    settles, the INDI torque opposes it: tau - tau_f = -M22 alpha."""
+    scheme, _ = make("nmpc-ff-indi", vehicle, controller, w_hover, "decoupled")
+    alpha = np.array([0.0, 2.0, 0.0])
+    dt = 1.0 / scheme.inner_rate_hz
+    for i in range(400):
+        cmd = scheme.tick(i * dt, hover_input(vehicle, w_hover, gyro=alpha * i * dt))
+    M = DSAMModel(vehicle).mass_matrix(np.r_[0, 0, 1, 1, 0, 0, 0, ETA])
+    tau_f = DSAMModel(vehicle).rotors.G1_tilde[0:3] @ (w_hover**2)
+    np.testing.assert_allclose(cmd.diagnostics.torque_cmd_body_nm - tau_f, -M[3:6, 3:6] @ alpha, atol=1e-6)
+
+
+@pytest.mark.parametrize("coupling", COUPLINGS)
+def test_cindi_pushes_back_against_a_measured_external_force(coupling, vehicle, controller, w_hover):
+    """The accelerometer shows the base accelerated 1 m/s^2 along world x at hover rotor speeds (an
+    external push). Position INDI asks T_cmd = T_f - m_total a_f: its x part pushes back, the desired
+    attitude tilts that way, and the eta1 correction keeps the arm's world pitch."""
+    scheme, _ = make("nmpc-ff-cindi", vehicle, controller, w_hover, coupling)
+    push = np.array([1.0, 0.0, 0.0])
+    cmd = run(scheme, hover_input(vehicle, w_hover, extra_acc_world=push), 1)[0]
+    d = cmd.diagnostics
+    m = vehicle.total_mass_kg
+    T_z = float(DSAMModel(vehicle).rotors.G1_tilde[3] @ (w_hover**2))
+    np.testing.assert_allclose(d.thrust_cmd_world_n, [-m * 1.0, 0.0, T_z], atol=1e-9)
+    # the wrench estimate 4-4 sees the push (plus the tilted rotors' side force at these speeds)
+    F_rb = DSAMModel(vehicle).rotors.G1[3:6] @ (w_hover**2)
+    np.testing.assert_allclose(
+        d.wrench.force_world_n, m * (push + [0, 0, vehicle.gravity_mps2]) - F_rb, atol=1e-9
+    )
+    # desired body z leans against the push: a negative pitch about body y tilts z towards -x
+    assert d.omega_dot_cmd_body[1] < -1.0
+    np.testing.assert_allclose(
+        cmd.joint_positions_rad, eta1_correction(ETA, d.omega_dot_cmd_body, np.zeros(3), 100.0), atol=1e-12
+    )
+    assert cmd.joint_positions_rad[0] > ETA[0]
+
+
+def test_wrench_estimate_goes_into_a_copy_of_the_reference(vehicle, controller, w_hover):
+    made = []
+
+    def reference(t_s):
+        made.append(Ref(x_ref=np.zeros(17)))
+        return made[-1]
+
+    nmpc = StandInNmpc(np.r_[w_hover, ETA])
+    scheme = Scheme("nmpc-ff", vehicle, controller, nmpc, reference)
+    run(scheme, hover_input(vehicle, w_hover, extra_acc_world=np.array([0.0, -0.5, 0.0])), 6)
+    sent = nmpc.calls[-1][1]
+    assert sent is not made[-1]
+    np.testing.assert_allclose(made[-1].F_hat, 0.0)  # the provider's object is untouched
+    np.testing.assert_allclose(sent.F_hat, scheme.wrench.force_world_n)
+    assert sent.F_hat[1] < -0.4
+
+
+def test_nmpc_failure_flags_pass_through(vehicle, controller, w_hover):
+    scheme, nmpc = make("nmpc-ff-cindi", vehicle, controller, w_hover)
+    nmpc.script[1] = {"ok": False, "status": -1, "status_str": "late", "fallback_used": "shifted"}
+    cmds = run(scheme, hover_input(vehicle, w_hover), 11)
+    d5, d10 = cmds[5].diagnostics, cmds[10].diagnostics
+    assert (d5.nmpc_ok, d5.nmpc_status, d5.nmpc_fallback_used, d5.nmpc_rejected) == (
+        False,
+        "late",
+        "shifted",
+        False,
+    )
+    assert (d10.nmpc_ok, d10.nmpc_status, d10.nmpc_fallback_used) == (True, "success", None)
+    for c in cmds:
+        np.testing.assert_allclose(c.rotor_speeds_rad_s, w_hover, atol=1e-6)  # the fallback plan is used
+
+
+def test_a_non_finite_plan_is_rejected_and_the_previous_plan_kept(vehicle, controller, w_hover):
+    scheme, nmpc = make("nmpc-ff-indi", vehicle, controller, w_hover)
+    bad_u = np.r_[np.nan, w_hover[1:], ETA]
+    nmpc.script[1] = {"u0": bad_u}
+    cmds = run(scheme, hover_input(vehicle, w_hover), 10)
+    assert cmds[5].diagnostics.nmpc_rejected and cmds[5].diagnostics.plan_age_ticks == 5
+    assert cmds[9].diagnostics.plan_age_ticks == 9
+    assert all(np.isfinite(c.rotor_speeds_rad_s).all() for c in cmds)
+    np.testing.assert_allclose(cmds[9].rotor_speeds_rad_s, w_hover, atol=1e-6)
+
+
+def test_a_first_plan_that_is_unusable_gives_a_hover_plan(vehicle, controller, w_hover):
+    scheme, nmpc = make("nmpc-ff", vehicle, controller, w_hover)
+    nmpc.script[0] = {"x_traj": np.zeros((21, 16))}
+    cmd = run(scheme, hover_input(vehicle, w_hover), 1)[0]
+    d = cmd.diagnostics
+    assert d.nmpc_rejected and d.nmpc_status == "scheme_hover" and not d.nmpc_ok
+    np.testing.assert_allclose(cmd.rotor_speeds_rad_s, w_hover, rtol=1e-9)
+    np.testing.assert_allclose(cmd.joint_positions_rad, ETA)
+
+
+def test_reset_restarts_the_multirate_count(vehicle, controller, w_hover):
+    scheme, nmpc = make("nmpc-ff-indi", vehicle, controller, w_hover)
+    run(scheme, hover_input(vehicle, w_hover), 3)
+    scheme.reset()
+    cmd = run(scheme, hover_input(vehicle, w_hover), 1)[0]
+    assert cmd.diagnostics.nmpc_solved and cmd.diagnostics.tick == 0 and len(nmpc.calls) == 2
+
+
+def test_bad_inputs_raise(vehicle, controller, w_hover):
+    scheme, _ = make("nmpc-ff-cindi", vehicle, controller, w_hover)
+    inp = hover_input(vehicle, w_hover)
+    scheme.tick(0.0, inp)
+    with pytest.raises(ValueError, match="strictly increasing"):
+        scheme.tick(0.0, inp)
+    with pytest.raises(TypeError, match="ControlInput"):
+        scheme.tick(1.0, {"q": inp.q})
+    with pytest.raises(ValueError, match=r"ControlInput.v must have shape \(8,\)"):
+        ControlInput(
+            inp.q, np.zeros(7), inp.specific_force_body_mps2, inp.gyro_body_rad_s, inp.rotor_speeds_rad_s
+        )
+    with pytest.raises(ValueError, match="unit quaternion"):
+        ControlInput(
+            np.r_[0, 0, 1, 2, 0, 0, 0, ETA], inp.v, inp.specific_force_body_mps2, inp.gyro_body_rad_s, w_hover
+        )
+    with pytest.raises(ValueError, match="finite"):
+        ControlInput(inp.q, inp.v, [0, 0, np.nan], inp.gyro_body_rad_s, w_hover)
+    nmpc = StandInNmpc(np.r_[w_hover, ETA])
+    with pytest.raises(ValueError, match="unknown scheme"):
+        Scheme("nmpc-indi", vehicle, controller, nmpc, lambda t: None)
+    with pytest.raises(ValueError, match="unknown coupling"):
+        Scheme("nmpc-ff", vehicle, controller, nmpc, lambda t: None, coupling="partial")
+    bad_ref = Scheme("nmpc-ff", vehicle, controller, nmpc, lambda t: {"x_ref": 0})
+    with pytest.raises(TypeError, match="NmpcReference"):
+        bad_ref.tick(0.0, inp)
