@@ -241,6 +241,11 @@ class MocapModel:
         return self._period
 
     @property
+    def frames_in_flight(self) -> int:
+        """Frames captured but not yet arrived."""
+        return len(self._pending)
+
+    @property
     def next_event_s(self) -> float:
         """Earliest time at which :meth:`measure` can capture or deliver something."""
         t = -math.inf if self._next_capture_s is None else self._next_capture_s - 1e-9
