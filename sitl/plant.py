@@ -31,7 +31,7 @@ from dsam_companion.config.core import vary
 from dsam_companion.config.sitl import MismatchParams, SitlParams
 from dsam_companion.config.vehicle import VehicleParams
 
-from .rigid_body import RigidBodyDynamics, quat_to_rot
+from .rigid_body import RigidBodyDynamics
 from .rotors import RotorSet
 from .sensors import (
     ImuModel,
@@ -217,6 +217,10 @@ class Plant:
         self.joint_encoders = JointEncoderModel(p.joint_encoders, p.servos.tick_rad, r_joint)
         self.rotor_telemetry = RotorTelemetryModel(p.rotor_telemetry, r_rotor)
         self.disturbances = Disturbances(p.disturbances, r_dist)
+        d = self.disturbances
+        self._has_disturbances = bool(
+            d.has_gust or d.fp or d.tp or any(x != 0.0 for x in d.wind) or any(x != 0.0 for x in d.torque)
+        )
         self._next_imu = self._t0
         self._imu_period = self.imu.period_s
         self._joint_period = self.joint_encoders.period_s
@@ -238,6 +242,7 @@ class Plant:
         self._dist_F = (0.0, 0.0, 0.0)
         self._dist_T = (0.0, 0.0, 0.0)
         self.contact_solver_failures = 0
+        self._state_cache = None
 
     @property
     def t_s(self) -> float:
@@ -332,11 +337,25 @@ class Plant:
 
     def _substep_semi_implicit(self) -> None:
         h = self.h
-        t = self.t_s
+        k = self._k
+        t = self._t0 + k * h
         q = self._q
         v = self._v
         dyn = self.dyn
-        tj1, tj2, F_d, T_d = self._servo_and_forces(t)
+        # servo firmware tick (zero-order hold), joint torques at the start of the step
+        sv = self.servos
+        if k >= self._servo_next:
+            sv.control(q[7:9])
+            self._servo_next = k + self._servo_every
+        tj1, tj2 = sv.joint_torque(q[7:9], v[6:8])
+        self._tau_joint = (tj1, tj2)
+        sv.advance_torque(h)
+        if self._has_disturbances:
+            F_d, T_d = self.disturbances.sample(t, h)
+            self._dist_F = F_d
+            self._dist_T = T_d
+        else:
+            F_d = T_d = (0.0, 0.0, 0.0)
         # rotors: exact first-order update, mean spin-up rate over the step
         w0 = self._w
         w1 = self.rotors.advance(w0, self._w_cmd, h)
@@ -389,7 +408,7 @@ class Plant:
             (vn[6] - v[6]) * ih,
             (vn[7] - v[7]) * ih,
         ]
-        self._sample_sensors(t, vdot)
+        self._sample_sensors(t, vdot, R, kin[6])
         # positions: symplectic Euler, quaternion by the exponential map
         q[0] += h * vn[0]
         q[1] += h * vn[1]
@@ -583,7 +602,8 @@ class Plant:
             qn[i] /= nq
         if contact0 is not None:
             self._contact_n, self._contact_f = tuple(contact0[0]), tuple(contact0[1])
-        self._sample_sensors(t, k1v)
+        kin0 = self.dyn.kin(self._q)
+        self._sample_sensors(t, k1v, kin0[0], kin0[6])
         self._q = qn
         self._v = vn
         self._vdot = list(k1v)
@@ -593,28 +613,24 @@ class Plant:
     # ------------------------------------------------------------------------------------------
     # sensors
     # ------------------------------------------------------------------------------------------
-    def _sample_sensors(self, t: float, vdot) -> None:
-        """Sample the sensors that are due at t with the state at t (before the update)."""
+    def _sample_sensors(self, t: float, vdot, R, re) -> None:
+        """Sample the sensors that are due at t with the state at t (before the update); R is
+        R_IB (9 floats) and re the end effector in B at t."""
         q = self._q
         v = self._v
         eps = 1e-9
         if t >= self._next_imu - eps:
             self._next_imu += self._imu_period
-            R = quat_to_rot(q[3], q[4], q[5], q[6])
             self._q_imu.append(
                 self.imu.measure_floats(t, R, v[3], v[4], v[5], vdot[0], vdot[1], vdot[2], self._g)
             )
             gb = self.imu._bg
             ab = self.imu._ba
-            if self.surfaces:
-                re = self.dyn.kin(q)[6]
-                pe = (
-                    q[0] + R[0] * re[0] + R[1] * re[1] + R[2] * re[2],
-                    q[1] + R[3] * re[0] + R[4] * re[1] + R[5] * re[2],
-                    q[2] + R[6] * re[0] + R[7] * re[1] + R[8] * re[2],
-                )
-            else:
-                pe = (math.nan, math.nan, math.nan)
+            pe = (
+                q[0] + R[0] * re[0] + R[1] * re[1] + R[2] * re[2],
+                q[1] + R[3] * re[0] + R[4] * re[1] + R[5] * re[2],
+                q[2] + R[6] * re[0] + R[7] * re[1] + R[8] * re[2],
+            )
             self._truth.append(
                 (t, *q, *v, *vdot, *self._w, *self._tau_joint, *self._contact_n, *self._contact_f)
                 + (*pe, *self._dist_F, gb[0], gb[1], gb[2], ab[0], ab[1], ab[2])
@@ -660,11 +676,19 @@ class Plant:
     # ------------------------------------------------------------------------------------------
     @property
     def state(self) -> PlantState:
-        q = np.array(self._q)
-        v = np.array(self._v)
-        kin = self.dyn.kin(self._q)
+        """Ground truth now (built once per plant step and cached)."""
+        if self._state_cache is not None and self._state_cache[0] == self._k:
+            return self._state_cache[1]
+        q = self._q
+        kin = self.dyn.kin(q)
         R, _, u2, _, _, se, re, _, _, _ = kin
-        pe = self.dyn.ee_position(q)
+        pe = np.array(
+            [
+                q[0] + R[0] * re[0] + R[1] * re[1] + R[2] * re[2],
+                q[1] + R[3] * re[0] + R[4] * re[1] + R[5] * re[2],
+                q[2] + R[6] * re[0] + R[7] * re[1] + R[8] * re[2],
+            ]
+        )
         ve = np.array(_ee_velocity(R, u2, se, re, self._v))
         contact = ContactState(
             active=bool(self._contact_name),
@@ -675,10 +699,10 @@ class Plant:
             p_ee_world_m=pe,
             v_ee_world_mps=ve,
         )
-        return PlantState(
+        st = PlantState(
             t_s=self.t_s,
-            q=q,
-            v=v,
+            q=np.array(q),
+            v=np.array(self._v),
             v_dot=np.array(self._vdot),
             rotor_speed_rad_s=np.array(self._w),
             rotor_speed_cmd_rad_s=np.array(self._w_cmd),
@@ -687,9 +711,11 @@ class Plant:
             contact=contact,
             disturbance_force_world_n=np.array(self._dist_F),
             disturbance_torque_body_nm=np.array(self._dist_T),
-            gyro_bias_rad_s=self.imu.gyro_bias_rad_s.copy(),
-            accel_bias_mps2=self.imu.accel_bias_mps2.copy(),
+            gyro_bias_rad_s=np.array(self.imu._bg),
+            accel_bias_mps2=np.array(self.imu._ba),
         )
+        self._state_cache = (self._k, st)
+        return st
 
 
 # ----------------------------------------------------------------------------------------------

@@ -316,13 +316,14 @@ class JointEncoderModel:
     def period_s(self) -> float:
         return 1.0 / self.params.rate_hz
 
-    def measure(
-        self, t_s: float, eta_rad: np.ndarray, eta_dot_rad_s: np.ndarray | None = None
-    ) -> JointSample:
-        eta = np.asarray(eta_rad, dtype=float)
+    def measure(self, t_s: float, eta_rad, eta_dot_rad_s=None) -> JointSample:
+        e0, e1 = (float(x) for x in eta_rad)
         if self.params.noise_std_rad > 0.0:
-            eta = eta + self.params.noise_std_rad * np.array(self._normal.next())
-        q = self.tick_rad * np.round(eta / self.tick_rad)
+            z = self._normal.next()
+            e0 += self.params.noise_std_rad * z[0]
+            e1 += self.params.noise_std_rad * z[1]
+        tick = self.tick_rad
+        q = np.array([tick * round(e0 / tick), tick * round(e1 / tick)])
         etad = None if eta_dot_rad_s is None else np.array(eta_dot_rad_s, dtype=float)
         return JointSample(t_s + self.params.delay_s, q, etad)
 
