@@ -194,7 +194,11 @@ class Plant:
         self._t0 = float(t0_s)
         self._vdot = [0.0] * 8
         if omega_rotor0 is None:
-            w = self.hover_rotor_speeds(q)
+            try:
+                w = self.hover_rotor_speeds(q)
+            except ValueError:  # no level hover at this pose: start from the weight split evenly
+                G = self.rotors.wrench_map()
+                w = np.full(4, math.sqrt(self.dyn.m * self.dyn.g / float(np.sum(G[5]))))
         else:
             w = np.asarray(omega_rotor0, dtype=float)
             if w.shape != (4,) or not np.all(np.isfinite(w)):

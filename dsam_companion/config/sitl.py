@@ -433,6 +433,11 @@ class SitlParams(ParamsBase):
         ):
             if r > rate * (1.0 + 1e-12):
                 raise param_error(key, f"must not exceed the physics rate {rate:g} Hz")
+        ratio = rate / self.servos.control_rate_hz
+        if abs(ratio - round(ratio)) > 1e-9:
+            raise param_error(
+                "servos.control_rate_hz", f"the physics rate {rate:g} Hz must be a whole multiple of it"
+            )
         ny = 0.5 * self.servos.control_rate_hz
         if self.servos.velocity_filter_cutoff_hz >= ny:
             raise param_error(

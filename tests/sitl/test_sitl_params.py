@@ -87,6 +87,7 @@ def write(tmp_path, text):
         ("[mocap]\nocclusion_windows_s = [1.0, 2.0, 3.0]\n", "mocap.occlusion_windows_s"),
         ("[disturbances]\nforce_pulses = [{ t_start_s = 1.0 }]\n", "disturbances.force_pulses[0].duration_s"),
         ("[servos]\nbogus = 1\n", "servos.bogus"),
+        ("[servos]\ncontrol_rate_hz = 300.0\n", "servos.control_rate_hz"),
     ],
 )
 def test_bad_values_name_their_key(tmp_path, text, key):
