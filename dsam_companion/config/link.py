@@ -1,0 +1,257 @@
+"""MAVLink link parameter set: who we are, who the peer is, the transport (UDP or serial UART),
+heartbeat / link-loss / TIMESYNC timing, MAVLink 2 signing and parser policy.
+
+Files live in ``params/link/``; ``base.toml`` holds the shared timing and policy, the leaf files
+(``companion_udp``, ``sitl_udp``, ``companion_serial``, ``fc_serial``) extend it with identity
+and transport.
+
+Signing: ``signing.key_file`` names a file holding the 32-byte secret key, either as 32 raw
+bytes or as 64 hexadecimal characters (an optional trailing newline is allowed). An empty
+string disables signing. A relative path is taken relative to the parameter file that set it;
+``~`` is expanded. The file must not be accessible by group or others (``chmod 600``):
+:func:`load_signing_key` refuses it otherwise, naming the file and the rule.
+"""
+
+from __future__ import annotations
+
+import os
+import stat
+from dataclasses import dataclass
+from pathlib import Path
+from typing import ClassVar
+
+from .core import ParameterError, ParamsBase, load_params, param_error, resolve_param_file, section, spec
+
+SERIAL_BAUDS = (57600, 115200, 230400, 460800, 500000, 921600, 1000000, 1500000, 2000000)
+SIGNING_KEY_LEN = 32
+
+
+def _check_host_port(key: str, value: str, allow_empty: bool) -> None:
+    if value == "" and allow_empty:
+        return
+    host, sep, port = value.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise param_error(key, f"must be 'host:port' with a port in 0..65535, got {value!r}")
+
+
+@dataclass(frozen=True)
+class IdentityParams(ParamsBase):
+    _section: ClassVar[str] = "identity"
+    system_id: int = spec("int", ge=1, le=255, doc="our MAVLink system id")
+    component_id: int = spec(
+        "int", ge=1, le=255, doc="our MAVLink component id (191 = onboard computer, 1 = autopilot)"
+    )
+    mav_type: str = spec("str", doc="HEARTBEAT type, a MAV_TYPE enum name, e.g. MAV_TYPE_ONBOARD_CONTROLLER")
+    autopilot: str = spec("str", doc="HEARTBEAT autopilot, a MAV_AUTOPILOT enum name")
+
+    def check(self) -> None:
+        from ..io.dialect.generated import dsam
+
+        for name, prefix in (("mav_type", "MAV_TYPE_"), ("autopilot", "MAV_AUTOPILOT_")):
+            v = getattr(self, name)
+            if not v.startswith(prefix) or not isinstance(getattr(dsam, v, None), int):
+                raise param_error(
+                    self.key(name), f"must be a {prefix[:-1]} enum name (e.g. {prefix}GENERIC), got {v!r}"
+                )
+
+
+@dataclass(frozen=True)
+class PeerParams(ParamsBase):
+    _section: ClassVar[str] = "peer"
+    system_id: int = spec(
+        "int", ge=1, le=255, doc="the peer's system id (frames from it keep the link alive)"
+    )
+    component_id: int = spec(
+        "int", ge=0, le=255, doc="the peer's component id; 0 = any component of that system"
+    )
+
+
+@dataclass(frozen=True)
+class TransportParams(ParamsBase):
+    _section: ClassVar[str] = "transport"
+    kind: str = spec(
+        "str", choices=("udp", "serial"), doc="which transport is used; the other's keys are ignored"
+    )
+    udp_local: str = spec("str", doc="UDP bind address 'host:port' (port 0 = any free port)")
+    udp_remote: str = spec("str", doc="UDP peer 'host:port'; '' = answer whoever sent the last datagram")
+    serial_device: str = spec("str", doc="serial device path, e.g. /dev/ttyAMA0")
+    serial_baud: int = spec("int", choices=SERIAL_BAUDS, unit="baud", doc="UART rate, 8N1")
+    serial_rtscts: bool = spec("bool", doc="hardware flow control (RTS/CTS)")
+
+    def check(self) -> None:
+        _check_host_port(self.key("udp_local"), self.udp_local, allow_empty=False)
+        _check_host_port(self.key("udp_remote"), self.udp_remote, allow_empty=True)
+        if self.kind == "serial" and not self.serial_device:
+            raise param_error(self.key("serial_device"), "must name a device when kind = 'serial'")
+
+
+@dataclass(frozen=True)
+class TimingParams(ParamsBase):
+    _section: ClassVar[str] = "timing"
+    heartbeat_rate_hz: float = spec("float", gt=0.0, le=50.0, unit="Hz", doc="our HEARTBEAT rate")
+    timesync_rate_hz: float = spec(
+        "float", ge=0.0, le=100.0, unit="Hz", doc="TIMESYNC request rate; 0 = never ask"
+    )
+    frame_timeout_s: float = spec(
+        "float", gt=0.0, unit="s", doc="link lost when no frame from the peer for this long"
+    )
+    heartbeat_timeout_s: float = spec(
+        "float", gt=0.0, unit="s", doc="link lost when no HEARTBEAT from the peer for this long"
+    )
+
+
+@dataclass(frozen=True)
+class TimesyncParams(ParamsBase):
+    _section: ClassVar[str] = "timesync"
+    window: int = spec("int", ge=1, le=1024, doc="samples kept (newest)")
+    best_of: int = spec(
+        "int", ge=1, le=1024, doc="the offset is the median over the best_of lowest-RTT samples in the window"
+    )
+    max_rtt_s: float = spec("float", gt=0.0, unit="s", doc="samples with a longer round trip are discarded")
+    min_samples: int = spec(
+        "int", ge=1, le=1024, doc="samples needed before the estimate counts as converged"
+    )
+
+    def check(self) -> None:
+        if self.best_of > self.window:
+            raise param_error(self.key("best_of"), f"must be <= window ({self.window})")
+        if self.min_samples > self.window:
+            raise param_error(self.key("min_samples"), f"must be <= window ({self.window})")
+
+
+@dataclass(frozen=True)
+class SigningParams(ParamsBase):
+    _section: ClassVar[str] = "signing"
+    key_file: str = spec(
+        "str", doc="file with the 32-byte secret key (raw or 64 hex chars); '' = signing off"
+    )
+    link_id: int = spec("int", ge=0, le=255, doc="MAVLink 2 signing link id of our outgoing stream")
+    accept_unsigned: tuple[str, ...] = spec(
+        "str_list",
+        doc="message names accepted unsigned when signing is on (only HEARTBEAT, RADIO_STATUS allowed)",
+    )
+
+    ALLOWED_UNSIGNED: ClassVar[tuple[str, ...]] = ("HEARTBEAT", "RADIO_STATUS")
+
+    def check(self) -> None:
+        bad = [n for n in self.accept_unsigned if n not in self.ALLOWED_UNSIGNED]
+        if bad:
+            raise param_error(
+                self.key("accept_unsigned"),
+                f"only {list(self.ALLOWED_UNSIGNED)} may be accepted unsigned (commands never are), got {bad}",
+            )
+
+
+@dataclass(frozen=True)
+class ParserParams(ParamsBase):
+    _section: ClassVar[str] = "parser"
+    reorder_window: int = spec(
+        "int", ge=0, le=127, doc="a frame up to this many sequence numbers behind the newest is late: dropped"
+    )
+
+
+@dataclass(frozen=True)
+class LinkParams(ParamsBase):
+    name: str = spec("str")
+    description: str = spec("str")
+    identity: IdentityParams = section()
+    peer: PeerParams = section()
+    transport: TransportParams = section()
+    timing: TimingParams = section()
+    timesync: TimesyncParams = section()
+    signing: SigningParams = section()
+    parser: ParserParams = section()
+
+    @property
+    def source(self) -> str:
+        return getattr(self, "_source", "<in-memory>")
+
+    @property
+    def assumptions(self) -> dict[str, str]:
+        return dict(getattr(self, "_assumptions", {}))
+
+    def _set_provenance(self, source: str, assumptions: dict[str, str]) -> None:
+        object.__setattr__(self, "_source", source)
+        object.__setattr__(self, "_assumptions", assumptions)
+
+    @property
+    def signing_enabled(self) -> bool:
+        return bool(self.signing.key_file)
+
+    def key_path(self) -> Path | None:
+        """The signing key file as an absolute path (relative paths are relative to the file that
+        set ``signing.key_file``), or None when signing is off."""
+        if not self.signing.key_file:
+            return None
+        p = Path(self.signing.key_file).expanduser()
+        if not p.is_absolute():
+            src = getattr(self, "_key_source", None) or self.source
+            base = Path(src).parent if src != "<in-memory>" else Path.cwd()
+            p = base / p
+        return p
+
+
+def load_signing_key(path: str | Path) -> bytes:
+    """Read and check a signing key file; returns the 32-byte key.
+
+    Raises :class:`ParameterError` (file = the key file, key = ``signing.key_file``) if the file
+    is missing, accessible by group or others, or does not hold exactly 32 bytes (raw) or 64
+    hexadecimal characters.
+    """
+    path = Path(path)
+    key = "signing.key_file"
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        raise ParameterError(path, key, "signing key file not found") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise ParameterError(path, key, "signing key must be a regular file")
+    mode = stat.S_IMODE(st.st_mode)
+    if mode & 0o077:
+        raise ParameterError(
+            path,
+            key,
+            f"signing key file must not be accessible by group or others (mode {mode:04o}); run: chmod 600 {path}",
+        )
+    with open(path, "rb") as fh:
+        data = fh.read(SIGNING_KEY_LEN * 2 + 3)
+    if len(data) == SIGNING_KEY_LEN:
+        return data
+    text = data.strip()
+    if len(text) == 2 * SIGNING_KEY_LEN:
+        try:
+            return bytes.fromhex(text.decode("ascii"))
+        except (UnicodeDecodeError, ValueError):
+            pass
+    raise ParameterError(
+        path,
+        key,
+        f"signing key must be exactly {SIGNING_KEY_LEN} raw bytes or {2 * SIGNING_KEY_LEN} hex characters",
+    )
+
+
+def write_signing_key(path: str | Path, key: bytes | None = None) -> bytes:
+    """Create a key file (mode 0600, hex) with ``key`` or 32 random bytes; returns the key."""
+    key = os.urandom(SIGNING_KEY_LEN) if key is None else key
+    if len(key) != SIGNING_KEY_LEN:
+        raise ValueError(f"signing key must be {SIGNING_KEY_LEN} bytes, got {len(key)}")
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    try:
+        os.fchmod(fd, 0o600)
+        os.write(fd, key.hex().encode("ascii") + b"\n")
+    finally:
+        os.close(fd)
+    return key
+
+
+def load_link(name_or_path: str | Path) -> LinkParams:
+    """Load ``params/link/<name>.toml`` (or a path)."""
+    from .core import read_toml_layered
+
+    path = resolve_param_file("link", name_or_path)
+    params = load_params(LinkParams, path)
+    # Remember which file set signing.key_file, so a relative key path resolves against it.
+    loaded = read_toml_layered(path)
+    src = loaded.sources.get("signing.key_file")
+    object.__setattr__(params, "_key_source", str(src) if src else None)
+    return params

@@ -1,0 +1,1193 @@
+"""The MAVLink 2 link between companion and flight controller (and the SITL's emulator of it).
+
+Layers, bottom up:
+
+* :class:`MavlinkCodec` — transport-free: ``feed(bytes) -> [messages]`` and ``encode(message) ->
+  bytes``, built on pymavlink's generated ``MAVLink`` class for the DSAM dialect (its
+  ``parse_char`` with ``robust_parsing``, its CRC and its signing). It never raises on input:
+  every byte fed is accounted for in :class:`ParserStats` as part of an accepted frame, dropped,
+  or still pending (``bytes_in == bytes_accepted + bytes_dropped + pending_bytes``).
+  What it adds to pymavlink:
+
+  - *Resynchronisation*: pymavlink drops the whole claimed length of a frame whose CRC fails
+    (a corrupted length byte or a truncated frame then swallows the good frames behind it).
+    The codec drops only the start byte and rescans the rest. Frames of unknown message ids
+    cannot be CRC-checked (no CRC_EXTRA), so their boundaries are not trusted either: the
+    codec counts ``unknown_id`` when the CRC is consistent with some CRC_EXTRA (a plausible
+    frame of a foreign dialect), else ``bad_crc``, and resynchronises the same way.
+    *Lookahead*: while pymavlink waits for the rest of a frame whose (possibly corrupted)
+    header claims more bytes than have arrived, a complete CRC-valid frame of a known message
+    already inside those bytes means the awaited frame was cut short (``truncated``): the codec
+    resynchronises at once instead of holding the good frame back. (A genuine frame that
+    tunnels another complete MAVLink frame in its payload would be misread this way; our
+    traffic does not tunnel frames.)
+  - *MAVLink 2 only*: intact MAVLink 1 frames are counted (``mavlink1``) and dropped.
+  - *Sequence check* per sender (system, component): a repeated sequence number is a
+    ``duplicate``, one up to ``reorder_window`` behind the newest is ``late``; both are dropped.
+    Gaps are counted (``seq_gaps`` events, ``frames_lost`` total) and the frame is accepted.
+  - *Signing* (when a key is given; a frame whose signature does not verify is resynchronised
+    like a bad CRC, as the CRC does not cover the signature block): outgoing frames signed with a timestamp that tracks the wall
+    clock (10 us units since 2015-01-01, as the MAVLink signing spec asks; pymavlink only adds
+    1 per frame). Incoming signatures are verified *before* the per-stream timestamp is
+    updated (pymavlink updates it first, so one forged frame with a future timestamp would
+    lock out the genuine stream). Failures are classified: ``unsigned_rejected``,
+    ``bad_signature``, ``replayed`` (timestamp not newer than the stream's last),
+    ``stale_stream`` (a new stream more than 60 s behind our clock). Unsigned frames pass only
+    if their message is in ``accept_unsigned`` (HEARTBEAT, RADIO_STATUS); they are counted as
+    ``unsigned_accepted`` and carry ``get_signed() == False``.
+
+* Transports: :class:`UdpTransport` and :class:`SerialTransport` (termios, raw 8N1, no
+  dependency), both non-blocking ``read() -> bytes`` / ``write(bytes)``.
+
+* :class:`MavlinkLink` — a codec on a transport, configured by a ``params/link`` file:
+  heartbeats, link-loss state, TIMESYNC (answers requests, sends its own, filters the offset
+  to the peer's clock), the ``send_*`` API and an optional tlog (:mod:`.log`).
+
+Wire conventions (see ``dialect/dsam.xml``): body frame B is FLU; rotor speeds travel as
+unsigned 16-bit values in 0.1 rad/s; times on the flight controller's clock are ``uint32`` us
+and wrap (:class:`SampleTimeUnwrapper`).
+"""
+
+from __future__ import annotations
+
+import enum
+import errno
+import hashlib
+import math
+import os
+import socket
+import time
+from collections import deque
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from ..config.link import LinkParams, load_signing_key
+from .dialect.generated import dsam as dialect
+
+MAVLink_message = dialect.MAVLink_message
+
+DECIRAD_PER_RAD = 10.0
+ROTOR_SPEED_MAX_RAD_S = 65534 / DECIRAD_PER_RAD  # 65535 (UINT16_MAX) is reserved for "invalid"
+ROTOR_SPEED_INVALID = 65535
+UINT32_WRAP = 1 << 32
+SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01T00:00:00Z, MAVLink signing timestamp epoch
+SIGNING_NEW_STREAM_MAX_AGE_10US = 60 * 100_000  # a new stream may be at most 60 s behind us
+_MAGIC_V1 = dialect.PROTOCOL_MARKER_V1
+_MAGIC_V2 = dialect.PROTOCOL_MARKER_V2
+_SIGNED = dialect.MAVLINK_IFLAG_SIGNED
+
+MSG_ID_ROTOR_SPEED_CMD = dialect.MAVLINK_MSG_ID_DSAM_ROTOR_SPEED_CMD
+MSG_ID_JOINT_POSITION_CMD = dialect.MAVLINK_MSG_ID_DSAM_JOINT_POSITION_CMD
+MSG_ID_SENSOR = dialect.MAVLINK_MSG_ID_DSAM_SENSOR
+MSG_ID_CONTROLLER_STATUS = dialect.MAVLINK_MSG_ID_DSAM_CONTROLLER_STATUS
+
+
+class NonFiniteCommandError(ValueError):
+    """A command holds NaN or Inf; nothing was sent."""
+
+
+def signing_timestamp_now() -> int:
+    """The MAVLink signing clock: 10 us units since 2015-01-01 UTC."""
+    return int((max(time.time(), SIGNING_EPOCH_UNIX_S) - SIGNING_EPOCH_UNIX_S) * 100_000)
+
+
+# --------------------------------------------------------------------------------------------
+# Message construction and decoding (pure functions)
+# --------------------------------------------------------------------------------------------
+def _finite(name: str, values: Any, n: int) -> np.ndarray:
+    arr = np.asarray(values, dtype=float).reshape(-1)
+    if arr.shape != (n,):
+        raise ValueError(f"{name} must have {n} elements, got shape {np.shape(values)}")
+    if not np.all(np.isfinite(arr)):
+        raise NonFiniteCommandError(f"{name} holds a non-finite value: {arr.tolist()}")
+    return arr
+
+
+def rad_s_to_decirad_s(rotor_speed_rad_s: Any) -> list[int]:
+    """Rotor speeds rad/s -> wire units (0.1 rad/s), rounded and clipped to [0, 6553.4 rad/s].
+    Raises :class:`NonFiniteCommandError` on NaN/Inf."""
+    w = _finite("rotor_speed_rad_s", rotor_speed_rad_s, 4)
+    return [int(v) for v in np.clip(np.rint(w * DECIRAD_PER_RAD), 0, ROTOR_SPEED_INVALID - 1)]
+
+
+def decirad_s_to_rad_s(values: Sequence[int]) -> np.ndarray:
+    """Wire units (0.1 rad/s) -> rad/s; the reserved value 65535 becomes NaN."""
+    arr = np.asarray(values, dtype=float)
+    return np.where(arr == ROTOR_SPEED_INVALID, np.nan, arr / DECIRAD_PER_RAD)
+
+
+def rotor_speed_cmd(
+    target_system: int, target_component: int, sample_time_us: int, rotor_speed_rad_s: Any
+) -> MAVLink_message:
+    return dialect.MAVLink_dsam_rotor_speed_cmd_message(
+        target_system,
+        target_component,
+        int(sample_time_us) % UINT32_WRAP,
+        rad_s_to_decirad_s(rotor_speed_rad_s),
+    )
+
+
+def joint_position_cmd(
+    target_system: int, target_component: int, sample_time_us: int, joint_pos_rad: Any
+) -> MAVLink_message:
+    q = _finite("joint_pos_rad", joint_pos_rad, 2)
+    return dialect.MAVLink_dsam_joint_position_cmd_message(
+        target_system, target_component, int(sample_time_us) % UINT32_WRAP, [float(v) for v in q]
+    )
+
+
+def sensor_msg(
+    sample_time_us: int,
+    gyro_body_rad_s: Any,
+    specific_force_body_m_s2: Any,
+    rotor_speed_rad_s: Any,
+    joint_angle_rad: Any,
+    status_flags: int = 0,
+) -> MAVLink_message:
+    """A DSAM_SENSOR frame (flight controller / SITL side). Non-finite rotor speeds are sent as
+    the reserved 'invalid' value; non-finite IMU or joint values are refused."""
+    w = np.asarray(rotor_speed_rad_s, dtype=float).reshape(-1)
+    if w.shape != (4,):
+        raise ValueError(f"rotor_speed_rad_s must have 4 elements, got shape {np.shape(rotor_speed_rad_s)}")
+    wire_w = [
+        ROTOR_SPEED_INVALID if not math.isfinite(v) else int(min(max(round(v * DECIRAD_PER_RAD), 0), 65534))
+        for v in w.tolist()
+    ]
+    return dialect.MAVLink_dsam_sensor_message(
+        int(sample_time_us) % UINT32_WRAP,
+        _finite("gyro_body_rad_s", gyro_body_rad_s, 3).tolist(),
+        _finite("specific_force_body_m_s2", specific_force_body_m_s2, 3).tolist(),
+        wire_w,
+        _finite("joint_angle_rad", joint_angle_rad, 2).tolist(),
+        int(status_flags),
+    )
+
+
+def controller_status_msg(
+    time_boot_ms: int,
+    state: int,
+    failsafe_flags: int,
+    ee_pos_err_m: float,
+    tick_latency_ms: float,
+    nmpc_solve_ms: float,
+    deadline_misses: int,
+) -> MAVLink_message:
+    return dialect.MAVLink_dsam_controller_status_message(
+        int(time_boot_ms) % UINT32_WRAP,
+        int(state),
+        int(failsafe_flags),
+        float(ee_pos_err_m),
+        float(tick_latency_ms),
+        float(nmpc_solve_ms),
+        min(int(deadline_misses), 65535),
+    )
+
+
+@dataclass(frozen=True)
+class SensorSample:
+    """A decoded DSAM_SENSOR frame in SI units (body frame B, FLU)."""
+
+    sample_time_us: int  # flight controller clock, wraps at 2^32 (see SampleTimeUnwrapper)
+    gyro_body_rad_s: np.ndarray  # (3,)
+    specific_force_body_m_s2: np.ndarray  # (3,)
+    rotor_speed_rad_s: np.ndarray  # (4,), NaN where the FC reported 'invalid'
+    joint_angle_rad: np.ndarray  # (2,)
+    status_flags: int
+
+
+def decode_sensor(msg: MAVLink_message) -> SensorSample:
+    return SensorSample(
+        msg.sample_time_us,
+        np.array(msg.gyro_body_rad_s, dtype=float),
+        np.array(msg.specific_force_body_m_s2, dtype=float),
+        decirad_s_to_rad_s(msg.rotor_speed_decirad_s),
+        np.array(msg.joint_angle_rad, dtype=float),
+        msg.status_flags,
+    )
+
+
+@dataclass(frozen=True)
+class RotorCommand:
+    sample_time_us: int
+    rotor_speed_rad_s: np.ndarray  # (4,)
+    target_system: int
+    target_component: int
+
+
+def decode_rotor_cmd(msg: MAVLink_message) -> RotorCommand:
+    return RotorCommand(
+        msg.sample_time_us,
+        np.asarray(msg.rotor_speed_cmd_decirad_s, dtype=float) / DECIRAD_PER_RAD,
+        msg.target_system,
+        msg.target_component,
+    )
+
+
+@dataclass(frozen=True)
+class JointCommand:
+    sample_time_us: int
+    joint_pos_rad: np.ndarray  # (2,)
+    target_system: int
+    target_component: int
+
+
+def decode_joint_cmd(msg: MAVLink_message) -> JointCommand:
+    return JointCommand(
+        msg.sample_time_us,
+        np.array(msg.joint_pos_cmd_rad, dtype=float),
+        msg.target_system,
+        msg.target_component,
+    )
+
+
+class SampleTimeUnwrapper:
+    """Unwraps the flight controller's ``uint32`` microsecond clock into a monotonic int.
+
+    A step back of less than half the range is taken as a late sample (returned as it is, not
+    unwrapped); a step back of more than half the range is a wrap.
+    """
+
+    def __init__(self) -> None:
+        self._epoch = 0
+        self._last: int | None = None
+
+    def unwrap(self, t_us: int) -> int:
+        t_us = int(t_us) % UINT32_WRAP
+        if self._last is None:
+            self._last = t_us
+            return t_us
+        d = (t_us - self._last) % UINT32_WRAP
+        if d < UINT32_WRAP // 2:  # forward (possibly across a wrap)
+            if t_us < self._last:
+                self._epoch += UINT32_WRAP
+            self._last = t_us
+            return self._epoch + t_us
+        return self._epoch + self._last - (UINT32_WRAP - d)  # a late sample: behind the newest
+
+
+# --------------------------------------------------------------------------------------------
+# The transport-free codec
+# --------------------------------------------------------------------------------------------
+@dataclass
+class ParserStats:
+    """Counters of a :class:`MavlinkCodec`. Byte accounting:
+    ``bytes_in == bytes_accepted + bytes_dropped + pending`` (pending: still buffered)."""
+
+    bytes_in: int = 0
+    bytes_accepted: int = 0
+    bytes_dropped: int = 0
+    frames_accepted: int = 0
+    # input that never was a frame
+    garbage_runs: int = 0  # runs of bytes before a start byte
+    # frames whose boundaries could not be trusted (start byte dropped, rest rescanned)
+    bad_crc: int = 0
+    malformed: int = 0
+    unknown_id: int = 0
+    truncated: int = 0  # waited-for frame cut short by a complete valid frame inside it
+    # intact frames refused by policy (dropped whole)
+    mavlink1: int = 0
+    unsigned_rejected: int = 0
+    bad_signature: int = 0
+    replayed: int = 0
+    stale_stream: int = 0
+    duplicate: int = 0
+    late: int = 0
+    # informational
+    unsigned_accepted: int = 0
+    seq_gaps: int = 0
+    frames_lost: int = 0
+    internal_errors: int = 0  # exceptions from pymavlink that were caught (should stay 0)
+
+    @property
+    def frames_dropped(self) -> int:
+        return (
+            self.bad_crc
+            + self.malformed
+            + self.unknown_id
+            + self.truncated
+            + self.mavlink1
+            + self.unsigned_rejected
+            + self.bad_signature
+            + self.replayed
+            + self.stale_stream
+            + self.duplicate
+            + self.late
+        )
+
+    def as_dict(self) -> dict[str, int]:
+        d = asdict(self)
+        d["frames_dropped"] = self.frames_dropped
+        return d
+
+
+class _DsamMAVLink(dialect.MAVLink):
+    """pymavlink's MAVLink with a signature check that verifies before it trusts the
+    timestamp, and that says why it failed (``sig_failure``)."""
+
+    sig_failure: str | None = None
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        key = self.signing.secret_key
+        assert key is not None
+        link_id = msgbuf[-13]
+        tlow, thigh = self.mav_sign_unpacker.unpack(msgbuf[-12:-6])
+        timestamp = tlow + (thigh << 32)
+        if hashlib.sha256(key + bytes(msgbuf[:-6])).digest()[:6] != bytes(msgbuf[-6:]):
+            self.sig_failure = "bad_signature"
+            return False
+        stream_key = (link_id, srcSystem, srcComponent)
+        last = self.signing.stream_timestamps.get(stream_key)
+        if last is not None:
+            if timestamp <= last:
+                self.sig_failure = "replayed"
+                return False
+        else:
+            ours = max(self.signing.timestamp, signing_timestamp_now())
+            if timestamp + SIGNING_NEW_STREAM_MAX_AGE_10US < ours:
+                self.sig_failure = "stale_stream"
+                return False
+        self.signing.stream_timestamps[stream_key] = timestamp
+        self.signing.timestamp = max(self.signing.timestamp, timestamp)
+        return True
+
+
+def _x25_table_entry(t: int) -> int:
+    t = (t ^ (t << 4)) & 0xFF
+    return ((t << 8) ^ (t << 3) ^ (t >> 4)) & 0xFFFF
+
+
+# One X.25 step from state c with byte b gives (c >> 8) ^ E[b ^ (c & 0xFF)]; as b runs over all
+# 256 values so does the index, so the CRCs reachable with *some* CRC_EXTRA are (c >> 8) ^ E.
+_X25_LAST_STEP = frozenset(_x25_table_entry(t) for t in range(256))
+
+
+def _crc_consistent_with_some_extra(frame: bytes | bytearray) -> bool:
+    """For a frame of an unknown message id: is its CRC that of *some* CRC_EXTRA byte?"""
+    if len(frame) < 12:
+        return False
+    signed = frame[0] == _MAGIC_V2 and frame[2] & _SIGNED
+    end = len(frame) - (13 if signed else 0)
+    crc_wire = frame[end - 2] | (frame[end - 1] << 8)
+    crc = dialect.x25crc(bytes(frame[1 : end - 2])).crc
+    return (crc_wire ^ (crc >> 8)) in _X25_LAST_STEP
+
+
+def _complete_valid_frame(buf: bytearray, j: int, n: int) -> bool:
+    """Does ``buf[j:n]`` begin with a complete frame of a known message whose CRC is valid?"""
+    if j + 3 > n:
+        return False
+    if buf[j] == _MAGIC_V2:
+        if j + 12 > n:
+            return False
+        body = 10 + buf[j + 1]
+        msg_id = buf[j + 7] | (buf[j + 8] << 8) | (buf[j + 9] << 16)
+    else:
+        if j + 8 > n:
+            return False
+        body = 6 + buf[j + 1]
+        msg_id = buf[j + 5]
+    if j + body + 2 > n:
+        return False
+    cls = dialect.mavlink_map.get(msg_id)
+    if cls is None:
+        return False
+    crc = dialect.x25crc(bytes(buf[j + 1 : j + body]))
+    crc.accumulate(bytes([cls.crc_extra]))
+    return crc.crc == buf[j + body] | (buf[j + body + 1] << 8)
+
+
+class MavlinkCodec:
+    """Transport-free MAVLink 2 encoder/parser for the DSAM dialect.
+
+    ``feed(data)`` returns the accepted messages (pymavlink message objects; ``get_signed()``
+    tells whether a frame was signed and verified) and never raises; ``encode(msg)`` returns
+    the frame bytes (signed when a key is set) and advances the sequence number.
+    """
+
+    def __init__(
+        self,
+        src_system: int,
+        src_component: int,
+        *,
+        signing_key: bytes | None = None,
+        signing_link_id: int = 0,
+        accept_unsigned: Iterable[str] = ("HEARTBEAT", "RADIO_STATUS"),
+        reorder_window: int = 16,
+    ) -> None:
+        if not 0 <= reorder_window <= 127:
+            raise ValueError(f"reorder_window must be in 0..127, got {reorder_window}")
+        self.mav = _DsamMAVLink(None, src_system, src_component)
+        self.mav.robust_parsing = True
+        self.stats = ParserStats()
+        self.reorder_window = reorder_window
+        self._last_seq: dict[tuple, int] = {}
+        self._unsigned_ids: frozenset[int] = frozenset()
+        self.signing_enabled = signing_key is not None
+        if signing_key is not None:
+            if len(signing_key) != 32:
+                raise ValueError(f"signing key must be 32 bytes, got {len(signing_key)}")
+            ids = []
+            for name in accept_unsigned:
+                mid = getattr(dialect, f"MAVLINK_MSG_ID_{name}", None)
+                if mid is None:
+                    raise ValueError(f"accept_unsigned: unknown message {name!r}")
+                ids.append(mid)
+            self._unsigned_ids = frozenset(ids)
+            s = self.mav.signing
+            s.secret_key = bytes(signing_key)
+            s.sign_outgoing = True
+            s.link_id = signing_link_id
+            s.timestamp = signing_timestamp_now()
+            s.allow_unsigned_callback = self._allow_unsigned
+        self.frames_sent = 0
+        self.bytes_sent = 0
+
+    # -- encoding -------------------------------------------------------------------------
+    def encode(self, msg: MAVLink_message) -> bytes:
+        mav = self.mav
+        if self.signing_enabled:
+            mav.signing.timestamp = max(mav.signing.timestamp, signing_timestamp_now())
+        buf = msg.pack(mav)
+        mav.seq = (mav.seq + 1) % 256
+        self.frames_sent += 1
+        self.bytes_sent += len(buf)
+        return buf
+
+    # -- parsing --------------------------------------------------------------------------
+    def _allow_unsigned(self, mav: Any, msg_id: int) -> bool:
+        return msg_id in self._unsigned_ids
+
+    @property
+    def pending_bytes(self) -> int:
+        return self.mav.buf_len()
+
+    def reset_sequence(self, system: int | None = None, component: int | None = None) -> None:
+        """Forget the last sequence numbers of one sender (``component=None``: every component of
+        ``system``; ``system=None``: everyone); its next frame is a new baseline."""
+        for k in list(self._last_seq):
+            if system is None or (k[0] == system and (component is None or k[1] == component)):
+                del self._last_seq[k]
+
+    def _resync(self, frame: bytes | bytearray) -> None:
+        """Drop the start byte of ``frame`` and put the rest back in front of the buffer."""
+        mav = self.mav
+        rest = mav.buf[mav.buf_index :]
+        mav.buf = bytearray(frame[1:]) + rest
+        mav.buf_index = 0
+        mav.expected_length = dialect.HEADER_LEN_V1 + 2
+        self.stats.bytes_dropped += 1
+
+    def feed(self, data: bytes | bytearray | memoryview) -> list[MAVLink_message]:
+        """Parse ``data`` (any split of the byte stream); returns the accepted messages."""
+        st = self.stats
+        st.bytes_in += len(data)
+        out: list[MAVLink_message] = []
+        mav = self.mav
+        chunk: bytes | bytearray | memoryview = data
+        while True:
+            mav.sig_failure = None
+            try:
+                m = mav.parse_char(chunk)
+            except Exception:  # pymavlink must not take the link down; count and resync
+                st.internal_errors += 1
+                n = mav.buf_len()
+                mav.buf = bytearray()
+                mav.buf_index = 0
+                mav.expected_length = dialect.HEADER_LEN_V1 + 2
+                st.bytes_dropped += n
+                return out
+            chunk = b""
+            if m is None:
+                if self._lookahead():
+                    continue
+                return out
+            self._classify(m, out)
+
+    def _lookahead(self) -> bool:
+        """The parser waits for the rest of a frame. If a complete frame of a known message
+        with a valid CRC already follows inside the bytes it is waiting on, the frame being
+        waited for was cut short (or its start byte was not one): resynchronise now instead of
+        holding the good frame back until enough further bytes arrive."""
+        mav = self.mav
+        buf, start = mav.buf, mav.buf_index
+        n = len(buf)
+        if n - start < 12 or buf[start] not in (_MAGIC_V2, _MAGIC_V1):
+            return False
+        j = start + 1
+        while j < n:
+            a, b = buf.find(b"\xfd", j), buf.find(b"\xfe", j)
+            j = a if b < 0 else b if a < 0 else min(a, b)
+            if j < 0:
+                return False
+            if _complete_valid_frame(buf, j, n):
+                self.stats.truncated += 1
+                self.stats.bytes_dropped += 1  # drop the start byte; the rest is rescanned
+                mav.buf_index = start + 1
+                mav.expected_length = dialect.HEADER_LEN_V1 + 2
+                return True
+            j += 1
+        return False
+
+    def _classify(self, m: MAVLink_message, out: list[MAVLink_message]) -> None:
+        st = self.stats
+        if isinstance(m, (dialect.MAVLink_bad_data, dialect.MAVLink_unknown)):
+            if isinstance(m, dialect.MAVLink_unknown):
+                frame = m._msgbuf
+                if _crc_consistent_with_some_extra(frame):
+                    st.unknown_id += 1
+                else:
+                    st.bad_crc += 1
+                self._resync(frame)
+                return
+            reason = m.reason
+            data = m.data
+            if reason == "Bad prefix":
+                st.garbage_runs += 1
+                st.bytes_dropped += len(data)
+            elif reason == "Invalid signature":
+                why = self.mav.sig_failure
+                if not (data[0] == _MAGIC_V2 and data[2] & _SIGNED):
+                    st.unsigned_rejected += 1
+                elif why == "replayed":
+                    st.replayed += 1
+                elif why == "stale_stream":
+                    st.stale_stream += 1
+                else:
+                    # The CRC does not cover the 13-byte signature block, so a frame whose
+                    # signature does not verify may have been cut short and be eating the next
+                    # frame: its boundary is not trusted.
+                    st.bad_signature += 1
+                    self._resync(data)
+                    return
+                st.bytes_dropped += len(data)
+            elif reason.startswith("invalid MAVLink CRC"):
+                st.bad_crc += 1
+                self._resync(data)
+            else:
+                st.malformed += 1
+                self._resync(data)
+            return
+        frame = m._msgbuf
+        if frame[0] == _MAGIC_V1:
+            st.mavlink1 += 1
+            st.bytes_dropped += len(frame)
+            return
+        hdr = m._header
+        # With signing on, unsigned frames (HEARTBEAT, RADIO_STATUS) are sequenced apart from
+        # signed ones, so a spoofed unsigned frame cannot make the genuine stream look late.
+        key = (
+            (hdr.srcSystem, hdr.srcComponent, m._signed)
+            if self.signing_enabled
+            else (hdr.srcSystem, hdr.srcComponent)
+        )
+        last = self._last_seq.get(key)
+        if last is not None:
+            d = (hdr.seq - last) % 256
+            if d == 0:
+                st.duplicate += 1
+                st.bytes_dropped += len(frame)
+                return
+            if d >= 256 - self.reorder_window:
+                st.late += 1
+                st.bytes_dropped += len(frame)
+                return
+            if d > 1:
+                st.seq_gaps += 1
+                st.frames_lost += d - 1
+        self._last_seq[key] = hdr.seq
+        if self.signing_enabled and not m._signed:
+            st.unsigned_accepted += 1
+        st.frames_accepted += 1
+        st.bytes_accepted += len(frame)
+        out.append(m)
+
+
+# --------------------------------------------------------------------------------------------
+# Transports
+# --------------------------------------------------------------------------------------------
+class Transport(Protocol):
+    def read(self) -> bytes: ...
+    def write(self, data: bytes) -> bool: ...
+    def fileno(self) -> int: ...
+    def close(self) -> None: ...
+
+
+def _split_host_port(value: str) -> tuple[str, int]:
+    host, _, port = value.rpartition(":")
+    return host, int(port)
+
+
+class UdpTransport:
+    """Non-blocking UDP datagram transport. ``remote=None`` answers whoever sent the last
+    datagram (nothing is sent before the first one arrives: counted in ``tx_no_peer``)."""
+
+    def __init__(
+        self, local: tuple[str, int], remote: tuple[str, int] | None = None, rcvbuf_bytes: int = 1 << 20
+    ):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf_bytes)
+        try:
+            self.sock.bind(local)
+        except OSError as exc:
+            self.sock.close()
+            raise OSError(exc.errno, f"cannot bind UDP {local[0]}:{local[1]}: {exc.strerror}") from None
+        self.sock.setblocking(False)
+        self.remote = remote
+        self._learn = remote is None
+        self.tx_errors = 0
+        self.tx_no_peer = 0
+
+    @property
+    def local_address(self) -> tuple[str, int]:
+        return self.sock.getsockname()
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def read(self) -> bytes:
+        chunks = []
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # e.g. ECONNREFUSED reported from an earlier send
+                break
+            chunks.append(data)
+            if self._learn:
+                self.remote = addr
+        return b"".join(chunks)
+
+    def write(self, data: bytes) -> bool:
+        if self.remote is None:
+            self.tx_no_peer += 1
+            return False
+        try:
+            self.sock.sendto(data, self.remote)
+            return True
+        except OSError:
+            self.tx_errors += 1
+            return False
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class SerialTransport:
+    """Raw 8N1 UART through termios (no pyserial), non-blocking. Writes that the kernel cannot
+    take at once are queued (up to ``max_queue_bytes``; whole frames beyond that are dropped and
+    counted in ``tx_dropped``) and retried on every read/write."""
+
+    def __init__(self, device: str, baud: int, rtscts: bool = False, max_queue_bytes: int = 16384):
+        import termios
+
+        speed = getattr(termios, f"B{baud}", None)
+        if speed is None:
+            raise ValueError(f"{device}: baud rate {baud} is not supported by this system's termios")
+        try:
+            self.fd = os.open(device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        except OSError as exc:
+            raise OSError(exc.errno, f"cannot open serial device {device}: {exc.strerror}") from None
+        try:
+            attrs = termios.tcgetattr(self.fd)
+            iflag, oflag, cflag, lflag = attrs[0], attrs[1], attrs[2], attrs[3]
+            iflag &= ~(
+                termios.IGNBRK | termios.BRKINT | termios.PARMRK | termios.ISTRIP | termios.INLCR
+                | termios.IGNCR | termios.ICRNL | termios.IXON | termios.IXOFF | termios.IXANY | termios.INPCK
+            )  # fmt: skip
+            oflag &= ~termios.OPOST
+            lflag &= ~(termios.ECHO | termios.ECHONL | termios.ICANON | termios.ISIG | termios.IEXTEN)
+            cflag &= ~(termios.CSIZE | termios.PARENB | termios.CSTOPB | termios.CRTSCTS)
+            cflag |= termios.CS8 | termios.CREAD | termios.CLOCAL
+            if rtscts:
+                cflag |= termios.CRTSCTS
+            attrs[0], attrs[1], attrs[2], attrs[3] = iflag, oflag, cflag, lflag
+            attrs[4] = attrs[5] = speed
+            attrs[6][termios.VMIN] = 0
+            attrs[6][termios.VTIME] = 0
+            termios.tcsetattr(self.fd, termios.TCSANOW, attrs)
+            termios.tcflush(self.fd, termios.TCIOFLUSH)
+        except Exception:
+            os.close(self.fd)
+            raise
+        self.device = device
+        self.baud = baud
+        self._queue = bytearray()
+        self.max_queue_bytes = max_queue_bytes
+        self.tx_errors = 0
+        self.tx_dropped = 0
+
+    def fileno(self) -> int:
+        return self.fd
+
+    def _drain(self) -> None:
+        while self._queue:
+            try:
+                n = os.write(self.fd, self._queue)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                self.tx_errors += 1
+                self._queue.clear()
+                return
+            if n <= 0:
+                return
+            del self._queue[:n]
+
+    def read(self) -> bytes:
+        self._drain()
+        chunks = []
+        while True:
+            try:
+                data = os.read(self.fd, 4096)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as exc:
+                if exc.errno == errno.EIO:  # pty peer closed
+                    break
+                raise
+            if not data:
+                break
+            chunks.append(data)
+        return b"".join(chunks)
+
+    def write(self, data: bytes) -> bool:
+        if len(self._queue) + len(data) > self.max_queue_bytes:
+            self._drain()
+            if len(self._queue) + len(data) > self.max_queue_bytes:
+                self.tx_dropped += 1
+                return False
+        self._queue += data
+        self._drain()
+        return True
+
+    def close(self) -> None:
+        with _suppress_oserror():
+            os.close(self.fd)
+
+
+class _suppress_oserror:
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, et: Any, ev: Any, tb: Any) -> bool:
+        return et is not None and issubclass(et, OSError)
+
+
+def open_transport(params: LinkParams) -> UdpTransport | SerialTransport:
+    t = params.transport
+    if t.kind == "udp":
+        remote = _split_host_port(t.udp_remote) if t.udp_remote else None
+        return UdpTransport(_split_host_port(t.udp_local), remote)
+    return SerialTransport(t.serial_device, t.serial_baud, t.serial_rtscts)
+
+
+# --------------------------------------------------------------------------------------------
+# TIMESYNC offset filter
+# --------------------------------------------------------------------------------------------
+class TimesyncEstimator:
+    """Offset of the peer's clock relative to ours from TIMESYNC round trips.
+
+    One sample: we send ``ts1 = t0`` (our clock), the peer answers ``tc1 = t_peer``, it arrives
+    at ``t1``. With symmetric path delays ``offset = t_peer - (t0 + t1) / 2``; the error of a
+    sample is at most half its round trip ``t1 - t0``. The estimate is the median offset of the
+    ``best_of`` lowest-RTT samples among the newest ``window`` (queueing only adds delay, so the
+    fastest round trips are the least asymmetric); samples with RTT above ``max_rtt_ns`` are
+    rejected. ``error_bound_ns`` is half the largest RTT among the samples used.
+    """
+
+    def __init__(
+        self, window: int = 32, best_of: int = 8, max_rtt_ns: int = 20_000_000, min_samples: int = 5
+    ):
+        self.window = window
+        self.best_of = best_of
+        self.max_rtt_ns = max_rtt_ns
+        self.min_samples = min_samples
+        self._samples: deque[tuple[int, int]] = deque(maxlen=window)  # (rtt_ns, offset_ns)
+        self.offset_ns: int | None = None
+        self.error_bound_ns: int | None = None
+        self.accepted = 0
+        self.rejected = 0
+
+    def add(self, t0_local_ns: int, t_peer_ns: int, t1_local_ns: int) -> bool:
+        rtt = t1_local_ns - t0_local_ns
+        if rtt < 0 or rtt > self.max_rtt_ns:
+            self.rejected += 1
+            return False
+        offset = t_peer_ns - (t0_local_ns + t1_local_ns) // 2
+        self._samples.append((rtt, offset))
+        self.accepted += 1
+        best = sorted(self._samples)[: self.best_of]
+        offsets = sorted(o for _, o in best)
+        n = len(offsets)
+        self.offset_ns = offsets[n // 2] if n % 2 else (offsets[n // 2 - 1] + offsets[n // 2]) // 2
+        self.error_bound_ns = max(r for r, _ in best) // 2
+        return True
+
+    @property
+    def n_samples(self) -> int:
+        return len(self._samples)
+
+    @property
+    def converged(self) -> bool:
+        return self.offset_ns is not None and len(self._samples) >= self.min_samples
+
+    def reset(self) -> None:
+        self._samples.clear()
+        self.offset_ns = None
+        self.error_bound_ns = None
+
+    def peer_to_local_ns(self, t_peer_ns: int) -> int:
+        if self.offset_ns is None:
+            raise RuntimeError("no TIMESYNC estimate yet")
+        return t_peer_ns - self.offset_ns
+
+    def local_to_peer_ns(self, t_local_ns: int) -> int:
+        if self.offset_ns is None:
+            raise RuntimeError("no TIMESYNC estimate yet")
+        return t_local_ns + self.offset_ns
+
+
+# --------------------------------------------------------------------------------------------
+# The link
+# --------------------------------------------------------------------------------------------
+class LinkState(enum.Enum):
+    WAITING = "waiting"  # nothing heard from the peer yet
+    ALIVE = "alive"
+    LOST = "lost"  # heard before, silent for longer than a timeout
+
+
+class FrameSink(Protocol):
+    def write_frame(self, frame: bytes, t_unix_us: int | None = None) -> None: ...
+
+
+@dataclass
+class LinkStats:
+    parser: dict[str, int]
+    frames_sent: int
+    bytes_sent: int
+    tx_failed: int
+    link_lost_events: int
+    timesync_accepted: int
+    timesync_rejected: int
+    timesync_requests_answered: int
+    state: str
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+class MavlinkLink:
+    """A MAVLink 2 link configured by a :class:`LinkParams` (``params/link/*.toml``).
+
+    ``poll()`` is non-blocking: it reads what the transport has, parses it, answers TIMESYNC
+    requests, feeds TIMESYNC responses to :attr:`timesync`, sends the heartbeat and TIMESYNC
+    requests when due, and returns the other accepted messages (TIMESYNC is consumed).
+
+    Liveness: a frame from the peer (``peer.system_id``/``component_id``; component 0 = any)
+    refreshes the link; with signing on, only signed frames do (an unsigned HEARTBEAT is
+    delivered but proves nothing). :attr:`state` is LOST when no peer frame arrived for
+    ``timing.frame_timeout_s`` or no peer HEARTBEAT for ``timing.heartbeat_timeout_s``.
+
+    ``clock_ns`` is our clock (monotonic by default; the SITL passes its simulated clock). It
+    times the heartbeats, the link-loss timeouts and TIMESYNC.
+    """
+
+    def __init__(
+        self,
+        params: LinkParams,
+        transport: Transport | None = None,
+        *,
+        clock_ns: Callable[[], int] = time.monotonic_ns,
+        tlog: FrameSink | None = None,
+    ) -> None:
+        self.params = params
+        key = None
+        if params.signing_enabled:
+            path = params.key_path()
+            assert path is not None
+            key = load_signing_key(path)  # raises ParameterError naming the file and the rule
+        self.codec = MavlinkCodec(
+            params.identity.system_id,
+            params.identity.component_id,
+            signing_key=key,
+            signing_link_id=params.signing.link_id,
+            accept_unsigned=params.signing.accept_unsigned,
+            reorder_window=params.parser.reorder_window,
+        )
+        self.transport = transport if transport is not None else open_transport(params)
+        self.clock_ns = clock_ns
+        self.tlog = tlog
+        ts = params.timesync
+        self.timesync = TimesyncEstimator(ts.window, ts.best_of, int(ts.max_rtt_s * 1e9), ts.min_samples)
+        tm = params.timing
+        self._hb_period_ns = int(1e9 / tm.heartbeat_rate_hz)
+        self._ts_period_ns = int(1e9 / tm.timesync_rate_hz) if tm.timesync_rate_hz > 0 else None
+        self._frame_timeout_ns = int(tm.frame_timeout_s * 1e9)
+        self._hb_timeout_ns = int(tm.heartbeat_timeout_s * 1e9)
+        self._next_hb_ns: int | None = None
+        self._next_ts_ns: int | None = None
+        self._ts_outstanding: deque[int] = deque(maxlen=16)
+        self._last_peer_frame_ns: int | None = None
+        self._hb_ref_ns: int | None = None  # last peer HEARTBEAT (or first frame if none yet)
+        self._was_lost = False
+        self.link_lost_events = 0
+        self.tx_failed = 0
+        self.timesync_requests_answered = 0
+        self.peer_heartbeat: MAVLink_message | None = None
+        ident = params.identity
+        self._hb_type = getattr(dialect, ident.mav_type)
+        self._hb_autopilot = getattr(dialect, ident.autopilot)
+        self.base_mode = 0
+        self.custom_mode = 0
+        self.system_status = dialect.MAV_STATE_STANDBY
+        self._statustext_id = 0
+
+    # -- receive --------------------------------------------------------------------------
+    def _is_peer(self, m: MAVLink_message) -> bool:
+        p = self.params.peer
+        return m.get_srcSystem() == p.system_id and (
+            p.component_id == 0 or m.get_srcComponent() == p.component_id
+        )
+
+    def poll(self) -> list[MAVLink_message]:
+        data = self.transport.read()
+        now = self.clock_ns()
+        out: list[MAVLink_message] = []
+        if data:
+            msgs = self.codec.feed(data)
+            if msgs and self.tlog is not None:
+                t_us = int(time.time() * 1e6)
+                for m in msgs:
+                    self.tlog.write_frame(bytes(m.get_msgbuf()), t_us)
+            for m in msgs:
+                mid = m.get_msgId()
+                if self._is_peer(m) and (m._signed or not self.codec.signing_enabled):
+                    if self._last_peer_frame_ns is None:
+                        self._hb_ref_ns = now  # the heartbeat timeout runs from the first frame
+                    self._last_peer_frame_ns = now
+                    if mid == dialect.MAVLINK_MSG_ID_HEARTBEAT:
+                        self._hb_ref_ns = now
+                        self.peer_heartbeat = m
+                if mid == dialect.MAVLINK_MSG_ID_TIMESYNC:
+                    self._handle_timesync(m, now)
+                    continue
+                out.append(m)
+        self._housekeeping(now)
+        return out
+
+    def _handle_timesync(self, m: MAVLink_message, now: int) -> None:
+        if m.tc1 == 0:  # a request: answer with our clock, mirror ts1
+            self.timesync_requests_answered += 1
+            self.send(dialect.MAVLink_timesync_message(max(1, self.clock_ns()), m.ts1))
+            return
+        if self._is_peer(m) and m.ts1 in self._ts_outstanding:
+            self._ts_outstanding.remove(m.ts1)
+            self.timesync.add(m.ts1, m.tc1, now)
+
+    def _housekeeping(self, now: int) -> None:
+        if self._next_hb_ns is None or now >= self._next_hb_ns:
+            self.send_heartbeat()
+            self._next_hb_ns = now + self._hb_period_ns
+        if self._ts_period_ns is not None and (self._next_ts_ns is None or now >= self._next_ts_ns):
+            t0 = self.clock_ns()
+            self._ts_outstanding.append(t0)
+            self.send(dialect.MAVLink_timesync_message(0, t0))
+            self._next_ts_ns = now + self._ts_period_ns
+        lost = self._state(now) is LinkState.LOST
+        if lost and not self._was_lost:
+            self.link_lost_events += 1
+            p = self.params.peer
+            self.codec.reset_sequence(p.system_id, p.component_id or None)
+        self._was_lost = lost
+
+    def _state(self, now: int) -> LinkState:
+        if self._last_peer_frame_ns is None:
+            return LinkState.WAITING
+        if now - self._last_peer_frame_ns > self._frame_timeout_ns:
+            return LinkState.LOST
+        if self._hb_ref_ns is not None and now - self._hb_ref_ns > self._hb_timeout_ns:
+            return LinkState.LOST
+        return LinkState.ALIVE
+
+    @property
+    def state(self) -> LinkState:
+        return self._state(self.clock_ns())
+
+    @property
+    def stats(self) -> LinkStats:
+        return LinkStats(
+            parser=self.codec.stats.as_dict(),
+            frames_sent=self.codec.frames_sent,
+            bytes_sent=self.codec.bytes_sent,
+            tx_failed=self.tx_failed,
+            link_lost_events=self.link_lost_events,
+            timesync_accepted=self.timesync.accepted,
+            timesync_rejected=self.timesync.rejected,
+            timesync_requests_answered=self.timesync_requests_answered,
+            state=self.state.value,
+        )
+
+    def peer_time_to_local_ns(self, t_peer_ns: int) -> int:
+        """A time on the peer's clock (ns) on ours, from the TIMESYNC estimate."""
+        return self.timesync.peer_to_local_ns(t_peer_ns)
+
+    # -- send -----------------------------------------------------------------------------
+    def send(self, msg: MAVLink_message) -> bytes:
+        """Encode, write to the transport and the tlog; returns the frame."""
+        buf = self.codec.encode(msg)
+        if not self.transport.write(buf):
+            self.tx_failed += 1
+        if self.tlog is not None:
+            self.tlog.write_frame(buf)
+        return buf
+
+    def _target(self, target_system: int | None, target_component: int | None) -> tuple[int, int]:
+        p = self.params.peer
+        return (
+            p.system_id if target_system is None else target_system,
+            p.component_id if target_component is None else target_component,
+        )
+
+    def send_heartbeat(self) -> bytes:
+        return self.send(
+            dialect.MAVLink_heartbeat_message(
+                self._hb_type, self._hb_autopilot, self.base_mode, self.custom_mode, self.system_status, 3
+            )
+        )
+
+    def set_heartbeat_status(
+        self, base_mode: int | None = None, custom_mode: int | None = None, system_status: int | None = None
+    ) -> None:
+        if base_mode is not None:
+            self.base_mode = int(base_mode)
+        if custom_mode is not None:
+            self.custom_mode = int(custom_mode)
+        if system_status is not None:
+            self.system_status = int(system_status)
+
+    def send_rotor_speeds(self, rotor_speed_rad_s: Any, sample_time_us: int) -> bytes:
+        """DSAM_ROTOR_SPEED_CMD to the peer. Raises :class:`NonFiniteCommandError` (nothing sent)
+        on NaN/Inf; speeds are clipped to [0, 6553.4] rad/s."""
+        ts, tc = self._target(None, None)
+        return self.send(rotor_speed_cmd(ts, tc, sample_time_us, rotor_speed_rad_s))
+
+    def send_joint_positions(self, joint_pos_rad: Any, sample_time_us: int) -> bytes:
+        """DSAM_JOINT_POSITION_CMD to the peer. Raises :class:`NonFiniteCommandError` on NaN/Inf."""
+        ts, tc = self._target(None, None)
+        return self.send(joint_position_cmd(ts, tc, sample_time_us, joint_pos_rad))
+
+    def send_sensor(
+        self,
+        sample_time_us: int,
+        gyro_body_rad_s: Any,
+        specific_force_body_m_s2: Any,
+        rotor_speed_rad_s: Any,
+        joint_angle_rad: Any,
+        status_flags: int = 0,
+    ) -> bytes:
+        """DSAM_SENSOR (flight controller / SITL side)."""
+        return self.send(
+            sensor_msg(
+                sample_time_us,
+                gyro_body_rad_s,
+                specific_force_body_m_s2,
+                rotor_speed_rad_s,
+                joint_angle_rad,
+                status_flags,
+            )
+        )
+
+    def send_controller_status(
+        self,
+        time_boot_ms: int,
+        state: int,
+        failsafe_flags: int,
+        ee_pos_err_m: float,
+        tick_latency_ms: float,
+        nmpc_solve_ms: float,
+        deadline_misses: int,
+    ) -> bytes:
+        return self.send(
+            controller_status_msg(
+                time_boot_ms,
+                state,
+                failsafe_flags,
+                ee_pos_err_m,
+                tick_latency_ms,
+                nmpc_solve_ms,
+                deadline_misses,
+            )
+        )
+
+    def send_statustext(self, text: str, severity: int = dialect.MAV_SEVERITY_INFO) -> list[bytes]:
+        """STATUSTEXT; texts longer than 50 bytes go out in chunks (id / chunk_seq)."""
+        raw = text.encode("utf-8", errors="replace")
+        if len(raw) <= 50:
+            return [self.send(dialect.MAVLink_statustext_message(severity, raw, 0, 0))]
+        self._statustext_id = self._statustext_id % 65535 + 1
+        chunks = [raw[i : i + 50] for i in range(0, len(raw), 50)][:256]
+        return [
+            self.send(dialect.MAVLink_statustext_message(severity, c, self._statustext_id, i))
+            for i, c in enumerate(chunks)
+        ]
+
+    def send_command_long(
+        self,
+        command: int,
+        params: Sequence[float] = (),
+        *,
+        target_system: int | None = None,
+        target_component: int | None = None,
+        confirmation: int = 0,
+    ) -> bytes:
+        if len(params) > 7:
+            raise ValueError(f"COMMAND_LONG takes at most 7 parameters, got {len(params)}")
+        p = [float(v) for v in params] + [0.0] * (7 - len(params))
+        if not all(math.isfinite(v) for v in p):
+            raise NonFiniteCommandError(f"COMMAND_LONG parameters must be finite, got {p}")
+        ts, tc = self._target(target_system, target_component)
+        return self.send(dialect.MAVLink_command_long_message(ts, tc, command, confirmation, *p))
+
+    def send_arm(self, arm: bool, **target: int) -> bytes:
+        """MAV_CMD_COMPONENT_ARM_DISARM (param1 = 1 arm, 0 disarm)."""
+        return self.send_command_long(dialect.MAV_CMD_COMPONENT_ARM_DISARM, [1.0 if arm else 0.0], **target)
+
+    def send_command_ack(
+        self, command: int, result: int, *, target_system: int, target_component: int, progress: int = 0
+    ) -> bytes:
+        return self.send(
+            dialect.MAVLink_command_ack_message(command, result, progress, 0, target_system, target_component)
+        )
+
+    def close(self) -> None:
+        self.transport.close()
+
+
+__all__ = [
+    "DECIRAD_PER_RAD",
+    "JointCommand",
+    "LinkState",
+    "LinkStats",
+    "MavlinkCodec",
+    "MavlinkLink",
+    "NonFiniteCommandError",
+    "ParserStats",
+    "RotorCommand",
+    "SampleTimeUnwrapper",
+    "SensorSample",
+    "SerialTransport",
+    "TimesyncEstimator",
+    "UdpTransport",
+    "controller_status_msg",
+    "decode_joint_cmd",
+    "decode_rotor_cmd",
+    "decode_sensor",
+    "dialect",
+    "joint_position_cmd",
+    "open_transport",
+    "rotor_speed_cmd",
+    "sensor_msg",
+    "signing_timestamp_now",
+]
