@@ -9,8 +9,10 @@ Scenarios (plant time only; the stabiliser that holds the plant in contact is ti
   contact_sliding the same, the base sliding along the wall at about 0.25 m/s
 
 For each scenario and repeat it prints the median and 95th percentile of the wall-clock time of
-one ``plant.step(..., dt)`` call, divided by the physics steps it covers, and the real-time
-factor (simulated time / plant wall time). The machine is shared: run it a few times.
+one ``plant.step(..., dt)`` call, divided by the physics steps it covers, and three real-time
+factors: simulated time / total plant wall time (``RTF wall``), the same from the median step
+(``RTF med``, insensitive to the other processes preempting us), and simulated time / the CPU
+time this thread spent in the plant (``RTF cpu``). The machine is shared: run it a few times.
 """
 
 from __future__ import annotations
@@ -41,12 +43,15 @@ def free_flight(duration_s: float, dt_s: float) -> tuple[np.ndarray, float, int,
     w = plant.hover_rotor_speeds()
     n = round(duration_s / dt_s)
     times = np.empty(n)
+    cpu = 0.0
     for k in range(n):
+        c0 = time.thread_time()
         t0 = time.perf_counter()
         plant.step(w, (0.2, 0.0), dt_s)
         times[k] = time.perf_counter() - t0
+        cpu += time.thread_time() - c0
         plant.sensors()
-    return times, 0.0, round(dt_s / plant.h), float(np.linalg.norm(plant.state.q[0:3] - [0, 0, 1.0]))
+    return times, cpu, round(dt_s / plant.h), float(np.linalg.norm(plant.state.q[0:3] - [0, 0, 1.0]))
 
 
 def contact(duration_s: float, dt_s: float, slide_mps: float = 0.0) -> tuple[np.ndarray, float, int, float]:
@@ -62,21 +67,20 @@ def contact(duration_s: float, dt_s: float, slide_mps: float = 0.0) -> tuple[np.
         plant.sensors()
     n = round(duration_s / dt_s)
     times = np.empty(n)
-    t_ctrl = 0.0
+    cpu = 0.0
     fn = []
     for k in range(n):
         st.p_ref[0] = q0[0] + slide_mps * k * dt_s
-        st.kd[0] = 3.0
-        t0 = time.perf_counter()
         w = st.command()
+        c0 = time.thread_time()
         t1 = time.perf_counter()
         plant.step(w, (0.0, 0.0), dt_s)
         times[k] = time.perf_counter() - t1
-        t_ctrl += t1 - t0
+        cpu += time.thread_time() - c0
         plant.sensors()
         fn.append(plant.state.contact.normal_force_world_n[1])
     in_contact = float(np.mean(np.abs(fn) > 0.0))
-    return times, t_ctrl, round(dt_s / plant.h), in_contact
+    return times, cpu, round(dt_s / plant.h), in_contact
 
 
 def main() -> None:
@@ -87,7 +91,8 @@ def main() -> None:
     args = ap.parse_args()
     print(f"plant.step(dt={args.dt * 1e3:g} ms), {args.duration:g} s simulated per run")
     print(
-        f"{'scenario':16s} {'run':>3s} {'median us/phys-step':>20s} {'p95 us/phys-step':>17s} {'RTF':>7s}  note"
+        f"{'scenario':16s} {'run':>3s} {'median us/phys-step':>20s} {'p95 us/phys-step':>17s} "
+        f"{'RTF wall':>9s} {'RTF med':>8s} {'RTF cpu':>8s}  note"
     )
     scen = {
         "free_flight": lambda: free_flight(args.duration, args.dt),
@@ -95,21 +100,28 @@ def main() -> None:
         "contact_sliding": lambda: contact(args.duration, args.dt, slide_mps=0.25),
     }
     for name, fn in scen.items():
-        rtfs = []
+        rtfs, meds, cpus = [], [], []
         for r in range(args.repeats):
-            times, _, per, extra = fn()
+            times, cpu, per, extra = fn()
             per_step = times / per * 1e6
             rtf = args.duration / float(np.sum(times))
+            med = args.dt / float(np.median(times))
+            rtf_cpu = args.duration / cpu if cpu > 0.0 else float("nan")
             rtfs.append(rtf)
-            note = (
-                f"drift {extra * 1e3:.2f} mm"
-                if name == "free_flight"
-                else f"in contact {extra * 100:.0f} % of calls"
-            )
+            meds.append(med)
+            cpus.append(rtf_cpu)
+            if name == "free_flight":
+                note = f"drift {extra * 1e3:.2f} mm"
+            else:
+                note = f"in contact {extra * 100:.0f} % of calls"
             print(
-                f"{name:16s} {r:3d} {np.median(per_step):20.1f} {np.percentile(per_step, 95):17.1f} {rtf:7.1f}  {note}"
+                f"{name:16s} {r:3d} {np.median(per_step):20.1f} {np.percentile(per_step, 95):17.1f} "
+                f"{rtf:9.1f} {med:8.1f} {rtf_cpu:8.1f}  {note}"
             )
-        print(f"{name:16s} median real-time factor over runs: {np.median(rtfs):.1f}x")
+        print(
+            f"{name:16s} over runs (median): RTF wall {np.median(rtfs):.1f}x, "
+            f"RTF med {np.median(meds):.1f}x, RTF cpu {np.median(cpus):.1f}x"
+        )
 
 
 if __name__ == "__main__":

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from dsam_companion.config.core import vary
 from sitl.plant import Plant
 from sitl.rigid_body import RigidBodyDynamics
 
@@ -234,3 +235,55 @@ def test_rotor_commands_are_clipped_and_first_order():
     tau = np.asarray(vehicle.rotors.time_constant_s)
     expected = s.rotor_speed_cmd_rad_s + (500.0 - s.rotor_speed_cmd_rad_s) * np.exp(-0.03 / tau)
     assert np.allclose(s.rotor_speed_rad_s, expected, rtol=1e-12)
+
+
+def angular_momentum_world(plant) -> np.ndarray:
+    """Total angular momentum about the system CoM: both rigid bodies + the rotors' spin."""
+    dyn = plant.dyn
+    s = plant.state
+    q, v = s.q, s.v
+    R = np.array(dyn.kin(q)[0]).reshape(3, 3)
+    A = np.array(dyn.kin(q)[1]).reshape(3, 3)
+    vb, wb, va, Wa = dyn.body_velocities(q, v)
+    pb = q[0:3]
+    pa = dyn.arm_com_world(q)
+    pc = (dyn.mb * pb + dyn.ma * pa) / dyn.m
+    Ib = np.array(dyn.Ib).reshape(3, 3)
+    IaB = A @ np.array(dyn.Ia).reshape(3, 3) @ A.T
+    L = dyn.mb * np.cross(pb - pc, vb) + dyn.ma * np.cross(pa - pc, va)
+    L += R @ (Ib @ wb) + R @ (IaB @ Wa)
+    # rotor i spins about -n_i a_i (config/vehicle.py: n_i = +1 puts the reaction along +a_i)
+    r = plant.vehicle.rotors
+    axes = np.stack([np.zeros(4), np.sin(r.tilt_rad), np.cos(r.tilt_rad)], axis=1)
+    h = -np.sum((r.spin_dir * r.inertia_kgm2 * s.rotor_speed_rad_s)[:, None] * axes, axis=0)
+    return L + R @ h
+
+
+@pytest.mark.parametrize("spin_up", [False, True])
+def test_rotor_gyroscopic_and_spin_up_torques_conserve_angular_momentum(spin_up):
+    """Free fall (gravity exerts no torque about the CoM) with rotors whose thrust and drag are
+    negligible but whose spin momentum is not: the total angular momentum of bodies + rotors
+    is conserved only if the gyroscopic and spin-up reaction torques have the right signs."""
+    vehicle = vary(
+        nominal_vehicle(),
+        **{
+            "rotors.thrust_coeff_n_per_rad2_s2": np.full(4, 1e-13),
+            "rotors.drag_coeff_nm_per_rad2_s2": np.full(4, 1e-15),
+            "rotors.speed_max_rad_s": 1e8,
+        },
+    )
+    params = passive_sitl("rk4", 10000.0)
+    plant = Plant(vehicle, params, seed=0)
+    rng = np.random.default_rng(9)
+    q0, v0 = random_state(rng, 1.0)
+    w0 = np.array([900.0, 1100.0, 1000.0, 950.0])
+    plant.reset(q0, v0, omega_rotor0=w0)
+    plant.set_servo_torque_enabled(False)
+    L0 = angular_momentum_world(plant)
+    cmd = w0 * np.array([1.5, 0.5, 1.2, 0.7]) if spin_up else w0
+    plant.step(cmd, None, 0.2)
+    L1 = angular_momentum_world(plant)
+    if spin_up:
+        assert np.max(np.abs(plant.state.rotor_speed_rad_s - w0)) > 100.0
+    assert np.linalg.norm(L1 - L0) < 1e-7 * max(1.0, np.linalg.norm(L0)) + 1e-8
+    assert np.linalg.norm(L0) > 1e-3
