@@ -472,12 +472,19 @@ class Plant:
             self.contact_solver_failures += 1
         F = sol.force_world_n
         # v+ = v* + h M^-1 J^T F
-        dv = [h * (F[0] * cols[0][i] + F[1] * cols[1][i] + F[2] * cols[2][i]) for i in range(8)]
-        vn[0] += R[0] * dv[0] + R[1] * dv[1] + R[2] * dv[2]
-        vn[1] += R[3] * dv[0] + R[4] * dv[1] + R[5] * dv[2]
-        vn[2] += R[6] * dv[0] + R[7] * dv[1] + R[8] * dv[2]
-        for i in range(3, 8):
-            vn[i] += dv[i]
+        c0, c1, c2 = cols
+        g0, g1, g2 = h * F[0], h * F[1], h * F[2]
+        d0 = g0 * c0[0] + g1 * c1[0] + g2 * c2[0]
+        d1 = g0 * c0[1] + g1 * c1[1] + g2 * c2[1]
+        d2 = g0 * c0[2] + g1 * c1[2] + g2 * c2[2]
+        vn[0] += R[0] * d0 + R[1] * d1 + R[2] * d2
+        vn[1] += R[3] * d0 + R[4] * d1 + R[5] * d2
+        vn[2] += R[6] * d0 + R[7] * d1 + R[8] * d2
+        vn[3] += g0 * c0[3] + g1 * c1[3] + g2 * c2[3]
+        vn[4] += g0 * c0[4] + g1 * c1[4] + g2 * c2[4]
+        vn[5] += g0 * c0[5] + g1 * c1[5] + g2 * c2[5]
+        vn[6] += g0 * c0[6] + g1 * c1[6] + g2 * c2[6]
+        vn[7] += g0 * c0[7] + g1 * c1[7] + g2 * c2[7]
         nx = ny = nz = fx = fy = fz = 0.0
         name = ""
         dmax = 0.0

@@ -14,7 +14,8 @@ Contact (thesis 2-30 ... 2-32), per surface with outward normal e_n (towards the
   v / sqrt(|v|^2 + eps^2) (identical for |v| >> eps) so that the implicit solve below is smooth.
 
 Sticking is the regularised kind: under a tangential load F_t < mu_s F_n the point creeps at
-about eps F_t / (mu_s F_n) -- with eps = 1e-4 m/s, a tenth of a millimetre per second at most.
+v = eps x / sqrt(1 - x^2) with x = F_t / (mu_s F_n) (e.g. 1.33 eps at x = 0.8); the presets use
+eps = 1e-5 m/s, i.e. hundredths of a millimetre per second.
 
 Implicit contact (used by the plant's semi-implicit integrator): over a step h the end-effector
 velocity is v_e+ = u* + W F, where u* is the velocity without contact force and W = h J M^-1 J^T
@@ -208,26 +209,27 @@ def solve_contact(
     W00, W01, W02, W10, W11, W12, W20, W21, W22 = W
     single = candidates[0] if len(candidates) == 1 else None
 
-    def evaluate(ve):
+    def evaluate(ve, jac=True):
         if single is not None:
             s, d0 = single
-            Fn, Ff, fn, Jt = s.force(d0, ve, h, True)
+            Fn, Ff, fn, Jt = s.force(d0, ve, h, jac)
             tot0 = Fn[0] + Ff[0]
             tot1 = Fn[1] + Ff[1]
             tot2 = Fn[2] + Ff[2]
             parts = [(s, d0, Fn, Ff, fn)]
         else:
             tot0 = tot1 = tot2 = 0.0
-            Jt = [0.0] * 9
+            Jt = [0.0] * 9 if jac else None
             parts = []
             for s, d0 in candidates:
-                Fn, Ff, fn, J = s.force(d0, ve, h, True)
+                Fn, Ff, fn, J = s.force(d0, ve, h, jac)
                 tot0 += Fn[0] + Ff[0]
                 tot1 += Fn[1] + Ff[1]
                 tot2 += Fn[2] + Ff[2]
                 parts.append((s, d0, Fn, Ff, fn))
-                for i in range(9):
-                    Jt[i] += J[i]
+                if jac:
+                    for i in range(9):
+                        Jt[i] += J[i]
         r = (
             ve[0] - u0 - (W00 * tot0 + W01 * tot1 + W02 * tot2),
             ve[1] - u1 - (W10 * tot0 + W11 * tot1 + W12 * tot2),
@@ -259,12 +261,14 @@ def solve_contact(
             lam = 1.0
             while True:
                 vt = (v[0] - lam * dv[0], v[1] - lam * dv[1], v[2] - lam * dv[2])
-                Ft, Jt, pt, rt = evaluate(vt)
+                Ft, _, pt, rt = evaluate(vt, False)
                 nt = abs(rt[0]) + abs(rt[1]) + abs(rt[2])
                 if nt < nr or lam < 1e-6:
                     break
                 lam *= 0.5
-            v, F, Jp, parts, r, nr = vt, Ft, Jt, pt, rt, nt
+            v, F, parts, r, nr = vt, Ft, pt, rt, nt
+            if nr > tol_mps and it < max_it:
+                Jp = evaluate(v)[1]  # the Jacobian only where another Newton step follows
         return v, F, parts, it, nr <= tol_mps
 
     start = tuple(u_star) if v_start is None else tuple(v_start)
