@@ -97,20 +97,32 @@ def signing_timestamp_now() -> int:
 # --------------------------------------------------------------------------------------------
 # Message construction and decoding (pure functions)
 # --------------------------------------------------------------------------------------------
-def _finite(name: str, values: Any, n: int) -> np.ndarray:
-    arr = np.asarray(values, dtype=float).reshape(-1)
-    if arr.shape != (n,):
-        raise ValueError(f"{name} must have {n} elements, got shape {np.shape(values)}")
-    if not np.all(np.isfinite(arr)):
-        raise NonFiniteCommandError(f"{name} holds a non-finite value: {arr.tolist()}")
-    return arr
+def _finite(name: str, values: Any, n: int) -> list[float]:
+    """``values`` as ``n`` finite Python floats (plain lists, fast for these tiny vectors)."""
+    if isinstance(values, np.ndarray):
+        if values.shape != (n,):
+            raise ValueError(f"{name} must have {n} elements, got shape {values.shape}")
+        vals = values.tolist()
+    else:
+        try:
+            vals = [float(v) for v in values]
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} must be {n} numbers, got {values!r}") from None
+        if len(vals) != n:
+            raise ValueError(f"{name} must have {n} elements, got {len(vals)}")
+    for v in vals:
+        if not math.isfinite(v):
+            raise NonFiniteCommandError(f"{name} holds a non-finite value: {vals}")
+    return vals
 
 
 def rad_s_to_decirad_s(rotor_speed_rad_s: Any) -> list[int]:
     """Rotor speeds rad/s -> wire units (0.1 rad/s), rounded and clipped to [0, 6553.4 rad/s].
     Raises :class:`NonFiniteCommandError` on NaN/Inf."""
-    w = _finite("rotor_speed_rad_s", rotor_speed_rad_s, 4)
-    return [int(v) for v in np.clip(np.rint(w * DECIRAD_PER_RAD), 0, ROTOR_SPEED_INVALID - 1)]
+    return [
+        min(max(round(v * DECIRAD_PER_RAD), 0), 65534)
+        for v in _finite("rotor_speed_rad_s", rotor_speed_rad_s, 4)
+    ]
 
 
 def decirad_s_to_rad_s(values: Sequence[int]) -> np.ndarray:
@@ -135,7 +147,7 @@ def joint_position_cmd(
 ) -> MAVLink_message:
     q = _finite("joint_pos_rad", joint_pos_rad, 2)
     return dialect.MAVLink_dsam_joint_position_cmd_message(
-        target_system, target_component, int(sample_time_us) % UINT32_WRAP, [float(v) for v in q]
+        target_system, target_component, int(sample_time_us) % UINT32_WRAP, q
     )
 
 
@@ -158,10 +170,10 @@ def sensor_msg(
     ]
     return dialect.MAVLink_dsam_sensor_message(
         int(sample_time_us) % UINT32_WRAP,
-        _finite("gyro_body_rad_s", gyro_body_rad_s, 3).tolist(),
-        _finite("specific_force_body_m_s2", specific_force_body_m_s2, 3).tolist(),
+        _finite("gyro_body_rad_s", gyro_body_rad_s, 3),
+        _finite("specific_force_body_m_s2", specific_force_body_m_s2, 3),
         wire_w,
-        _finite("joint_angle_rad", joint_angle_rad, 2).tolist(),
+        _finite("joint_angle_rad", joint_angle_rad, 2),
         int(status_flags),
     )
 
@@ -505,6 +517,8 @@ class MavlinkCodec:
                     continue
                 return out
             self._classify(m, out)
+            if not mav.buf_len():  # the common case: the data held whole frames only
+                return out
 
     def _lookahead(self) -> bool:
         """The parser waits for the rest of a frame. If a complete frame of a known message
