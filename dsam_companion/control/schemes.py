@@ -20,13 +20,18 @@ Schemes (``SCHEME_NAMES``):
   say which scalar it takes).
 
 ``coupling`` ("whole-body" | "decoupled") switches BOTH INDI layers (the thesis's ablation).
+``arm_correction`` (default True, as the thesis) switches the eta1 correction 4-62 of
+``nmpc-ff-cindi`` off for ablations: the joint references are then the NMPC's.
 
 Multirate (``controller.rates``): ``tick`` is the 500 Hz inner loop and must be called once per
 inner period with strictly increasing ``t_s``; the NMPC is solved synchronously on ticks 0, n,
 2n, ... (n = inner_rate / nmpc_rate = 5), i.e. at 100 Hz, with x0 from that tick's state, the
 reference ``reference(t_s)`` and the external-force estimate (4-4) written into a copy of the
-reference's ``F_hat`` (the NMPC takes it there). Between solves the plan is held: the virtual inputs are the plan's first-interval accelerations (x_1 - x_0) / step_s, the
-attitude reference q_b^r, w^r is the plan's second state (4-3-3), and the NMPC input u0 is held.
+reference's ``F_hat`` (the NMPC takes it there). The solve runs inside the tick and its result
+is used in that same tick (no latency is modelled here; a runtime that solves asynchronously must
+say so). Between solves the plan is held: the virtual inputs are the plan's first-interval
+accelerations (x_1 - x_0) / step_s, the attitude reference q_b^r and w^r are the plan's second
+state (4-3-3), and the NMPC input u0 is held. The wrench estimate is refreshed on NMPC ticks.
 
 Signals and filters (one :class:`~dsam_companion.estimation.lowpass.FilterBank` at the inner rate):
 
@@ -212,6 +217,7 @@ class Scheme:
         reference: ReferenceProvider,
         *,
         coupling: str = "whole-body",
+        arm_correction: bool = True,
     ):
         if name not in SCHEME_NAMES:
             raise ValueError(f"unknown scheme {name!r}; choose one of {list(SCHEME_NAMES)}")
@@ -224,6 +230,7 @@ class Scheme:
         self.name = name
         self.coupling = coupling
         self.whole_body = coupling == "whole-body"
+        self.arm_correction = bool(arm_correction)
         self.vehicle = vehicle
         self.controller = controller
         self.nmpc = nmpc
@@ -438,7 +445,10 @@ class Scheme:
                 )
                 wdot_cmd = tc.omega_dot_cmd_body
                 q_d = tc.q_d
-                eta_r = eta1_correction(u0[4:6], wdot_cmd, vi.omega_dot_body, self.kp_arm)
+                if self.arm_correction:
+                    eta_r = eta1_correction(u0[4:6], wdot_cmd, vi.omega_dot_body, self.kp_arm)
+                else:
+                    eta_r = u0[4:6]
                 thrust_cmd = float(T_cmd @ R[:, 2])
             w_att = y[self._s_att_w]
             tau_f = self._G1t_tau @ (w_att * w_att)
@@ -495,6 +505,7 @@ def build_scheme(
     reference: ReferenceProvider,
     *,
     coupling: str = "whole-body",
+    arm_correction: bool = True,
     nmpc: NmpcSolver | None = None,
     **nmpc_kwargs,
 ) -> Scheme:
@@ -503,4 +514,6 @@ def build_scheme(
         from .nmpc import NmpcFF  # the real NMPC (compiles/loads its cached solver)
 
         nmpc = NmpcFF(vehicle, controller, **nmpc_kwargs)
-    return Scheme(name, vehicle, controller, nmpc, reference, coupling=coupling)
+    return Scheme(
+        name, vehicle, controller, nmpc, reference, coupling=coupling, arm_correction=arm_correction
+    )

@@ -224,6 +224,16 @@ def test_cindi_pushes_back_against_a_measured_external_force(coupling, vehicle, 
     assert cmd.joint_positions_rad[0] > ETA[0]
 
 
+def test_arm_correction_switch(vehicle, controller, w_hover):
+    nmpc = StandInNmpc(np.r_[w_hover, ETA])
+    off = Scheme(
+        "nmpc-ff-cindi", vehicle, controller, nmpc, lambda t: Ref(np.zeros(17)), arm_correction=False
+    )
+    cmd = run(off, hover_input(vehicle, w_hover, extra_acc_world=np.array([1.0, 0.0, 0.0])), 1)[0]
+    assert cmd.diagnostics.omega_dot_cmd_body[1] < -1.0  # the tilt layer does ask an extra pitch ...
+    np.testing.assert_allclose(cmd.joint_positions_rad, ETA, atol=1e-15)  # ... and the joints ignore it
+
+
 def test_wrench_estimate_goes_into_a_copy_of_the_reference(vehicle, controller, w_hover):
     made = []
 
