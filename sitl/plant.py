@@ -243,6 +243,9 @@ class Plant:
         self._contact_d = 0.0
         self._contact_name = ""
         self._contact_v = None
+        self._contact_W = None
+        self._contact_W_next = 0
+        self._contact_W_every = 5
         self._dist_F = (0.0, 0.0, 0.0)
         self._dist_T = (0.0, 0.0, 0.0)
         self.contact_solver_failures = 0
@@ -442,49 +445,79 @@ class Plant:
         cands = active_surfaces(self.surfaces, pe, 2.0 * h * speed + 1e-6)
         if not cands:
             self._contact_v = None
+            self._contact_W = None
             self._contact_n = self._contact_f = (0.0, 0.0, 0.0)
             self._contact_name = ""
             self._contact_d = 0.0
             return
-        # columns of M^-1 J^T for unit world forces at the end effector (force rows in B)
         sex, sey, sez = se
         rex, rey, rez = re
         u2x, _, u2z = u2
-        cols = []
-        W = [0.0] * 9
-        for k in range(3):
-            Fx, Fy, Fz = R[3 * k], R[3 * k + 1], R[3 * k + 2]  # R^T e_k
-            tx = rey * Fz - rez * Fy
-            ty = rez * Fx - rex * Fz
-            tz = rex * Fy - rey * Fx
-            nx = sey * Fz - sez * Fy
-            ny = sez * Fx - sex * Fz
-            nz = sex * Fy - sey * Fx
-            x = dyn.solve(kin, fac, (Fx, Fy, Fz, tx, ty, tz, ny, u2x * nx + u2z * nz))
-            cols.append(x)
-            aw = _ee_velocity_B(R, u2, se, re, x)
-            W[k] = h * aw[0]
-            W[3 + k] = h * aw[1]
-            W[6 + k] = h * aw[2]
+        # W = h J M^-1 J^T (3x3, world): the velocity change of the end effector per unit world
+        # force over the step. It changes slowly with q and is refreshed every few steps (and at
+        # every new contact); the velocity update below uses the exact M^-1 J^T F of this step.
+        W = self._contact_W
+        if W is None or self._k >= self._contact_W_next:
+            W = [0.0] * 9
+            for k in range(3):
+                Fx, Fy, Fz = R[3 * k], R[3 * k + 1], R[3 * k + 2]  # R^T e_k
+                nx = sey * Fz - sez * Fy
+                ny = sez * Fx - sex * Fz
+                nz = sex * Fy - sey * Fx
+                x = dyn.solve(
+                    kin,
+                    fac,
+                    (
+                        Fx,
+                        Fy,
+                        Fz,
+                        rey * Fz - rez * Fy,
+                        rez * Fx - rex * Fz,
+                        rex * Fy - rey * Fx,
+                        ny,
+                        u2x * nx + u2z * nz,
+                    ),
+                )
+                aw = _ee_velocity_B(R, u2, se, re, x)
+                W[k] = h * aw[0]
+                W[3 + k] = h * aw[1]
+                W[6 + k] = h * aw[2]
+            self._contact_W = W
+            self._contact_W_next = self._k + self._contact_W_every
         sol = solve_contact(cands, ve, W, h, v_start=self._contact_v)
-        self._contact_v = sol.velocity_world_mps
         if not sol.converged:
             self.contact_solver_failures += 1
         F = sol.force_world_n
-        # v+ = v* + h M^-1 J^T F
-        c0, c1, c2 = cols
-        g0, g1, g2 = h * F[0], h * F[1], h * F[2]
-        d0 = g0 * c0[0] + g1 * c1[0] + g2 * c2[0]
-        d1 = g0 * c0[1] + g1 * c1[1] + g2 * c2[1]
-        d2 = g0 * c0[2] + g1 * c1[2] + g2 * c2[2]
-        vn[0] += R[0] * d0 + R[1] * d1 + R[2] * d2
-        vn[1] += R[3] * d0 + R[4] * d1 + R[5] * d2
-        vn[2] += R[6] * d0 + R[7] * d1 + R[8] * d2
-        vn[3] += g0 * c0[3] + g1 * c1[3] + g2 * c2[3]
-        vn[4] += g0 * c0[4] + g1 * c1[4] + g2 * c2[4]
-        vn[5] += g0 * c0[5] + g1 * c1[5] + g2 * c2[5]
-        vn[6] += g0 * c0[6] + g1 * c1[6] + g2 * c2[6]
-        vn[7] += g0 * c0[7] + g1 * c1[7] + g2 * c2[7]
+        # v+ = v* + h M^-1 J_E^T F (generalized force of the world force F at the end effector)
+        Fx = R[0] * F[0] + R[3] * F[1] + R[6] * F[2]
+        Fy = R[1] * F[0] + R[4] * F[1] + R[7] * F[2]
+        Fz = R[2] * F[0] + R[5] * F[1] + R[8] * F[2]
+        nx = sey * Fz - sez * Fy
+        ny = sez * Fx - sex * Fz
+        nz = sex * Fy - sey * Fx
+        x = dyn.solve(
+            kin,
+            fac,
+            (
+                Fx,
+                Fy,
+                Fz,
+                rey * Fz - rez * Fy,
+                rez * Fx - rex * Fz,
+                rex * Fy - rey * Fx,
+                ny,
+                u2x * nx + u2z * nz,
+            ),
+        )
+        vn[0] += h * (R[0] * x[0] + R[1] * x[1] + R[2] * x[2])
+        vn[1] += h * (R[3] * x[0] + R[4] * x[1] + R[5] * x[2])
+        vn[2] += h * (R[6] * x[0] + R[7] * x[1] + R[8] * x[2])
+        vn[3] += h * x[3]
+        vn[4] += h * x[4]
+        vn[5] += h * x[5]
+        vn[6] += h * x[6]
+        vn[7] += h * x[7]
+        self._contact_v = sol.velocity_world_mps  # warm start of the next solve
         nx = ny = nz = fx = fy = fz = 0.0
         name = ""
         dmax = 0.0
