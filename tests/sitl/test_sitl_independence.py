@@ -31,3 +31,16 @@ def test_sitl_never_imports_the_model_estimation_or_control():
         bad = [m for m in mods if any(m == x or m.startswith(x + ".") for x in FORBIDDEN)]
         assert bad == [], f"{f.name} imports {bad}"
         assert not any(m in ("dsam_companion",) for m in mods), f"{f.name} imports the whole package"
+
+
+def test_importing_the_plant_loads_none_of_them():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, sitl.plant, sitl.run, sitl.stabiliser\n"
+        "bad = [m for m in sys.modules if m.startswith(" + repr(FORBIDDEN) + ")]\n"
+        "print(bad)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
