@@ -11,10 +11,13 @@ sequence check, resync lookahead); "pymavlink" is the bare generated ``MAVLink.p
 from __future__ import annotations
 
 import argparse
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
+from dsam_companion.io.log import FlightLog
 from dsam_companion.io.mavlink import MavlinkCodec, decode_sensor, rotor_speed_cmd, sensor_msg
 
 KEY = bytes(range(32))
@@ -71,6 +74,16 @@ def main(argv: list[str] | None = None) -> int:
         _row(
             f"encode one rotor command (build + pack, {tag})",
             _time(lambda tx=tx: tx.encode(rotor_speed_cmd(1, 1, 123, w)), n),
+        )
+    frame = MavlinkCodec(1, 191).encode(rotor_speed_cmd(1, 1, 123, w))
+    with tempfile.TemporaryDirectory() as tmp, FlightLog(Path(tmp), fsync_interval_s=None) as log:
+        _row("log: tlog write_frame (buffered)", _time(lambda: log.tlog.write_frame(frame), n))
+        fields = [("t_s", "s"), ("p_b_world_m", "m", (3,)), ("v_b_world_m_s", "m/s", (3,)), ("q_b", "", (4,))]
+        ch = log.channel("ekf", fields)
+        p, v, q = np.zeros(3), np.zeros(3), np.array([1.0, 0, 0, 0])
+        _row(
+            "log: structured write_values (4 fields, 11 floats)",
+            _time(lambda: ch.write_values(0.1, p, v, q), n),
         )
     return 0
 

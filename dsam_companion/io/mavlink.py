@@ -51,7 +51,6 @@ and wrap (:class:`SampleTimeUnwrapper`).
 from __future__ import annotations
 
 import enum
-import errno
 import hashlib
 import math
 import os
@@ -59,7 +58,7 @@ import socket
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import Any, Protocol
 
 import numpy as np
@@ -733,6 +732,7 @@ class SerialTransport:
         self.max_queue_bytes = max_queue_bytes
         self.tx_errors = 0
         self.tx_dropped = 0
+        self.rx_errors = 0
 
     def fileno(self) -> int:
         return self.fd
@@ -759,10 +759,9 @@ class SerialTransport:
                 data = os.read(self.fd, 4096)
             except (BlockingIOError, InterruptedError):
                 break
-            except OSError as exc:
-                if exc.errno == errno.EIO:  # pty peer closed
-                    break
-                raise
+            except OSError:  # device gone (EIO/ENXIO): counted; link-loss detection reports it
+                self.rx_errors += 1
+                break
             if not data:
                 break
             chunks.append(data)
@@ -889,7 +888,6 @@ class LinkStats:
     timesync_rejected: int
     timesync_requests_answered: int
     state: str
-    extra: dict[str, Any] = field(default_factory=dict)
 
 
 class MavlinkLink:
@@ -1049,11 +1047,11 @@ class MavlinkLink:
 
     # -- send -----------------------------------------------------------------------------
     def send(self, msg: MAVLink_message) -> bytes:
-        """Encode, write to the transport and the tlog; returns the frame."""
+        """Encode, write to the transport and (if it went out) to the tlog; returns the frame."""
         buf = self.codec.encode(msg)
         if not self.transport.write(buf):
-            self.tx_failed += 1
-        if self.tlog is not None:
+            self.tx_failed += 1  # not in the tlog: it never left
+        elif self.tlog is not None:
             self.tlog.write_frame(buf)
         return buf
 
