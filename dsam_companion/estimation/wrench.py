@@ -56,11 +56,9 @@ def external_moment_body(
 ) -> np.ndarray:
     """Eq. 4-5: M_ext (B, N m) = I w_dot_f + w_f x (I w_f) - tau_b,f (+ ``arm_coupling_body``)."""
     w = np.asarray(omega_body_f, dtype=float)
-    m = (
-        I_total_body @ np.asarray(omega_dot_body_f)
-        + np.cross(w, I_total_body @ w)
-        - np.asarray(torque_body_f)
-    )
+    h = I_total_body @ w
+    gyro = np.array([w[1] * h[2] - w[2] * h[1], w[2] * h[0] - w[0] * h[2], w[0] * h[1] - w[1] * h[0]])
+    m = I_total_body @ np.asarray(omega_dot_body_f) + gyro - np.asarray(torque_body_f)
     if arm_coupling_body is not None:
         m = m + np.asarray(arm_coupling_body)
     return m
