@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     capacity_bytes_s = a.baud / BITS_PER_BYTE_8N1
     print(f"MAVLink 2 link budget at {a.baud} baud 8N1 ({capacity_bytes_s:.0f} bytes/s per direction)")
     print("frame = header 10 + payload + CRC 2 (+ signature 13); payload 'full' = before MAVLink 2")
-    print("trailing-zero truncation (the budget uses it: worst case), 'typ' = a representative frame,\n")
+    print("trailing-zero truncation (the budget uses it: worst case), 'typ' = a representative frame,")
     print("'ms sig' = time on the wire of one signed frame\n")
     hdr = f"{'message':<26}{'id':>6}{'payload':>8}{'frame':>7}{'signed':>7}{'typ':>5}{'rate Hz':>9}"
     hdr += f"{'B/s':>8}{'B/s sig':>9}{'ms sig':>8}"
