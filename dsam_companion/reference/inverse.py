@@ -66,6 +66,16 @@ def attitude_from_thrust(thrust_dir_world: np.ndarray, psi_rad: float) -> np.nda
     return np.column_stack([x, y, z])
 
 
+def attitudes_from_thrust(thrust_world: np.ndarray, psi_rad: np.ndarray) -> np.ndarray:
+    """Vectorised :func:`attitude_from_thrust` over rows: (K, 3), (K,) -> (K, 3, 3)."""
+    z = thrust_world / np.linalg.norm(thrust_world, axis=1, keepdims=True)
+    x_c = np.stack([np.cos(psi_rad), np.sin(psi_rad), np.zeros_like(psi_rad)], axis=1)
+    y = np.cross(z, x_c)
+    y /= np.linalg.norm(y, axis=1, keepdims=True)
+    x = np.cross(y, z)
+    return np.stack([x, y, z], axis=2)
+
+
 def _ry(a):
     c, s = np.cos(a), np.sin(a)
     return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
@@ -203,14 +213,14 @@ def build_reference(
     # grid's highest frequencies (second differences), so each iterate's thrust direction is
     # passed through a zero-phase low-pass (smoothing_hz) before the attitude is rebuilt.
     sos = butter(2, smoothing_hz, fs=1.0 / dt_s, output="sos")
-    R = np.array([attitude_from_thrust(np.array([0.0, 0.0, 1.0]), ps) for ps in psi])
+    R = attitudes_from_thrust(np.tile([0.0, 0.0, 1.0], (K, 1)), psi)
     for _ in range(iterations):
         p_b = p_e - np.einsum("kij,kj->ki", R, r_be)
         p_com = p_b + (m_a / m) * np.einsum("kij,kj->ki", R, r_ba)
         a_com = np.gradient(np.gradient(p_com, dt_s, axis=0), dt_s, axis=0)
         thrust = m * a_com + m * g_vec - f_ref
         thrust = sosfiltfilt(sos, thrust, axis=0, padtype="constant") if K > 30 else thrust
-        R = np.array([attitude_from_thrust(thrust[k], psi[k]) for k in range(K)])
+        R = attitudes_from_thrust(thrust, psi)
     p_b = p_e - np.einsum("kij,kj->ki", R, r_be)
     v_b = np.gradient(p_b, dt_s, axis=0)
     a_b = np.gradient(v_b, dt_s, axis=0)
