@@ -50,14 +50,13 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 
 from ..config.estimation import EstimationParams
-from .quaternion import quat_conj, quat_exp, quat_log, quat_mul, skew
+from .quaternion import quat_conj, quat_exp, quat_log, quat_mul
 
 # Index slices of the nominal state (16) and the error state (15).
 P_, V_, Q_, BG_, BA_ = slice(0, 3), slice(3, 6), slice(6, 10), slice(10, 13), slice(13, 16)
 DP, DV, DTH, DBG, DBA = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
 _MEAS_IDX = np.array([0, 1, 2, 6, 7, 8])
 _I3 = np.eye(3)
-_I15 = np.eye(15)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -444,8 +443,9 @@ class ErrorStateEkf:
         for k in range(3):
             self._Q2[k, 3 + k] = self._Q2[3 + k, k] = 0.5 * sa2
             self._Q3[k, k] = sa2 / 3.0
-        self._Qd = np.zeros((15, 15))
-        self._Qd_dt = -1.0
+        # Two cached Qd(dt): the regular IMU period stays cached while the odd partial steps to
+        # capture times use the other entry (most recently used first).
+        self._qcache = [[-1.0, np.zeros((15, 15))], [-1.0, np.zeros((15, 15))]]
         i0 = params.initial
         self._P0_diag = (
             np.array(
@@ -621,18 +621,18 @@ class ErrorStateEkf:
 
     def output(self) -> EkfOutput:
         """The estimate for the controller (copies; see :class:`EkfOutput`)."""
-        x = self._x
+        x = self._x.copy()
         u = self._u_last
         stale, healthy, converged = self._flags()
         return EkfOutput(
             t_s=self._t,
-            p_b_world=x[0:3].copy(),
-            v_b_world=x[3:6].copy(),
-            q_IB=x[6:10].copy(),
+            p_b_world=x[0:3],
+            v_b_world=x[3:6],
+            q_IB=x[6:10],
             omega_b_body=u[0:3] - x[10:13],
             specific_force_body=u[3:6] - x[13:16],
-            accel_bias_body=x[13:16].copy(),
-            gyro_bias_body=x[10:13].copy(),
+            accel_bias_body=x[13:16],
+            gyro_bias_body=x[10:13],
             covariance=self.kf.P.copy(),
             initialized=self.initialized,
             stale=stale,
@@ -650,12 +650,19 @@ class ErrorStateEkf:
         self.counters.mocap[res.value] += 1
 
     def _qd(self, dt: float) -> np.ndarray:
-        if abs(dt - self._Qd_dt) > 1e-12 * dt:
-            np.multiply(self._Q1, dt, out=self._Qd)
-            self._Qd += (dt * dt) * self._Q2
-            self._Qd += (dt * dt * dt) * self._Q3
-            self._Qd_dt = dt
-        return self._Qd
+        c = self._qcache
+        tol = 1e-12 * dt
+        if abs(dt - c[0][0]) <= tol:
+            return c[0][1]
+        c.reverse()
+        e = c[0]
+        if abs(dt - e[0]) > tol:
+            Q = e[1]
+            np.multiply(self._Q1, dt, out=Q)
+            Q += (dt * dt) * self._Q2
+            Q += (dt * dt * dt) * self._Q3
+            e[0] = dt
+        return e[1]
 
     def _kf_step(self, u0: np.ndarray, u1: np.ndarray, dt: float) -> None:
         """Propagate self._x (nominal) and filterpy's P (covariance) by dt; leaves Phi in self._Phi."""
@@ -795,11 +802,13 @@ class ErrorStateEkf:
         G = np.empty((n, 15, 6))
         t_j = self._rt[j]
         frac = (t_j - tc) / (t_j - t_prev)
-        Phi1 = self._rPhi[j] - _I15
-        Phi1 *= frac
-        Phi1 += _I15
-        np.matmul(Phi1, K, out=G[0])
+        # G[0] = (I + frac (Phi_j - I)) K = K + frac (Phi_j K - K)
+        G0 = G[0]
         rPhi = self._rPhi
+        np.matmul(rPhi[j], K, out=G0)
+        G0 -= K
+        G0 *= frac
+        G0 += K
         slot = j
         for k in range(1, n):
             slot = slot + 1 if slot + 1 < N else 0
@@ -884,12 +893,11 @@ class ErrorStateEkf:
     def _inject(self, dx: np.ndarray) -> None:
         """x <- x ⊞ dx, and the attitude-reset Jacobian G = I - [dtheta/2]x applied to P."""
         _boxplus_into(self._x, dx)
-        G = _I3 - 0.5 * skew(dx[DTH])
+        a, b, c = (0.5 * dx[6:9]).tolist()
+        G = np.array(((1.0, c, -b), (-c, 1.0, a), (b, -a, 1.0)))
         P = self.kf.P
         P[DTH, :] = G @ P[DTH, :]
         P[:, DTH] = P[:, DTH] @ G.T
-        P += P.T
-        P *= 0.5
 
     def _reanchor(self, p: np.ndarray, q: np.ndarray) -> None:
         """Put position and attitude on the measurement; forget their correlations; velocity

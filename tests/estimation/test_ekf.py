@@ -38,6 +38,22 @@ def test_quaternion_stays_on_the_unit_sphere(steady):
     assert np.abs(np.linalg.norm(steady.x[:, 6:10], axis=1) - 1.0).max() < 1e-12
 
 
+def test_covariance_stays_symmetric_positive_definite(steady):
+    P = steady.ekf.covariance
+    assert np.abs(P - P.T).max() < 1e-18
+    assert np.linalg.eigvalsh(P).min() > 0.0
+    assert np.all(steady.P_diag > 0.0)
+
+
+def test_steady_flight_at_the_500_hz_link_rate():
+    """The companion gets the IMU at 500 Hz over MAVLink: same targets."""
+    r = simulate(15.0, seed=7, sitl=default_sitl(**{"imu.rate_hz": 500.0}))
+    pos, vel, att = r.errors()
+    w = r.window(STEADY_FROM_S)
+    assert pos[w].max() < 5e-3 and vel[w].max() < 0.05 and att[w].max() < 1.0
+    assert np.sqrt(np.mean(pos[w] ** 2)) < 1e-3
+
+
 def test_flags_in_steady_flight(steady):
     w = steady.window(1.0)
     assert not steady.stale[w].any()
