@@ -21,7 +21,9 @@ Layers, bottom up:
     resynchronises at once instead of holding the good frame back. (A genuine frame that
     tunnels another complete MAVLink frame in its payload would be misread this way; our
     traffic does not tunnel frames.)
-  - *MAVLink 2 only*: intact MAVLink 1 frames are counted (``mavlink1``) and dropped.
+  - *MAVLink 2 only*: MAVLink 1 frames are counted (``mavlink1``) and dropped; their start
+    byte is resynchronised like a bad CRC (random bytes after a 0xFE pass a MAVLink 1 CRC far
+    more often than a MAVLink 2 one: 1-byte ids are nearly all known).
   - *Sequence check* per sender (system, component): a repeated sequence number is a
     ``duplicate``, one up to ``reorder_window`` behind the newest is ``late``; both are dropped.
     Gaps are counted (``seq_gaps`` events, ``frames_lost`` total) and the frame is accepted.
@@ -298,10 +300,10 @@ class ParserStats:
     malformed: int = 0
     unknown_id: int = 0
     truncated: int = 0  # waited-for frame cut short by a complete valid frame inside it
+    mavlink1: int = 0  # we speak MAVLink 2 only
+    bad_signature: int = 0  # the CRC does not cover the signature block
     # intact frames refused by policy (dropped whole)
-    mavlink1: int = 0
     unsigned_rejected: int = 0
-    bad_signature: int = 0
     replayed: int = 0
     stale_stream: int = 0
     duplicate: int = 0
@@ -387,19 +389,12 @@ def _crc_consistent_with_some_extra(frame: bytes | bytearray) -> bool:
 
 
 def _complete_valid_frame(buf: bytearray, j: int, n: int) -> bool:
-    """Does ``buf[j:n]`` begin with a complete frame of a known message whose CRC is valid?"""
-    if j + 3 > n:
+    """Does ``buf[j:n]`` begin with a complete MAVLink 2 frame of a known message whose CRC is
+    valid?"""
+    if j + 12 > n or buf[j] != _MAGIC_V2:
         return False
-    if buf[j] == _MAGIC_V2:
-        if j + 12 > n:
-            return False
-        body = 10 + buf[j + 1]
-        msg_id = buf[j + 7] | (buf[j + 8] << 8) | (buf[j + 9] << 16)
-    else:
-        if j + 8 > n:
-            return False
-        body = 6 + buf[j + 1]
-        msg_id = buf[j + 5]
+    body = 10 + buf[j + 1]
+    msg_id = buf[j + 7] | (buf[j + 8] << 8) | (buf[j + 9] << 16)
     if j + body + 2 > n:
         return False
     cls = dialect.mavlink_map.get(msg_id)
@@ -531,8 +526,7 @@ class MavlinkCodec:
             return False
         j = start + 1
         while j < n:
-            a, b = buf.find(b"\xfd", j), buf.find(b"\xfe", j)
-            j = a if b < 0 else b if a < 0 else min(a, b)
+            j = buf.find(b"\xfd", j)  # MAVLink 2 candidates only (see _classify on MAVLink 1)
             if j < 0:
                 return False
             if _complete_valid_frame(buf, j, n):
@@ -562,6 +556,10 @@ class MavlinkCodec:
                 st.bytes_dropped += len(data)
             elif reason == "Invalid signature":
                 why = self.mav.sig_failure
+                if data[0] == _MAGIC_V1:  # MAVLink 1 cannot be signed; see below
+                    st.mavlink1 += 1
+                    self._resync(data)
+                    return
                 if not (data[0] == _MAGIC_V2 and data[2] & _SIGNED):
                     st.unsigned_rejected += 1
                 elif why == "replayed":
@@ -585,8 +583,11 @@ class MavlinkCodec:
             return
         frame = m._msgbuf
         if frame[0] == _MAGIC_V1:
+            # We speak MAVLink 2 only. A MAVLink 1 frame's boundary is not trusted either: its
+            # 1-byte message ids are nearly all known, so random bytes after a 0xFE pass its
+            # CRC-16 far more often than a MAVLink 2 header with its sparse 3-byte ids does.
             st.mavlink1 += 1
-            st.bytes_dropped += len(frame)
+            self._resync(frame)
             return
         hdr = m._header
         # With signing on, unsigned frames (HEARTBEAT, RADIO_STATUS) are sequenced apart from

@@ -8,8 +8,12 @@ feeds the stream in random chunks. Checked, for every example:
 * nothing raises and pymavlink never threw inside the codec (``internal_errors == 0``);
 * every byte is accounted: ``bytes_in == bytes_accepted + bytes_dropped + pending``;
 * exactly the intact MAVLink 2 frames come out, in order, byte for byte; every damaged frame,
-  duplicate and MAVLink 1 frame is refused, and duplicates / MAVLink 1 are counted exactly;
+  duplicate and MAVLink 1 frame is refused; duplicates are counted exactly;
 * the result does not depend on how the stream was split into chunks.
+
+"Exactly" holds up to the strength of MAVLink's checks: a damaged frame passes only if its
+CRC-16 (and, signed, its 48-bit signature) collides by chance; the examples are derandomized
+(and the signing timestamps fixed), so the streams, and the verdict, are the same on every run.
 """
 
 from __future__ import annotations
@@ -82,7 +86,12 @@ def _build_stream(
                 frame[bit // 8] ^= 1 << (bit % 8)
             damaged = True
         elif r < p_flip + p_trunc:
-            frame = frame[: int(rng.integers(1, len(frame)))]
+            cut = int(rng.integers(1, len(frame)))
+            # A byte that differs from the one cut off (and is no start byte) follows, so the
+            # bytes after the cut can never complete the frame as it was: a frame completed
+            # from the following bytes differs in a CRC- or signature-covered byte.
+            sep = next(b for b in (0x00, 0x01, 0x02) if b != frame[cut])
+            frame = frame[:cut] + bytes([sep])
             damaged = True
         else:
             damaged = False
@@ -144,7 +153,7 @@ def test_mutated_frame_stream(seed: int, r: tuple[float, float, float, float, fl
         s = codec.stats
         assert s.frames_accepted == len(expected)
         assert s.duplicate == n_dup
-        assert s.mavlink1 == n_v1
+        assert s.mavlink1 >= n_v1  # (plus any 0xFE in the rescanned bytes that passed a v1 CRC)
         assert s.late == 0
     assert got_whole == expected
     assert got_chunked == expected
@@ -178,6 +187,8 @@ def test_mutated_signed_stream(seed: int, r: tuple[float, float, float, float, f
         MavlinkCodec(int(s), int(c), signing_key=KEY, signing_link_id=i)
         for i, (s, c) in enumerate(rng.integers(1, 255, (3, 2)))
     ]
+    for tx in signers:  # a fixed start (year ~2037) ahead of the wall clock: reproducible bytes
+        tx.mav.signing.timestamp = 2**46
     stream, expected, n_dup, n_v1, _ = _build_stream(seed, *r, signers=signers)
     rx = MavlinkCodec(1, 191, signing_key=KEY, accept_unsigned=())
     got = [bytes(m.get_msgbuf()) for m in rx.feed(stream) + rx.feed(FLUSH)]
@@ -186,5 +197,5 @@ def test_mutated_signed_stream(seed: int, r: tuple[float, float, float, float, f
     assert got == expected
     assert s.replayed == n_dup  # exact repeats carry a used timestamp
     assert s.duplicate == 0
-    assert s.unsigned_rejected == n_v1  # MAVLink 1 frames cannot be signed
+    assert s.mavlink1 >= n_v1 and s.unsigned_rejected == 0  # MAVLink 1 frames cannot be signed
     assert s.unsigned_accepted == 0
