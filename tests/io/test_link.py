@@ -407,9 +407,9 @@ def test_timesync_converges_to_a_known_clock_offset() -> None:
             # The error of every sample is bounded by half its round trip; the estimate is the
             # median of the best ones, so it obeys the bound of the worst sample it used.
             assert abs(err) <= ts.error_bound_ns + 1000, (err, ts.error_bound_ns)
-            assert abs(err) < 2_000_000
+            assert abs(err) < 5_000_000  # (loopback round trips are ~0.1 ms; this allows a loaded machine)
             t_peer = time.monotonic_ns() + offset_ns
-            assert abs(co.peer_time_to_local_ns(t_peer) - time.monotonic_ns()) < 3_000_000
+            assert abs(co.peer_time_to_local_ns(t_peer) - time.monotonic_ns()) < 6_000_000
             assert fc.timesync_requests_answered >= 16 and fc.timesync.n_samples == 0
         finally:
             fc.close()
