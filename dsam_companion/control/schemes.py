@@ -95,6 +95,7 @@ from .indi import (
 from .tilt import TiltPrioritizedAttitude, eta1_correction, quat_to_rot
 
 SCHEME_NAMES = ("nmpc-ff", "nmpc-ff-indi", "nmpc-ff-cindi")
+JOINT_COMMANDS = ("planned_position", "pd_reference")
 COUPLINGS = ("whole-body", "decoupled")
 
 
@@ -218,6 +219,7 @@ class Scheme:
         *,
         coupling: str = "whole-body",
         arm_correction: bool = True,
+        joint_command: str = "planned_position",
     ):
         if name not in SCHEME_NAMES:
             raise ValueError(f"unknown scheme {name!r}; choose one of {list(SCHEME_NAMES)}")
@@ -231,6 +233,9 @@ class Scheme:
         self.coupling = coupling
         self.whole_body = coupling == "whole-body"
         self.arm_correction = bool(arm_correction)
+        if joint_command not in JOINT_COMMANDS:
+            raise ValueError(f"unknown joint_command {joint_command!r}; choose one of {list(JOINT_COMMANDS)}")
+        self.joint_command = joint_command
         self.vehicle = vehicle
         self.controller = controller
         self.nmpc = nmpc
@@ -372,6 +377,21 @@ class Scheme:
         self._w_ref = x[1, X_W].copy()
         self._thrust_plan = float(self._G1t_thrust @ (self._u0[0:4] * self._u0[0:4]))
 
+    def _servo_goal(self, plan, u0: np.ndarray, k: int) -> np.ndarray:
+        """The position goal for the joint servos. ``pd_reference``: the NMPC's input eta_r, the
+        set point of its PD arm model 4-13 (literal thesis). ``planned_position``: the joint angle
+        the plan predicts one inner period ahead, interpolated along the plan's states. A position
+        servo that is not the PD model turns eta_r's lead (eta_r - eta = (eta_ddot + kd eta_dot)/kp)
+        into velocity, which the NMPC then chases: with a Dynamixel-like servo the arm runs away
+        (see the README); the planned position has no such lead."""
+        if self.joint_command == "pd_reference":
+            return u0[4:6]
+        x = getattr(plan, "x_traj", None)
+        if x is None or len(x) < 2:
+            return u0[4:6]
+        a = min(((k - self._plan_tick) + 1) / (self.inner_rate_hz * self.step_s), 1.0)
+        return (1.0 - a) * x[0, X_ETA] + a * x[1, X_ETA]
+
     def _joints(self, eta_r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         out = np.minimum(np.maximum(eta_r, self._joint_min), self._joint_max)
         return out, out != eta_r
@@ -408,6 +428,7 @@ class Scheme:
         plan = self.plan
         u0 = self._u0
         vi = self._vi
+        eta_servo = self._servo_goal(plan, u0, k)
 
         alloc = None
         tau_cmd = None
@@ -418,11 +439,11 @@ class Scheme:
         if self.name == "nmpc-ff":
             rotors = np.minimum(np.maximum(u0[0:4], self._speed_min), self._speed_max)
             rotor_sat = rotors != u0[0:4]
-            eta_r = u0[4:6]
+            eta_r = eta_servo
         else:
             if self.name == "nmpc-ff-indi":
                 wdot_cmd = vi.omega_dot_body
-                eta_r = u0[4:6]
+                eta_r = eta_servo
                 thrust_cmd = self._thrust_plan
             else:  # nmpc-ff-cindi
                 if self.whole_body:
@@ -446,9 +467,9 @@ class Scheme:
                 wdot_cmd = tc.omega_dot_cmd_body
                 q_d = tc.q_d
                 if self.arm_correction:
-                    eta_r = eta1_correction(u0[4:6], wdot_cmd, vi.omega_dot_body, self.kp_arm)
+                    eta_r = eta1_correction(eta_servo, wdot_cmd, vi.omega_dot_body, self.kp_arm)
                 else:
-                    eta_r = u0[4:6]
+                    eta_r = eta_servo
                 thrust_cmd = float(T_cmd @ R[:, 2])
             w_att = y[self._s_att_w]
             tau_f = self._G1t_tau @ (w_att * w_att)
@@ -506,6 +527,7 @@ def build_scheme(
     *,
     coupling: str = "whole-body",
     arm_correction: bool = True,
+    joint_command: str = "planned_position",
     nmpc: NmpcSolver | None = None,
     **nmpc_kwargs,
 ) -> Scheme:
@@ -515,5 +537,12 @@ def build_scheme(
 
         nmpc = NmpcFF(vehicle, controller, **nmpc_kwargs)
     return Scheme(
-        name, vehicle, controller, nmpc, reference, coupling=coupling, arm_correction=arm_correction
+        name,
+        vehicle,
+        controller,
+        nmpc,
+        reference,
+        coupling=coupling,
+        arm_correction=arm_correction,
+        joint_command=joint_command,
     )
