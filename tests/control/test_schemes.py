@@ -95,7 +95,16 @@ def hover_input(vehicle, w_hover, *, extra_acc_world=(0.0, 0.0, 0.0), gyro=(0.0,
     )
 
 
-def make(name, vehicle, controller, w_hover, coupling="whole-body", acc=None, ref_log=None):
+def make(
+    name,
+    vehicle,
+    controller,
+    w_hover,
+    coupling="whole-body",
+    acc=None,
+    ref_log=None,
+    joint_command="pd_reference",
+):
     nmpc = StandInNmpc(np.r_[w_hover, ETA], acc)
 
     def reference(t_s):
@@ -103,7 +112,10 @@ def make(name, vehicle, controller, w_hover, coupling="whole-body", acc=None, re
             ref_log.append(t_s)
         return Ref(x_ref=np.zeros(17))
 
-    return Scheme(name, vehicle, controller, nmpc, reference, coupling=coupling), nmpc
+    scheme = Scheme(
+        name, vehicle, controller, nmpc, reference, coupling=coupling, joint_command=joint_command
+    )
+    return scheme, nmpc
 
 
 def run(scheme, inp, n, t0=0.0):
@@ -168,6 +180,28 @@ def test_nmpc_ff_passes_the_nmpc_input_through(vehicle, controller, w_hover):
     np.testing.assert_array_equal(cmd.diagnostics.rotor_saturated, [False, False, True, False])
     np.testing.assert_allclose(cmd.joint_positions_rad, [0.2, math.pi])  # clipped to the joint limit
     np.testing.assert_array_equal(cmd.diagnostics.joint_saturated, [False, True])
+
+
+@pytest.mark.parametrize("name", SCHEME_NAMES)
+def test_planned_position_servo_goal_follows_the_plan(name, vehicle, controller, w_hover):
+    """joint_command='planned_position': the servo goal is the plan's joint angle one inner
+    period ahead (interpolated between the plan's first two states), not the PD set point."""
+    scheme, nmpc = make(name, vehicle, controller, w_hover, joint_command="planned_position")
+    nmpc.u0 = np.r_[w_hover, 0.9, 0.9]  # a PD set point far from the plan
+    inp = hover_input(vehicle, w_hover)
+    x_plan = np.tile(inp.nmpc_state(), (21, 1))
+    step = np.array([0.05, -0.02])
+    x_plan[:, 13:15] += np.arange(21)[:, None] * step  # the plan moves the joints
+    nmpc.script[0] = {"x_traj": x_plan}
+    cmds = run(scheme, inp, 3)
+    for i, c in enumerate(cmds):
+        a = (i + 1) / 25.0  # 25 inner ticks per 0.05 s plan step
+        expected = x_plan[0, 13:15] + a * step
+        if name == "nmpc-ff-cindi":  # 4-62 corrects eta1 on top
+            np.testing.assert_allclose(c.joint_positions_rad[1], expected[1], atol=1e-12)
+        else:
+            np.testing.assert_allclose(c.joint_positions_rad, expected, atol=1e-12)
+        assert abs(c.joint_positions_rad[1] - 0.9) > 0.5
 
 
 def test_indi_follows_the_plans_angular_acceleration(vehicle, controller, w_hover):
