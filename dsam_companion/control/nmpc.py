@@ -148,6 +148,7 @@ _RESIDUALS = (
 )
 
 STATUS_NAMES = {
+    -1: "call_failed",
     0: "success",
     1: "max_iterations",
     2: "min_step",
@@ -220,7 +221,7 @@ class NmpcReference:
 
     def stage_matrix(self, N: int, out: np.ndarray | None = None) -> np.ndarray:
         """Validate and pack into the (N+1, 38) parameter matrix of the compiled step (into
-        ``out`` if given)."""
+        ``out`` if given); quaternions and normals within 1e-3 of unit length are normalised."""
         rows = N + 1
         P = np.empty((rows, NP)) if out is None else out
         for name, sl in _P_SLICES.items():
@@ -235,11 +236,17 @@ class NmpcReference:
         if not np.isfinite(P).all():
             bad = [n for n, sl in _P_SLICES.items() if not np.isfinite(P[:, sl]).all()]
             raise ValueError(f"NmpcReference: non-finite values in {', '.join(bad)}")
-        e_n, q = P[:, 35:38], P[:, 6:10]
-        if np.abs(np.einsum("ij,ij->i", e_n, e_n) - 1.0).max() > 2e-6:
-            raise ValueError("NmpcReference.e_n: every surface normal must be a unit vector")
-        if np.abs(np.einsum("ij,ij->i", q, q) - 1.0).max() > 2e-6:
-            raise ValueError("NmpcReference.x_ref: every reference quaternion must be a unit quaternion")
+        # unit vectors: rounding (e.g. interpolated quaternions) is normalised away, anything
+        # further than 1e-3 from unit length is a caller bug
+        for sl, what in (
+            (slice(35, 38), "e_n: every surface normal"),
+            (slice(6, 10), "x_ref: every quaternion"),
+        ):
+            v = P[:, sl]
+            n2 = np.einsum("ij,ij->i", v, v)
+            if np.abs(n2 - 1.0).max() > 2e-3:
+                raise ValueError(f"NmpcReference.{what} must have unit length (norms {np.sqrt(n2).round(6)})")
+            v /= np.sqrt(n2)[:, None]
         return P
 
 
@@ -247,11 +254,12 @@ class NmpcReference:
 class NmpcSolution:
     """Result of one :meth:`NmpcFF.solve`.
 
-    u0 (6,) input to apply now; x_traj (N+1, 17) planned states (x_traj[0] is the measured x0);
-    u_traj (N, 6) planned inputs; status: HPIPM status code (0 success, see ``STATUS_NAMES``;
-    -1 when no QP was solved: a fallback without a solve, or a non-finite result) and its name
-    (``status_str``, also 'late' / 'non_finite' / 'shifted' / 'hover' when relevant); ok: this
-    step's own solution is used; solve_time_s: wall time of the whole ``solve`` call;
+    u0 (6,) input to apply now (= u_traj[0]); x_traj (N+1, 17) planned states (x_traj[0] is the
+    measured x0; for a "shifted" fallback it is the old plan's state at this time); u_traj (N, 6)
+    planned inputs; status: HPIPM status code (0 success, 1..4 see ``STATUS_NAMES``, -1 a
+    non-finite result or a failed call); status_str: "success", an HPIPM failure name, "late"
+    (solved, but after ``deadline_s``), "non_finite" or "call_failed"; ok: this step's own
+    solution is used; solve_time_s: wall time of the whole ``solve`` call;
     iterations: interior-point iterations of the last QP; fallback_used: None, "shifted" or
     "hover"; cost: the Gauss–Newton objective at the linearisation point; max_gap: the largest
     multiple-shooting gap |x_{k+1} - f_d(x_k, u_k)| at the linearisation point.
@@ -1013,14 +1021,14 @@ class NmpcFF:
         lg = self._last_good
         if lg is not None and self._fails <= self.max_shifted_fallbacks:
             stages = self._since_good_s / self.step_s
-            Xs, Us = self._shift(lg.x_traj[1:], lg.u_traj, lg.x_traj[0], stages)
-            # the input to apply now is the one the last good plan holds at this time
-            k_now = min(int(np.floor(stages + 1e-9)), self.N - 1)
-            u_now = lg.u_traj[k_now].copy()
-            x_start = self._shift_x0(lg, stages)
+            Xs, _ = self._shift(lg.x_traj[1:], lg.u_traj, lg.x_traj[0], stages)
+            # inputs as the last good plan holds them (zero-order hold over its stages) at the
+            # times of the new stages; the first is the one to apply now
+            held = np.minimum(np.floor(np.arange(self.N) + stages + 1e-9).astype(int), self.N - 1)
+            Us = lg.u_traj[held]
             return NmpcSolution(
-                u0=u_now,
-                x_traj=np.vstack([x_start, Xs]),
+                u0=Us[0].copy(),
+                x_traj=np.vstack([self._shift_x0(lg, stages), Xs]),
                 u_traj=Us,
                 status=status,
                 status_str=reason,

@@ -546,8 +546,9 @@ def test_late_solves_return_the_shifted_plan_then_hover_then_recover(fresh):
     for i in range(1, K + 1):
         s = fresh.solve(x0, ref)
         assert not s.ok and s.fallback_used == "shifted" and s.status_str == "late"
-        k_now = int(np.floor(i * stage_per_call + 1e-9))
-        assert np.array_equal(s.u0, good.u_traj[k_now])
+        held = np.minimum(np.floor(np.arange(fresh.N) + i * stage_per_call + 1e-9).astype(int), fresh.N - 1)
+        assert np.array_equal(s.u_traj, good.u_traj[held])  # the old plan's held inputs, in time
+        assert np.array_equal(s.u0, s.u_traj[0])
         assert s.x_traj.shape == good.x_traj.shape and s.u_traj.shape == good.u_traj.shape
         # the shifted plan starts where the last good plan is i periods later
         t = i * stage_per_call
@@ -625,11 +626,23 @@ def test_bad_inputs_raise_clear_errors(fresh):
     with pytest.raises(ValueError, match="e_n"):
         fresh.solve(x0, r)
     r = NmpcReference.stationary(fresh, x0)
+    r.x_ref[:, 6:10] *= 1.01
+    with pytest.raises(ValueError, match="quaternion"):
+        fresh.solve(x0, r)
+    r = NmpcReference.stationary(fresh, x0)
     r.F_hat = np.array([0.0, np.nan, 0.0])
     with pytest.raises(ValueError, match="F_hat"):
         fresh.solve(x0, r)
     # nothing of that reached the solver's state: the next good call is a normal first solve
-    assert fresh.solve(x0, ref).ok
+    first = fresh.solve(x0, ref)
+    assert first.ok
+    # rounding-level deviations from unit length are normalised, not refused
+    fresh.reset()
+    r = NmpcReference.stationary(fresh, offset_problem(fresh)[1].x_ref[0])
+    r.x_ref[:, 6:10] *= 1.0 + 1e-5
+    r.e_n[:] *= 1.0 - 1e-5
+    again = fresh.solve(x0, r)
+    assert np.allclose(again.u_traj, first.u_traj, rtol=1e-9, atol=1e-6)
 
 
 # ---------------------------------------------------------------------------------------------
