@@ -600,8 +600,9 @@ class NmpcFF:
     """The NMPC-FF controller (see module doc). ``solve(x0, ref)`` runs one RTI step.
 
     Arguments: ``force_in_dynamics`` / ``force_in_cost`` select the ablations of 5-1-4;
-    ``codegen`` True (compile, raise if impossible), False (interpreted) or "auto" (compile if
-    gcc is there, else interpreted with a warning); ``substeps`` RK4 sub-steps per stage;
+    ``codegen`` True (compile, raise if impossible), False (interpreted) or "auto" (compile; if
+    that is impossible — no gcc, generated code of an unsupported CasADi version — interpreted,
+    with a warning); ``substeps`` RK4 sub-steps per stage;
     ``deadline_s`` a step slower than this counts as failed (default one NMPC period);
     ``max_shifted_fallbacks`` consecutive failures answered by the shifted plan before hover;
     ``shift_s`` warm-start advance per call (default one NMPC period); ``initial_guess`` "hold"
@@ -670,20 +671,23 @@ class NmpcFF:
         self._conic = ca.conic("nmpc_qp", "hpipm", {"h": h_sp, "a": a_sp}, qp_opts)
         if codegen not in (True, False, "auto"):
             raise ValueError("codegen must be True, False or 'auto'")
-        if codegen == "auto" and not _codegen.have_compiler():
-            warnings.warn(
-                "NmpcFF: gcc not found, using the interpreted solver (about 5x slower)",
-                RuntimeWarning,
-                stacklevel=2,
-            )
-            codegen = False
-        self.codegen = bool(codegen)
         self._compiled = None
         self.last_compiled_call_s = float("nan")  # wall time of the compiled call inside the last step
+        if codegen is not False:
+            try:
+                self._compiled = _codegen.compile_cached(
+                    self._rti_function(), link_hpipm=True, directory=cache_dir
+                )
+            except _codegen.CodegenError as exc:
+                if codegen is True:
+                    raise
+                warnings.warn(
+                    f"NmpcFF: no compiled solver ({exc}); using the interpreted one (about 5x slower)",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
+        self.codegen = self._compiled is not None
         if self.codegen:
-            self._compiled = _codegen.compile_cached(
-                self._rti_function(), link_hpipm=True, directory=cache_dir
-            )
             self._rti = self._compiled.function
             f = self._rti
             self._buf_in = [np.zeros(f.sparsity_in(i).nnz()) for i in range(f.n_in())]
