@@ -5,7 +5,9 @@ The thesis uses the planner of its reference [63]; this is an inverse-kinematics
 consistent with the model instead:
 
 1. heading: psi = atan2(n_e,y, n_e,x), or the given psi when n_e is (near) vertical;
-2. joints: eta1 from the trajectory's schedule, eta2 = 0 (as in every experiment of the thesis);
+2. joints: eta2 = 0 (as in every experiment of the thesis); eta1 from the trajectory's schedule,
+   or, where the trajectory leaves it free (``eta1_rad = None``), the angle that points the arm
+   along n_e given the base attitude: eta1 = atan2(-n_B,z, n_B,x) with n_B = R_IB^T n_e;
 3. base attitude: body z along the thrust the whole vehicle needs,
    T = m a_com + m g e3 - i_c f_n e_n  (composite CoG acceleration, reference contact force on
    the vehicle), body x in the heading plane (as 4-58 ... 4-60);
@@ -17,6 +19,10 @@ consistent with the model instead:
    makes plain iteration diverge above ~1 Hz. Measured residual (tests): the force the base
    must produce deviates from body z by < 2.5 % of the thrust (worst during min-jerk approaches),
    < 0.6 % on the eight.
+
+Joint-input references (the NMPC's eta_r) are eta itself, or with ``arm_model_gains = (kp, kd)``
+the set point of the PD arm model 4-13 that reproduces the reference joint motion,
+eta + (eta_ddot + kd eta_dot) / kp.
 
 Rotor-speed references are the G~1^-1 speeds of the reference's own inverse dynamics
 (M v_dot + h - J_E^T F over the six base rows), clipped to the rotor limits.
@@ -174,6 +180,7 @@ def build_reference(
     *,
     dt_s: float = 0.005,
     transition_width_m: float = 0.01,
+    arm_model_gains: tuple[float, float] | None = None,
     iterations: int = 5,
     smoothing_hz: float = 2.0,
     model: DSAMModel | None = None,
@@ -187,7 +194,7 @@ def build_reference(
     targets = [trajectory(float(tk)) for tk in t]
     p_e = np.array([g.p_e_world_m for g in targets])
     n_e = np.array([g.n_e_world for g in targets])
-    eta1 = np.array([g.eta1_rad for g in targets])
+    eta1 = np.array([np.nan if g.eta1_rad is None else g.eta1_rad for g in targets])
     f_n = np.array([g.f_n_ref_n for g in targets])
     p_c = np.array([g.p_c_world_m for g in targets])
     e_n = np.array([g.e_n_world for g in targets])
@@ -204,9 +211,18 @@ def build_reference(
     m_b, m_a = vehicle.base.mass_kg, arm.mass_kg
     m = m_b + m_a
     g_vec = np.array([0.0, 0.0, vehicle.gravity_mps2])
-    R_BA = np.array([_ry(a) for a in eta1])  # eta2 = 0
-    r_be = arm.p_br_body_m + np.einsum("kij,j->ki", R_BA, arm.p_re_arm_m)
-    r_ba = arm.p_br_body_m + np.einsum("kij,j->ki", R_BA, arm.p_ra_arm_m)
+    free = np.isnan(eta1)
+
+    def arm_offsets(eta1_now):
+        R_BA = np.array([_ry(a) for a in eta1_now])  # eta2 = 0
+        return (
+            arm.p_br_body_m + np.einsum("kij,j->ki", R_BA, arm.p_re_arm_m),
+            arm.p_br_body_m + np.einsum("kij,j->ki", R_BA, arm.p_ra_arm_m),
+        )
+
+    def eta1_from_direction(R):
+        n_B = np.einsum("kji,kj->ki", R, n_e)
+        return np.where(free, np.arctan2(-n_B[:, 2], n_B[:, 0]), eta1)
 
     # The composite CoG sits at p_e - R c with c = r_be - (m_a/m) r_ba (body frame), so a_com
     # contains d^2(R c)/dt^2: the attitude appears on both sides. Plain iteration amplifies the
@@ -215,12 +231,16 @@ def build_reference(
     sos = butter(2, smoothing_hz, fs=1.0 / dt_s, output="sos")
     R = attitudes_from_thrust(np.tile([0.0, 0.0, 1.0], (K, 1)), psi)
     for _ in range(iterations):
+        eta1 = eta1_from_direction(R)
+        r_be, r_ba = arm_offsets(eta1)
         p_b = p_e - np.einsum("kij,kj->ki", R, r_be)
         p_com = p_b + (m_a / m) * np.einsum("kij,kj->ki", R, r_ba)
         a_com = np.gradient(np.gradient(p_com, dt_s, axis=0), dt_s, axis=0)
         thrust = m * a_com + m * g_vec - f_ref
         thrust = sosfiltfilt(sos, thrust, axis=0, padtype="constant") if K > 30 else thrust
         R = attitudes_from_thrust(thrust, psi)
+    eta1 = eta1_from_direction(R)
+    r_be, _ = arm_offsets(eta1)
     p_b = p_e - np.einsum("kij,kj->ki", R, r_be)
     v_b = np.gradient(p_b, dt_s, axis=0)
     a_b = np.gradient(v_b, dt_s, axis=0)
@@ -250,6 +270,9 @@ def build_reference(
         w2 = rotors.speeds_squared_for(gen[3:6], force_body_z)
         u_ref[k, :4] = np.sqrt(np.clip(w2, w_lo**2, w_hi**2))
         u_ref[k, 4:] = eta[k]
+    if arm_model_gains is not None:  # the PD set point (4-13) that produces the reference motion
+        kp, kd = arm_model_gains
+        u_ref[:, 4:] = eta + (eta_ddot + kd * eta_dot) / kp
     return ReferenceTable(
         t_s=t,
         x_ref=x_ref,

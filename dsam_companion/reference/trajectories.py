@@ -30,7 +30,7 @@ SQRT1_2 = float(np.sqrt(0.5))
 class EETarget:
     p_e_world_m: np.ndarray
     n_e_world: np.ndarray
-    eta1_rad: float
+    eta1_rad: float | None  # None: free, the inverse kinematics points the arm along n_e
     psi_rad: float
     f_n_ref_n: float  # reference normal contact force magnitude (N); 0 in free flight
     p_c_world_m: np.ndarray  # a point on the contact surface (any point when there is none)
@@ -88,7 +88,7 @@ def eight(
     amplitude_m: float = 1.0,
     center_world_m=(0.0, 0.0, 0.0),
     n_e=(0.0, 1.0, 0.0),
-    eta1_rad: float = 0.0,
+    eta1_rad: float | None = None,
     psi_rad: float = np.pi / 2,
 ) -> Trajectory:
     """Eq. 5-1 with t (erratum 7): e_x = A sin(2 pi f tau), e_y = A cos(2 pi f tau) sin(2 pi f tau),

@@ -165,9 +165,11 @@ def run_closed_loop(
     seed: int = 0,
     progress_label: str | None = None,
     nmpc_kwargs: dict | None = None,
+    scheme_kwargs: dict | None = None,
 ) -> tuple[FlightRecord, bool, Scheme]:
     """Fly ``reference`` for ``duration_s`` with ground-truth state feedback; returns the record,
-    whether the run diverged (then stopped early) and the scheme."""
+    whether the run diverged (then stopped early) and the scheme. The NMPC's wall-clock deadline
+    is off (``deadline_s = inf``) so that results do not depend on the machine's load."""
     from sitl.plant import Plant  # the SITL stands beside the stack
 
     model = DSAMModel(vehicle)
@@ -180,7 +182,8 @@ def run_closed_loop(
         coupling=coupling,
         force_in_dynamics=force_in_dynamics,
         force_in_cost=force_in_cost,
-        **(nmpc_kwargs or {}),
+        **(scheme_kwargs or {}),
+        **{"deadline_s": math.inf, **(nmpc_kwargs or {})},
     )
     plant = Plant(vehicle, sitl, seed=seed)
     x0 = reference.x_ref[0]

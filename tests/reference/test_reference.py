@@ -175,3 +175,24 @@ def test_reference_penetration_depth_is_a_parameter(surface, behind):
     b = surface_writing(surface=surface, behind_m=behind)(10.0)
     np.testing.assert_allclose(b.p_c_world_m, a.p_c_world_m)  # the surface does not move
     assert (b.p_c_world_m - b.p_e_world_m) @ b.e_n_world == pytest.approx(behind, abs=1e-9)
+
+
+def test_free_eta1_points_the_arm_along_the_reference_direction(eight_reference, vehicle):
+    """The eight leaves eta1 free: the joint reference keeps the EE direction exactly on n_e
+    while the base pitches and rolls."""
+    ref = eight_reference
+    model = DSAMModel(vehicle)
+    worst = 0.0
+    for k in range(0, len(ref.t_s), 97):
+        x = ref.x_ref[k]
+        _, R_IE = model.ee_pose(np.r_[x[0:3], x[6:10], x[13:15]])
+        worst = max(worst, np.linalg.norm(R_IE[:, 0] - ref.n_e_ref_world[k]))
+    assert worst < 1e-9
+    assert np.abs(ref.x_ref[:, 13]).max() > 0.1  # the arm really moves (the base pitches ~18 deg)
+
+
+def test_joint_input_reference_reproduces_the_joint_motion(vehicle):
+    ref = build_reference(eight(), vehicle, 22.0, arm_model_gains=(100.0, 20.0))
+    eta, eta_dot = ref.x_ref[:, 13:15], ref.x_ref[:, 15:17]
+    modelled = 100.0 * (ref.u_ref[:, 4:6] - eta) - 20.0 * eta_dot  # 4-13 with the input reference
+    np.testing.assert_allclose(modelled, ref.eta_ddot_rad_s2, atol=1e-9)
