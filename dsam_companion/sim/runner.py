@@ -276,6 +276,7 @@ def run_experiment(
         vehicle,
         exp.duration_s + horizon_s + 0.1,
         transition_width_m=controller.contact.transition_width_m,
+        arm_model_gains=(controller.arm_model.kp_arm_per_s2, controller.arm_model.kd_arm_per_s),
     )
     t0 = time.perf_counter()
     rec, diverged, _ = run_closed_loop(
