@@ -1,0 +1,294 @@
+"""The companion's transport-free core: ``tick(sample) -> TickOutput``.
+
+One call per flight-controller sensor frame (500 Hz): IMU into the EKF, buffered mocap poses
+into the EKF at their capture times, joint angles through an alpha-beta tracker (the encoders
+run slower than the frame rate), the state machine (health, failsafes, operator commands), the
+mission reference for the current phase, and the control scheme (NMPC every 5th tick inside the
+scheme). It knows nothing of sockets: the runtime process and the tests feed it the same way.
+
+Commands are returned only in states that command the motors (armed on the ground: idle speed;
+flying: the scheme). A command with any non-finite number is never returned: it is replaced by
+the safe hover command for the current joint angles and reported.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..config.controller import ControllerParams
+from ..config.estimation import EstimationParams
+from ..config.vehicle import VehicleParams
+from ..control.schemes import ControlInput, Scheme, build_scheme
+from ..estimation.ekf import ErrorStateEkf
+from ..model import DSAMModel
+from ..reference import ReferenceTable, min_jerk
+from .mission import Mission, Phase
+from .statemachine import Command, Event, FailsafeTimeouts, Health, Severity, State, StateMachine
+
+
+@dataclass(frozen=True)
+class FcSample:
+    """One flight-controller sensor frame in SI units, time on the FC clock (s)."""
+
+    t_s: float
+    gyro_body_rad_s: np.ndarray
+    specific_force_body_mps2: np.ndarray
+    rotor_speed_rad_s: np.ndarray
+    joint_angle_rad: np.ndarray
+
+
+@dataclass(frozen=True)
+class TickOutput:
+    t_s: float
+    state: State
+    rotor_speed_cmd_rad_s: np.ndarray | None  # None: send nothing (the FC's failsafe rules)
+    joint_cmd_rad: np.ndarray | None
+    events: list[Event]
+    q_est: np.ndarray
+    v_est: np.ndarray
+    p_e_ref_world_m: np.ndarray
+    n_e_ref_world: np.ndarray
+    nmpc_ok: bool
+    nmpc_solved: bool
+    f_ext_world_n: np.ndarray
+
+
+class JointTracker:
+    """alpha-beta tracker of the joint angles: smooth angle and rate from held encoder values.
+    Critically damped g-h gains for theta = 0.8: alpha = 1 - theta^2, beta = (1 - theta)^2."""
+
+    def __init__(self, alpha: float = 0.36, beta: float = 0.04):
+        self.alpha, self.beta = alpha, beta
+        self.eta = np.zeros(2)
+        self.eta_dot = np.zeros(2)
+        self.t: float | None = None
+
+    def update(self, t_s: float, eta_meas: np.ndarray) -> None:
+        if self.t is None:
+            self.eta = np.array(eta_meas, dtype=float)
+            self.t = t_s
+            return
+        dt = t_s - self.t
+        self.t = t_s
+        if dt <= 0:
+            return
+        pred = self.eta + dt * self.eta_dot
+        r = eta_meas - pred
+        self.eta = pred + self.alpha * r
+        self.eta_dot = self.eta_dot + (self.beta / dt) * r
+
+
+@dataclass
+class CoreOptions:
+    scheme: str = "nmpc-ff-cindi"
+    coupling: str = "whole-body"
+    idle_speed_rad_s: float = 150.0
+    ground_z_m: float = 0.08  # base CoG height when resting on the landing gear (world z)
+    spinup_s: float = 1.0  # take-off: rotors ramp from idle to hover before the climb
+    climb_speed_mps: float = 0.4  # take-off: peak climb speed of the min-jerk climb
+    land_speed_mps: float = 0.4
+    landed_height_m: float = 0.015
+    max_takeoff_offset_m: float = 0.1
+    timeouts: FailsafeTimeouts = field(default_factory=FailsafeTimeouts)
+    nmpc_kwargs: dict = field(default_factory=dict)
+
+
+class CompanionCore:
+    def __init__(
+        self,
+        vehicle: VehicleParams,
+        controller: ControllerParams,
+        estimation: EstimationParams,
+        trajectory: ReferenceTable,
+        options: CoreOptions | None = None,
+    ):
+        self.options = opt = options or CoreOptions()
+        self.vehicle = vehicle
+        self.model = DSAMModel(vehicle)
+        self.ekf = ErrorStateEkf(estimation, vehicle.gravity_mps2)
+        self.joints = JointTracker()
+        self.sm = StateMachine(opt.timeouts)
+        self.mission = Mission(
+            self.model,
+            trajectory,
+            controller.nmpc.horizon_steps,
+            controller.nmpc.step_s,
+            climb_speed_mps=opt.climb_speed_mps,
+            land_speed_mps=opt.land_speed_mps,
+            ground_z_m=opt.ground_z_m,
+        )
+        self.scheme: Scheme = build_scheme(
+            opt.scheme, vehicle, controller, self.mission, coupling=opt.coupling, **opt.nmpc_kwargs
+        )
+        self._mocap: list = []
+        self._t_imu: float = -math.inf
+        self._t_mocap: float = -math.inf
+        self._t_joint: float = -math.inf
+        self._prev_state = self.sm.state
+        self._spinup_until = -math.inf
+        self._spinup_from = 0.0
+        self._w_hover = self.model.hover_rotor_speeds(np.zeros(2))
+        self._last_rotors = np.zeros(4)
+        self._events_sent = 0
+        self.dropped_commands = 0
+        self.ticks = 0
+
+    # -- inputs -----------------------------------------------------------------------------------
+    def on_mocap(self, reading) -> None:
+        """A pose (``t_capture_s`` on the FC clock, ``occluded``, ``p_world_m``, ``q_wxyz``);
+        fused at the next tick."""
+        self._mocap.append(reading)
+
+    def command(self, t_s: float, cmd: Command) -> tuple[bool, str]:
+        """An operator command; refused (with the reason) where the state machine or the
+        vehicle's position does not allow it."""
+        if cmd is Command.TAKEOFF and self.ekf.initialized:
+            p = self.ekf.output().p_b_world
+            d = float(np.hypot(*(p[0:2] - self.mission.start_x[0:2])))
+            if d > self.options.max_takeoff_offset_m:
+                return False, (
+                    f"refusing take-off: the vehicle is {d:.2f} m (horizontally) from the trajectory's start; "
+                    f"place it within {self.options.max_takeoff_offset_m:g} m"
+                )
+        ok, why = self.sm.command(t_s, cmd)
+        if ok:
+            self._on_state_change(t_s)
+        return ok, why
+
+    # -- helpers ----------------------------------------------------------------------------------
+    def _estimate(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        out = self.ekf.output()
+        q = np.r_[out.p_b_world, out.q_IB, self.joints.eta]
+        v = np.r_[out.v_b_world, out.omega_b_body, self.joints.eta_dot]
+        return q, v, out.specific_force_body, out.omega_b_body
+
+    def _x17(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        return np.r_[q[0:3], v[0:3], q[3:7], v[3:6], q[7:9], v[6:8]]
+
+    def _on_state_change(self, t_s: float) -> None:
+        new = self.sm.state
+        if new is self._prev_state:
+            return
+        self._prev_state = new
+        if not self.ekf.initialized:
+            return
+        q, v, _, _ = self._estimate()
+        x = self._x17(q, v)
+        if new is State.TAKEOFF:
+            self.scheme.reset()
+            self._spinup_until = t_s + self.options.spinup_s
+            self._spinup_from = t_s
+            self.mission.takeoff(t_s + self.options.spinup_s, x)
+        elif new is State.HOVER:
+            self.mission.hover(t_s, x if self.mission.phase is Phase.HOLD else None)
+        elif new is State.TRAJECTORY:
+            self.mission.start_trajectory(t_s)
+        elif new is State.HOLD:
+            self.mission.hold(t_s, x)
+        elif new is State.LAND:
+            self.mission.land(t_s, x)
+
+    def _safe_command(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        eta = np.clip(q[7:9], self.vehicle.arm.joint_min_rad, self.vehicle.arm.joint_max_rad)
+        try:
+            w = self.model.hover_rotor_speeds(eta)
+        except ValueError:
+            w = self.model.hover_rotor_speeds(np.zeros(2))
+        return w, eta
+
+    # -- the tick ---------------------------------------------------------------------------------
+    def tick(self, s: FcSample) -> TickOutput:
+        t = float(s.t_s)
+        self.ticks += 1
+        if self.ekf.predict(t, s.gyro_body_rad_s, s.specific_force_body_mps2):
+            self._t_imu = t
+        for m in self._mocap:
+            if not m.occluded:
+                res = self.ekf.update_mocap(m.t_capture_s, m.p_world_m, m.q_wxyz)
+                if res.value in ("accepted", "initialized", "reanchored", "pending"):
+                    self._t_mocap = max(self._t_mocap, m.t_capture_s)
+        self._mocap.clear()
+        if np.all(np.isfinite(s.joint_angle_rad)):
+            self.joints.update(t, np.asarray(s.joint_angle_rad, dtype=float))
+            self._t_joint = t
+        if np.all(np.isfinite(s.rotor_speed_rad_s)):
+            self._last_rotors = np.asarray(s.rotor_speed_rad_s, dtype=float)
+
+        out = self.ekf.output() if self.ekf.initialized else None
+        health = Health(
+            imu_age_s=t - self._t_imu,
+            mocap_age_s=t - self._t_mocap,
+            joints_age_s=t - self._t_joint,
+            estimator_converged=bool(out is not None and out.converged),
+            estimator_diverged=bool(out is not None and not out.healthy),
+        )
+        landed = False
+        q = v = None
+        if out is not None:
+            q, v, f_corr, gyro_corr = self._estimate()
+            landed = q[2] <= self.mission.ground_z_m + self.options.landed_height_m and abs(v[2]) < 0.1
+        self.sm.update(
+            t,
+            health,
+            takeoff_done=self.mission.vertical_done(t) and self.mission.phase is Phase.TAKEOFF,
+            trajectory_done=self.mission.trajectory_done(t),
+            landed=landed and self.mission.vertical_done(t) and self.mission.phase is Phase.LAND,
+        )
+        self._on_state_change(t)
+
+        rotor_cmd = joint_cmd = None
+        nmpc_ok = nmpc_solved = False
+        f_ext = np.zeros(3)
+        state = self.sm.state
+        if q is None:
+            q, v = np.r_[np.zeros(3), 1.0, np.zeros(5)], np.zeros(8)
+        if state is State.ARMED:
+            rotor_cmd = np.full(4, self.options.idle_speed_rad_s)
+            joint_cmd = np.clip(q[7:9], self.vehicle.arm.joint_min_rad, self.vehicle.arm.joint_max_rad)
+        elif self.sm.flying and out is not None:
+            ci = ControlInput(
+                q=q,
+                v=v,
+                specific_force_body_mps2=f_corr,
+                gyro_body_rad_s=gyro_corr,
+                rotor_speeds_rad_s=self._last_rotors,
+            )
+            cmd = self.scheme.tick(t, ci)
+            rotor_cmd, joint_cmd = cmd.rotor_speeds_rad_s, cmd.joint_positions_rad
+            if t < self._spinup_until:  # spin-up on the ground: the scheme runs (filters warm) but
+                # the rotors follow a min-jerk ramp in thrust from idle to the hover speeds
+                a = min_jerk((t - self._spinup_from) / self.options.spinup_s)
+                w0 = self.options.idle_speed_rad_s
+                rotor_cmd = np.sqrt(w0 * w0 + a * (self._w_hover**2 - w0 * w0))
+                joint_cmd = np.clip(q[7:9], self.vehicle.arm.joint_min_rad, self.vehicle.arm.joint_max_rad)
+            d = cmd.diagnostics
+            nmpc_ok, nmpc_solved = bool(d.nmpc_ok), bool(d.nmpc_solved)
+            f_ext = d.wrench.force_world_n
+            if d.nmpc_solved and not d.nmpc_ok:
+                self.sm.report(
+                    t, Severity.WARNING, f"NMPC fallback: {d.nmpc_fallback_used} ({d.nmpc_status})"
+                )
+        if rotor_cmd is not None and not (np.all(np.isfinite(rotor_cmd)) and np.all(np.isfinite(joint_cmd))):
+            self.dropped_commands += 1
+            self.sm.report(t, Severity.ERROR, "non-finite command replaced by the hover command")
+            rotor_cmd, joint_cmd = self._safe_command(q)
+        ref = self.mission(t)
+        events = self.sm.events[self._events_sent :]
+        self._events_sent = len(self.sm.events)
+        return TickOutput(
+            t_s=t,
+            state=state,
+            rotor_speed_cmd_rad_s=rotor_cmd,
+            joint_cmd_rad=joint_cmd,
+            events=events,
+            q_est=q,
+            v_est=v,
+            p_e_ref_world_m=ref.p_E_ref[0],
+            n_e_ref_world=ref.n_E_ref[0],
+            nmpc_ok=nmpc_ok,
+            nmpc_solved=nmpc_solved,
+            f_ext_world_n=f_ext,
+        )

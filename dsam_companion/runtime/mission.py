@@ -1,0 +1,189 @@
+"""The mission reference the companion flies: take-off to the trajectory's start, hover, the
+trajectory, hold, land. One callable ``mission(t_s) -> NmpcReference`` that the scheme queries;
+the runtime switches its phase when the state machine changes state.
+
+Take-off, hold and landing references are built analytically (no inverse kinematics, no model
+calls beyond the hover speeds), so switching phase costs microseconds inside the control loop:
+the base moves vertically along a minimum-jerk profile at the held attitude and joint angles.
+"""
+
+from __future__ import annotations
+
+import enum
+
+import numpy as np
+
+from ..control.nmpc import NmpcReference
+from ..model import DSAMModel
+from ..reference import ReferenceTable, min_jerk
+
+NO_SURFACE_P = np.array([0.0, 0.0, -1.0e3])
+UP = np.array([0.0, 0.0, 1.0])
+
+
+class Phase(enum.Enum):
+    IDLE = "idle"
+    TAKEOFF = "takeoff"
+    HOVER = "hover"
+    TRAJECTORY = "trajectory"
+    HOLD = "hold"
+    LAND = "land"
+
+
+class Mission:
+    def __init__(
+        self,
+        model: DSAMModel,
+        trajectory: ReferenceTable,
+        horizon_steps: int,
+        step_s: float,
+        *,
+        ground_z_m: float,
+        climb_speed_mps: float = 0.4,
+        land_speed_mps: float = 0.4,
+    ):
+        self.model = model
+        self.table = trajectory
+        self.n = horizon_steps + 1
+        self.step_s = step_s
+        self.start_x = trajectory.x_ref[0].copy()
+        self.climb_speed_mps = climb_speed_mps
+        self.land_speed_mps = land_speed_mps
+        self.ground_z_m = float(ground_z_m)
+        if self.start_x[2] <= self.ground_z_m:
+            raise ValueError(
+                f"the trajectory starts with the base at z = {self.start_x[2]:.3f} m, not above the ground "
+                f"(base on the ground at z = {self.ground_z_m:.3f} m)"
+            )
+        self.phase = Phase.IDLE
+        self.t_phase_s = 0.0
+        self._x_hold = self.ground_state()
+        self._z_from = self._x_hold[2]
+        self._z_to = self._x_hold[2]
+        self._move_s = 1.0
+        self._hover_u: dict[tuple[float, float], np.ndarray] = {}
+        self.phase_was_trajectory = False
+
+    # -- states ---------------------------------------------------------------------------------
+    def ground_state(self) -> np.ndarray:
+        """The trajectory's start pose, on the ground below it, at rest."""
+        x = self.start_x.copy()
+        x[2] = self.ground_z_m
+        x[3:6] = 0.0
+        x[10:13] = 0.0
+        x[15:17] = 0.0
+        return x
+
+    def _rest(self, x: np.ndarray) -> np.ndarray:
+        y = np.asarray(x, dtype=float).copy()
+        y[3:6] = 0.0
+        y[10:13] = 0.0
+        y[15:17] = 0.0
+        return y
+
+    # -- phase switches (called by the runtime) -------------------------------------------------
+    def takeoff(self, t_s: float, x_now: np.ndarray) -> None:
+        """Climb from ``x_now`` to the trajectory's start, starting at ``t_s`` (held until then)."""
+        height = max(self.start_x[2] - float(x_now[2]), 0.0)
+        duration = max(1.0, 1.875 * height / self.climb_speed_mps)  # min-jerk peak speed = 1.875 h/T
+        self._vertical(Phase.TAKEOFF, t_s, x_now, self.start_x[2], duration, keep_attitude=False)
+
+    def hover(self, t_s: float, x_now: np.ndarray | None = None) -> None:
+        """Hover at the trajectory's start (after take-off or a completed trajectory: where the
+        trajectory ended), or at ``x_now`` when given (after a hold)."""
+        self.phase = Phase.HOVER
+        self.t_phase_s = t_s
+        if x_now is not None:
+            self._x_hold = self._rest(x_now)
+        elif self.phase_was_trajectory:
+            self._x_hold = self._rest(self.table.x_ref[-1])
+        else:
+            self._x_hold = self._rest(self.start_x)
+
+    def start_trajectory(self, t_s: float) -> None:
+        self.phase = Phase.TRAJECTORY
+        self.t_phase_s = t_s
+        self.phase_was_trajectory = True
+
+    def hold(self, t_s: float, x_now: np.ndarray) -> None:
+        self.phase = Phase.HOLD
+        self.t_phase_s = t_s
+        self._x_hold = self._rest(x_now)
+
+    def land(self, t_s: float, x_now: np.ndarray) -> None:
+        height = max(float(x_now[2]) - self.ground_z_m, 0.0)
+        duration = max(1.0, 1.875 * height / self.land_speed_mps)  # min-jerk peak speed = 1.875 h/T
+        self._vertical(Phase.LAND, t_s, x_now, self.ground_z_m, duration, keep_attitude=True)
+
+    def _vertical(
+        self, phase: Phase, t_s: float, x_now, z_to: float, duration_s: float, keep_attitude: bool
+    ) -> None:
+        self.phase = phase
+        self.t_phase_s = t_s
+        base = self._rest(x_now) if keep_attitude else self._rest(self.start_x)
+        self._x_hold = base
+        self._z_from = float(x_now[2])
+        self._z_to = float(z_to)
+        self._move_s = float(duration_s)
+
+    # -- progress -------------------------------------------------------------------------------
+    def trajectory_done(self, t_s: float) -> bool:
+        return self.phase is Phase.TRAJECTORY and t_s - self.t_phase_s >= self.table.duration_s
+
+    def vertical_done(self, t_s: float) -> bool:
+        return self.phase in (Phase.TAKEOFF, Phase.LAND) and t_s - self.t_phase_s >= self._move_s
+
+    # -- the reference --------------------------------------------------------------------------
+    def __call__(self, t_s: float) -> NmpcReference:
+        if self.phase is Phase.TRAJECTORY:
+            return self._from_table(t_s - self.t_phase_s)
+        ts = (t_s - self.t_phase_s) + self.step_s * np.arange(self.n)
+        x = np.repeat(self._x_hold[None, :], self.n, axis=0)
+        if self.phase in (Phase.TAKEOFF, Phase.LAND):
+            T = self._move_s
+            u = np.clip(ts / T, 0.0, 1.0)  # before t_phase (spin-up): held at the start
+            s = np.array([min_jerk(ui) for ui in u])
+            sd = np.where((u > 0) & (u < 1), 30 * u**2 * (1 - u) ** 2 / T, 0.0)
+            dz = self._z_to - self._z_from
+            x[:, 2] = self._z_from + dz * s
+            x[:, 5] = dz * sd
+        return self._stationary_like(x)
+
+    def _hover_input(self, eta: np.ndarray) -> np.ndarray:
+        key = (round(float(eta[0]), 3), round(float(eta[1]), 3))
+        if key not in self._hover_u:
+            self._hover_u[key] = np.r_[self.model.hover_rotor_speeds(np.array(key)), key]
+        return self._hover_u[key]
+
+    def _stationary_like(self, x: np.ndarray) -> NmpcReference:
+        u = self._hover_input(x[0, 13:15])
+        # attitude and joints are constant along these windows: the EE translates with the base
+        p0, R0 = self.model.ee_pose(np.r_[x[0, 0:3], x[0, 6:10], x[0, 13:15]])
+        p_e = p0 + (x[:, 0:3] - x[0, 0:3])
+        n_e = np.repeat(R0[:, 0][None, :], self.n, axis=0)
+        return NmpcReference(
+            x_ref=x,
+            u_ref=np.repeat(u[None, :], self.n, axis=0),
+            p_E_ref=p_e,
+            n_E_ref=n_e,
+            F_ref=np.zeros((self.n, 3)),
+            p_c=np.repeat(NO_SURFACE_P[None, :], self.n, axis=0),
+            e_n=np.repeat(UP[None, :], self.n, axis=0),
+        )
+
+    def _from_table(self, t_local_s: float) -> NmpcReference:
+        w = self.table.window(t_local_s, self.n, self.step_s)
+        return NmpcReference(
+            x_ref=w.x_ref,
+            u_ref=w.u_ref,
+            p_E_ref=w.p_e_ref_world_m,
+            n_E_ref=w.n_e_ref_world,
+            F_ref=w.f_ref_world_n,
+            p_c=w.p_c_world_m,
+            e_n=w.e_n_world,
+        )
+
+    def ee_reference_now(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """The reference end-effector position and direction at t (for logs and metrics)."""
+        ref = self(t_s)
+        return ref.p_E_ref[0], ref.n_E_ref[0]
