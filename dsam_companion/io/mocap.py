@@ -252,6 +252,13 @@ class MocapReceiver:
     def _count_malformed(self, reason: str) -> None:
         self.counters.malformed[reason] = self.counters.malformed.get(reason, 0) + 1
 
+    @property
+    def newest_frame_number(self) -> int:
+        """The newest frame number received, occluded frames included (-1 before the first);
+        what a lockstep companion waits on."""
+        with self._lock:
+            return -1 if self._newest_frame is None else self._newest_frame
+
     def latest(self) -> MocapReading | None:
         """The newest valid (visible) pose with its arrival time, or None before the first."""
         return self._latest

@@ -87,3 +87,15 @@ def compute_metrics(
         "sim_time_s": float(t[-1] - t[0]) if t.size else 0.0,
         "wall_time_s": float(wall_time_s),
     }
+
+
+def jsonable(metrics: dict) -> dict:
+    """Metrics for JSON: non-finite floats become null, numpy scalars plain numbers."""
+    out = {}
+    for k, v in metrics.items():
+        if isinstance(v, (np.floating, np.integer, np.bool_)):
+            v = v.item()
+        if isinstance(v, float) and not math.isfinite(v):
+            v = None
+        out[k] = v
+    return out

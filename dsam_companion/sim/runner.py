@@ -32,7 +32,7 @@ from ..control.nmpc import NmpcReference
 from ..control.schemes import ControlInput, Scheme, build_scheme
 from ..model import DSAMModel
 from ..reference import ReferenceTable, build_reference, trajectories
-from .metrics import DIVERGENCE_EE_ERROR_M, compute_metrics, is_diverged_state
+from .metrics import DIVERGENCE_EE_ERROR_M, compute_metrics, is_diverged_state, jsonable
 from .record import FlightRecord
 
 
@@ -316,24 +316,12 @@ def run_experiment(
             sitl=exp.sitl,
         )
         rec.save(out / "record.npz")
-        (out / "metrics.json").write_text(json.dumps(_jsonable(metrics), indent=2) + "\n")
+        (out / "metrics.json").write_text(json.dumps(jsonable(metrics), indent=2) + "\n")
         if plots:
             from .plots import plot_all
 
             plot_all([(scheme_name, arrays)], out / "figures", speed_max_rad_s=vehicle.rotors.speed_max_rad_s)
     return RunResult(scheme_name, metrics, arrays, out, [])
-
-
-def _jsonable(d: dict) -> dict:
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, float) and not math.isfinite(v):
-            out[k] = None
-        elif isinstance(v, (np.floating, np.integer)):
-            out[k] = v.item()
-        else:
-            out[k] = v
-    return out
 
 
 __all__ = [

@@ -1,0 +1,104 @@
+"""Flight-campaign parameter set (``params/campaigns/*.toml``): everything the companion process
+needs for one campaign — which vehicle, controller tuning, estimator, links and mocap files, the
+scheme, the mission's trajectory, take-off/landing and failsafe timeouts. The service reads one
+campaign file (``dsam-companion fly --campaign NAME``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import ClassVar
+
+from .core import ParamsBase, load_params, param_error, resolve_param_file, section, spec
+from .experiment import COUPLING, SCHEMES, TRAJECTORY_KINDS
+
+
+@dataclass(frozen=True)
+class MissionTrajectory(ParamsBase):
+    _section: ClassVar[str] = "trajectory"
+    kind: str = spec(
+        "str", choices=TRAJECTORY_KINDS, doc="a function of dsam_companion.reference.trajectories"
+    )
+    args: dict = spec("table", doc="its keyword arguments")
+    duration_s: float = spec("float", gt=0.0, le=600.0, unit="s", doc="how long the trajectory runs")
+
+
+@dataclass(frozen=True)
+class MissionParams(ParamsBase):
+    _section: ClassVar[str] = "mission"
+    ground_z_m: float = spec(
+        "float", unit="m", doc="base CoG height (world z) when resting on the landing gear"
+    )
+    idle_speed_rad_s: float = spec("float", ge=0.0, unit="rad/s", doc="rotor speed while armed on the ground")
+    spinup_s: float = spec("float", gt=0.0, le=10.0, unit="s", doc="take-off: idle -> hover thrust ramp")
+    climb_speed_mps: float = spec("float", gt=0.0, le=3.0, unit="m/s", doc="take-off: peak climb speed")
+    land_speed_mps: float = spec("float", gt=0.0, le=3.0, unit="m/s", doc="landing: peak descent speed")
+    landed_height_m: float = spec("float", gt=0.0, le=0.5, unit="m", doc="landed within this of ground_z_m")
+    max_takeoff_offset_m: float = spec(
+        "float", gt=0.0, unit="m", doc="take-off refused farther from the start"
+    )
+
+
+@dataclass(frozen=True)
+class FailsafeParams(ParamsBase):
+    _section: ClassVar[str] = "failsafe"
+    mocap_timeout_s: float = spec(
+        "float", gt=0.0, le=5.0, unit="s", doc="mocap older than this in flight: hold"
+    )
+    hold_timeout_s: float = spec(
+        "float", gt=0.0, le=30.0, unit="s", doc="hold on the IMU this long, then land"
+    )
+    imu_timeout_s: float = spec(
+        "float", gt=0.0, le=1.0, unit="s", doc="IMU older: stop commanding (FC failsafe)"
+    )
+    joints_timeout_s: float = spec("float", gt=0.0, le=5.0, unit="s", doc="joint encoders older: not alive")
+    deadline_s: float = spec(
+        "float", gt=0.0, le=1.0, unit="s", doc="a tick slower than this counts as a miss"
+    )
+
+
+@dataclass(frozen=True)
+class ClockParams(ParamsBase):
+    _section: ClassVar[str] = "clock"
+    mocap_capture_clock: str = spec(
+        "str",
+        choices=("fc", "arrival"),
+        doc="'fc': capture times are on the FC clock (SITL); 'arrival': arrival time minus mocap_latency_s",
+    )
+    mocap_latency_s: float = spec("float", ge=0.0, le=1.0, unit="s", doc="used with 'arrival'")
+
+
+@dataclass(frozen=True)
+class CampaignParams(ParamsBase):
+    name: str = spec("str")
+    description: str = spec("str")
+    vehicle: str = spec("str", doc="params/vehicle/")
+    controller: str = spec("str", doc="params/controller/")
+    estimation: str = spec("str", doc="params/estimation/")
+    fc_link: str = spec("str", doc="params/link/: the flight controller")
+    gcs_link: str = spec("str", doc="params/link/: ground stations ('' = none)")
+    mocap: str = spec("str", doc="params/mocap/")
+    scheme: str = spec("str", choices=SCHEMES)
+    coupling: str = spec("str", choices=COUPLING)
+    trajectory: MissionTrajectory = section()
+    mission: MissionParams = section()
+    failsafe: FailsafeParams = section()
+    clock: ClockParams = section()
+
+    @property
+    def source(self) -> str:
+        return getattr(self, "_source", "<in-memory>")
+
+    def _set_provenance(self, source: str, assumptions: dict[str, str]) -> None:
+        object.__setattr__(self, "_source", source)
+        object.__setattr__(self, "_assumptions", assumptions)
+
+    def check(self) -> None:
+        if self.mission.climb_speed_mps <= 0:
+            raise param_error("mission.climb_speed_mps", "must be positive")
+
+
+def load_campaign(name_or_path: str | Path) -> CampaignParams:
+    """Load ``params/campaigns/<name>.toml`` (or a path)."""
+    return load_params(CampaignParams, resolve_param_file("campaigns", name_or_path))

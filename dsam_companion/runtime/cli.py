@@ -1,0 +1,173 @@
+"""``dsam-companion``: the companion process and its operator commands.
+
+    dsam-companion fly --campaign NAME --log-dir DIR [--lockstep] [--rt-priority N]
+    dsam-companion arm | disarm | takeoff | start | land | abort  [--link gcs_client]
+    dsam-companion status [--seconds S]
+    dsam-companion loopback [--out DIR] [--clock lockstep|realtime] [--campaign NAME]
+
+``fly`` runs the companion (the systemd service runs exactly this). The operator commands send a
+MAVLink COMMAND_LONG to the companion's ground-station endpoint and print its COMMAND_ACK (exit
+0 when accepted, 1 when refused or unanswered). ``status`` prints the companion's heartbeats
+and status texts. ``loopback`` is the README's main job: a SITL and a companion process on
+loopback fly the campaign's trajectory and write the logs, metrics and plots.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from ..config.core import ParameterError
+
+OPERATOR = ("arm", "disarm", "takeoff", "start", "land", "abort")
+
+
+def _command_long(name: str):
+    from ..io.mavlink import dialect
+
+    return {
+        "arm": (dialect.MAV_CMD_COMPONENT_ARM_DISARM, [1, 0, 0, 0, 0, 0, 0]),
+        "disarm": (dialect.MAV_CMD_COMPONENT_ARM_DISARM, [0, 0, 0, 0, 0, 0, 0]),
+        "takeoff": (dialect.MAV_CMD_NAV_TAKEOFF, [0] * 7),
+        "start": (dialect.MAV_CMD_MISSION_START, [0] * 7),
+        "land": (dialect.MAV_CMD_NAV_LAND, [0] * 7),
+        "abort": (dialect.MAV_CMD_DO_FLIGHTTERMINATION, [1, 0, 0, 0, 0, 0, 0]),
+    }[name]
+
+
+def send_operator_command(
+    name: str, link_name: str = "gcs_client", timeout_s: float = 2.0
+) -> tuple[bool, str]:
+    """Send one operator command to the companion; (accepted, text of the answer)."""
+    from ..config.link import load_link
+    from ..io.mavlink import MavlinkLink, dialect
+
+    link = MavlinkLink(load_link(link_name))
+    try:
+        command, params = _command_long(name)
+        peer = link.params.peer
+        link.send_command_long(
+            command, params, target_system=peer.system_id, target_component=peer.component_id
+        )
+        deadline = time.monotonic() + timeout_s
+        texts = []
+        while time.monotonic() < deadline:
+            for m in link.poll():
+                mid = m.get_msgId()
+                if mid == dialect.MAVLINK_MSG_ID_STATUSTEXT:
+                    texts.append(m.text if isinstance(m.text, str) else m.text.decode(errors="replace"))
+                if mid == dialect.MAVLINK_MSG_ID_COMMAND_ACK and m.command == command:
+                    ok = m.result == dialect.MAV_RESULT_ACCEPTED
+                    time.sleep(0.05)
+                    for m2 in link.poll():
+                        if m2.get_msgId() == dialect.MAVLINK_MSG_ID_STATUSTEXT:
+                            texts.append(
+                                m2.text if isinstance(m2.text, str) else m2.text.decode(errors="replace")
+                            )
+                    return ok, "; ".join(t.rstrip("\x00") for t in texts) or ("accepted" if ok else "refused")
+            time.sleep(0.01)
+        return False, f"no answer from the companion within {timeout_s:g} s"
+    finally:
+        link.close()
+
+
+def cmd_fly(args) -> int:
+    from ..config.campaign import load_campaign
+    from .companion import Companion
+
+    campaign = load_campaign(args.campaign)
+    comp = Companion(campaign, args.log_dir, lockstep_mode=args.lockstep, rt_priority=args.rt_priority)
+    code = comp.run(
+        max_duration_s=args.max_duration,
+        exit_when_disarmed=not args.stay,
+        idle_exit_s=args.idle_exit,
+    )
+    summary = comp.timing.summary()
+    print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in summary.items()))
+    return code
+
+
+def cmd_operator(args) -> int:
+    ok, text = send_operator_command(args.cmd, args.link, args.timeout)
+    print(("accepted: " if ok else "refused: ") + text)
+    return 0 if ok else 1
+
+
+def cmd_status(args) -> int:
+    from ..config.link import load_link
+    from ..io.mavlink import MavlinkLink, dialect
+
+    link = MavlinkLink(load_link(args.link))
+    try:
+        link.send_heartbeat()
+        end = time.monotonic() + args.seconds
+        seen = False
+        while time.monotonic() < end:
+            for m in link.poll():
+                if m.get_msgId() == dialect.MAVLINK_MSG_ID_HEARTBEAT:
+                    seen = True
+                    print(
+                        f"HEARTBEAT sys {m.get_srcSystem()} comp {m.get_srcComponent()} custom_mode {m.custom_mode} status {m.system_status}"
+                    )
+                elif m.get_msgId() == dialect.MAVLINK_MSG_ID_STATUSTEXT:
+                    print(f"STATUSTEXT [{m.severity}] {m.text}")
+            time.sleep(0.02)
+        return 0 if seen else 1
+    finally:
+        link.close()
+
+
+def cmd_loopback(args) -> int:
+    from .loopback import run_loopback
+
+    return run_loopback(out_dir=args.out, campaign=args.campaign, clock=args.clock, sitl_params=args.sitl)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="dsam-companion", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    sub = parser.add_subparsers(dest="cmd", required=True)
+    p = sub.add_parser("fly", help="run the companion")
+    p.add_argument("--campaign", required=True, help="params/campaigns/<name>.toml or a path")
+    p.add_argument("--log-dir", required=True)
+    p.add_argument("--lockstep", action="store_true", help="the SITL's lockstep protocol (deterministic)")
+    p.add_argument(
+        "--rt-priority", type=int, default=0, help="SCHED_FIFO priority of the control loop (0: off)"
+    )
+    p.add_argument("--max-duration", type=float, default=float("inf"), help="wall-clock limit, s")
+    p.add_argument(
+        "--idle-exit", type=float, default=float("inf"), help="exit when the FC is silent this long, s"
+    )
+    p.add_argument("--stay", action="store_true", help="keep running after landing")
+    for name in OPERATOR:
+        q = sub.add_parser(name, help=f"operator command: {name}")
+        q.add_argument("--link", default="gcs_client")
+        q.add_argument("--timeout", type=float, default=2.0)
+    s = sub.add_parser("status", help="print the companion's heartbeats and status texts")
+    s.add_argument("--link", default="gcs_client")
+    s.add_argument("--seconds", type=float, default=3.0)
+    lb = sub.add_parser(
+        "loopback", help="the main job: SITL + companion loopback flight, logs, metrics, plots"
+    )
+    lb.add_argument("--out", default="runs/loopback")
+    lb.add_argument("--campaign", default="sitl_eight")
+    lb.add_argument("--sitl", default="ground")
+    lb.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
+    args = parser.parse_args(argv)
+    try:
+        if args.cmd == "fly":
+            return cmd_fly(args)
+        if args.cmd in OPERATOR:
+            return cmd_operator(args)
+        if args.cmd == "status":
+            return cmd_status(args)
+        return cmd_loopback(args)
+    except ParameterError as exc:
+        print(f"dsam-companion: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,381 @@
+"""The companion process: the transport-free :class:`~.core.CompanionCore` driven by the flight
+controller's sensor stream over MAVLink, with mocap over Zenoh, operator commands from ground
+stations, the flight log, systemd notification and the lockstep protocol of the SITL.
+
+Per DSAM_SENSOR frame (500 Hz): [lockstep: wait for the announced mocap frame] -> newest mocap
+pose into the core -> ``core.tick`` -> joint command, rotor command (both echoing the frame's
+``sample_time_us``) -> [lockstep: LS_ACK]. The tick latency (frame parsed -> rotor command
+written) is measured and a tick slower than ``failsafe.deadline_s`` counts as a miss.
+
+State changes go out as STATUSTEXT (to the FC link and the ground station) and in the
+heartbeat's ``custom_mode`` (DSAM_COMPANION_STATE); entering ARMED arms the flight controller,
+entering DISARMED disarms it. In FC_FAILSAFE the companion stops commanding: the flight
+controller's own command timeout takes over.
+
+Logs in ``log_dir``: ``flight.tlog`` (every MAVLink frame in and out, both links; open with
+``mavlogdump.py --dialect dsam``) and ``structured/`` (numpy channels: the tick, the estimate,
+the reference, the commands, timing; :func:`dsam_companion.io.log.read_structured_log`).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import select
+import signal
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..config.campaign import CampaignParams
+from ..config.controller import load_controller
+from ..config.estimation import load_estimation
+from ..config.link import load_link
+from ..config.mocap import load_mocap
+from ..config.vehicle import load_vehicle
+from ..io import lockstep
+from ..io.log import Field, FlightLog
+from ..io.mavlink import MavlinkLink, SampleTimeUnwrapper, decode_sensor, dialect
+from ..io.mocap import MocapSubscriber
+from ..reference import build_reference, trajectories
+from .core import CompanionCore, CoreOptions, FcSample
+from .notify import Notifier
+from .statemachine import Command, FailsafeTimeouts, Severity, State
+
+STATE_CODE = {
+    State.BOOT: dialect.DSAM_COMPANION_STATE_BOOT,
+    State.SENSORS_ALIVE: dialect.DSAM_COMPANION_STATE_SENSORS_ALIVE,
+    State.READY: dialect.DSAM_COMPANION_STATE_ESTIMATOR_CONVERGED,
+    State.ARMED: dialect.DSAM_COMPANION_STATE_ARMED,
+    State.TAKEOFF: dialect.DSAM_COMPANION_STATE_TAKEOFF,
+    State.HOVER: dialect.DSAM_COMPANION_STATE_HOVER,
+    State.TRAJECTORY: dialect.DSAM_COMPANION_STATE_TRAJECTORY,
+    State.HOLD: dialect.DSAM_COMPANION_STATE_FAILSAFE,
+    State.LAND: dialect.DSAM_COMPANION_STATE_LAND,
+    State.DISARMED: dialect.DSAM_COMPANION_STATE_DISARMED,
+    State.FC_FAILSAFE: dialect.DSAM_COMPANION_STATE_FAILSAFE,
+}
+CODE_STATE = {v: k for k, v in STATE_CODE.items() if k is not State.HOLD}
+
+# Operator commands as standard MAVLink COMMAND_LONGs (the companion never kills motors in flight)
+MAV_CMD_TO_COMMAND = {
+    dialect.MAV_CMD_NAV_TAKEOFF: Command.TAKEOFF,
+    dialect.MAV_CMD_MISSION_START: Command.START,
+    dialect.MAV_CMD_NAV_LAND: Command.LAND,
+    dialect.MAV_CMD_DO_FLIGHTTERMINATION: Command.ABORT,  # abort = land now (documented)
+}
+
+
+def build_core(campaign: CampaignParams) -> CompanionCore:
+    vehicle = load_vehicle(campaign.vehicle)
+    controller = load_controller(campaign.controller)
+    estimation = load_estimation(campaign.estimation)
+    fn = getattr(trajectories, campaign.trajectory.kind)
+    traj = fn(**campaign.trajectory.args)
+    table = build_reference(
+        traj,
+        vehicle,
+        campaign.trajectory.duration_s,
+        transition_width_m=controller.contact.transition_width_m,
+        arm_model_gains=(controller.arm_model.kp_arm_per_s2, controller.arm_model.kd_arm_per_s),
+    )
+    m, fs = campaign.mission, campaign.failsafe
+    options = CoreOptions(
+        scheme=campaign.scheme,
+        coupling=campaign.coupling,
+        idle_speed_rad_s=m.idle_speed_rad_s,
+        ground_z_m=m.ground_z_m,
+        spinup_s=m.spinup_s,
+        climb_speed_mps=m.climb_speed_mps,
+        land_speed_mps=m.land_speed_mps,
+        landed_height_m=m.landed_height_m,
+        max_takeoff_offset_m=m.max_takeoff_offset_m,
+        timeouts=FailsafeTimeouts(
+            fs.mocap_timeout_s, fs.hold_timeout_s, fs.imu_timeout_s, fs.joints_timeout_s
+        ),
+    )
+    return CompanionCore(vehicle, controller, estimation, table, options)
+
+
+@dataclass
+class TickTiming:
+    latencies_s: list[float] = field(default_factory=list)
+    misses: int = 0
+
+    def add(self, dt_s: float, deadline_s: float) -> None:
+        self.latencies_s.append(dt_s)
+        if dt_s > deadline_s:
+            self.misses += 1
+
+    def summary(self) -> dict[str, float]:
+        a = np.asarray(self.latencies_s)
+        if a.size == 0:
+            return {"ticks": 0}
+        return {
+            "ticks": int(a.size),
+            "latency_median_ms": float(np.median(a) * 1e3),
+            "latency_p99_ms": float(np.percentile(a, 99) * 1e3),
+            "latency_max_ms": float(a.max() * 1e3),
+            "deadline_misses": int(self.misses),
+            "deadline_miss_fraction": float(self.misses / a.size),
+        }
+
+
+class Companion:
+    """One companion process (see the module doc). ``run()`` returns when the vehicle has
+    landed and disarmed after flying (``exit_when_disarmed``), on SIGINT/SIGTERM, after
+    ``max_duration_s`` of wall time, or when the FC link has been silent for ``idle_exit_s``."""
+
+    def __init__(
+        self,
+        campaign: CampaignParams,
+        log_dir: str | Path,
+        *,
+        lockstep_mode: bool = False,
+        rt_priority: int = 0,
+        notifier: Notifier | None = None,
+    ):
+        self.campaign = campaign
+        self.lockstep = lockstep_mode
+        self.rt_priority = rt_priority
+        self.notifier = notifier or Notifier()
+        self.log = FlightLog(Path(log_dir))
+        self.core = build_core(campaign)
+        self.fc = MavlinkLink(load_link(campaign.fc_link), tlog=self.log.tlog)
+        self.gcs = (
+            MavlinkLink(load_link(campaign.gcs_link), tlog=self.log.tlog) if campaign.gcs_link else None
+        )
+        self.mocap = MocapSubscriber(load_mocap(campaign.mocap))
+        self.unwrap = SampleTimeUnwrapper()
+        self.timing = TickTiming()
+        self._last_mocap_frame = -1
+        self._announced_mocap = -1
+        self.mocap_wait_timeouts = 0
+        self._state = State.BOOT
+        self._stop = False
+        self._flew = False
+        self._t_fc = 0.0
+        self._ch_tick = self.log.channel(
+            "tick",
+            [
+                Field("t_fc_s", "s"),
+                Field("state", "enum DSAM_COMPANION_STATE"),
+                Field("latency_s", "s"),
+                Field("p_b_est_world_m", "m", (3,)),
+                Field("q_IB_est_wxyz", "", (4,)),
+                Field("eta_est_rad", "rad", (2,)),
+                Field("v_b_est_world_mps", "m/s", (3,)),
+                Field("p_e_ref_world_m", "m", (3,)),
+                Field("n_e_ref_world", "", (3,)),
+                Field("rotor_cmd_rad_s", "rad/s", (4,)),
+                Field("joint_cmd_rad", "rad", (2,)),
+                Field("nmpc_ok", "bool"),
+                Field("f_ext_est_world_n", "N", (3,)),
+            ],
+        )
+        self._ch_event = self.log.channel("events", [Field("t_fc_s", "s"), Field("severity", "MAV_SEVERITY")])
+        self.event_texts: list[tuple[float, int, str]] = []
+        self._set_heartbeat(State.BOOT)
+
+    # -- helpers ----------------------------------------------------------------------------------
+    def _set_heartbeat(self, state: State) -> None:
+        flying = state in (State.TAKEOFF, State.HOVER, State.TRAJECTORY, State.HOLD, State.LAND)
+        armed = flying or state is State.ARMED
+        base = dialect.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
+            dialect.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
+        )
+        # STANDBY from the start: the process is up and ticks every frame (the SITL's lockstep
+        # handshake waits for a heartbeat that is no longer MAV_STATE_BOOT)
+        if state in (State.HOLD, State.FC_FAILSAFE):
+            status = dialect.MAV_STATE_CRITICAL
+        elif armed:
+            status = dialect.MAV_STATE_ACTIVE
+        else:
+            status = dialect.MAV_STATE_STANDBY
+        for link in (self.fc, self.gcs):
+            if link is not None:
+                link.set_heartbeat_status(base, STATE_CODE[state], status)
+
+    def _statustext(self, text: str, severity: int) -> None:
+        self.event_texts.append((self._t_fc, int(severity), text))
+        self._ch_event.write(t_fc_s=self._t_fc, severity=float(severity))
+        for link in (self.fc, self.gcs):
+            if link is not None:
+                link.send_statustext(text[:200], severity)
+
+    def request_stop(self, *_args) -> None:
+        self._stop = True
+
+    # -- inputs -----------------------------------------------------------------------------------
+    def _poll_mocap(self, t_fc_s: float) -> None:
+        r = self.mocap.latest()
+        if r is None or r.frame_number <= self._last_mocap_frame:
+            return
+        self._last_mocap_frame = r.frame_number
+        if self.campaign.clock.mocap_capture_clock == "arrival":
+            from dataclasses import replace
+
+            r = replace(r, t_capture_s=t_fc_s - self.campaign.clock.mocap_latency_s)
+        self.core.on_mocap(r)
+
+    def _wait_for_mocap(self) -> None:
+        """Lockstep: block (bounded, 1 s) until the announced mocap frame has arrived."""
+        if self._announced_mocap < 0:
+            return
+        deadline = time.monotonic() + 1.0
+        while self.mocap.newest_frame_number < self._announced_mocap:
+            if time.monotonic() > deadline:
+                self.mocap_wait_timeouts += 1
+                return
+            time.sleep(0.0002)
+
+    def _handle_gcs(self, msgs) -> None:
+        for m in msgs:
+            if m.get_msgId() != dialect.MAVLINK_MSG_ID_COMMAND_LONG:
+                continue
+            if m.target_system not in (0, self.gcs.params.identity.system_id):
+                continue
+            cmd = None
+            if m.command == dialect.MAV_CMD_COMPONENT_ARM_DISARM:
+                cmd = Command.ARM if m.param1 >= 0.5 else Command.DISARM
+            else:
+                cmd = MAV_CMD_TO_COMMAND.get(m.command)
+            if cmd is None:
+                self._ack(m, dialect.MAV_RESULT_UNSUPPORTED)
+                continue
+            ok, why = self.core.command(self._t_fc, cmd)
+            self._ack(m, dialect.MAV_RESULT_ACCEPTED if ok else dialect.MAV_RESULT_DENIED)
+            self._statustext(
+                ("accepted: " if ok else "refused: ") + why, Severity.INFO if ok else Severity.WARNING
+            )
+            self._after_state_change()
+
+    def _ack(self, m, result: int) -> None:
+        self.gcs.send_command_ack(
+            m.command, result, target_system=m.get_srcSystem(), target_component=m.get_srcComponent()
+        )
+
+    def _after_state_change(self) -> None:
+        new = self.core.sm.state
+        if new is self._state:
+            return
+        old, self._state = self._state, new
+        self._set_heartbeat(new)
+        if new is State.ARMED:
+            self.fc.send_arm(True)
+        if new is State.DISARMED and old is not State.BOOT:
+            self.fc.send_arm(False)
+        if new in (State.TAKEOFF, State.HOVER, State.TRAJECTORY):
+            self._flew = True
+
+    # -- the tick ---------------------------------------------------------------------------------
+    def _on_sensor(self, msg, t_recv: float) -> None:
+        s = decode_sensor(msg)
+        t_us = self.unwrap.unwrap(s.sample_time_us)
+        t = t_us * 1e-6
+        self._t_fc = t
+        if self.lockstep:
+            self._wait_for_mocap()
+        self._poll_mocap(t)
+        rotors = s.rotor_speed_rad_s
+        out = self.core.tick(
+            FcSample(t, s.gyro_body_rad_s, s.specific_force_body_m_s2, rotors, s.joint_angle_rad)
+        )
+        if out.joint_cmd_rad is not None:
+            self.fc.send_joint_positions(out.joint_cmd_rad, s.sample_time_us)
+        if out.rotor_speed_cmd_rad_s is not None:
+            self.fc.send_rotor_speeds(out.rotor_speed_cmd_rad_s, s.sample_time_us)
+        latency = time.monotonic() - t_recv
+        self.timing.add(latency, self.campaign.failsafe.deadline_s)
+        for ev in out.events:
+            self._statustext(ev.text, int(ev.severity))
+        self._after_state_change()
+        if self.lockstep:
+            self.fc.send(lockstep.ack_message(s.sample_time_us))
+        self._ch_tick.write(
+            t_fc_s=t,
+            state=float(STATE_CODE[out.state]),
+            latency_s=latency,
+            p_b_est_world_m=out.q_est[0:3],
+            q_IB_est_wxyz=out.q_est[3:7],
+            eta_est_rad=out.q_est[7:9],
+            v_b_est_world_mps=out.v_est[0:3],
+            p_e_ref_world_m=out.p_e_ref_world_m,
+            n_e_ref_world=out.n_e_ref_world,
+            rotor_cmd_rad_s=out.rotor_speed_cmd_rad_s
+            if out.rotor_speed_cmd_rad_s is not None
+            else np.zeros(4),
+            joint_cmd_rad=out.joint_cmd_rad if out.joint_cmd_rad is not None else np.zeros(2),
+            nmpc_ok=float(out.nmpc_ok),
+            f_ext_est_world_n=out.f_ext_world_n,
+        )
+
+    def run(
+        self,
+        *,
+        max_duration_s: float = math.inf,
+        exit_when_disarmed: bool = True,
+        idle_exit_s: float = math.inf,
+    ) -> int:
+        if self.rt_priority > 0:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.rt_priority))
+            except (PermissionError, OSError) as exc:
+                self._statustext(f"no real-time priority ({exc}); running SCHED_OTHER", Severity.WARNING)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                signal.signal(sig, self.request_stop)
+            except ValueError:  # not the main thread (tests)
+                pass
+        self._set_heartbeat(State.BOOT)
+        self.notifier.ready("companion up, waiting for sensors")
+        t_start = time.monotonic()
+        t_last_fc = time.monotonic()
+        fds = [self.fc.transport.fileno()] + ([self.gcs.transport.fileno()] if self.gcs else [])
+        code = 0
+        try:
+            while not self._stop:
+                now = time.monotonic()
+                if now - t_start > max_duration_s:
+                    break
+                if now - t_last_fc > idle_exit_s:
+                    self._statustext("flight controller link silent: exiting", Severity.ERROR)
+                    code = 3
+                    break
+                try:
+                    select.select(fds, [], [], 0.005)
+                except InterruptedError:
+                    continue
+                t_recv = time.monotonic()
+                for m in self.fc.poll():
+                    t_last_fc = t_recv
+                    mid = m.get_msgId()
+                    if mid == dialect.MAVLINK_MSG_ID_DSAM_SENSOR:
+                        self._on_sensor(m, t_recv)
+                    elif mid == dialect.MAVLINK_MSG_ID_NAMED_VALUE_INT:
+                        p = lockstep.parse(m)
+                        if p is not None and p[0] == "mocap":
+                            self._announced_mocap = p[1]
+                if self.gcs is not None:
+                    self._handle_gcs(self.gcs.poll())
+                self.notifier.watchdog()
+                if exit_when_disarmed and self._flew and self.core.sm.state is State.DISARMED:
+                    break
+        finally:
+            self.notifier.stopping()
+            self.close()
+        return code
+
+    def close(self) -> None:
+        for closer in (
+            self.mocap.close,
+            self.fc.close,
+            *([self.gcs.close] if self.gcs else []),
+            self.log.close,
+        ):
+            try:
+                closer()
+            except Exception:  # noqa: BLE001 - closing must never lose the log
+                pass

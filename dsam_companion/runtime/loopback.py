@@ -1,0 +1,247 @@
+"""The main job: a complete SITL loopback flight.
+
+Two processes on loopback, exactly as on the vehicle: ``dsam-sitl`` (plant + flight-controller
+emulator on MAVLink/UDP, mocap on Zenoh in peer mode without a router) and ``dsam-companion
+fly``. This launcher is the operator: over the companion's ground-station link it arms, takes
+off, starts the trajectory when hovering, lands when the trajectory is done, and waits for the
+disarm. Then it stops the SITL and writes into ``out_dir``:
+
+- ``companion/flight.tlog`` and ``sitl/flight.tlog``: every MAVLink frame (``mavlogdump.py
+  --dialect dsam``), ``companion/structured/`` and ``sitl/structured/`` (numpy channels);
+- ``record.npz``: the flight record (truth from the SITL beside the companion's references);
+- ``metrics.json``: the experiment metrics over the trajectory phase (definitions in
+  :mod:`dsam_companion.sim.metrics`) plus the tick latency and deadline misses;
+- ``figures/*.png``: the thesis-style plots.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..config.campaign import load_campaign
+from ..config.link import load_link
+from ..io.log import read_structured_log
+from ..io.mavlink import MavlinkLink, dialect
+from .cli import _command_long
+from .companion import CODE_STATE
+from .statemachine import State
+
+
+class Operator:
+    """The ground station of the loopback flight (COMMAND_LONGs, reads the heartbeat)."""
+
+    def __init__(self, link_name: str = "gcs_client"):
+        self.link = MavlinkLink(load_link(link_name))
+        self.state: State | None = None
+        self.texts: list[str] = []
+        self.heartbeats = 0
+
+    def poll(self) -> None:
+        for m in self.link.poll():
+            mid = m.get_msgId()
+            if (
+                mid == dialect.MAVLINK_MSG_ID_HEARTBEAT
+                and m.get_srcComponent() == self.link.params.peer.component_id
+            ):
+                self.heartbeats += 1
+                self.state = CODE_STATE.get(m.custom_mode, self.state)
+            elif mid == dialect.MAVLINK_MSG_ID_STATUSTEXT:
+                t = m.text if isinstance(m.text, str) else m.text.decode(errors="replace")
+                self.texts.append(t.rstrip("\x00"))
+
+    def send(self, name: str) -> None:
+        command, params = _command_long(name)
+        peer = self.link.params.peer
+        self.link.send_command_long(
+            command, params, target_system=peer.system_id, target_component=peer.component_id
+        )
+
+    def wait_for(self, states: set[State], timeout_s: float, alive) -> State | None:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end and alive():
+            self.poll()
+            if self.state in states:
+                return self.state
+            time.sleep(0.01)
+        return None
+
+    def close(self) -> None:
+        self.link.close()
+
+
+def _start_pose(campaign) -> tuple[float, float, float, float]:
+    from .companion import build_core
+
+    core = build_core(campaign)
+    x = core.mission.ground_state()
+    w, qx, qy, qz = x[6:10]
+    yaw = math.atan2(2 * (w * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+    return float(x[0]), float(x[1]), float(x[2]), yaw
+
+
+def run_loopback(
+    *, out_dir: str, campaign: str = "sitl_eight", clock: str = "lockstep", sitl_params: str = "ground"
+) -> int:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    camp = load_campaign(campaign)
+    x, y, z, yaw = _start_pose(camp)
+    py = sys.executable
+    env = dict(os.environ)
+    sitl_cmd = [
+        py, "-m", "sitl.cli", "--clock", clock, "--sitl", sitl_params, "--vehicle", camp.vehicle,
+        "--start", f"{x},{y},{z},{yaw}", "--log-dir", str(out / "sitl"), "--quiet",
+    ]  # fmt: skip
+    comp_cmd = [
+        py, "-m", "dsam_companion.runtime.cli", "fly", "--campaign", campaign,
+        "--log-dir", str(out / "companion"), "--idle-exit", "20",
+    ] + (["--lockstep"] if clock == "lockstep" else [])  # fmt: skip
+    print(f"loopback: SITL ({clock}) and companion ({camp.scheme}) on 127.0.0.1; logs in {out}", flush=True)
+    sitl = subprocess.Popen(sitl_cmd, env=env)
+    comp = subprocess.Popen(comp_cmd, env=env, stdout=subprocess.PIPE, text=True)
+    op = Operator()
+    t0 = time.monotonic()
+    code = 0
+
+    def alive() -> bool:
+        return comp.poll() is None and sitl.poll() is None
+
+    try:
+        steps = [
+            ({State.READY}, 60.0, "arm"),
+            ({State.ARMED}, 10.0, "takeoff"),
+            ({State.HOVER}, 60.0, None),
+        ]
+        for states, timeout, cmd in steps:
+            got = op.wait_for(states, timeout, alive)
+            if got is None:
+                raise RuntimeError(
+                    f"the companion did not reach {[s.value for s in states]} (now {op.state})"
+                )
+            if cmd:
+                op.send(cmd)
+        time.sleep(1.0)
+        op.send("start")
+        if op.wait_for({State.TRAJECTORY}, 10.0, alive) is None:
+            raise RuntimeError("the trajectory did not start")
+        print("loopback: flying the trajectory", flush=True)
+        if op.wait_for({State.HOVER}, camp.trajectory.duration_s * 20 + 60, alive) is None:
+            raise RuntimeError(f"the trajectory did not complete (state {op.state})")
+        time.sleep(0.5)
+        op.send("land")
+        if op.wait_for({State.DISARMED}, 120.0, alive) is None and comp.poll() is None:
+            raise RuntimeError(f"the vehicle did not land (state {op.state})")
+        print("loopback: landed and disarmed", flush=True)
+    except RuntimeError as exc:
+        print(f"loopback: {exc}", file=sys.stderr, flush=True)
+        code = 1
+    finally:
+        op.close()
+        try:
+            comp_out, _ = comp.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            comp.send_signal(signal.SIGINT)
+            comp_out, _ = comp.communicate(timeout=10)
+        if sitl.poll() is None:
+            sitl.send_signal(signal.SIGINT)
+            try:
+                sitl.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                sitl.kill()
+    wall = time.monotonic() - t0
+    timing = _parse_timing(comp_out or "")
+    try:
+        metrics = write_results(out, camp, timing, wall)
+    except (OSError, KeyError, ValueError) as exc:
+        print(f"loopback: could not evaluate the flight: {exc}", file=sys.stderr)
+        return code or 1
+    print(json.dumps(metrics, indent=2))
+    return code
+
+
+def _parse_timing(text: str) -> dict:
+    out = {}
+    for line in text.splitlines():
+        for tok in line.split():
+            if "=" in tok:
+                k, v = tok.split("=", 1)
+                try:
+                    out[k] = float(v)
+                except ValueError:
+                    pass
+    return out
+
+
+def write_results(out: Path, camp, timing: dict, wall_s: float) -> dict:
+    """Align the SITL's truth with the companion's ticks, compute metrics, write record and plots."""
+    from ..config.vehicle import load_vehicle
+    from ..model import DSAMModel
+    from ..sim.metrics import compute_metrics, jsonable
+    from ..sim.plots import plot_all
+    from .companion import STATE_CODE
+
+    vehicle = load_vehicle(camp.vehicle)
+    model = DSAMModel(vehicle)
+    truth = read_structured_log(out / "sitl")["truth"]
+    tick = read_structured_log(out / "companion")["tick"]
+    t = tick["t_fc_s"]
+    tt = truth["t_s"]
+    q = np.column_stack([np.interp(t, tt, truth["q"][:, i]) for i in range(9)])
+    q[:, 3:7] /= np.linalg.norm(q[:, 3:7], axis=1, keepdims=True)
+    p_e = np.empty((len(t), 3))
+    n_e = np.empty((len(t), 3))
+    for k in range(len(t)):
+        p, R = model.ee_pose(q[k])
+        p_e[k], n_e[k] = p, R[:, 0]
+
+    def interp(name, width):
+        return np.column_stack([np.interp(t, tt, truth[name][:, i]) for i in range(width)])
+
+    record = {
+        "t_s": t,
+        "p_b_world_m": q[:, 0:3],
+        "q_IB_wxyz": q[:, 3:7],
+        "eta_rad": q[:, 7:9],
+        "p_e_world_m": p_e,
+        "n_e_world": n_e,
+        "p_e_ref_world_m": tick["p_e_ref_world_m"],
+        "n_e_ref_world": tick["n_e_ref_world"],
+        "f_n_ref_n": np.zeros(len(t)),
+        "contact_indicator_ref": np.zeros(len(t)),
+        "f_normal_world_n": interp("contact_normal_force_world_n", 3),
+        "f_friction_world_n": interp("contact_friction_force_world_n", 3),
+        "f_disturbance_world_n": interp("disturbance_force_world_n", 3),
+        "rotor_cmd_rad_s": tick["rotor_cmd_rad_s"],
+        "rotor_speed_rad_s": interp("rotor_speed_rad_s", 4),
+        "joint_cmd_rad": tick["joint_cmd_rad"],
+        "nmpc_ok": tick["nmpc_ok"],
+        "f_ext_est_world_n": tick["f_ext_est_world_n"],
+        "state": tick["state"],
+    }
+    np.savez_compressed(out / "record.npz", **record)
+    traj = tick["state"] == float(STATE_CODE[State.TRAJECTORY])
+    if not np.any(traj):
+        raise ValueError("the flight has no trajectory phase")
+    sel = {k: v[traj] for k, v in record.items()}
+
+    m = compute_metrics(
+        sel,
+        speed_min_rad_s=vehicle.rotors.speed_min_rad_s,
+        speed_max_rad_s=vehicle.rotors.speed_max_rad_s,
+        wall_time_s=wall_s,
+    )
+    m = {"campaign": camp.name, "scheme": camp.scheme, **m, **{f"tick_{k}": v for k, v in timing.items()}}
+    m["sim_time_s"] = float(t[-1] - t[0])
+    m = jsonable(m)
+    (out / "metrics.json").write_text(json.dumps(m, indent=2) + "\n")
+    plot_all([(camp.scheme, record)], out / "figures", speed_max_rad_s=vehicle.rotors.speed_max_rad_s)
+    return m
