@@ -101,8 +101,12 @@ def build_core(campaign: CampaignParams) -> CompanionCore:
 
 @dataclass
 class TickTiming:
+    """Tick latency (frame parsed -> rotor command written) and deadline misses; a frame that
+    was skipped because a newer one was already waiting counts as a miss too."""
+
     latencies_s: list[float] = field(default_factory=list)
     misses: int = 0
+    skipped: int = 0
 
     def add(self, dt_s: float, deadline_s: float) -> None:
         self.latencies_s.append(dt_s)
@@ -119,7 +123,8 @@ class TickTiming:
             "latency_p99_ms": float(np.percentile(a, 99) * 1e3),
             "latency_max_ms": float(a.max() * 1e3),
             "deadline_misses": int(self.misses),
-            "deadline_miss_fraction": float(self.misses / a.size),
+            "deadline_miss_fraction": float(self.misses / (a.size + self.skipped)),
+            "skipped_frames": int(self.skipped),
         }
 
 
@@ -271,6 +276,15 @@ class Companion:
             self._flew = True
 
     # -- the tick ---------------------------------------------------------------------------------
+    def _absorb(self, msg) -> None:
+        s = decode_sensor(msg)
+        t = self.unwrap.unwrap(s.sample_time_us) * 1e-6
+        self.timing.misses += 1  # a frame we could not answer in time
+        self.timing.skipped += 1
+        self.core.absorb(
+            FcSample(t, s.gyro_body_rad_s, s.specific_force_body_m_s2, s.rotor_speed_rad_s, s.joint_angle_rad)
+        )
+
     def _on_sensor(self, msg, t_recv: float) -> None:
         s = decode_sensor(msg)
         t_us = self.unwrap.unwrap(s.sample_time_us)
@@ -349,11 +363,23 @@ class Companion:
                 except InterruptedError:
                     continue
                 t_recv = time.monotonic()
-                for m in self.fc.poll():
+                msgs = self.fc.poll()
+                if msgs:
                     t_last_fc = t_recv
+                # In real time a late companion ticks only on the newest frame of a batch (the
+                # older ones still feed the estimator): commands never queue up behind a backlog.
+                # In lockstep every frame is ticked and acknowledged.
+                sensors = [
+                    i for i, m in enumerate(msgs) if m.get_msgId() == dialect.MAVLINK_MSG_ID_DSAM_SENSOR
+                ]
+                newest = sensors[-1] if sensors else -1
+                for i, m in enumerate(msgs):
                     mid = m.get_msgId()
                     if mid == dialect.MAVLINK_MSG_ID_DSAM_SENSOR:
-                        self._on_sensor(m, t_recv)
+                        if self.lockstep or i == newest:
+                            self._on_sensor(m, t_recv)
+                        else:
+                            self._absorb(m)
                     elif mid == dialect.MAVLINK_MSG_ID_NAMED_VALUE_INT:
                         p = lockstep.parse(m)
                         if p is not None and p[0] == "mocap":

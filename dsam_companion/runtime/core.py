@@ -134,6 +134,7 @@ class CompanionCore:
         self._last_rotors = np.zeros(4)
         self._events_sent = 0
         self.dropped_commands = 0
+        self.skipped_frames = 0
         self.ticks = 0
 
     # -- inputs -----------------------------------------------------------------------------------
@@ -200,6 +201,17 @@ class CompanionCore:
         return w, eta
 
     # -- the tick ---------------------------------------------------------------------------------
+    def absorb(self, s: FcSample) -> None:
+        """A frame that arrived too late to be ticked on (a newer one is waiting): its IMU sample
+        still goes into the estimator, its joints into the tracker; no control, no command."""
+        t = float(s.t_s)
+        if self.ekf.predict(t, s.gyro_body_rad_s, s.specific_force_body_mps2):
+            self._t_imu = t
+        if np.all(np.isfinite(s.joint_angle_rad)):
+            self.joints.update(t, np.asarray(s.joint_angle_rad, dtype=float))
+            self._t_joint = t
+        self.skipped_frames += 1
+
     def tick(self, s: FcSample) -> TickOutput:
         t = float(s.t_s)
         self.ticks += 1
@@ -218,18 +230,22 @@ class CompanionCore:
             self._last_rotors = np.asarray(s.rotor_speed_rad_s, dtype=float)
 
         out = self.ekf.output() if self.ekf.initialized else None
+        landed = False
+        q = v = None
+        tracking = 0.0
+        if out is not None:
+            q, v, f_corr, gyro_corr = self._estimate()
+            landed = q[2] <= self.mission.ground_z_m + self.options.landed_height_m and abs(v[2]) < 0.1
+            if self.sm.flying:
+                tracking = float(np.linalg.norm(q[0:3] - self.mission.base_reference_now(t)))
         health = Health(
             imu_age_s=t - self._t_imu,
             mocap_age_s=t - self._t_mocap,
             joints_age_s=t - self._t_joint,
             estimator_converged=bool(out is not None and out.converged),
             estimator_diverged=bool(out is not None and not out.healthy),
+            tracking_error_m=tracking,
         )
-        landed = False
-        q = v = None
-        if out is not None:
-            q, v, f_corr, gyro_corr = self._estimate()
-            landed = q[2] <= self.mission.ground_z_m + self.options.landed_height_m and abs(v[2]) < 0.1
         self.sm.update(
             t,
             health,
@@ -275,7 +291,7 @@ class CompanionCore:
             self.dropped_commands += 1
             self.sm.report(t, Severity.ERROR, "non-finite command replaced by the hover command")
             rotor_cmd, joint_cmd = self._safe_command(q)
-        ref = self.mission(t)
+        p_e_ref, n_e_ref = self.mission.ee_reference_now(t)
         events = self.sm.events[self._events_sent :]
         self._events_sent = len(self.sm.events)
         return TickOutput(
@@ -286,8 +302,8 @@ class CompanionCore:
             events=events,
             q_est=q,
             v_est=v,
-            p_e_ref_world_m=ref.p_E_ref[0],
-            n_e_ref_world=ref.n_E_ref[0],
+            p_e_ref_world_m=p_e_ref,
+            n_e_ref_world=n_e_ref,
             nmpc_ok=nmpc_ok,
             nmpc_solved=nmpc_solved,
             f_ext_world_n=f_ext,

@@ -183,7 +183,36 @@ class Mission:
             e_n=w.e_n_world,
         )
 
+    def base_reference_now(self, t_s: float) -> np.ndarray:
+        """The reference base position at t (world, m): cheap, for failsafes and logs."""
+        if self.phase is Phase.TRAJECTORY:
+            return self._table_row(t_s - self.t_phase_s, self.table.x_ref)[0:3]
+        p = self._x_hold[0:3].copy()
+        if self.phase in (Phase.TAKEOFF, Phase.LAND):
+            p[2] = self._z_from + (self._z_to - self._z_from) * min_jerk(
+                (t_s - self.t_phase_s) / self._move_s
+            )
+        return p
+
     def ee_reference_now(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """The reference end-effector position and direction at t (for logs and metrics)."""
-        ref = self(t_s)
-        return ref.p_E_ref[0], ref.n_E_ref[0]
+        """The reference end-effector position and direction at t (for logs and metrics),
+        without building a horizon window."""
+        if self.phase is Phase.TRAJECTORY:
+            tl = t_s - self.t_phase_s
+            n = self._table_row(tl, self.table.n_e_ref_world)
+            return self._table_row(tl, self.table.p_e_ref_world_m), n / np.linalg.norm(n)
+        key = id(self._x_hold), float(self._x_hold[2])
+        if getattr(self, "_ee_cache_key", None) != key:
+            q = np.r_[self._x_hold[0:3], self._x_hold[6:10], self._x_hold[13:15]]
+            p0, R0 = self.model.ee_pose(q)
+            self._ee_cache = (p0 - self._x_hold[0:3], R0[:, 0])
+            self._ee_cache_key = key
+        offset, n_e = self._ee_cache
+        return self.base_reference_now(t_s) + offset, n_e
+
+    def _table_row(self, t_local_s: float, arr: np.ndarray) -> np.ndarray:
+        tab = self.table
+        u = min(max(t_local_s / tab.dt_s, 0.0), len(tab.t_s) - 1.000001)
+        i = int(u)
+        w = u - i
+        return (1.0 - w) * arr[i] + w * arr[i + 1]

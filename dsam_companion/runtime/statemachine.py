@@ -9,6 +9,9 @@ a severity, reported over STATUSTEXT by the runtime):
 - mocap older than ``mocap_timeout_s`` in flight -> HOLD (hover where the estimate is, on the
   IMU alone); mocap back within ``hold_timeout_s`` -> HOVER, else -> LAND;
 - estimator diverged -> LAND; operator ABORT -> LAND;
+- base farther than ``max_tracking_error_m`` from the mission reference in flight (the vehicle
+  does not follow: a failed take-off, an actuator fault, a flight controller that took over)
+  -> LAND;
 - IMU stream older than ``imu_timeout_s`` in flight -> FC_FAILSAFE: the companion stops sending
   commands so that the flight controller's own command timeout takes over (without the IMU the
   companion cannot estimate or control anything);
@@ -74,6 +77,7 @@ class Health:
     joints_age_s: float
     estimator_converged: bool
     estimator_diverged: bool = False
+    tracking_error_m: float = 0.0  # |estimated base position - mission reference| in flight
 
 
 @dataclass(frozen=True)
@@ -82,6 +86,7 @@ class FailsafeTimeouts:
     hold_timeout_s: float = 2.0
     imu_timeout_s: float = 0.05
     joints_timeout_s: float = 0.2
+    max_tracking_error_m: float = 0.5
 
 
 @dataclass
@@ -179,6 +184,17 @@ class StateMachine:
             return self.state
         if s in (State.TAKEOFF, State.HOVER, State.TRAJECTORY, State.HOLD) and h.estimator_diverged:
             self._go(t_s, State.LAND, Severity.CRITICAL, "estimator diverged: landing")
+            return self.state
+        if (
+            s in (State.TAKEOFF, State.HOVER, State.TRAJECTORY, State.HOLD)
+            and h.tracking_error_m > to.max_tracking_error_m
+        ):
+            self._go(
+                t_s,
+                State.LAND,
+                Severity.CRITICAL,
+                f"vehicle {h.tracking_error_m:.2f} m from its reference (limit {to.max_tracking_error_m:g} m): landing",
+            )
             return self.state
         if s is State.BOOT and self._sensors_alive(h):
             self._go(t_s, State.SENSORS_ALIVE, Severity.INFO, "IMU, mocap and joints alive")

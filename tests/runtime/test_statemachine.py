@@ -119,3 +119,11 @@ def test_custom_timeouts():
     sm.command(0.0, Command.TAKEOFF)
     sm.update(0.5, Health(0.002, 0.15, 0.01, True))
     assert sm.state is State.HOLD
+
+
+def test_a_vehicle_that_does_not_follow_its_reference_lands():
+    sm = flying_sm()
+    sm.update(4.0, Health(0.002, 0.01, 0.01, True, tracking_error_m=0.3))
+    assert sm.state is State.HOVER
+    sm.update(4.1, Health(0.002, 0.01, 0.01, True, tracking_error_m=0.6))
+    assert sm.state is State.LAND and "from its reference" in sm.events[-1].text
