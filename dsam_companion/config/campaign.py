@@ -53,6 +53,9 @@ class FailsafeParams(ParamsBase):
         "float", gt=0.0, le=1.0, unit="s", doc="IMU older: stop commanding (FC failsafe)"
     )
     joints_timeout_s: float = spec("float", gt=0.0, le=5.0, unit="s", doc="joint encoders older: not alive")
+    max_tracking_error_m: float = spec(
+        "float", gt=0.0, unit="m", doc="base this far from its reference in flight: land"
+    )
     deadline_s: float = spec(
         "float", gt=0.0, le=1.0, unit="s", doc="a tick slower than this counts as a miss"
     )
