@@ -10,8 +10,9 @@
 
 Physics per step h = 1 / physics.rate_hz (``semi_implicit``): servo firmware tick (ZOH torque),
 rotor wrench (thrust incl. body y, moment arms, drag, spin-up, gyroscopic), disturbances, the
-RNEA bias and the factorised forward dynamics (``rigid_body``), symplectic Euler with the
-contact force solved implicitly (``world.solve_contact``), quaternion updated by the exponential
+landing gear on the floor when ``ground.enabled`` (``world.Ground``: explicit spring-damper
+feet with anchor-spring Coulomb friction), the RNEA bias and the factorised forward dynamics
+(``rigid_body``), symplectic Euler with the end-effector contact force solved implicitly (``world.solve_contact``), quaternion updated by the exponential
 map and renormalised; rotor speeds and servo torque lags advance exactly. ``rk4`` integrates the
 same forces with classical Runge-Kutta (explicit contact: for accuracy checks in free flight).
 
@@ -44,7 +45,7 @@ from .sensors import (
     RotorTelemetryModel,
 )
 from .servos import ServoPair
-from .world import Disturbances, Surface, active_surfaces, solve_contact
+from .world import Disturbances, Ground, Surface, active_surfaces, solve_contact
 
 
 def true_vehicle(vehicle: VehicleParams, mismatch: MismatchParams) -> VehicleParams:
@@ -94,6 +95,8 @@ class PlantState:
     disturbance_torque_body_nm: np.ndarray
     gyro_bias_rad_s: np.ndarray
     accel_bias_mps2: np.ndarray
+    ground_force_world_n: np.ndarray = field(default_factory=lambda: np.zeros(3))  # landing gear, total
+    ground_feet_in_contact: int = 0
 
 
 @dataclass(frozen=True)
@@ -112,6 +115,7 @@ class TruthLog:
     disturbance_force_world_n: np.ndarray  # (N, 3)
     gyro_bias_rad_s: np.ndarray  # (N, 3)
     accel_bias_mps2: np.ndarray  # (N, 3)
+    ground_force_world_n: np.ndarray  # (N, 3) landing-gear force on the base (zero without ground)
 
     _COLS = (
         ("t_s", 1),
@@ -126,6 +130,7 @@ class TruthLog:
         ("disturbance_force_world_n", 3),
         ("gyro_bias_rad_s", 3),
         ("accel_bias_mps2", 3),
+        ("ground_force_world_n", 3),
     )
 
     @classmethod
@@ -168,6 +173,7 @@ class Plant:
         self.integrator = sitl_params.physics.integrator
         self.gyroscopic = sitl_params.physics.rotor_gyroscopic
         self.surfaces = [Surface(s) for s in sitl_params.world.surfaces]
+        self.ground = Ground(sitl_params.ground) if sitl_params.ground.enabled else None
         self.seed = seed
         self.reset()
 
@@ -248,6 +254,8 @@ class Plant:
         self._contact_W_every = 5
         self._dist_F = (0.0, 0.0, 0.0)
         self._dist_T = (0.0, 0.0, 0.0)
+        if self.ground is not None:
+            self.ground.reset()
         self.contact_solver_failures = 0
         self._state_cache = None
 
@@ -283,6 +291,16 @@ class Plant:
         if np.any(w2 < 0.0):
             raise ValueError(f"no hover with non-negative rotor speeds at this pose (w^2 = {w2})")
         return np.sqrt(w2)
+
+    def ground_rest_pose(self, x_m: float = 0.0, y_m: float = 0.0, yaw_rad: float = 0.0, eta_rad=(0.0, 0.0)):
+        """q of the vehicle standing level on its gear at (x, y) with heading ``yaw_rad`` (the
+        static sink of the gear included, equal load per foot). Raises if there is no ground."""
+        if self.ground is None:
+            raise ValueError("this SITL parameter set has no ground (ground.enabled = false)")
+        z = self.ground.rest_height_m(self.dyn.m, self.dyn.g)
+        c, s = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
+        e1, e2 = (float(e) for e in eta_rad)
+        return np.array([x_m, y_m, z, c, 0.0, 0.0, s, e1, e2])
 
     def energy(self) -> tuple[float, float]:
         """(kinetic, potential) energy of the current state, from the body velocities."""
@@ -373,6 +391,14 @@ class Plant:
         R = kin[0]
         b = dyn.bias_fast(kin, v)
         Fdx, Fdy, Fdz = F_d
+        if self.ground is not None:  # landing gear: explicit spring-damper feet with friction
+            (gx, gy, gz), (gtx, gty, gtz) = self.ground.wrench(q, v, R)
+            Frx += gx
+            Fry += gy
+            Frz += gz
+            Trx += gtx
+            Try += gty
+            Trz += gtz
         f = (
             Frx + R[0] * Fdx + R[3] * Fdy + R[6] * Fdz - b[0],
             Fry + R[1] * Fdx + R[4] * Fdy + R[7] * Fdz - b[1],
@@ -678,6 +704,7 @@ class Plant:
             self._truth.append(
                 (t, *q, *v, *vdot, *self._w, *self._tau_joint, *self._contact_n, *self._contact_f)
                 + (*pe, *self._dist_F, gb[0], gb[1], gb[2], ab[0], ab[1], ab[2])
+                + (self.ground.force_world_n if self.ground is not None else (0.0, 0.0, 0.0))
             )
         if t >= self._next_joint - eps:
             self._next_joint += self._joint_period
@@ -757,6 +784,10 @@ class Plant:
             disturbance_torque_body_nm=np.array(self._dist_T),
             gyro_bias_rad_s=np.array(self.imu._bg),
             accel_bias_mps2=np.array(self.imu._ba),
+            ground_force_world_n=np.array(
+                self.ground.force_world_n if self.ground is not None else (0.0, 0.0, 0.0)
+            ),
+            ground_feet_in_contact=self.ground.feet_in_contact if self.ground is not None else 0,
         )
         self._state_cache = (self._k, st)
         return st

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dsam_companion.config.sitl import DisturbanceParams, SurfaceParams
+from dsam_companion.config.sitl import DisturbanceParams, GroundParams, SurfaceParams
 
 
 @dataclass(frozen=True)
@@ -279,6 +279,104 @@ def solve_contact(
     sol = ContactSolution(F, parts, it, converged)
     sol.velocity_world_mps = v
     return sol
+
+
+# ----------------------------------------------------------------------------------------------
+# ground (landing gear on a floor)
+# ----------------------------------------------------------------------------------------------
+
+
+class Ground:
+    """Landing-gear feet (points fixed in B) on the floor z = ``height_m`` (see
+    :class:`~dsam_companion.config.sitl.GroundParams` for the force laws).
+
+    :meth:`wrench` is called once per physics step with the state at the start of the step; it
+    returns the feet's total force and torque on the base in B and advances the friction anchors
+    (the only state of the model). The forces are explicit: the gear is soft enough for that at
+    1 kHz (its fastest mode has omega h ~ 0.1)."""
+
+    def __init__(self, p: GroundParams):
+        self.params = p
+        self.height = float(p.height_m)
+        self.feet = [tuple(float(x) for x in f) for f in p.feet_body_m]
+        self.k = float(p.stiffness_n_per_m)
+        self.c = float(p.damping_n_s_per_m)
+        self.w = float(p.damping_transition_m)
+        self.mu = float(p.friction_mu)
+        self.kt = float(p.tangential_stiffness_n_per_m)
+        self.ct = float(p.tangential_damping_n_s_per_m)
+        self.anchors: list[tuple[float, float] | None] = [None] * len(self.feet)
+        self.force_world_n = (0.0, 0.0, 0.0)
+        self.feet_in_contact = 0
+        self._lowest = min(f[2] for f in self.feet)
+
+    def reset(self) -> None:
+        self.anchors = [None] * len(self.feet)
+        self.force_world_n = (0.0, 0.0, 0.0)
+        self.feet_in_contact = 0
+
+    def rest_height_m(self, mass_kg: float, gravity_mps2: float) -> float:
+        """Base CoG height of a level vehicle resting on the gear (equal load on every foot)."""
+        return self.height - self._lowest - mass_kg * gravity_mps2 / (len(self.feet) * self.k)
+
+    def wrench(self, q, v, R) -> tuple[tuple, tuple]:
+        """(force in B, torque in B about the base CoG) of all feet; ``R`` is R_IB (9 floats, row
+        major), ``v`` = [v_b world, omega_b body, ...]."""
+        h0 = self.height
+        zb = q[2]
+        R6, R7, R8 = R[6], R[7], R[8]
+        fbx = fby = fbz = tbx = tby = tbz = 0.0
+        Fx = Fy = Fz = 0.0
+        n_in = 0
+        anchors = self.anchors
+        for i, (px, py, pz) in enumerate(self.feet):
+            d = h0 - (zb + R6 * px + R7 * py + R8 * pz)
+            if d <= 0.0:
+                anchors[i] = None
+                continue
+            n_in += 1
+            wx, wy, wz = v[3], v[4], v[5]
+            cx = wy * pz - wz * py
+            cy = wz * px - wx * pz
+            cz = wx * py - wy * px
+            vx = v[0] + R[0] * cx + R[1] * cy + R[2] * cz
+            vy = v[1] + R[3] * cx + R[4] * cy + R[5] * cz
+            vz = v[2] + R6 * cx + R7 * cy + R8 * cz
+            s = d / self.w if d < self.w else 1.0
+            fn = self.k * d - s * self.c * vz
+            if fn < 0.0:
+                fn = 0.0
+            x = q[0] + R[0] * px + R[1] * py + R[2] * pz
+            y = q[1] + R[3] * px + R[4] * py + R[5] * pz
+            a = anchors[i]
+            if a is None:
+                a = (x, y)
+            ftx = -self.kt * (x - a[0]) - self.ct * vx
+            fty = -self.kt * (y - a[1]) - self.ct * vy
+            lim = self.mu * fn
+            mag = math.sqrt(ftx * ftx + fty * fty)
+            if mag > lim:  # sliding: Coulomb force, the anchor is dragged along
+                sc = lim / mag
+                ftx *= sc
+                fty *= sc
+                a = (x + ftx / self.kt, y + fty / self.kt)
+            anchors[i] = a
+            Fx += ftx
+            Fy += fty
+            Fz += fn
+            # world -> B, torque p x F_B
+            bx = R[0] * ftx + R[3] * fty + R6 * fn
+            by = R[1] * ftx + R[4] * fty + R7 * fn
+            bz = R[2] * ftx + R[5] * fty + R8 * fn
+            fbx += bx
+            fby += by
+            fbz += bz
+            tbx += py * bz - pz * by
+            tby += pz * bx - px * bz
+            tbz += px * by - py * bx
+        self.force_world_n = (Fx, Fy, Fz)
+        self.feet_in_contact = n_in
+        return (fbx, fby, fbz), (tbx, tby, tbz)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -305,6 +305,105 @@ class DisturbanceParams(ParamsBase):
         return _mapping_with_lists(self, ("force_pulses", "torque_pulses"))
 
 
+@dataclass(frozen=True)
+class GroundParams(ParamsBase):
+    """A horizontal floor at world z = ``height_m`` touched by the base's landing-gear feet.
+
+    Each foot (a point fixed in B) gets a spring-damper normal force along +z when it is below
+    the floor: F_n = max(0, k d + s(d) c d_dot) with penetration d = height - z_foot and the
+    damping faded in over ``damping_transition_m`` (s = min(1, d / w), no impulse at first touch);
+    and a Coulomb friction force from a tangential anchor spring ("bristle" model): the foot is
+    tied to the point where it touched down by ``tangential_stiffness`` and
+    ``tangential_damping``; when that force exceeds ``friction_mu`` F_n the foot slides (the
+    anchor follows) with |F_t| = mu F_n. Sticking is exact (no creep under a load below mu F_n).
+    The forces are explicit in the step; the defaults keep every gear mode well inside the
+    stability limit of the 1 kHz symplectic step (omega h ~ 0.1, damping c h / m ~ 0.2).
+
+    The end effector does not touch the floor through this section; add a ``world.surfaces``
+    entry at the same height for that (``params/sitl/ground.toml`` does). Off by default."""
+
+    _section: ClassVar[str] = "ground"
+    enabled: bool = spec("bool", doc="false: no floor (free flight as before)")
+    height_m: float = spec("float", unit="m", doc="floor height, world z")
+    feet_body_m: np.ndarray = spec(
+        "array", unit="m", doc="landing-gear contact points in B, [[x, y, z], ...]"
+    )
+    stiffness_n_per_m: float = spec("float", gt=0.0, unit="N/m", doc="normal stiffness per foot")
+    damping_n_s_per_m: float = spec("float", ge=0.0, unit="N s/m", doc="normal damping per foot")
+    damping_transition_m: float = spec("float", gt=0.0, unit="m", doc="damping fades in over this depth")
+    friction_mu: float = spec("float", ge=0.0, le=5.0, doc="Coulomb friction coefficient (static = kinetic)")
+    tangential_stiffness_n_per_m: float = spec("float", gt=0.0, unit="N/m", doc="anchor spring per foot")
+    tangential_damping_n_s_per_m: float = spec("float", ge=0.0, unit="N s/m", doc="anchor damper per foot")
+
+    def check(self) -> None:
+        f = self.feet_body_m
+        if f.ndim != 2 or f.shape[1] != 3 or f.shape[0] < 3:
+            raise param_error(
+                self.key("feet_body_m"), f"must be a list of at least 3 [x, y, z] points, got shape {f.shape}"
+            )
+
+
+@dataclass(frozen=True)
+class FlightControllerParams(ParamsBase):
+    """The SITL's flight-controller emulator (``sitl/autopilot.py``): sensor stream rate, IMU
+    ranges, the command-timeout failsafe and its landing controller.
+
+    Failsafe (no fresh rotor command for ``command_timeout_s`` while armed): ``"land"`` levels the
+    vehicle on the FC's own attitude estimate (gyro + accelerometer complementary filter), holds
+    yaw rate at zero and descends at ``land_descent_speed_mps`` on an accelerometer-integrated
+    vertical velocity, detects the touchdown and stops the motors (disarmed); ``"stop"`` stops
+    the motors at once (disarmed). Either way the failsafe latches until the vehicle is disarmed."""
+
+    _section: ClassVar[str] = "flight_controller"
+    sensor_rate_hz: float = spec("float", ge=50.0, le=2000.0, unit="Hz", doc="DSAM_SENSOR frame rate")
+    gyro_range_rad_s: float = spec("float", gt=0.0, unit="rad/s", doc="gyro clips (and flags) at +- this")
+    accel_range_mps2: float = spec("float", gt=0.0, unit="m/s^2", doc="accelerometer clips at +- this")
+    telemetry_stale_s: float = spec(
+        "float", gt=0.0, unit="s", doc="rotor/joint telemetry older than this is flagged stale"
+    )
+    command_timeout_s: float = spec(
+        "float", gt=0.0, le=1.0, unit="s", doc="no fresh rotor command for this long while armed: failsafe"
+    )
+    failsafe_action: str = spec("str", choices=("land", "stop"), doc="what the command-timeout failsafe does")
+    disarm_max_thrust_fraction: float = spec(
+        "float",
+        ge=0.0,
+        le=2.0,
+        doc="a disarm is refused (unless forced) while commanded thrust / weight exceeds this",
+    )
+    attitude_filter_gain_rad_s: float = spec(
+        "float",
+        gt=0.0,
+        le=10.0,
+        unit="rad/s",
+        doc="accelerometer tilt-correction gain of the FC's attitude filter",
+    )
+    land_descent_speed_mps: float = spec("float", gt=0.0, le=3.0, unit="m/s", doc="failsafe descent speed")
+    land_attitude_bandwidth_rad_s: float = spec(
+        "float", gt=0.0, le=100.0, unit="rad/s", doc="failsafe attitude loop natural frequency"
+    )
+    land_velocity_gain_per_s: float = spec("float", gt=0.0, unit="1/s", doc="vertical velocity P gain")
+    land_velocity_integral_gain_per_s2: float = spec(
+        "float", ge=0.0, unit="1/s^2", doc="vertical velocity I gain"
+    )
+    land_detect_time_s: float = spec(
+        "float", gt=0.0, unit="s", doc="landed: not descending at low thrust for this long"
+    )
+    land_detect_thrust_fraction: float = spec(
+        "float", gt=0.0, lt=1.0, doc="landed needs the commanded thrust / weight below this"
+    )
+    land_max_duration_s: float = spec(
+        "float", gt=0.0, unit="s", doc="the landing is cut (motors stop) after this"
+    )
+    realtime_max_lag_s: float = spec(
+        "float",
+        gt=0.0,
+        le=1.0,
+        unit="s",
+        doc="real-time mode: a lag behind the wall clock beyond this is slipped, not caught up",
+    )
+
+
 # ----------------------------------------------------------------------------------------------
 # sensors
 # ----------------------------------------------------------------------------------------------
@@ -400,11 +499,13 @@ class SitlParams(ParamsBase):
     servos: ServoParams = section()
     mismatch: MismatchParams = section()
     world: WorldParams = section()
+    ground: GroundParams = section()
     disturbances: DisturbanceParams = section()
     imu: ImuParams = section()
     mocap: MocapParams = section()
     joint_encoders: JointEncoderParams = section()
     rotor_telemetry: RotorTelemetryParams = section()
+    flight_controller: FlightControllerParams = section()
 
     @property
     def source(self) -> str:
@@ -444,6 +545,16 @@ class SitlParams(ParamsBase):
                 "servos.velocity_filter_cutoff_hz",
                 f"must be below the servo loop's Nyquist frequency {ny:g} Hz",
             )
+        fr = self.flight_controller.sensor_rate_hz
+        for key, r in (("physics.rate_hz", rate), ("imu.rate_hz", self.imu.rate_hz)):
+            ratio = r / fr
+            if ratio < 1.0 - 1e-12 or abs(ratio - round(ratio)) > 1e-9:
+                raise param_error(
+                    "flight_controller.sensor_rate_hz",
+                    f"{key} ({r:g} Hz) must be a whole multiple of the sensor frame rate {fr:g} Hz",
+                )
+        if self.ground.enabled and self.physics.integrator != "semi_implicit":
+            raise param_error("ground.enabled", "the ground needs physics.integrator = 'semi_implicit'")
 
 
 def load_sitl(name_or_path: str | Path) -> SitlParams:
