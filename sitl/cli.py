@@ -1,0 +1,277 @@
+"""``dsam-sitl``: the SITL as a process — the plant behind a flight-controller emulator on a
+MAVLink link, mocap on Zenoh, in real time or in lockstep with the companion.
+
+    dsam-sitl                                   # real time, on the floor, link sitl_udp, mocap default
+    dsam-sitl --clock lockstep --duration 30 --log-dir runs/loopback/sitl
+    dsam-sitl --sitl default --start 0,0,1,0   # no floor: starts hovering (armed at hover speeds)
+    python -m sitl.cli --help                  # the same without the console script
+
+Start state (``--start x,y,z,yaw`` in m, m, m, rad; ``--start-joints eta1,eta2`` in rad):
+with a floor (``ground.enabled``) and z at most 1 cm above the resting height, or without
+``--start``, the vehicle stands on its gear at (x, y) with heading yaw, disarmed, rotors
+stopped. Otherwise it starts in the air at that pose, level, with the plant's hover rotor
+speeds and the FC armed (a flying vehicle's FC is armed): its 50 ms command timeout then runs
+from the first simulated step, so without a companion the FC's failsafe takes over.
+
+Runs until ``--duration`` simulated seconds, SIGINT or SIGTERM (clean shutdown: logs flushed
+and closed, ``summary.json`` written), or a timeout waiting for the companion (exit code 3).
+Exit codes: 0 done, 2 bad arguments or parameters, 3 companion timeout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+EXIT_OK = 0
+EXIT_USAGE = 2
+EXIT_TIMEOUT = 3
+
+
+def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{what} must be {n} comma-separated numbers, got {text!r}"
+        ) from None
+    if len(vals) != n or not all(math.isfinite(v) for v in vals):
+        raise argparse.ArgumentTypeError(f"{what} must be {n} finite comma-separated numbers, got {text!r}")
+    return vals
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number of seconds, got {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text!r}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="dsam-sitl",
+        description="SITL of the DSAM: plant + flight-controller emulator (MAVLink, DSAM dialect) "
+        "+ mocap over Zenoh, in real time or in lockstep with the companion.",
+    )
+    ap.add_argument(
+        "--vehicle", default="sim_nominal", help="params/vehicle name or file (default %(default)s)"
+    )
+    ap.add_argument(
+        "--sitl", default="ground", help="params/sitl name or file: world, sensors, FC (default %(default)s)"
+    )
+    ap.add_argument(
+        "--link", default="sitl_udp", help="params/link name or file, the FC side (default %(default)s)"
+    )
+    ap.add_argument(
+        "--mocap", default="default", help="params/mocap name or file, Zenoh sessions (default %(default)s)"
+    )
+    ap.add_argument(
+        "--seed", type=int, default=0, help="seed of sensor noise and disturbances (default %(default)s)"
+    )
+    ap.add_argument(
+        "--clock",
+        choices=("realtime", "lockstep"),
+        default="realtime",
+        help="clock mode (default %(default)s)",
+    )
+    ap.add_argument(
+        "--duration", type=_positive, default=None, help="simulated seconds to run (default: until stopped)"
+    )
+    ap.add_argument(
+        "--start",
+        type=lambda s: _floats(s, 4, "--start"),
+        default=None,
+        metavar="X,Y,Z,YAW",
+        help="initial base position (m, world) and heading (rad); see the module doc for ground/air",
+    )
+    ap.add_argument(
+        "--start-joints",
+        type=lambda s: _floats(s, 2, "--start-joints"),
+        default=(0.0, 0.0),
+        metavar="ETA1,ETA2",
+        help="initial joint angles (rad, default 0,0)",
+    )
+    ap.add_argument("--log-dir", default=None, help="run directory (default runs/sitl/<UTC time>)")
+    ap.add_argument(
+        "--lockstep-timeout",
+        type=_positive,
+        default=30.0,
+        help="lockstep: wall seconds to wait for each LS_ACK (default %(default)s)",
+    )
+    ap.add_argument(
+        "--connect-timeout",
+        type=_positive,
+        default=60.0,
+        help="wall seconds to wait for the companion at start (default %(default)s)",
+    )
+    ap.add_argument(
+        "--wait-for-companion",
+        action="store_true",
+        help="real time: hold t = 0 until the companion's heartbeat and mocap subscriber are there",
+    )
+    ap.add_argument(
+        "--no-mocap-wait",
+        action="store_true",
+        help="the start handshake does not wait for a Zenoh mocap subscriber",
+    )
+    ap.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
+    return ap
+
+
+def start_state(plant, start, joints):
+    """(q0, rotor speeds, in_air) from ``--start`` / ``--start-joints`` (see the module doc)."""
+    veh = plant.nominal_vehicle
+    e1, e2 = joints
+    lo, hi = veh.arm.joint_min_rad, veh.arm.joint_max_rad
+    if not (lo[0] <= e1 <= hi[0] and lo[1] <= e2 <= hi[1]):
+        raise ValueError(f"--start-joints {e1:g},{e2:g} outside the joint limits {list(lo)} .. {list(hi)}")
+    ground = plant.ground
+    if start is None:
+        if ground is not None:
+            return plant.ground_rest_pose(0.0, 0.0, 0.0, joints), np.zeros(4), False
+        start = (0.0, 0.0, 1.0, 0.0)
+    x, y, z, yaw = start
+    if ground is not None:
+        rest = ground.rest_height_m(plant.dyn.m, plant.dyn.g)
+        if z <= rest + 0.01:
+            return plant.ground_rest_pose(x, y, yaw, joints), np.zeros(4), False
+    q = np.array([x, y, z, math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw), e1, e2])
+    try:
+        w = plant.hover_rotor_speeds(q)
+    except ValueError as exc:
+        raise ValueError(f"no level hover at --start-joints {e1:g},{e2:g}: {exc}") from None
+    return q, w, True
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+
+    def say(text: str) -> None:
+        if not args.quiet:
+            print(f"dsam-sitl: {text}", file=sys.stderr, flush=True)
+
+    from dsam_companion.config.core import ParameterError, ParameterWarning
+    from dsam_companion.config.link import load_link
+    from dsam_companion.config.mocap import load_mocap
+    from dsam_companion.config.sitl import load_sitl
+    from dsam_companion.config.vehicle import load_vehicle
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ParameterWarning)
+            vehicle = load_vehicle(args.vehicle)
+        sitl = load_sitl(args.sitl)
+        link_params = load_link(args.link)
+        mocap_params = load_mocap(args.mocap)
+    except ParameterError as exc:
+        print(f"dsam-sitl: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+
+    from dsam_companion.io.log import FlightLog
+    from dsam_companion.io.mavlink import MavlinkLink
+    from dsam_companion.io.mocap import MocapPublisher
+
+    from .autopilot import FlightController
+    from .plant import Plant
+    from .server import ServerOptions, SitlServer
+
+    plant = Plant(vehicle, sitl, seed=args.seed)
+    try:
+        q0, w0, in_air = start_state(plant, args.start, args.start_joints)
+    except ValueError as exc:
+        print(f"dsam-sitl: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    plant.reset(q0, omega_rotor0=w0)
+    fc = FlightController(
+        plant, system_id=link_params.identity.system_id, component_id=link_params.identity.component_id
+    )
+    if in_air:
+        fc.arm_in_flight(w0)
+
+    run_dir = (
+        Path(args.log_dir)
+        if args.log_dir
+        else Path("runs") / "sitl" / time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+    )
+    opts = ServerOptions(
+        clock=args.clock,
+        duration_s=args.duration,
+        lockstep_timeout_s=args.lockstep_timeout,
+        connect_timeout_s=args.connect_timeout,
+        wait_for_companion=args.wait_for_companion,
+        require_mocap_subscriber=not args.no_mocap_wait,
+    )
+    log = FlightLog(run_dir)
+    link = publisher = None
+    try:
+        link = MavlinkLink(link_params, clock_ns=lambda: round(plant.t_s * 1e9), tlog=log.tlog)
+        publisher = MocapPublisher(mocap_params)
+    except (OSError, ParameterError) as exc:
+        if link is not None:
+            link.close()
+        log.close()
+        print(f"dsam-sitl: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    server = SitlServer(plant, fc, link, publisher, log, opts)
+    meta = {
+        "clock": args.clock,
+        "seed": args.seed,
+        "vehicle": vehicle.source,
+        "sitl": sitl.source,
+        "link": link_params.source,
+        "mocap": mocap_params.source,
+        "mocap_key": mocap_params.key_expr,
+        "start_q": q0.tolist(),
+        "start_rotor_speed_rad_s": w0.tolist(),
+        "start_in_air": in_air,
+        "physics_rate_hz": sitl.physics.rate_hz,
+        "sensor_rate_hz": sitl.flight_controller.sensor_rate_hz,
+        "duration_s": args.duration,
+        "argv": sys.argv if argv is None else ["dsam-sitl", *argv],
+    }
+    (run_dir / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+
+    def on_signal(signum, frame) -> None:
+        server.request_stop()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    t = link_params.transport
+    where = (
+        f"udp {t.udp_local} -> {t.udp_remote or '<first sender>'}"
+        if t.kind == "udp"
+        else f"serial {t.serial_device}"
+    )
+    say(
+        f"{args.clock}, link {where}, mocap {mocap_params.key_expr}, "
+        f"{'in the air (armed)' if in_air else 'on the ground'} at {np.round(q0[0:3], 3).tolist()}, log {run_dir}"
+    )
+    summary = None
+    try:
+        summary = server.run()
+    finally:
+        server.close(summary)
+        for s, h in old.items():
+            signal.signal(s, h)
+    if summary.message:
+        print(f"dsam-sitl: {summary.message}", file=sys.stderr)
+    say(
+        f"{summary.exit_reason}: t = {summary.sim_time_s:.3f} s simulated in {summary.wall_time_s:.2f} s "
+        f"({summary.speed:.2f}x), {summary.frames} frames, {summary.mocap_published} mocap poses, "
+        f"{summary.slips} slips; failsafes {summary.fc.get('failsafes', 0)}"
+    )
+    return EXIT_TIMEOUT if summary.exit_reason in ("lockstep_timeout", "connect_timeout") else EXIT_OK
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

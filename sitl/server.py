@@ -1,0 +1,437 @@
+"""The dsam-sitl process: plant + flight-controller emulator + mocap publisher + clock + logs.
+
+    server = SitlServer(plant, fc, link, mocap_publisher, flight_log, ServerOptions(clock="lockstep"))
+    summary = server.run()          # until the duration, a stop request (SIGINT/SIGTERM) or an error
+    server.close()
+
+Clock modes
+    ``realtime``: the plant is stepped against the wall clock (one physics step of
+    ``1 / physics.rate_hz`` at a time, sensor frames every ``steps_per_frame`` steps);
+    commands are applied at the next physics step after they arrive. Between steps the
+    process sleeps in ``select`` on the link's socket (no busy waiting). A lag behind the wall
+    clock larger than ``flight_controller.realtime_max_lag_s`` (the process was descheduled)
+    is *slipped*: simulated time continues from where it is instead of replaying the lag as a
+    burst of steps, which would starve the companion of frames and fake a command timeout.
+    Slips are counted in the summary. ``wait_for_companion`` holds t = 0 until the handshake
+    below, as in lockstep.
+
+    ``lockstep``: see :mod:`sitl.lockstep` for the protocol. Simulated time advances one frame
+    period per LS_ACK; it is deterministic for a deterministic companion.
+
+Mocap
+    Every mocap sample the plant's mocap model delivers (``t_arrival_s`` reached in simulated
+    time) is put on Zenoh with :class:`~dsam_companion.io.mocap.MocapPublisher` (occluded
+    frames with the occluded flag; lost frames are never published), capture time on the FC
+    clock. In real time this happens at the wall-clock moment of its simulated arrival (to
+    the frame period); in lockstep before the sensor frame that follows the arrival, announced
+    with LS_MOCAP.
+
+Logs (a :class:`~dsam_companion.io.log.FlightLog` run directory)
+    ``flight.tlog`` (every MAVLink frame in and out, the SITL's side), ``structured/``:
+    ``truth`` (the plant's ground truth at every IMU sample: the :class:`~sitl.plant.TruthLog`
+    columns), ``fc`` (per sensor frame: what the FC did), ``mocap`` (every published pose);
+    ``summary.json`` at exit. The structured log is flushed every 50 ms by a background thread,
+    so SIGINT, SIGTERM and even SIGKILL leave a complete log up to the last 0.05 s.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import select
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dsam_companion.io.mavlink import dialect
+
+from . import lockstep
+from .autopilot import FlightController, FlightControllerLink, StepOutput
+from .plant import Plant, TruthLog
+
+TRUTH_UNITS = {
+    "t_s": "s",
+    "q": "m | wxyz | rad",
+    "v": "m/s world | rad/s body | rad/s",
+    "v_dot": "m/s^2 | rad/s^2",
+    "rotor_speed_rad_s": "rad/s",
+    "joint_torque_nm": "N m",
+    "contact_normal_force_world_n": "N",
+    "contact_friction_force_world_n": "N",
+    "p_ee_world_m": "m",
+    "disturbance_force_world_n": "N",
+    "gyro_bias_rad_s": "rad/s",
+    "accel_bias_mps2": "m/s^2",
+    "ground_force_world_n": "N",
+}
+FC_FIELDS = [
+    ("t_s", "s"),
+    ("sample_time_us", "us", (), "i8"),
+    ("armed", "", (), "u1"),
+    ("failsafe", "", (), "u1"),
+    ("flags", "", (), "u1"),
+    ("rotor_cmd_rad_s", "rad/s", (4,)),
+    ("joint_goal_rad", "rad", (2,)),
+    ("command_age_s", "s"),
+    ("q_hat_wxyz", "", (4,)),
+    ("v_z_est_mps", "m/s"),
+]
+MOCAP_FIELDS = [
+    ("t_capture_s", "s"),
+    ("t_arrival_s", "s"),
+    ("frame_number", "", (), "i8"),
+    ("occluded", "", (), "u1"),
+    ("p_world_m", "m", (3,)),
+    ("q_wxyz", "", (4,)),
+]
+
+
+class SitlTimeout(RuntimeError):
+    """The companion did not answer in time (``reason`` names which wait)."""
+
+    reason = "timeout"
+
+
+class ConnectTimeout(SitlTimeout):
+    """No ready companion (and mocap subscriber) within the connect timeout."""
+
+    reason = "connect_timeout"
+
+
+class LockstepTimeout(SitlTimeout):
+    """No LS_ACK for a sensor frame within the lockstep timeout."""
+
+    reason = "lockstep_timeout"
+
+
+@dataclass
+class ServerOptions:
+    clock: str = "realtime"  # "realtime" | "lockstep"
+    duration_s: float | None = None  # simulated seconds; None = until stopped
+    lockstep_timeout_s: float = 30.0  # wall clock, per frame
+    connect_timeout_s: float = 60.0  # wall clock, the handshake
+    wait_for_companion: bool = False  # realtime: hold t = 0 until the handshake
+    require_mocap_subscriber: bool = True  # the handshake waits for a Zenoh subscriber
+
+    def __post_init__(self) -> None:
+        if self.clock not in ("realtime", "lockstep"):
+            raise ValueError(f"clock must be 'realtime' or 'lockstep', got {self.clock!r}")
+        if self.duration_s is not None and not (math.isfinite(self.duration_s) and self.duration_s > 0):
+            raise ValueError(f"duration_s must be a positive number of seconds, got {self.duration_s!r}")
+        for name in ("lockstep_timeout_s", "connect_timeout_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive number of seconds, got {v!r}")
+
+
+@dataclass
+class RunSummary:
+    clock: str
+    exit_reason: str  # duration | stopped | lockstep_timeout | connect_timeout
+    message: str
+    sim_time_s: float
+    wall_time_s: float
+    frames: int
+    mocap_published: int
+    slips: int = 0
+    lateness_ms: dict[str, float] = field(default_factory=dict)
+    ack_wait_ms: dict[str, float] = field(default_factory=dict)
+    fc: dict[str, int] = field(default_factory=dict)
+    link: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def speed(self) -> float:
+        """Simulated seconds per wall-clock second of the run."""
+        return self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else math.inf
+
+    def as_dict(self) -> dict[str, Any]:
+        d = dict(self.__dict__)
+        d["speed"] = self.speed
+        return d
+
+
+def _percentiles(values) -> dict[str, float]:
+    if not len(values):
+        return {}
+    a = np.asarray(values, dtype=float)
+    return {
+        "median": float(np.median(a)),
+        "p95": float(np.percentile(a, 95)),
+        "p99": float(np.percentile(a, 99)),
+        "max": float(a.max()),
+        "n": int(a.size),
+    }
+
+
+class SitlServer:
+    def __init__(
+        self,
+        plant: Plant,
+        fc: FlightController,
+        link,
+        mocap_publisher=None,
+        flight_log=None,
+        options: ServerOptions | None = None,
+    ):
+        self.plant = plant
+        self.fc = fc
+        self.link = link
+        self.fcl = FlightControllerLink(fc, link)
+        self.mocap = mocap_publisher
+        self.log = flight_log
+        self.options = options or ServerOptions()
+        self._stop = False
+        self._pending: deque = deque()
+        self.mocap_published = 0
+        self.mocap_errors = 0
+        self._mocap_new = False
+        self._newest_mocap = 0
+        self.slips = 0
+        self._lateness: list[float] = []
+        self._ack_wait: list[float] = []
+        self._fd = link.transport.fileno()
+        self._truth = self._fc_ch = self._mocap_ch = None
+        if flight_log is not None:
+            self._truth = flight_log.channel(
+                "truth",
+                [(n, TRUTH_UNITS.get(n, ""), () if w == 1 else (w,)) for n, w in TruthLog._COLS],
+            )
+            self._fc_ch = flight_log.channel("fc", FC_FIELDS)
+            self._mocap_ch = flight_log.channel("mocap", MOCAP_FIELDS)
+
+    # ------------------------------------------------------------------------------------------
+    def request_stop(self) -> None:
+        """Ask the run loop to end (safe from a signal handler)."""
+        self._stop = True
+
+    @property
+    def _done(self) -> bool:
+        d = self.options.duration_s
+        return d is not None and self.plant.t_s >= d - 0.5 * self.plant.h
+
+    # ------------------------------------------------------------------------------------------
+    # one physics step with its outputs
+    # ------------------------------------------------------------------------------------------
+    def _step(self) -> StepOutput:
+        out = self.fc.step()
+        if out.events:
+            self.fcl.send(out.events)
+        for s in out.mocap:
+            self._publish_mocap(s)
+        if out.truth is not None and len(out.truth) and self._truth is not None:
+            self._write_truth(out.truth)
+        if out.sensor is not None:
+            if self.options.clock == "lockstep" and self._mocap_new:
+                self.link.send(lockstep.mocap_announce_message(self.fc.t_us, self._newest_mocap))
+                self._mocap_new = False
+            self.link.send(out.sensor)
+            self.fcl.sync_heartbeat()
+            if self._fc_ch is not None:
+                self._write_fc(out)
+        return out
+
+    def _publish_mocap(self, s) -> None:
+        if self.mocap is not None:
+            try:
+                self.mocap.publish_sample(s)
+            except ValueError:  # the schema cannot carry it (cannot happen with the SITL's model)
+                self.mocap_errors += 1
+                return
+        self.mocap_published += 1
+        self._newest_mocap = s.frame_number
+        self._mocap_new = True
+        if self._mocap_ch is not None:
+            p = s.p_world_m if not s.occluded else np.zeros(3)
+            q = s.q_wxyz if not s.occluded else np.zeros(4)
+            self._mocap_ch.write_values(s.t_capture_s, s.t_arrival_s, s.frame_number, int(s.occluded), p, q)
+
+    def _write_truth(self, tr: TruthLog) -> None:
+        ch = self._truth
+        rows = np.empty(len(tr), dtype=ch.dtype)
+        for name, _ in TruthLog._COLS:
+            rows[name] = getattr(tr, name)
+        ch.write_array(rows)
+
+    def _write_fc(self, out: StepOutput) -> None:
+        fc = self.fc
+        goal = fc.joint_goal_rad
+        q_hat = fc.attitude_estimate
+        self._fc_ch.write_values(
+            fc.t_s,
+            out.sample_time_us,
+            int(fc.armed),
+            1 if fc.failsafe else 0,
+            out.sensor.status_flags,
+            fc.rotor_command_rad_s,
+            goal if goal is not None else np.full(2, np.nan),
+            min(fc.command_age_s, 1e9),
+            q_hat if q_hat is not None else np.full(4, np.nan),
+            fc.vertical_velocity_estimate_mps,
+        )
+
+    # ------------------------------------------------------------------------------------------
+    # the handshake (lockstep, or realtime with wait_for_companion)
+    # ------------------------------------------------------------------------------------------
+    def _companion_ready(self) -> bool:
+        hb = self.link.peer_heartbeat
+        if hb is None or hb.system_status in (dialect.MAV_STATE_UNINIT, dialect.MAV_STATE_BOOT):
+            return False
+        if self.mocap is not None and self.options.require_mocap_subscriber:
+            return bool(self.mocap.has_subscribers())
+        return True
+
+    def _handshake(self) -> None:
+        deadline = time.monotonic() + self.options.connect_timeout_s
+        next_hb = 0.0
+        while not self._stop:
+            now = time.monotonic()
+            if now >= next_hb:  # the simulated clock stands still: heartbeats on the wall clock
+                self.link.send_heartbeat()
+                next_hb = now + 1.0
+            for m in self.link.poll():
+                if lockstep.parse(m) is None:
+                    self.fcl.handle(m)
+            if self._companion_ready():
+                return
+            if now > deadline:
+                what = "HEARTBEAT from the companion"
+                if self.link.peer_heartbeat is not None:
+                    what = "ready companion (HEARTBEAT system_status not BOOT)"
+                    if self.mocap is not None and self.options.require_mocap_subscriber:
+                        what += " and a mocap subscriber on Zenoh"
+                p = self.link.params.peer
+                raise ConnectTimeout(
+                    f"no {what} within {self.options.connect_timeout_s:g} s "
+                    f"(expecting MAVLink system {p.system_id} component {p.component_id})"
+                )
+            select.select([self._fd], [], [], min(0.05, max(0.0, next_hb - now)))
+
+    # ------------------------------------------------------------------------------------------
+    # clock modes
+    # ------------------------------------------------------------------------------------------
+    def _wait_ack(self, sample_time_us: int) -> bool:
+        """Process the companion's messages in order until LS_ACK(sample_time_us). False if
+        stopped; raises LockstepTimeout."""
+        t0 = time.monotonic()
+        deadline = t0 + self.options.lockstep_timeout_s
+        pending = self._pending
+        while True:
+            while pending:
+                m = pending.popleft()
+                r = lockstep.parse(m)
+                if r is None:
+                    self.fcl.handle(m)
+                elif r[0] == "ack" and r[1] == sample_time_us:
+                    self._ack_wait.append((time.monotonic() - t0) * 1e3)
+                    return True
+            if self._stop:
+                return False
+            now = time.monotonic()
+            if now >= deadline:
+                raise LockstepTimeout(
+                    f"lockstep: no LS_ACK for the sensor frame with sample_time_us={sample_time_us} "
+                    f"(t = {self.plant.t_s:.3f} s) within {self.options.lockstep_timeout_s:g} s; "
+                    "is the companion running in lockstep mode?"
+                )
+            r, _, _ = select.select([self._fd], [], [], min(deadline - now, 0.2))
+            if r:
+                pending.extend(self.link.poll())
+
+    def _run_lockstep(self) -> str:
+        self._handshake()
+        self._t_wall0 = time.monotonic()
+        while not self._stop and not self._done:
+            out = self._step()
+            if out.sample_time_us is not None and not self._wait_ack(out.sample_time_us):
+                break
+        return "stopped" if self._stop else "duration"
+
+    def _run_realtime(self) -> str:
+        if self.options.wait_for_companion:
+            self._handshake()
+        h = self.plant.h
+        max_lag = self.fc.p.realtime_max_lag_s
+        anchor_wall = self._t_wall0 = time.monotonic()
+        anchor_sim = self.plant.t_s
+        fd = self._fd
+        lateness = self._lateness
+        while not self._stop and not self._done:
+            now = time.monotonic()
+            due = anchor_sim + (now - anchor_wall)
+            nxt = self.plant.t_s + h
+            if nxt <= due + 1e-9:
+                lag = due - nxt
+                if lag > max_lag:  # descheduled: slip instead of a burst
+                    anchor_wall += lag
+                    self.slips += 1
+                else:
+                    lateness.append(lag * 1e3)
+                self.fcl.poll()
+                self._step()
+                continue
+            r, _, _ = select.select([fd], [], [], nxt - due)
+            if r:
+                self.fcl.poll()
+        return "stopped" if self._stop else "duration"
+
+    def run(self) -> RunSummary:
+        self._t_wall0 = time.monotonic()
+        reason, message = "duration", ""
+        try:
+            if self.options.clock == "lockstep":
+                reason = self._run_lockstep()
+            else:
+                reason = self._run_realtime()
+        except SitlTimeout as exc:
+            reason, message = exc.reason, str(exc)
+        wall = time.monotonic() - self._t_wall0
+        rest = self.plant.sensors().truth  # truth of the steps after the last frame
+        if rest is not None and len(rest) and self._truth is not None:
+            self._write_truth(rest)
+        st = self.link.stats
+        return RunSummary(
+            clock=self.options.clock,
+            exit_reason=reason,
+            message=message,
+            sim_time_s=self.plant.t_s,
+            wall_time_s=wall,
+            frames=self.fc.stats.frames,
+            mocap_published=self.mocap_published,
+            slips=self.slips,
+            lateness_ms=_percentiles(self._lateness),
+            ack_wait_ms=_percentiles(self._ack_wait),
+            fc=self.fc.stats.as_dict(),
+            link={
+                "frames_sent": st.frames_sent,
+                "bytes_sent": st.bytes_sent,
+                "tx_failed": st.tx_failed,
+                "frames_received": st.parser.get("frames_accepted", 0),
+                "frames_dropped": st.parser.get("frames_dropped", 0),
+                "link_lost_events": st.link_lost_events,
+                "timesync_requests_answered": st.timesync_requests_answered,
+            },
+        )
+
+    def close(self, summary: RunSummary | None = None) -> None:
+        """Write ``summary.json`` (when given and logging), close the logs, the link and Zenoh."""
+        try:
+            if summary is not None and self.log is not None:
+                path = Path(self.log.run_dir) / "summary.json"
+                path.write_text(json.dumps(summary.as_dict(), indent=2, default=float) + "\n")
+        finally:
+            try:
+                if self.log is not None:
+                    self.log.close()
+            finally:
+                try:
+                    self.link.close()
+                finally:
+                    if self.mocap is not None:
+                        self.mocap.close()
+
+
+__all__ = ["ConnectTimeout", "LockstepTimeout", "RunSummary", "ServerOptions", "SitlServer", "SitlTimeout"]
