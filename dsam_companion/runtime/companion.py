@@ -128,6 +128,14 @@ class TickTiming:
         }
 
 
+def _num(x) -> float:
+    return math.nan if x is None else float(x)
+
+
+def _vec3(x) -> np.ndarray:
+    return np.full(3, math.nan) if x is None else np.asarray(x, dtype=float)
+
+
 class Companion:
     """One companion process (see the module doc). ``run()`` returns when the vehicle has
     landed and disarmed after flying (``exit_when_disarmed``), on SIGINT/SIGTERM, after
@@ -148,6 +156,10 @@ class Companion:
         self.notifier = notifier or Notifier()
         self.log = FlightLog(Path(log_dir))
         self.core = build_core(campaign)
+        if lockstep_mode:
+            # simulated time: the NMPC's wall-clock deadline means nothing (and would make the
+            # run depend on the machine's load); in real time it stays one NMPC period
+            self.core.scheme.nmpc.deadline_s = math.inf
         self.fc = MavlinkLink(load_link(campaign.fc_link), tlog=self.log.tlog)
         self.gcs = (
             MavlinkLink(load_link(campaign.gcs_link), tlog=self.log.tlog) if campaign.gcs_link else None
@@ -178,6 +190,10 @@ class Companion:
                 Field("joint_cmd_rad", "rad", (2,)),
                 Field("nmpc_ok", "bool"),
                 Field("f_ext_est_world_n", "N", (3,)),
+                Field("thrust_cmd_n", "N, body-z thrust asked of the allocation (NaN: none)"),
+                Field("torque_cmd_body_nm", "N m, body torque asked of the allocation", (3,)),
+                Field("specific_force_body_mps2", "m/s^2, as received", (3,)),
+                Field("rotor_speed_rad_s", "rad/s, telemetry as received", (4,)),
             ],
         )
         self._ch_event = self.log.channel("events", [Field("t_fc_s", "s"), Field("severity", "MAV_SEVERITY")])
@@ -324,6 +340,10 @@ class Companion:
             joint_cmd_rad=out.joint_cmd_rad if out.joint_cmd_rad is not None else np.zeros(2),
             nmpc_ok=float(out.nmpc_ok),
             f_ext_est_world_n=out.f_ext_world_n,
+            thrust_cmd_n=_num(getattr(out.diagnostics, "thrust_cmd_n", None)),
+            torque_cmd_body_nm=_vec3(getattr(out.diagnostics, "torque_cmd_body_nm", None)),
+            specific_force_body_mps2=s.specific_force_body_m_s2,
+            rotor_speed_rad_s=rotors,
         )
 
     def run(

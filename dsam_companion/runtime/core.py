@@ -54,6 +54,7 @@ class TickOutput:
     nmpc_ok: bool
     nmpc_solved: bool
     f_ext_world_n: np.ndarray
+    diagnostics: object = None  # the scheme's Diagnostics of this tick (None outside flight)
 
 
 class JointTracker:
@@ -256,6 +257,7 @@ class CompanionCore:
         self._on_state_change(t)
 
         rotor_cmd = joint_cmd = None
+        diag = None
         nmpc_ok = nmpc_solved = False
         f_ext = np.zeros(3)
         state = self.sm.state
@@ -280,7 +282,7 @@ class CompanionCore:
                 w0 = self.options.idle_speed_rad_s
                 rotor_cmd = np.sqrt(w0 * w0 + a * (self._w_hover**2 - w0 * w0))
                 joint_cmd = np.clip(q[7:9], self.vehicle.arm.joint_min_rad, self.vehicle.arm.joint_max_rad)
-            d = cmd.diagnostics
+            d = diag = cmd.diagnostics
             nmpc_ok, nmpc_solved = bool(d.nmpc_ok), bool(d.nmpc_solved)
             f_ext = d.wrench.force_world_n
             if d.nmpc_solved and not d.nmpc_ok:
@@ -307,4 +309,5 @@ class CompanionCore:
             nmpc_ok=nmpc_ok,
             nmpc_solved=nmpc_solved,
             f_ext_world_n=f_ext,
+            diagnostics=diag,
         )

@@ -88,18 +88,89 @@ def _start_pose(campaign) -> tuple[float, float, float, float]:
     return float(x[0]), float(x[1]), float(x[2]), yaw
 
 
+def _free_port(kind: int) -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def isolated_params(out: Path, campaign: str) -> tuple[str, str, str, str]:
+    """Parameter overlays (``extends``) that move every endpoint of this loopback to free ports,
+    so several loopbacks (tests in parallel) never share a socket. Returns the campaign, SITL
+    link, mocap and GCS-client files."""
+    import socket
+
+    from ..config.core import params_dir, resolve_param_file
+
+    d = out / "params"
+    d.mkdir(parents=True, exist_ok=True)
+    fc_c, fc_s, gcs = (_free_port(socket.SOCK_DGRAM) for _ in range(3))
+    zen = _free_port(socket.SOCK_STREAM)
+    camp_src = resolve_param_file("campaigns", campaign).resolve()
+    links = params_dir().resolve() / "link"
+    mocap = params_dir().resolve() / "mocap" / "default.toml"
+
+    def write(name: str, text: str) -> str:
+        (d / name).write_text(text)
+        return str(d / name)
+
+    comp_link = write(
+        "companion_link.toml",
+        f'extends = "{links / "companion_udp.toml"}"\n[transport]\n'
+        f'udp_local = "127.0.0.1:{fc_c}"\nudp_remote = "127.0.0.1:{fc_s}"\n',
+    )
+    sitl_link = write(
+        "sitl_link.toml",
+        f'extends = "{links / "sitl_udp.toml"}"\n[transport]\n'
+        f'udp_local = "127.0.0.1:{fc_s}"\nudp_remote = "127.0.0.1:{fc_c}"\n',
+    )
+    gcs_link = write(
+        "gcs_link.toml",
+        f'extends = "{links / "companion_gcs.toml"}"\n[transport]\nudp_local = "127.0.0.1:{gcs}"\n',
+    )
+    client = write(
+        "gcs_client.toml",
+        f'extends = "{links / "gcs_client.toml"}"\n[transport]\nudp_remote = "127.0.0.1:{gcs}"\n',
+    )
+    mocap_file = write(
+        "mocap.toml",
+        f'extends = "{mocap}"\n[publisher]\nlisten_endpoints = ["tcp/127.0.0.1:{zen}"]\n'
+        f'[subscriber]\nconnect_endpoints = ["tcp/127.0.0.1:{zen}"]\n',
+    )
+    camp_file = write(
+        "campaign.toml",
+        f'extends = "{camp_src}"\nfc_link = "{comp_link}"\ngcs_link = "{gcs_link}"\nmocap = "{mocap_file}"\n',
+    )
+    return camp_file, sitl_link, mocap_file, client
+
+
 def run_loopback(
-    *, out_dir: str, campaign: str = "sitl_eight", clock: str = "lockstep", sitl_params: str = "ground"
+    *,
+    out_dir: str,
+    campaign: str = "sitl_eight",
+    clock: str = "lockstep",
+    sitl_params: str = "ground",
+    isolated: bool = False,
 ) -> int:
+    """Fly the campaign in loopback (see the module doc). ``isolated``: every endpoint on a free
+    port (parameter overlays in ``out_dir/params``) instead of the parameter files' ports."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    sitl_link, mocap_params, client = "sitl_udp", None, "gcs_client"
+    if isolated:
+        campaign, sitl_link, mocap_params, client = isolated_params(out, campaign)
     camp = load_campaign(campaign)
+    if mocap_params is None:
+        mocap_params = camp.mocap
     x, y, z, yaw = _start_pose(camp)
     py = sys.executable
     env = dict(os.environ)
     sitl_cmd = [
         py, "-m", "sitl.cli", "--clock", clock, "--sitl", sitl_params, "--vehicle", camp.vehicle,
-        "--start", f"{x},{y},{z},{yaw}", "--log-dir", str(out / "sitl"), "--quiet",
+        f"--start={x},{y},{z},{yaw}", "--log-dir", str(out / "sitl"), "--quiet",
+        "--link", sitl_link, "--mocap", mocap_params,
     ]  # fmt: skip
     comp_cmd = [
         py, "-m", "dsam_companion.runtime.cli", "fly", "--campaign", campaign,
@@ -108,7 +179,7 @@ def run_loopback(
     print(f"loopback: SITL ({clock}) and companion ({camp.scheme}) on 127.0.0.1; logs in {out}", flush=True)
     sitl = subprocess.Popen(sitl_cmd, env=env)
     comp = subprocess.Popen(comp_cmd, env=env, stdout=subprocess.PIPE, text=True)
-    op = Operator()
+    op = Operator(client)
     t0 = time.monotonic()
     code = 0
 

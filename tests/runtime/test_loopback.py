@@ -1,0 +1,178 @@
+"""The main job end to end: the SITL and the companion as two processes on loopback (MAVLink
+over UDP, mocap over Zenoh in peer mode without a router), in lockstep; the logs open with
+standard MAVLink tools; a ground station sees the vehicle."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import subprocess
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dsam_companion.config import ParameterWarning, load_vehicle
+from dsam_companion.config.campaign import load_campaign
+from dsam_companion.config.sitl import load_sitl
+from dsam_companion.io.dialect import install_dialect
+from dsam_companion.runtime.companion import build_core
+from dsam_companion.runtime.loopback import run_loopback
+from dsam_companion.runtime.statemachine import Command, State
+from dsam_companion.sim.core_loop import fly_core
+from dsam_companion.sim.metrics import compute_metrics
+from sitl.plant import Plant
+
+CAMPAIGN = "sitl_eight_short"
+
+
+@pytest.fixture(scope="module")
+def loopback_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("loopback")
+    code = run_loopback(out_dir=str(out), campaign=CAMPAIGN, clock="lockstep")
+    return code, out
+
+
+def test_loopback_flight_completes_and_writes_everything(loopback_run):
+    code, out = loopback_run
+    assert code == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert not m["diverged"]
+    assert m["ee_pos_max_m"] < 0.15
+    for f in ("record.npz", "companion/flight.tlog", "sitl/flight.tlog"):
+        assert (out / f).stat().st_size > 0
+    figures = sorted(p.name for p in (out / "figures").glob("*.png"))
+    assert "ee_path_3d.png" in figures and "rotor_speeds.png" in figures
+    rec = np.load(out / "record.npz")
+    assert rec["p_b_world_m"][-1, 2] == pytest.approx(0.08, abs=0.01)  # landed on the gear
+    assert rec["p_b_world_m"][:, 2].max() > 0.45  # and it flew
+
+
+def test_loopback_matches_the_in_process_flight(loopback_run):
+    """Same campaign, scheme and SITL seed flown in one process (no transport): the EE RMSE over
+    the trajectory agrees within 20 %."""
+    code, out = loopback_run
+    m_loop = json.loads((out / "metrics.json").read_text())
+    campaign = load_campaign(CAMPAIGN)
+    core = build_core(campaign)
+    core.scheme.nmpc.deadline_s = math.inf
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ParameterWarning)
+        vehicle = load_vehicle(campaign.vehicle)
+    plant = Plant(vehicle, load_sitl("ground"), seed=0)
+    x0 = core.mission.ground_state()
+    plant.reset(np.r_[x0[0:3], x0[6:10], x0[13:15]], np.zeros(8), np.zeros(4))
+    phase = {"hover": None, "flown": False}
+
+    def pilot(t, o):
+        if o.state is State.READY:
+            return [(t, Command.ARM)]
+        if o.state is State.ARMED:
+            return [(t, Command.TAKEOFF)]
+        if o.state is State.TRAJECTORY:
+            phase["flown"] = True
+        if o.state is State.HOVER:
+            phase["hover"] = t if phase["hover"] is None else phase["hover"]
+            if t - phase["hover"] > 0.5:
+                phase["hover"] = None
+                return [(t, Command.LAND if phase["flown"] else Command.START)]
+        return None
+
+    flight = fly_core(core, plant, 16.0, on_tick=pilot)
+    assert [s for _, s in flight.states][-1] is State.DISARMED
+    rec = flight.record.arrays()
+    t0 = next(t for t, s in flight.states if s is State.TRAJECTORY)
+    t1 = next(t for t, s in flight.states if t > t0 and s is not State.TRAJECTORY)
+    sel = {k: v[(rec["t_s"] >= t0) & (rec["t_s"] < t1)] for k, v in rec.items()}
+    m_in = compute_metrics(sel, speed_min_rad_s=0.0, speed_max_rad_s=2000.0)
+    assert m_loop["ee_pos_rmse_m"] == pytest.approx(m_in["ee_pos_rmse_m"], rel=0.2)
+
+
+def test_tlog_opens_with_mavlogdump(loopback_run):
+    _, out = loopback_run
+    install_dialect()
+    tool = shutil.which("mavlogdump.py", path=str(Path(sys.executable).parent))
+    assert tool is not None
+    res = subprocess.run(
+        [
+            sys.executable,
+            tool,
+            "--dialect",
+            "dsam",
+            "--types",
+            "DSAM_SENSOR,DSAM_ROTOR_SPEED_CMD,STATUSTEXT",
+            str(out / "companion" / "flight.tlog"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert res.returncode == 0, res.stderr
+    assert "DSAM_SENSOR" in res.stdout and "DSAM_ROTOR_SPEED_CMD" in res.stdout
+    assert "armed by operator" in res.stdout  # the companion's status text is in the log
+
+
+def test_a_ground_station_sees_heartbeat_and_status_text(tmp_path):
+    """pymavlink's mavutil, as a ground station does, connected to the companion's GCS port."""
+    from pymavlink import mavutil
+
+    sitl = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "sitl.cli",
+            "--clock",
+            "realtime",
+            "--log-dir",
+            str(tmp_path / "sitl"),
+            "--quiet",
+            "--duration",
+            "20",
+        ]
+    )
+    comp = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "dsam_companion.runtime.cli",
+            "fly",
+            "--campaign",
+            CAMPAIGN,
+            "--log-dir",
+            str(tmp_path / "comp"),
+            "--max-duration",
+            "20",
+        ]
+    )
+    try:
+        gcs = mavutil.mavlink_connection(
+            "udpout:127.0.0.1:14570", source_system=255, source_component=190, dialect="common"
+        )
+        deadline = time.monotonic() + 30
+        heartbeat = None
+        texts: list[str] = []
+        while time.monotonic() < deadline and (heartbeat is None or not any("->" in t for t in texts)):
+            gcs.mav.heartbeat_send(
+                mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
+            )
+            m = gcs.recv_match(type=["HEARTBEAT", "STATUSTEXT"], blocking=True, timeout=0.5)
+            if m is None:
+                continue
+            if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 191:
+                heartbeat = m
+            if m.get_type() == "STATUSTEXT":
+                texts.append(m.text)
+        assert heartbeat is not None and heartbeat.type == mavutil.mavlink.MAV_TYPE_ONBOARD_CONTROLLER
+        assert any("boot -> sensors_alive" in t for t in texts), texts
+        gcs.close()
+    finally:
+        for p in (comp, sitl):
+            p.terminate()
+            try:
+                p.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                p.kill()
