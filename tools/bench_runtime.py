@@ -1,0 +1,48 @@
+"""Benchmark of the companion in real time (issue 7): control tick latency (sensor frame parsed
+-> rotor command written) median / p99, deadline misses at 500 Hz.
+
+    .venv/bin/python tools/bench_runtime.py [--campaign sitl_eight_short] [--out /tmp/bench_runtime]
+
+Runs the loopback flight with the SITL in real-time mode (two processes on this machine, the
+SITL taking one core), all endpoints on free ports, and prints the companion's timing summary
+as the companion measured it (its ``fly`` summary line) with the flight's EE error. A frame the
+companion could not answer before the next one arrived is skipped (it still feeds the EKF) and
+counted as a miss.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+from pathlib import Path
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--campaign", default="sitl_eight_short")
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args()
+    from dsam_companion.runtime.loopback import run_loopback
+
+    out = Path(args.out or tempfile.mkdtemp(prefix="bench_runtime_"))
+    code = run_loopback(out_dir=str(out), campaign=args.campaign, clock="realtime", isolated=True)
+    m = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").exists() else {}
+    print(f"\nbench_runtime (real time, load average {os.getloadavg()[0]:.2f}):")
+    for k in (
+        "tick_ticks",
+        "tick_latency_median_ms",
+        "tick_latency_p99_ms",
+        "tick_latency_max_ms",
+        "tick_deadline_miss_fraction",
+        "tick_skipped_frames",
+        "ee_pos_rmse_m",
+    ):
+        if k in m:
+            print(f"  {k:30s} {m[k]}")
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
