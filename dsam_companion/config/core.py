@@ -163,8 +163,10 @@ class Spec:
                     raise param_error(f"{key}.{name}", "nested tables are not allowed here")
                 if isinstance(item, float) and not math.isfinite(item):
                     raise param_error(f"{key}.{name}", f"must be finite, got {item}")
-                if isinstance(item, list) and item and (
-                    all(isinstance(x, str) for x in item) or all(isinstance(x, bool) for x in item)
+                if (
+                    isinstance(item, list)
+                    and item
+                    and (all(isinstance(x, str) for x in item) or all(isinstance(x, bool) for x in item))
                 ):
                     item = tuple(item)
                 elif isinstance(item, list):
