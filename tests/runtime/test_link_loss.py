@@ -1,0 +1,64 @@
+"""MAVLink link lost in flight (the companion process dies, SIGKILL): the flight controller's own
+50 ms command timeout takes over and lands the vehicle; the companion's log survives up to the
+last 0.1 s before the kill. Real-time clock, both processes on loopback (free ports)."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from dsam_companion.config.campaign import load_campaign
+from dsam_companion.io.log import read_structured_log
+from dsam_companion.runtime.loopback import Operator, _start_pose, isolated_params
+from dsam_companion.runtime.statemachine import State
+
+
+def test_companion_killed_in_flight_the_flight_controller_lands(tmp_path):
+    camp_file, sitl_link, mocap_file, client = isolated_params(tmp_path, "sitl_eight_short")
+    x, y, z, yaw = _start_pose(load_campaign(camp_file))
+    sitl = subprocess.Popen(
+        [sys.executable, "-m", "sitl.cli", "--clock", "realtime", "--link", sitl_link, "--mocap", mocap_file,
+         f"--start={x},{y},{z},{yaw}", "--log-dir", str(tmp_path / "sitl"), "--quiet", "--duration", "60"]
+    )  # fmt: skip
+    comp = subprocess.Popen(
+        [sys.executable, "-m", "dsam_companion.runtime.cli", "fly", "--campaign", camp_file,
+         "--log-dir", str(tmp_path / "comp"), "--max-duration", "60"]
+    )  # fmt: skip
+    op = Operator(client)
+    try:
+
+        def alive():
+            return comp.poll() is None and sitl.poll() is None
+
+        assert op.wait_for({State.READY}, 60, alive) is State.READY
+        op.send("arm")
+        assert op.wait_for({State.ARMED}, 10, alive) is State.ARMED
+        op.send("takeoff")
+        assert op.wait_for({State.HOVER}, 60, alive) is State.HOVER
+        time.sleep(1.0)
+        comp.send_signal(signal.SIGKILL)  # the link is gone: no goodbye, no log flush
+        comp.wait(timeout=10)
+        time.sleep(8.0)  # the FC's failsafe levels and descends at 0.5 m/s from 0.5 m
+    finally:
+        op.close()
+        if comp.poll() is None:
+            comp.kill()
+        sitl.send_signal(signal.SIGINT)
+        sitl.wait(timeout=30)
+    logs = read_structured_log(tmp_path / "sitl")
+    fc, truth = logs["fc"], logs["truth"]
+    assert np.any(fc["failsafe"] > 0), "the FC's command-timeout failsafe never engaged"
+    z_truth = truth["q"][:, 2]
+    assert z_truth.max() > 0.4  # it was flying
+    assert z_truth[-1] == pytest.approx(0.08, abs=0.02)  # and the FC put it down on its gear
+    assert fc["armed"][-1] == 0.0  # and disarmed
+    # the companion's log: everything up to the kill, minus at most the last 0.1 s of the flush
+    tick = read_structured_log(tmp_path / "comp")["tick"]
+    t_fc_failsafe = fc["t_s"][np.argmax(fc["failsafe"] > 0)]
+    last_tick = tick["t_fc_s"][-1]
+    assert t_fc_failsafe - 0.05 - 0.1 - 0.05 <= last_tick <= t_fc_failsafe
