@@ -7,16 +7,19 @@ of the EKF tests; only the EKF calls are timed, each call individually, both as 
 the scheduler gave to other processes on this shared machine):
 
 * predict           ``predict`` on a tick without a pose (propagation + covariance)
-* update            ``update_mocap`` (delayed update: back to the capture time, gate, filterpy
-                    update, carry forward to the newest sample through the buffer)
+* update            ``update_mocap`` (delayed update: back to the capture time, gate, update,
+                    carry forward to the newest sample through the buffer)
 * predict + update  the sum of both on a tick that has a pose (what the control loop pays then)
 * output            ``output()`` (copies for the controller)
 
 The companion receives the IMU at 500 Hz over MAVLink (issue 6's sensor frame), the default
 here; ``--imu-rate 1000`` is the SITL's raw IMU rate. A reference line (a 15 x 15 matrix
-product, about 1 us on an idle core) shows how loaded the machine was.
+product, about 1 us on an idle core) and the load average, printed for every run, show how
+loaded the machine was; ``--repeat N`` runs each mode N times (the machine is shared: compare
+runs, not single numbers).
 
-Usage: ``python tools/bench_ekf.py [--seconds 20] [--imu-rate 500] [--repropagation linear|exact|both]``
+Usage: ``python tools/bench_ekf.py [--seconds 20] [--imu-rate 500] [--repropagation linear|exact|both]
+[--repeat 1]``
 """
 
 from __future__ import annotations
@@ -101,6 +104,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--imu-rate", type=float, default=500.0, help="IMU rate the EKF sees, Hz")
     ap.add_argument("--repropagation", choices=("linear", "exact", "both"), default="both")
+    ap.add_argument("--repeat", type=int, default=1, help="runs per mode")
     args = ap.parse_args()
     sitl = default_sitl(**{"imu.rate_hz": args.imu_rate})
     events = sensor_events(args.seconds, args.seed, sitl)
@@ -109,26 +113,31 @@ def main() -> None:
         f"EKF benchmark: {args.seconds:g} s, IMU {args.imu_rate:g} Hz, mocap {sitl.mocap.rate_hz:g} Hz "
         f"(latency {1e3 * sitl.mocap.latency_s:g} ms), seed {args.seed}"
     )
-    print(
-        f"machine: load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; "
-        f"15x15 matmul reference {reference_us():.2f} us (median)"
-    )
-    for mode in modes:
-        r, c = run(events, mode, args.imu_rate, sitl.mocap.rate_hz)
-        steps = c.repropagated_steps / max(1, c.mocap["accepted"])
-        print(
-            f"\nrepropagation = {mode!r}  ({steps:.1f} buffered samples carried forward per pose, "
-            f"{c.mocap['accepted']} poses accepted, {c.mocap['gated']} gated)"
-        )
-        print(
-            f"  {'call':<18} {'n':>6} {'wall median':>12} {'wall p95':>9} {'cpu median':>11} {'cpu p95':>8}  (us)"
-        )
-        for name, v in r.items():
-            w, cp = v[:, 0], v[:, 1]
+    for rep in range(args.repeat):
+        for mode in modes:
+            r, c = run(events, mode, args.imu_rate, sitl.mocap.rate_hz)
+            steps = c.repropagated_steps / max(1, c.mocap["accepted"])
             print(
-                f"  {name:<18} {len(v):>6} {np.median(w):>12.1f} {np.percentile(w, 95):>9.1f} "
-                f"{np.median(cp):>11.1f} {np.percentile(cp, 95):>8.1f}"
+                f"\nrepropagation = {mode!r}, run {rep + 1}/{args.repeat}  ({steps:.1f} buffered samples "
+                f"carried forward per pose, {c.mocap['accepted']} poses accepted, {c.mocap['gated']} gated)"
             )
+            print(
+                f"  machine: load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; "
+                f"15x15 matmul reference {reference_us():.2f} us (median)"
+            )
+            table(r)
+
+
+def table(r: dict[str, np.ndarray]) -> None:
+    print(
+        f"  {'call':<18} {'n':>6} {'wall median':>12} {'wall p95':>9} {'cpu median':>11} {'cpu p95':>8}  (us)"
+    )
+    for name, v in r.items():
+        w, cp = v[:, 0], v[:, 1]
+        print(
+            f"  {name:<18} {len(v):>6} {np.median(w):>12.1f} {np.percentile(w, 95):>9.1f} "
+            f"{np.median(cp):>11.1f} {np.percentile(cp, 95):>8.1f}"
+        )
 
 
 if __name__ == "__main__":

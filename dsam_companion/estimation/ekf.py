@@ -2,10 +2,25 @@
 
 Nominal state x (16): p_b_world (m), v_b_world (m/s), q_IB (w, x, y, z), gyro bias b_g (rad/s,
 body), accelerometer bias b_a (m/s^2, body). Error state dx (15): dp, dv (world), dtheta (rad,
-body: q = q_hat ⊗ Exp(dtheta)), db_g, db_a. filterpy's ``KalmanFilter`` holds the 15 x 15
-error-state covariance and does the covariance propagation (P = Phi P Phi^T + Q) and the update
-(gain, Joseph form); its error state is injected into the nominal state after every update and
-reset to zero, so the quaternion only ever changes multiplicatively and stays on the unit sphere.
+body: q = q_hat ⊗ Exp(dtheta)), db_g, db_a. The error state is injected into the nominal state
+after every update and reset to zero, so the quaternion only ever changes multiplicatively and
+stays on the unit sphere.
+
+filterpy and the specialised arithmetic: filterpy's ``KalmanFilter`` (``self.kf``) is the
+filter's container: ``kf.P`` is the 15 x 15 error-state covariance (always the current one),
+``kf.H`` the measurement Jacobian, ``kf.R`` the mocap noise, ``kf.x`` the error-state mean (zero
+between updates). The equations are filterpy's: prediction P = F P F^T + Q, update with the
+Joseph form P = (I - K H) P (I - K H)^T + K R K^T. They are evaluated by specialised code
+instead of ``kf.predict``/``kf.update``, which are generic and allocate: every predict also
+multiplies the (zero) mean and copies x and P into x_prior/P_prior; every update builds the
+dense I - K H, inverts S by a general LU, multiplies 15 x 15 matrices by the 0/1 H and copies x,
+P and z (about 5 us and 20-30 us per call here, against 100 us for predict + update). The
+specialised code writes F P F^T + Q into preallocated buffers (the ring-buffer slot of the
+sample), and uses that H only selects the position and attitude errors (sel = 0, 1, 2, 6, 7, 8):
+P H^T = P[:, sel], H P = P[sel, :], S = P[sel, sel] + R; one Cholesky factorisation S = U^T U
+(LAPACK via scipy) gives K^T and S^-1 r in one solve; the Joseph form is evaluated as
+P - [K, P H^T - K S] [H P; K^T], one 15 x 12 by 12 x 15 product. The tests pin both against
+``KalmanFilter.predict``/``update`` on the same matrices.
 
 Sensor models assumed (world z up, gravity g_world = [0, 0, -g]):
     gyro = omega_b_body + b_g + n_g,   specific force f = R_IB^T (a_world - g_world) + b_a + n_a,
@@ -28,16 +43,19 @@ result forward to the newest sample through the buffer. ``buffer.repropagation =
 re-runs the nonlinear propagation and covariance over every buffered sample after t_c;
 ``"linear"`` (default) carries the update's correction K r and covariance reduction K S K^T
 forward through the stored transition matrices (first order in the correction; agrees with
-"exact" to micrometres, see the tests) and costs one 15 x 6 product per buffered sample. A pose
-captured after the newest IMU sample waits (one slot, newest wins) until the IMU gets there.
+"exact" to micrometres, see the tests) and costs one 15 x 7 product per buffered sample; the
+older buffered states take the correction when a later pose starts from them, and the posterior
+at t_c itself is only formed if a later pose starts there (two poses within one IMU interval).
+A pose captured after the newest IMU sample waits (one slot, newest wins) until the IMU gets
+there.
 
 Dropouts: without poses the filter runs on the IMU alone, the covariance grows, and ``stale`` is
 set once no pose captured within ``mocap.stale_after_s`` was accepted. Outliers: a pose whose
 innovation's squared Mahalanobis distance exceeds the chi-square (6 dof) quantile
-``gating.confidence`` is rejected and counted; ``gating.max_consecutive_rejections`` rejections in
-a row re-anchor position and attitude on the mocap (a lost filter must not ignore mocap forever).
-Bad inputs (non-finite, wrong shape, non-unit quaternion, time going backwards) are counted and
-dropped, never raised.
+``gating.confidence`` is rejected and counted (as is one whose S is not positive definite);
+``gating.max_consecutive_rejections`` rejections in a row re-anchor position and attitude on the
+mocap (a lost filter must not ignore mocap forever). Bad inputs (non-finite, wrong shape,
+non-unit quaternion, time going backwards) are counted and dropped, never raised.
 """
 
 from __future__ import annotations
@@ -45,9 +63,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import NamedTuple
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
+from scipy.linalg.lapack import dpotrf, dpotrs
 
 from ..config.estimation import EstimationParams
 from .quaternion import quat_conj, quat_exp, quat_log, quat_mul
@@ -55,7 +75,7 @@ from .quaternion import quat_conj, quat_exp, quat_log, quat_mul
 # Index slices of the nominal state (16) and the error state (15).
 P_, V_, Q_, BG_, BA_ = slice(0, 3), slice(3, 6), slice(6, 10), slice(10, 13), slice(13, 16)
 DP, DV, DTH, DBG, DBA = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
-_MEAS_IDX = np.array([0, 1, 2, 6, 7, 8])
+_MEAS_IDX = np.array([0, 1, 2, 6, 7, 8])  # the error-state entries the mocap measures (H selects)
 _I3 = np.eye(3)
 
 
@@ -293,6 +313,10 @@ def boxminus(x1: np.ndarray, x0: np.ndarray) -> np.ndarray:
 
 def measurement_residual(x: np.ndarray, p_world_m: np.ndarray, q_wxyz: np.ndarray) -> np.ndarray:
     """Mocap innovation [p_m - p; Log(q^-1 ⊗ q_m)] (body-frame attitude residual)."""
+    return np.array(_residual(x, p_world_m, q_wxyz))
+
+
+def _residual(x: np.ndarray, p_world_m: np.ndarray, q_wxyz: np.ndarray) -> tuple[float, ...]:
     px, py, pz, _, _, _, aw, ax, ay, az = x[0:10].tolist()
     mx, my, mz = p_world_m.tolist()
     bw, bx, by, bz = q_wxyz.tolist()
@@ -305,14 +329,13 @@ def measurement_residual(x: np.ndarray, p_world_m: np.ndarray, q_wxyz: np.ndarra
         ew, ex, ey, ez = -ew, -ex, -ey, -ez
     n = math.sqrt(ex * ex + ey * ey + ez * ez)
     k = 2.0 / ew if n < 1e-9 else 2.0 * math.atan2(n, ew) / n
-    return np.array((mx - px, my - py, mz - pz, k * ex, k * ey, k * ez))
+    return (mx - px, my - py, mz - pz, k * ex, k * ey, k * ez)
 
 
 def _boxplus_into(x: np.ndarray, dx: np.ndarray) -> None:
     """In place x <- x ⊞ dx (float arithmetic; q <- q ⊗ Exp(dtheta), renormalised)."""
-    d = dx.tolist()
-    qw, qx, qy, qz = x[6:10].tolist()
-    ox, oy, oz = d[6], d[7], d[8]
+    px, py, pz, vx, vy, vz, qw, qx, qy, qz, gx, gy, gz, ax, ay, az = x.tolist()
+    d0, d1, d2, d3, d4, d5, ox, oy, oz, d9, d10, d11, d12, d13, d14 = dx.tolist()
     a2 = ox * ox + oy * oy + oz * oz
     if a2 < 1e-12:
         s, c = 0.5 - a2 / 48.0, 1.0 - a2 / 8.0
@@ -325,22 +348,23 @@ def _boxplus_into(x: np.ndarray, dx: np.ndarray) -> None:
     ry = qw * ey - qx * ez + qy * dw + qz * ex
     rz = qw * ez + qx * ey - qy * ex + qz * dw
     n = 1.0 / math.sqrt(rw * rw + rx * rx + ry * ry + rz * rz)
-    x[0:6] += dx[0:6]
-    x[6:10] = (rw * n, rx * n, ry * n, rz * n)
-    x[10:16] += dx[9:15]
+    x[:] = (
+        px + d0, py + d1, pz + d2, vx + d3, vy + d4, vz + d5,
+        rw * n, rx * n, ry * n, rz * n,
+        gx + d9, gy + d10, gz + d11, ax + d12, ay + d13, az + d14,
+    )  # fmt: skip
 
 
-@dataclass(frozen=True)
-class _Correction:
-    """A 'linear' delayed update carried forward: G[k] = Phi(t_slot, tc) K for the n slots
-    first, first + 1, ... (mod N); the newest slot's time is t_last."""
+class _Correction(NamedTuple):
+    """A 'linear' delayed update carried forward to the n slots first, first + 1, ... (mod N):
+    with G[k] = Phi(t_slot, tc) K, E[k] = G[k] [U^T, r] = [W[k], D[k]] holds slot k's state
+    correction D[k] and the factor of its covariance reduction G[k] S G[k]^T = W[k] W[k]^T
+    (S = U^T U); the newest slot's time is t_last."""
 
     id: int
     first: int
     n: int
-    G: np.ndarray
-    r: np.ndarray
-    S: np.ndarray
+    E: np.ndarray
     t_last: float
 
 
@@ -427,11 +451,15 @@ class ErrorStateEkf:
         self.params = params
         self._g = _gvec(gravity_mps2)
         self._chi2 = params.gating.chi2_threshold
+        self._max_rejections = params.gating.max_consecutive_rejections
+        self._stale_after = params.mocap.stale_after_s
+        self._max_dt = params.imu.max_dt_s
         self._linear = params.buffer.repropagation == "linear"
         m = params.mocap
         kf = KalmanFilter(dim_x=15, dim_z=6)
         kf.H = MEASUREMENT_JACOBIAN.copy()
         kf.R = np.diag([m.position_std_m**2] * 3 + [m.attitude_std_rad**2] * 3)
+        self._R = kf.R.copy()
         self.kf = kf
         # Discrete process noise Qd(dt) = dt Q1 + dt^2 Q2 + dt^3 Q3 (the white accelerometer noise
         # also integrated into position); cached for the last dt.
@@ -443,9 +471,14 @@ class ErrorStateEkf:
         for k in range(3):
             self._Q2[k, 3 + k] = self._Q2[3 + k, k] = 0.5 * sa2
             self._Q3[k, k] = sa2 / 3.0
+        # The three have no entry in common, so [dt, dt^2, dt^3] @ Q123 is exactly the sum above.
+        self._Q123 = np.stack([self._Q1.ravel(), self._Q2.ravel(), self._Q3.ravel()])
         # Two cached Qd(dt): the regular IMU period stays cached while the odd partial steps to
-        # capture times use the other entry (most recently used first).
-        self._qcache = [[-1.0, np.zeros((15, 15))], [-1.0, np.zeros((15, 15))]]
+        # capture times use the other entry (most recently used first). Entries [dt, Qd, Qd flat].
+        self._qcache = []
+        for _ in range(2):
+            Q = np.zeros((15, 15))
+            self._qcache.append([-1.0, Q, Q.reshape(225)])
         i0 = params.initial
         self._P0_diag = (
             np.array(
@@ -457,18 +490,21 @@ class ErrorStateEkf:
             )
             ** 2
         )
-        self._Phi = np.eye(15)  # _step writes only its non-trivial entries
-        self._xtmp = np.empty(16)
         # Ring buffer, one slot per IMU sample: time, raw IMU, then (once initialized) the state,
-        # covariance and transition matrix after that sample.
+        # covariance and transition matrix after that sample. _step writes only the non-trivial
+        # entries of a transition matrix, so every slot starts as the identity.
         n = params.buffer.samples
         self._N = n
-        self._rt = np.full(n, -np.inf)
+        self._rt = [-math.inf] * n  # a list: read one float at a time
         self._ru = np.zeros((n, 6))
         self._rx = np.zeros((n, 16))
         self._rP = np.zeros((n, 15, 15))
-        self._rPhi = np.zeros((n, 15, 15))
-        self._rvalid = np.zeros(n, dtype=bool)
+        self._rPhi = np.tile(np.eye(15), (n, 1, 1))
+        self._rvalid = [False] * n
+        # The slots as lists of views (indexing a list is several times cheaper than an array).
+        self._ruv, self._rxv, self._rPv, self._rPhiv = (
+            list(a) for a in (self._ru, self._rx, self._rP, self._rPhi)
+        )
         # 'linear' corrections: slot i already contains every correction with id <= _rcorr[i];
         # newer ones that cover it are folded in when it is next used (see _transport).
         self._rcorr = [0] * n
@@ -476,30 +512,59 @@ class ErrorStateEkf:
         self._corrs: list[_Correction] = []
         self._head = -1
         self._count = 0
-        # Current state, at time self._t with the IMU sample self._u there.
-        self._x = np.zeros(16)
-        self._x[6] = 1.0
+        # Current state, at time self._t with the IMU sample self._u there. self._x and self._P
+        # (which is also kf.P) refer to the newest buffer slot once a sample has been propagated,
+        # else to the own buffers _xo, _Po; self._u is never written in place either (it is
+        # rebound to a buffer slot or a fresh array).
+        self._xo = np.zeros(16)
+        self._xo[6] = 1.0
+        self._Po = kf.P
+        self._x = self._xo
+        self._P = self._Po
         self._t = math.nan
         self._u = np.zeros(6)
         self._t_imu_last: float | None = None
         self._u_last = np.zeros(6)
+        self._uin = np.empty(6)
         self.initialized = False
-        # The node of the newest accepted pose: time, IMU there, posterior state and covariance.
+        # The node of the newest accepted pose: time, IMU there, posterior state and covariance
+        # (own buffers, swapped with the scratch _xc, _Pc).
         self._n_t = -math.inf
         self._n_u = np.zeros(6)
         self._n_x = np.zeros(16)
         self._n_P = np.zeros((15, 15))
+        # 'linear': the node may hold the prior at its time and (K, r), the update not yet applied
+        # (only a later pose that starts from the node needs the posterior there; _node_posterior).
+        self._n_gain: tuple[np.ndarray, np.ndarray] | None = None
         self._t_last_mocap = -math.inf
         self._pending: tuple[float, np.ndarray, np.ndarray] | None = None
         self._consecutive_rejections = 0
         self.last_mahalanobis2 = math.nan
         self.counters = EkfCounters()
+        # Scratch for the delayed update: state and covariance at the capture time, the partial
+        # step's transition matrix, [P H^T; r] (16 x 6, so that its transpose is the
+        # Fortran-order right-hand side of the Cholesky solve), S (for the gain; _posterior has
+        # its own), the Joseph form's factors M1 = [K, P H^T - K S] (15 x 12) and
+        # M2 = [H P; K^T] (12 x 15), the attitude reset Jacobian (identity outside its dtheta
+        # block), K [U^T, r] for _transport, and products.
+        self._xc = np.zeros(16)
+        self._Pc = np.zeros((15, 15))
+        self._Phic = np.eye(15)
+        self._Bt = np.zeros((16, 6))
+        self._Sr = np.zeros((6, 6))
+        self._S = np.zeros((6, 6))
+        self._M1 = np.zeros((15, 12))
+        self._M2 = np.zeros((12, 15))
+        self._Gr = np.eye(15)
+        self._T = np.zeros((15, 15))
+        self._C = np.zeros((15, 6))
+        self._KE = np.zeros((15, 7))
 
     # -- inputs ---------------------------------------------------------------------------------
     def predict(self, t_s: float, gyro_rad_s_body, specific_force_mps2_body) -> bool:
         """Add one IMU sample (raw gyro rad/s and specific force m/s^2, body axes) at ``t_s`` and
         propagate to it. False (and counted) if the sample is invalid or not after the last."""
-        u = np.empty(6)
+        u = self._uin
         try:
             t = float(t_s)
             if np.shape(gyro_rad_s_body) != (3,) or np.shape(specific_force_mps2_body) != (3,):
@@ -509,7 +574,8 @@ class ErrorStateEkf:
         except (TypeError, ValueError):
             self.counters.imu_invalid += 1
             return False
-        if not (math.isfinite(t) and math.isfinite(float(u.sum()))):
+        a, b, c, d, e, f = u.tolist()
+        if not (math.isfinite(t) and math.isfinite(a + b + c + d + e + f)):
             self.counters.imu_invalid += 1
             return False
         t_last = self._t_imu_last
@@ -517,27 +583,35 @@ class ErrorStateEkf:
             if t <= t_last:
                 self.counters.imu_out_of_order += 1
                 return False
-            if t - t_last > self.params.imu.max_dt_s:
+            if t - t_last > self._max_dt:
                 self.counters.imu_gaps += 1
         self.counters.imu_samples += 1
-        i = (self._head + 1) % self._N
+        i = self._head + 1
+        if i == self._N:
+            i = 0
         self._rt[i] = t
-        self._ru[i] = u
+        ui = self._ruv[i]
+        ui[:] = u
         self._rcorr[i] = self._corr_id
         if self.initialized:
-            self._kf_step(self._u, u, t - self._t)
+            dt = t - self._t
+            x = self._rxv[i]
+            Phi = self._rPhiv[i]
+            _step(self._x, self._u, ui, dt, self._g, x, Phi)
+            P = self._rPv[i]
+            self._cov_step(self._P, Phi, dt, P)
+            self._x = x
+            self._P = self.kf.P = P
             self._t = t
-            self._u = u
-            self._rx[i] = self._x
-            self._rP[i] = self.kf.P
-            self._rPhi[i] = self._Phi
+            self._u = ui
             self._rvalid[i] = True
         else:
             self._rvalid[i] = False
         self._head = i
-        self._count = min(self._count + 1, self._N)
+        if self._count < self._N:
+            self._count += 1
         self._t_imu_last = t
-        self._u_last = u
+        self._u_last = ui
         if self._pending is not None and self._pending[0] <= t:
             tc, p, q = self._pending
             self._pending = None
@@ -578,14 +652,14 @@ class ErrorStateEkf:
     @property
     def covariance(self) -> np.ndarray:
         """A copy of the 15 x 15 error-state covariance (order dp, dv, dtheta, db_g, db_a)."""
-        return self.kf.P.copy()
+        return self._P.copy()
 
     @property
     def stale(self) -> bool:
         """No pose captured within ``mocap.stale_after_s`` of the current time was accepted."""
         if not self.initialized:
             return True
-        return self._t - self._t_last_mocap > self.params.mocap.stale_after_s
+        return self._t - self._t_last_mocap > self._stale_after
 
     @property
     def healthy(self) -> bool:
@@ -602,8 +676,8 @@ class ErrorStateEkf:
         """(stale, healthy, converged)."""
         if not self.initialized:
             return True, False, False
-        stale = self._t - self._t_last_mocap > self.params.mocap.stale_after_s
-        P = self.kf.P
+        stale = self._t - self._t_last_mocap > self._stale_after
+        P = self._P
         d = P.diagonal().tolist()
         h = self.params.health
         healthy = (
@@ -633,7 +707,7 @@ class ErrorStateEkf:
             specific_force_body=u[3:6] - x[13:16],
             accel_bias_body=x[13:16],
             gyro_bias_body=x[10:13],
-            covariance=self.kf.P.copy(),
+            covariance=self._P.copy(),
             initialized=self.initialized,
             stale=stale,
             converged=converged,
@@ -647,7 +721,7 @@ class ErrorStateEkf:
 
     # -- internals ------------------------------------------------------------------------------
     def _count_mocap(self, res: MocapUpdate) -> None:
-        self.counters.mocap[res.value] += 1
+        self.counters.mocap[res] += 1  # a StrEnum member is its value as a key
 
     def _qd(self, dt: float) -> np.ndarray:
         c = self._qcache
@@ -657,36 +731,34 @@ class ErrorStateEkf:
         c.reverse()
         e = c[0]
         if abs(dt - e[0]) > tol:
-            Q = e[1]
-            np.multiply(self._Q1, dt, out=Q)
-            Q += (dt * dt) * self._Q2
-            Q += (dt * dt * dt) * self._Q3
+            np.matmul(np.array((dt, dt * dt, dt * dt * dt)), self._Q123, out=e[2])
             e[0] = dt
         return e[1]
 
-    def _kf_step(self, u0: np.ndarray, u1: np.ndarray, dt: float) -> None:
-        """Propagate self._x (nominal) and filterpy's P (covariance) by dt; leaves Phi in self._Phi."""
-        _step(self._x, u0, u1, dt, self._g, self._xtmp, self._Phi)
-        self._x, self._xtmp = self._xtmp, self._x
-        self.kf.predict(F=self._Phi, Q=self._qd(dt))
+    def _cov_step(self, P: np.ndarray, Phi: np.ndarray, dt: float, out: np.ndarray) -> None:
+        """out <- Phi P Phi^T + Qd(dt) (filterpy's predict of the covariance; out may be P)."""
+        T = self._T
+        np.matmul(Phi, P, out=T)
+        np.matmul(T, Phi.T, out=out)
+        out += self._qd(dt)
 
     def _update_mocap(self, t_capture_s, p_world_m, q_wxyz) -> MocapUpdate:
-        p = np.empty(3)
-        q = np.empty(4)
         try:
             tc = float(t_capture_s)
-            if np.shape(p_world_m) != (3,) or np.shape(q_wxyz) != (4,):
-                raise ValueError("shape")
-            p[:] = p_world_m
-            q[:] = q_wxyz
+            p = np.array(p_world_m, dtype=float)
+            q = np.array(q_wxyz, dtype=float)
         except (TypeError, ValueError):
             return MocapUpdate.INVALID
-        if not (math.isfinite(tc) and math.isfinite(float(p.sum() + q.sum()))):
+        if p.shape != (3,) or q.shape != (4,):
             return MocapUpdate.INVALID
-        n = math.sqrt(float(q @ q))
+        p0, p1, p2 = p.tolist()
+        qw, qx, qy, qz = q.tolist()
+        if not (math.isfinite(tc) and math.isfinite(p0 + p1 + p2 + qw + qx + qy + qz)):
+            return MocapUpdate.INVALID
+        n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         if abs(n - 1.0) > 1e-3:
             return MocapUpdate.INVALID
-        q /= n
+        q = np.array((qw / n, qx / n, qy / n, qz / n))
         if tc <= self._t_last_mocap:
             return MocapUpdate.OUT_OF_ORDER
         t_imu = self._t_imu_last
@@ -710,19 +782,18 @@ class ErrorStateEkf:
             u_c = self._ru[nxt].copy()
         else:  # tc is exactly the newest sample's time
             u_c = self._ru[base].copy()
-        x = np.zeros(16)
+        x, P = self._xc, self._Pc
+        x[:] = 0.0
         x[P_] = p
         x[Q_] = q
+        P[:] = np.diag(self._P0_diag)
         self.initialized = True
         self._consecutive_rejections = 0
-        self._x = x
         self.kf.x[:] = 0.0
-        self.kf.P = np.diag(self._P0_diag)
         self._t = tc
         self._u = u_c
-        self._accept_node(tc, u_c)
-        if nxt is not None:
-            self._repropagate(nxt)
+        self._accept_node(tc, u_c, None)
+        self._set_current(tc, u_c, nxt)
         return MocapUpdate.INITIALIZED
 
     def _scan(self, tc: float) -> tuple[int | None, int | None]:
@@ -735,102 +806,136 @@ class ErrorStateEkf:
             if rt[i] <= tc:
                 return i, nxt
             nxt = i
-            i = (i - 1) % N
+            i = i - 1 if i > 0 else N - 1
         return None, nxt
 
     def _interp(self, a: int, b: int, tc: float) -> np.ndarray:
         ta, tb = self._rt[a], self._rt[b]
         return self._ru[a] + ((tc - ta) / (tb - ta)) * (self._ru[b] - self._ru[a])
 
-    def _slot_state(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        """Copies of the state and covariance of slot i, with every 'linear' correction that
-        covers it and is not yet in it folded in (and stored back)."""
+    def _fold(self, i: int) -> None:
+        """Fold every 'linear' correction that covers slot i and is not yet in it into its stored
+        state and covariance."""
         have = self._rcorr[i]
         if have < self._corr_id:
             N = self._N
+            T = self._T
             for c in self._corrs:
                 if c.id <= have:
                     continue
                 k = (i - c.first) % N
                 if k < c.n:
-                    G = c.G[k]
-                    _boxplus_into(self._rx[i], G @ c.r)
-                    self._rP[i] -= G @ c.S @ G.T  # (symmetrised again by the update)
+                    Ek = c.E[k]
+                    _boxplus_into(self._rxv[i], Ek[:, 6])
+                    W = Ek[:, 0:6]
+                    np.matmul(W, W.T, out=T)
+                    self._rPv[i] -= T
             self._rcorr[i] = self._corr_id
-        return self._rx[i].copy(), self._rP[i].copy()
 
-    def _accept_node(self, tc: float, u_c: np.ndarray) -> None:
+    def _accept_node(self, tc: float, u_c: np.ndarray, gain) -> None:
+        """The state and covariance at tc in the scratch _xc, _Pc become the node's (the old
+        node's buffers become the scratch)."""
         self._n_t = tc
         self._n_u[:] = u_c
-        self._n_x[:] = self._x
-        self._n_P[:] = self.kf.P
+        self._n_x, self._xc = self._xc, self._n_x
+        self._n_P, self._Pc = self._Pc, self._n_P
+        self._n_gain = gain
         self._t_last_mocap = tc
 
-    def _repropagate(self, j: int) -> None:
-        """'exact': propagate the current state (at self._t, IMU self._u) through slots j..head,
-        overwriting their stored states, covariances and transition matrices."""
+    def _set_current(self, tc: float, u_c: np.ndarray, nxt: int | None) -> None:
+        """After an update at tc: the node's posterior is the current estimate if no buffered
+        sample is newer; else re-propagate it exactly through slots nxt..head."""
+        if nxt is not None:
+            self._repropagate(nxt, self._n_x, self._n_P, u_c, tc)
+        else:
+            self._xo[:] = self._n_x
+            self._Po[:] = self._n_P
+            self._x = self._xo
+            self._P = self.kf.P = self._Po
+
+    def _node_posterior(self) -> None:
+        """Apply the node's deferred update (the same arithmetic, just later)."""
+        K, r = self._n_gain
+        self._n_gain = None
+        self._posterior(self._n_x, self._n_P, K, r)
+
+    def _repropagate(self, j: int, x: np.ndarray, P: np.ndarray, u: np.ndarray, t: float) -> None:
+        """'exact': propagate state x and covariance P (at time t, IMU u) through slots j..head,
+        overwriting their stored states, covariances and transition matrices; the result is the
+        current estimate."""
         N = self._N
+        rt, ru, rx, rP, rPhi = self._rt, self._ruv, self._rxv, self._rPv, self._rPhiv
+        g = self._g
         while True:
-            t = float(self._rt[j])
-            u = self._ru[j].copy()
-            self._kf_step(self._u, u, t - self._t)
-            self._t = t
-            self._u = u
-            self._rx[j] = self._x
-            self._rP[j] = self.kf.P
-            self._rPhi[j] = self._Phi
+            tj = rt[j]
+            uj = ru[j]
+            xj, Pj, Phij = rx[j], rP[j], rPhi[j]
+            dt = tj - t
+            _step(x, u, uj, dt, g, xj, Phij)
+            self._cov_step(P, Phij, dt, Pj)
+            x, P, u, t = xj, Pj, uj, tj
             self._rcorr[j] = self._corr_id
             self._rvalid[j] = True
             self.counters.repropagated_steps += 1
             if j == self._head:
                 break
-            j = (j + 1) % N
+            j = j + 1 if j + 1 < N else 0
+        self._x = x
+        self._P = self.kf.P = P
+        self._t = t
+        self._u = u
 
     def _transport(
-        self, j: int, tc: float, t_prev: float, K: np.ndarray, S: np.ndarray, r: np.ndarray
+        self, j: int, tc: float, t_prev: float, K: np.ndarray, U: np.ndarray, r: np.ndarray
     ) -> None:
-        """'linear': carry the update made at tc (gain K, innovation covariance S, innovation r)
-        forward to slots j..head through their stored transition matrices. With
+        """'linear': carry the update made at tc (gain K, innovation covariance S = U^T U,
+        innovation r) forward to slots j..head through their stored transition matrices. With
         G_i = Phi(t_i, tc) K, slot i's state gets dx_i = G_i r and its covariance loses
-        G_i S G_i^T (P+ = P- - K S K^T, propagated). The newest slot (the current estimate) is
-        corrected now; the others when they are next used (as the start of a later delayed
-        update), so a pose costs one 15 x 6 product per buffered sample. Phi(t_j, tc) of the
+        G_i S G_i^T = W_i W_i^T, W_i = G_i U^T (P+ = P- - K S K^T, propagated). G_i itself is not
+        needed: the chain runs on E_i = G_i [U^T, r] = [W_i, dx_i] (15 x 7), one product per
+        buffered sample. The newest slot (the current estimate) is corrected now; the others
+        when they are next used (as the start of a later delayed update). Phi(t_j, tc) of the
         first slot is its stored transition from t_prev, shortened to start at tc by linear
         interpolation (error O(|A|^2 dt^2 / 8), far below the noise)."""
         N = self._N
         n = (self._head - j) % N + 1
-        G = np.empty((n, 15, 6))
+        E = np.empty((n, 15, 7))
+        KE = self._KE
+        np.matmul(K, U.T, out=KE[:, 0:6])
+        np.matmul(K, r, out=KE[:, 6])
         t_j = self._rt[j]
         frac = (t_j - tc) / (t_j - t_prev)
-        # G[0] = (I + frac (Phi_j - I)) K = K + frac (Phi_j K - K)
-        G0 = G[0]
-        rPhi = self._rPhi
-        np.matmul(rPhi[j], K, out=G0)
-        G0 -= K
-        G0 *= frac
-        G0 += K
+        # E[0] = (I + frac (Phi_j - I)) KE = KE + frac (Phi_j KE - KE)
+        Ek = E[0]
+        rPhi = self._rPhiv
+        np.matmul(rPhi[j], KE, out=Ek)
+        Ek -= KE
+        Ek *= frac
+        Ek += KE
         slot = j
         for k in range(1, n):
             slot = slot + 1 if slot + 1 < N else 0
-            np.matmul(rPhi[slot], G[k - 1], out=G[k])
-        S = 0.5 * (S + S.T)
+            Eprev, Ek = Ek, E[k]
+            np.matmul(rPhi[slot], Eprev, out=Ek)
         self._corr_id += 1
-        self._corrs.append(_Correction(self._corr_id, j, n, G, r.copy(), S, float(self._rt[slot])))
+        self._corrs.append(_Correction(self._corr_id, j, n, E, self._rt[slot]))
         self.counters.repropagated_steps += n
         # The current estimate is the newest slot: correct it now (it has every older correction).
         h = self._head
-        Gh = G[n - 1]
-        x = self._rx[h]
-        _boxplus_into(x, Gh @ r)
-        P = self._rP[h]
-        P -= Gh @ S @ Gh.T
-        P += P.T
-        P *= 0.5
+        x = self._rxv[h]
+        _boxplus_into(x, Ek[:, 6])
+        P = self._rPv[h]
+        T = self._T
+        Wh = Ek[:, 0:6]
+        np.matmul(Wh, Wh.T, out=T)
+        P -= T
+        np.add(P, P.T, out=T)
+        np.multiply(T, 0.5, out=P)
         self._rcorr[h] = self._corr_id
-        self._x = x.copy()
-        self.kf.P = P.copy()
-        self._t = float(self._rt[h])
-        self._u = self._ru[h].copy()
+        self._x = x
+        self._P = self.kf.P = P
+        self._t = self._rt[h]
+        self._u = self._ruv[h]
 
     def _apply_delayed(self, tc: float, p: np.ndarray, q: np.ndarray) -> MocapUpdate:
         base, nxt = self._scan(tc)
@@ -840,75 +945,115 @@ class ErrorStateEkf:
         # a buffered state after it (those already contain that update).
         from_node = base is None or not self._rvalid[base] or self._n_t >= self._rt[base]
         if from_node:
-            t0, u0 = self._n_t, self._n_u.copy()
-            x0, P0 = self._n_x.copy(), self._n_P.copy()
+            if self._n_gain is not None:
+                self._node_posterior()
+            t0, u0, x0, P0 = self._n_t, self._n_u, self._n_x, self._n_P
         else:
-            t0, u0 = float(self._rt[base]), self._ru[base].copy()
-            x0, P0 = self._slot_state(base)
-        if self._corrs and self._corrs[0].t_last < t0:
-            # Corrections that end before this start can never be needed again.
-            self._corrs = [c for c in self._corrs if c.t_last >= t0]
-        u_c = u0 if nxt is None else u0 + ((tc - t0) / (self._rt[nxt] - t0)) * (self._ru[nxt] - u0)
-        saved = (self._x, self.kf.P, self._t, self._u)
-        self._x = x0
-        self.kf.P = P0
+            self._fold(base)
+            t0, u0, x0, P0 = self._rt[base], self._ruv[base], self._rxv[base], self._rPv[base]
+        corrs = self._corrs
+        while corrs and corrs[0].t_last < t0:
+            # A correction that ends before this start can never be needed again (they are in
+            # the order of their t_last).
+            del corrs[0]
+        if nxt is None:
+            u_c = u0.copy()
+        else:  # the IMU sample interpolated to tc
+            u_c = u0 + ((tc - t0) / (self._rt[nxt] - t0)) * (self._ruv[nxt] - u0)
+        # The prior at tc, in scratch: the current estimate stays as it is if the pose is gated.
+        x, P = self._xc, self._Pc
         if tc > t0:
-            self._kf_step(u0, u_c, tc - t0)
-        # filterpy's update, then the chi-square gate on its innovation y and S^-1.
-        r = measurement_residual(self._x, p, q)
-        P_prior = self.kf.P
-        try:
-            self.kf.update(r)
-            y = self.kf.y[:, 0]
-            d2 = float(y @ self.kf.SI @ y)
-        except np.linalg.LinAlgError:
-            d2 = math.inf
-        self.last_mahalanobis2 = d2
-        linear = self._linear
-        if not d2 <= self._chi2:
-            self.kf.x[:] = 0.0
-            self._consecutive_rejections += 1
-            if self._consecutive_rejections < self.params.gating.max_consecutive_rejections:
-                self._x, self.kf.P, self._t, self._u = saved
-                return MocapUpdate.GATED
-            self.kf.P = P_prior
-            self._reanchor(p, q)
-            linear = False  # a large correction: re-propagate exactly
-            result = MocapUpdate.REANCHORED
+            _step(x0, u0, u_c, tc - t0, self._g, x, self._Phic)
+            self._cov_step(P0, self._Phic, tc - t0, P)
         else:
+            x[:] = x0
+            P[:] = P0
+        # H selects (dp, dtheta): P H^T = P[:, sel], S = P[sel, sel] + R (dpotrf reads its
+        # upper triangle).
+        Bt = self._Bt
+        PHT = Bt[0:15]
+        P.take(_MEAS_IDX, axis=1, out=PHT)
+        Bt[15] = _residual(x, p, q)
+        S = self._S
+        PHT.take(_MEAS_IDX, axis=0, out=S)
+        S += self._R
+        # Cholesky of S, then S X = [P H^T; r]^T: X = [K^T, S^-1 r]. The gate on r^T S^-1 r.
+        U, info = dpotrf(S)
+        if info == 0:
+            X, info = dpotrs(U, Bt.T)
+        if info == 0:
+            Xt = X.T
+            K = Xt[0:15]
+            r0, r1, r2, r3, r4, r5 = Bt[15].tolist()
+            s0, s1, s2, s3, s4, s5 = Xt[15].tolist()
+            d2 = r0 * s0 + r1 * s1 + r2 * s2 + r3 * s3 + r4 * s4 + r5 * s5
+        else:
+            d2 = math.inf  # S not positive definite: the filter is broken; treat as an outlier
+        self.last_mahalanobis2 = d2
+        if d2 <= self._chi2:
             self._consecutive_rejections = 0
-            self._inject(self.kf.x[:, 0])
-            self.kf.x[:] = 0.0
+            r = Bt[15].copy()
+            self._t = tc
+            self._u = u_c
+            if self._linear and not from_node and nxt is not None:
+                # The posterior at tc is needed only if a later pose starts from this node:
+                # keep the prior and (K, r) there, and carry the update forward.
+                self._accept_node(tc, u_c, (K, r))
+                self._transport(nxt, tc, t0, K, U, r)
+                return MocapUpdate.ACCEPTED
+            self._posterior(x, P, K, r)
             result = MocapUpdate.ACCEPTED
-        self._t = tc
-        self._u = u_c
-        self._accept_node(tc, u_c)
-        if nxt is not None:
-            if linear and not from_node:
-                self._transport(nxt, tc, t0, self.kf.K, self.kf.S, y)
-            else:
-                self._repropagate(nxt)
+        else:
+            self._consecutive_rejections += 1
+            if self._consecutive_rejections < self._max_rejections:
+                return MocapUpdate.GATED
+            self._reanchor(x, P, p, q)
+            result = MocapUpdate.REANCHORED  # a large correction: re-propagate exactly
+            self._t = tc
+            self._u = u_c
+        self._accept_node(tc, u_c, None)
+        self._set_current(tc, u_c, nxt)
         return result
 
-    def _inject(self, dx: np.ndarray) -> None:
-        """x <- x ⊞ dx, and the attitude-reset Jacobian G = I - [dtheta/2]x applied to P."""
-        _boxplus_into(self._x, dx)
-        a, b, c = (0.5 * dx[6:9]).tolist()
-        G = np.array(((1.0, c, -b), (-c, 1.0, a), (b, -a, 1.0)))
-        P = self.kf.P
-        P[DTH, :] = G @ P[DTH, :]
-        P[:, DTH] = P[:, DTH] @ G.T
+    def _posterior(self, x: np.ndarray, P: np.ndarray, K: np.ndarray, r: np.ndarray) -> None:
+        """In place: P <- (I - K H) P (I - K H)^T + K R K^T (filterpy's Joseph form), x <- x ⊞ K r,
+        then the attitude reset. With H selecting sel, the Joseph form is
+        P - K (H P) - (P H^T - K S) K^T, S = H P H^T + R: one 15 x 12 by 12 x 15 product,
+        M1 M2 with M1 = [K, P H^T - K S], M2 = [H P; K^T]. (Taking H P as (P H^T)^T instead
+        would, for a P symmetric only to rounding, amplify its antisymmetric part by I + K H at
+        every update instead of damping it by I - K H.)"""
+        M1, M2, Sr, T = self._M1, self._M2, self._Sr, self._T
+        M2[0:3] = P[0:3]
+        M2[3:6] = P[6:9]
+        M2[6:12] = K.T
+        M1[:, 0:6] = K
+        C = M1[:, 6:12]
+        P.take(_MEAS_IDX, axis=1, out=C)
+        Sr[0:3] = C[0:3]
+        Sr[3:6] = C[6:9]
+        Sr += self._R
+        np.matmul(K, Sr, out=self._C)
+        C -= self._C
+        np.matmul(M1, M2, out=T)
+        P -= T
+        self._inject(x, P, K @ r)
 
-    def _reanchor(self, p: np.ndarray, q: np.ndarray) -> None:
+    def _inject(self, x: np.ndarray, P: np.ndarray, dx: np.ndarray) -> None:
+        """x <- x ⊞ dx, and the attitude-reset Jacobian G = I - [dtheta/2]x applied to P."""
+        _boxplus_into(x, dx)
+        a, b, c = (0.5 * dx[6:9]).tolist()
+        G, T = self._Gr, self._T
+        G[6:9, 6:9] = ((1.0, c, -b), (-c, 1.0, a), (b, -a, 1.0))
+        np.matmul(G, P, out=T)
+        np.matmul(T, G.T, out=P)
+
+    def _reanchor(self, x: np.ndarray, P: np.ndarray, p: np.ndarray, q: np.ndarray) -> None:
         """Put position and attitude on the measurement; forget their correlations; velocity
         uncertainty back to its initial value (biases are kept)."""
-        self._x[P_] = p
-        self._x[Q_] = q
+        x[P_] = p
+        x[Q_] = q
         self._consecutive_rejections = 0
-        P = self.kf.P.copy()
-        for sl in (DP, DV, DTH):
-            P[sl, :] = 0.0
-            P[:, sl] = 0.0
+        P[0:9, :] = 0.0
+        P[:, 0:9] = 0.0
         d = np.arange(9)
         P[d, d] = self._P0_diag[:9]
-        self.kf.P = P

@@ -147,16 +147,31 @@ def test_latency_compensation_is_measurably_better(latency_pair):
     assert rms[0] < 0.1 * rms[1]
 
 
-def test_linear_carry_forward_agrees_with_exact_repropagation():
+@pytest.fixture(scope="module")
+def carry_pair():
     events = sensor_events(8.0, 5)
     lin = simulate(events=events, est=default_estimation(**{"buffer.repropagation": "linear"}))
     exa = simulate(events=events, est=default_estimation(**{"buffer.repropagation": "exact"}))
+    return lin, exa
+
+
+def test_linear_carry_forward_agrees_with_exact_repropagation(carry_pair):
+    lin, exa = carry_pair
     assert lin.ekf.counters.mocap == exa.ekf.counters.mocap
     assert np.abs(lin.x[:, 0:3] - exa.x[:, 0:3]).max() < 1e-5
     assert np.abs(lin.x[:, 3:6] - exa.x[:, 3:6]).max() < 1e-4
     dq = qmul(qconj(lin.x[:, 6:10]), exa.x[:, 6:10])
     assert np.abs(dq[:, 1:]).max() < 1e-5
     assert np.abs(lin.P_diag - exa.P_diag).max() / np.abs(exa.P_diag).max() < 1e-3
+
+
+def test_covariance_stays_symmetric_in_both_repropagation_modes(carry_pair):
+    """'exact' never symmetrises P explicitly: the update must damp the antisymmetric rounding
+    part of P (the Joseph form with H P, not (P H^T)^T, which would double it per update)."""
+    for r in carry_pair:
+        P = r.ekf.covariance
+        assert np.abs(P - P.T).max() <= 1e-12 * np.abs(P).max()
+        assert np.linalg.eigvalsh(P).min() > 0.0
 
 
 def test_gross_outliers_are_gated_and_do_no_harm():

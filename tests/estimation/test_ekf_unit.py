@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from filterpy.kalman import KalmanFilter
 from scipy.spatial.transform import Rotation
 
 from dsam_companion.config.core import ParameterError, vary
@@ -397,3 +398,120 @@ def test_default_parameters_and_their_rules():
         vary(PARAMS, **{"gating.confidence": 1.0})
     with pytest.raises(ParameterError, match="samples"):
         vary(PARAMS, **{"buffer.samples": 1})
+
+
+# ------------------------------------------------------------------------------------------
+# The specialised predict/update against filterpy's generic KalmanFilter, and the buffer paths
+# ------------------------------------------------------------------------------------------
+def _moving_filter(est=PARAMS, seed=3):
+    """A filter started on a pose and fed a rotating, accelerating IMU at 1 kHz for 0.2 s (no
+    further poses): a full, non-trivial covariance. Returns (ekf, t, u_last, rng)."""
+    rng = np.random.default_rng(seed)
+    ekf = ErrorStateEkf(est, GRAVITY)
+    u = np.r_[0.4, -0.3, 0.6, 0.8, -0.5, GRAVITY + 0.3]
+    ekf.predict(0.0, u[:3], u[3:])
+    assert (
+        ekf.update_mocap(0.0, np.array([0.1, -0.2, 1.0]), quat_exp([0.1, 0.2, -0.3]))
+        == MocapUpdate.INITIALIZED
+    )
+    t = 0.0
+    for _ in range(200):
+        t += 1e-3
+        u = u + 0.05 * rng.normal(size=6)
+        ekf.predict(t, u[:3], u[3:])
+    return ekf, t, u, rng
+
+
+def test_predict_equals_filterpys_predict():
+    """x -> propagate(x), P -> KalmanFilter.predict(F=Phi, Q=Qd) on the same matrices."""
+    ekf, t, u, rng = _moving_filter()
+    for dt in (1e-3, 2e-3, 0.37e-3):
+        x0, P0 = ekf.state, ekf.covariance
+        u1 = u + 0.05 * rng.normal(size=6)
+        t += dt
+        assert ekf.predict(t, u1[:3], u1[3:])
+        kf = KalmanFilter(dim_x=15, dim_z=6)
+        kf.P = P0.copy()
+        kf.predict(F=transition_matrix(x0, u, u1, dt, GRAVITY), Q=ekf.process_noise(dt))
+        np.testing.assert_allclose(ekf.covariance, kf.P, rtol=0, atol=1e-13 * np.abs(kf.P).max())
+        np.testing.assert_allclose(ekf.state, propagate(x0, u, u1, dt, GRAVITY), rtol=0, atol=1e-14)
+        assert np.abs(ekf.covariance - P0).max() > 1e-6 * np.abs(P0).max()  # it did propagate
+        u = u1
+
+
+def test_update_equals_filterpys_joseph_update_then_the_attitude_reset():
+    """A pose at the newest sample's time: kf.update (Joseph form, generic inverse) on the same
+    P, H, R and residual; then x ⊞ dx and P -> G P G^T, G = I - [dtheta/2]x on the attitude."""
+    ekf, t, u, rng = _moving_filter()
+    x0, P0 = ekf.state, ekf.covariance
+    p = x0[0:3] + np.array([2e-3, -1e-3, 1.5e-3])
+    q = quat_mul(x0[6:10], quat_exp([3e-3, -2e-3, 1e-3]))
+    assert ekf.update_mocap(t, p, q) == MocapUpdate.ACCEPTED
+    kf = KalmanFilter(dim_x=15, dim_z=6)
+    kf.P = P0.copy()
+    kf.H = MEASUREMENT_JACOBIAN.copy()
+    kf.R = ekf.kf.R.copy()
+    kf.update(measurement_residual(x0, p, q))
+    dx = kf.x[:, 0]
+    G = np.eye(15)
+    G[6:9, 6:9] -= skew(0.5 * dx[6:9])
+    P_expected = G @ kf.P @ G.T
+    np.testing.assert_allclose(ekf.covariance, P_expected, rtol=0, atol=1e-11 * np.abs(P_expected).max())
+    np.testing.assert_allclose(boxminus(ekf.state, boxplus(x0, dx)), 0.0, atol=1e-14)
+    y = kf.y[:, 0]
+    assert ekf.last_mahalanobis2 == pytest.approx(float(y @ kf.SI @ y), rel=1e-9)
+    assert np.linalg.norm(dx[0:3]) > 1e-3  # a real correction, and a real covariance reduction
+    assert P_expected[0, 0] < 0.1 * P0[0, 0]
+
+
+def test_a_gated_pose_leaves_no_trace():
+    """Apart from the counters, the filter goes on exactly as if the outlier had not come."""
+    a, t, u, rng = _moving_filter(seed=4)
+    b, _, _, _ = _moving_filter(seed=4)
+    x = a.state
+    bad = x[0:3] + np.array([5.0, 0.0, 0.0])  # the position std is about 0.2 m here
+    assert b.update_mocap(t - 4.5e-3, bad, x[6:10]) == MocapUpdate.GATED
+    history = {}
+    for k in range(1, 60):
+        u = u + 0.05 * rng.normal(size=6)
+        for f in (a, b):
+            f.predict(t + k * 1e-3, u[:3], u[3:])
+        history[k] = a.state
+        if k % 8 == 0:
+            # A delayed pose 3.5 ms back, close to the estimate there (0.5 ms before it).
+            tc = t + (k - 3.5) * 1e-3
+            good = (history[k - 4][0:3] + 2e-4, history[k - 4][6:10])
+            assert a.update_mocap(tc, *good) == MocapUpdate.ACCEPTED
+            assert b.update_mocap(tc, *good) == MocapUpdate.ACCEPTED
+        np.testing.assert_array_equal(a.state, b.state)
+        np.testing.assert_array_equal(a.covariance, b.covariance)
+        assert a.t_s == b.t_s
+    assert b.counters.mocap["gated"] == 1 and a.counters.mocap["gated"] == 0
+
+
+def test_two_poses_in_one_imu_interval_linear_equals_exact():
+    """The second pose starts from the first one's node: 'linear' keeps that node's update
+    deferred (only such a pose needs it) and must then apply it exactly as 'exact' did at once.
+    Nothing was carried linearly before, so the two modes agree to rounding."""
+    runs = {}
+    for mode in ("linear", "exact"):
+        ekf, t, u, rng = _moving_filter(vary(PARAMS, **{"buffer.repropagation": mode}), seed=5)
+        x = ekf.state
+        poses = [(t - 8.6e-3, x[0:3] + np.array([1e-3, 0, 0]), quat_mul(x[6:10], quat_exp([2e-3, 0, 0])))]
+        poses.append((t - 8.3e-3, x[0:3] + np.array([0, 1e-3, 0]), quat_mul(x[6:10], quat_exp([0, 2e-3, 0]))))
+        after_first = []
+        for tc, p, q in poses:
+            assert ekf.update_mocap(tc, p, q) == MocapUpdate.ACCEPTED
+            after_first.append(ekf.state)
+        runs[mode] = (ekf, after_first)
+    (lin, (lin1, lin2)), (exa, (exa1, exa2)) = runs["linear"], runs["exact"]
+    assert np.abs(lin1 - exa1).max() > 1e-12  # after the first pose the modes differ ...
+    np.testing.assert_allclose(lin2, exa2, rtol=0, atol=1e-13)  # ... after the second they agree
+    np.testing.assert_allclose(
+        lin.covariance, exa.covariance, rtol=0, atol=1e-12 * np.abs(exa.covariance).max()
+    )
+    # and the first pose's update is in it: without it the second pose alone gives another state.
+    ekf, t, u, rng = _moving_filter(seed=5)
+    x = ekf.state
+    ekf.update_mocap(t - 8.3e-3, x[0:3] + np.array([0, 1e-3, 0]), quat_mul(x[6:10], quat_exp([0, 2e-3, 0])))
+    assert np.abs(ekf.state[0:3] - lin2[0:3]).max() > 1e-5
