@@ -184,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from .autopilot import FlightController
     from .plant import Plant
-    from .server import ServerOptions, SitlServer
+    from .server import ServerOptions, SitlServer, lossless_mocap_publisher
 
     plant = Plant(vehicle, sitl, seed=args.seed)
     try:
@@ -216,7 +216,11 @@ def main(argv: list[str] | None = None) -> int:
     link = publisher = None
     try:
         link = MavlinkLink(link_params, clock_ns=lambda: round(plant.t_s * 1e9), tlog=log.tlog)
-        publisher = MocapPublisher(mocap_params)
+        publisher = (
+            lossless_mocap_publisher(mocap_params)
+            if args.clock == "lockstep"
+            else MocapPublisher(mocap_params)
+        )
     except (OSError, ParameterError) as exc:
         if link is not None:
             link.close()

@@ -5,10 +5,11 @@
     server.close()
 
 Clock modes
-    ``realtime``: the plant is stepped against the wall clock (one physics step of
-    ``1 / physics.rate_hz`` at a time, sensor frames every ``steps_per_frame`` steps);
-    commands are applied at the next physics step after they arrive. Between steps the
-    process sleeps in ``select`` on the link's socket (no busy waiting). A lag behind the wall
+    ``realtime``: the plant is stepped against the wall clock (physics steps of
+    ``1 / physics.rate_hz``, each computed once its end time has passed; sensor frames every
+    ``steps_per_frame`` steps, sent when due); a command acts from the first physics step
+    after its arrival. The process sleeps between steps (no busy waiting); disarmed it wakes
+    only once per frame. A lag behind the wall
     clock larger than ``flight_controller.realtime_max_lag_s`` (the process was descheduled)
     is *slipped*: simulated time continues from where it is instead of replaying the lag as a
     burst of steps, which would starve the companion of frames and fake a command timeout.
@@ -24,7 +25,8 @@ Mocap
     frames with the occluded flag; lost frames are never published), capture time on the FC
     clock. In real time this happens at the wall-clock moment of its simulated arrival (to
     the frame period); in lockstep before the sensor frame that follows the arrival, announced
-    with LS_MOCAP.
+    with LS_MOCAP, through a publisher that blocks rather than drops when Zenoh's queue is full
+    (:func:`lossless_mocap_publisher`): an announced pose must arrive.
 
 Logs (a :class:`~dsam_companion.io.log.FlightLog` run directory)
     ``flight.tlog`` (every MAVLink frame in and out, the SITL's side), ``structured/``:
@@ -88,6 +90,30 @@ MOCAP_FIELDS = [
     ("p_world_m", "m", (3,)),
     ("q_wxyz", "", (4,)),
 ]
+
+
+def has_matching_subscriber(publisher) -> bool:
+    """Whether a Zenoh subscriber matches the publisher's key. (``MocapPublisher.has_subscribers``
+    returns ``bool(matching_status)``, which is always True in zenoh 1.x: the flag is
+    ``matching_status.matching``. Until that is fixed there, read the flag here.)"""
+    status = publisher._pub.matching_status
+    return bool(getattr(status, "matching", status))
+
+
+def lossless_mocap_publisher(params):
+    """A :class:`~dsam_companion.io.mocap.MocapPublisher` whose Zenoh publisher blocks instead of
+    dropping a pose when its transmission queue is full. Lockstep needs it: every announced pose
+    must arrive (the companion waits for it). Real time keeps the vehicle's drop policy."""
+    import zenoh
+
+    from dsam_companion.io.mocap import MocapPublisher
+
+    pub = MocapPublisher(params)
+    pub._pub.undeclare()
+    pub._pub = pub._session.declare_publisher(
+        pub.key_expr, congestion_control=zenoh.CongestionControl.BLOCK, express=True
+    )
+    return pub
 
 
 class SitlTimeout(RuntimeError):
@@ -226,13 +252,25 @@ class SitlServer:
             self._write_truth(out.truth)
         if out.sensor is not None:
             if self.options.clock == "lockstep" and self._mocap_new:
-                self.link.send(lockstep.mocap_announce_message(self.fc.t_us, self._newest_mocap))
                 self._mocap_new = False
-            self.link.send(out.sensor)
+                announce = lockstep.mocap_announce_message(self.fc.t_us, self._newest_mocap)
+                self._send_together(announce, out.sensor)
+            else:
+                self.link.send(out.sensor)
             self.fcl.sync_heartbeat()
             if self._fc_ch is not None:
                 self._write_fc(out)
         return out
+
+    def _send_together(self, *msgs) -> None:
+        """Several frames in one write (one datagram on UDP: one wake-up of the companion)."""
+        link = self.link
+        bufs = [link.codec.encode(m) for m in msgs]
+        if not link.transport.write(b"".join(bufs)):
+            link.tx_failed += len(bufs)
+        elif link.tlog is not None:
+            for b in bufs:
+                link.tlog.write_frame(b)
 
     def _publish_mocap(self, s) -> None:
         if self.mocap is not None:
@@ -281,7 +319,7 @@ class SitlServer:
         if hb is None or hb.system_status in (dialect.MAV_STATE_UNINIT, dialect.MAV_STATE_BOOT):
             return False
         if self.mocap is not None and self.options.require_mocap_subscriber:
-            return bool(self.mocap.has_subscribers())
+            return has_matching_subscriber(self.mocap)
         return True
 
     def _handshake(self) -> None:
@@ -351,31 +389,38 @@ class SitlServer:
         return "stopped" if self._stop else "duration"
 
     def _run_realtime(self) -> str:
+        """Wall-clock pacing. Each physics step is computed once its end time has passed, with
+        the commands read before it began; the link is read after every batch of steps, so a
+        command acts from the first physics step after its arrival (causal, at most one step
+        late, like a 1 kHz flight-controller loop). Armed, the loop wakes at every physics step;
+        disarmed (commands are ignored anyway) only once per sensor frame, which saves CPU."""
         if self.options.wait_for_companion:
             self._handshake()
-        h = self.plant.h
-        max_lag = self.fc.p.realtime_max_lag_s
+        plant, fc = self.plant, self.fc
+        h = plant.h
+        spf = fc.steps_per_frame
+        max_lag = fc.p.realtime_max_lag_s
         anchor_wall = self._t_wall0 = time.monotonic()
-        anchor_sim = self.plant.t_s
-        fd = self._fd
+        anchor_sim = plant.t_s
         lateness = self._lateness
         while not self._stop and not self._done:
-            now = time.monotonic()
-            due = anchor_sim + (now - anchor_wall)
-            nxt = self.plant.t_s + h
-            if nxt <= due + 1e-9:
-                lag = due - nxt
-                if lag > max_lag:  # descheduled: slip instead of a burst
-                    anchor_wall += lag
-                    self.slips += 1
-                else:
-                    lateness.append(lag * 1e3)
-                self.fcl.poll()
-                self._step()
-                continue
-            r, _, _ = select.select([fd], [], [], nxt - due)
-            if r:
-                self.fcl.poll()
+            due = anchor_sim + (time.monotonic() - anchor_wall)
+            n = int((due - plant.t_s) / h + 1e-9)
+            if n * h > max_lag:  # descheduled: slip instead of replaying the lag as a burst
+                anchor_wall += (n - 1) * h
+                n = 1
+                self.slips += 1
+            for _ in range(n):
+                out = self._step()
+                if out.sensor is not None:  # frame sent: how late against its due wall time
+                    lateness.append((time.monotonic() - anchor_wall - (plant.t_s - anchor_sim)) * 1e3)
+                if self._done:
+                    break
+            self.fcl.poll()
+            ahead = 1 if fc.armed else spf - fc._k % spf
+            timeout = anchor_wall + (plant.t_s + ahead * h - anchor_sim) - time.monotonic()
+            if timeout > 0:
+                time.sleep(timeout)
         return "stopped" if self._stop else "duration"
 
     def run(self) -> RunSummary:
@@ -434,4 +479,13 @@ class SitlServer:
                         self.mocap.close()
 
 
-__all__ = ["ConnectTimeout", "LockstepTimeout", "RunSummary", "ServerOptions", "SitlServer", "SitlTimeout"]
+__all__ = [
+    "ConnectTimeout",
+    "LockstepTimeout",
+    "RunSummary",
+    "ServerOptions",
+    "SitlServer",
+    "SitlTimeout",
+    "has_matching_subscriber",
+    "lossless_mocap_publisher",
+]

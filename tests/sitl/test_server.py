@@ -195,7 +195,10 @@ def test_lockstep_is_deterministic(tmp_path, hover):
     assert len(a) == len(b) == 600
     for name in a.dtype.names:
         assert np.array_equal(a[name], b[name]), name  # bit-identical ground truth
-    assert la.sample_time_us == lb_.sample_time_us and la.mocap_frame_at_tick == lb_.mocap_frame_at_tick
+    assert la.mocap_waits_timed_out == lb_.mocap_waits_timed_out == 0
+    assert la.sample_time_us == lb_.sample_time_us
+    assert la.mocap_announced_at_tick == lb_.mocap_announced_at_tick
+    assert la.mocap_frame_at_tick == lb_.mocap_frame_at_tick
     # ... and it is the seed that fixes it: another seed, other sensor noise, other commands
     assert not np.array_equal(a["q"], c["q"])
 
