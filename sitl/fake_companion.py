@@ -27,10 +27,8 @@ from . import lockstep
 
 
 def newest_mocap_frame(sub: MocapSubscriber) -> int:
-    """Newest frame number the subscriber has seen (visible or occluded), 0 before the first.
-    (MocapReceiver keeps it privately; a public accessor belongs in dsam_companion.io.mocap.)"""
-    n = sub._newest_frame
-    return 0 if n is None else int(n)
+    """Newest frame number the subscriber has seen (visible or occluded), 0 before the first."""
+    return max(int(sub.newest_frame_number), 0)
 
 
 @dataclass
