@@ -7,9 +7,10 @@ after every update and reset to zero, so the quaternion only ever changes multip
 stays on the unit sphere.
 
 filterpy and the specialised arithmetic: filterpy's ``KalmanFilter`` (``self.kf``) is the
-filter's container: ``kf.P`` is the 15 x 15 error-state covariance (always the current one),
-``kf.H`` the measurement Jacobian, ``kf.R`` the mocap noise, ``kf.x`` the error-state mean (zero
-between updates). The equations are filterpy's: prediction P = F P F^T + Q, update with the
+filter's container: ``kf.P`` is the 15 x 15 error-state covariance (always the current one; it
+is a view of a ring-buffer slot that is reused later, so copy it, or use ``covariance``, to keep
+it), ``kf.H`` the measurement Jacobian, ``kf.R`` the mocap noise, ``kf.x`` the error-state mean
+(zero between updates). The equations are filterpy's: prediction P = F P F^T + Q, update with the
 Joseph form P = (I - K H) P (I - K H)^T + K R K^T. They are evaluated by specialised code
 instead of ``kf.predict``/``kf.update``, which are generic and allocate: every predict also
 multiplies the (zero) mean and copies x and P into x_prior/P_prior; every update builds the
