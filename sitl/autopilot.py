@@ -12,9 +12,12 @@ Clock
 
 Out (to the companion)
     * DSAM_SENSOR at ``flight_controller.sensor_rate_hz`` (500 Hz), at simulated times
-      k / rate, k >= 1: the newest IMU sample (gyro and specific force in B, FLU, from the IMU
-      model with its noise, bias and delay; ``sample_time_us`` is that sample's stamp;
-      ``imu.rate_hz`` must be a whole multiple of the frame rate, so the stamps are unique),
+      k / rate, k >= 1: gyro and specific force in B (FLU) from the IMU model (noise, bias,
+      delay), ``imu_output = "mean"``: the mean of the IMU samples of the frame period (two at
+      1 kHz; like an autopilot's delta-angle/delta-velocity integration, white noise stays at
+      density x sqrt(frame rate)), ``"latest"``: the newest sample; ``sample_time_us`` is the
+      newest sample's stamp (``imu.rate_hz`` must be a whole multiple of the frame rate, so
+      the stamps are unique),
       the newest rotor-speed telemetry and joint-encoder readings (held between their own
       samples), and the flags: ARMED; CMD_TIMEOUT while the command-timeout failsafe is
       active; GYRO_/ACCEL_SATURATED when a value was clipped at the configured range;
@@ -484,14 +487,23 @@ class FlightController:
         if self.failsafe:
             flags |= FLAG_CMD_TIMEOUT
         gr, ar = p.gyro_range_rad_s, p.accel_range_mps2
-        gyro = imu.gyro_rad_s_body.tolist()
-        acc = imu.specific_force_mps2_body.tolist()
-        if any(abs(x) > gr for x in gyro):
-            flags |= FLAG_GYRO_SATURATED
-            gyro = [min(max(x, -gr), gr) for x in gyro]
-        if any(abs(x) > ar for x in acc):
-            flags |= FLAG_ACCEL_SATURATED
-            acc = [min(max(x, -ar), ar) for x in acc]
+        samples = batch.imu if (batch.imu and p.imu_output == "mean") else [imu]
+        gyro = [0.0, 0.0, 0.0]
+        acc = [0.0, 0.0, 0.0]
+        for smp in samples:  # each sample clips at the sensor's range, then the mean
+            for i, x in enumerate(smp.gyro_rad_s_body.tolist()):
+                if abs(x) > gr:
+                    flags |= FLAG_GYRO_SATURATED
+                    x = gr if x > 0 else -gr
+                gyro[i] += x
+            for i, x in enumerate(smp.specific_force_mps2_body.tolist()):
+                if abs(x) > ar:
+                    flags |= FLAG_ACCEL_SATURATED
+                    x = ar if x > 0 else -ar
+                acc[i] += x
+        k = 1.0 / len(samples)
+        gyro = [x * k for x in gyro]
+        acc = [x * k for x in acc]
         rs = self._last_rotor
         if rs is None or t - rs.t_s > p.telemetry_stale_s:
             flags |= FLAG_ROTOR_STALE

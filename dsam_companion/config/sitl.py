@@ -356,6 +356,12 @@ class FlightControllerParams(ParamsBase):
 
     _section: ClassVar[str] = "flight_controller"
     sensor_rate_hz: float = spec("float", ge=50.0, le=2000.0, unit="Hz", doc="DSAM_SENSOR frame rate")
+    imu_output: str = spec(
+        "str",
+        choices=("mean", "latest"),
+        doc="DSAM_SENSOR's IMU values: the mean of the IMU samples of the frame period (an FC's "
+        "delta-angle/velocity integration: noise density kept at the frame rate) or the newest sample",
+    )
     gyro_range_rad_s: float = spec("float", gt=0.0, unit="rad/s", doc="gyro clips (and flags) at +- this")
     accel_range_mps2: float = spec("float", gt=0.0, unit="m/s^2", doc="accelerometer clips at +- this")
     telemetry_stale_s: float = spec(

@@ -225,12 +225,21 @@ def test_sensor_frames_rate_units_and_flags(nominal):
     sg = p.params.imu.gyro_noise_std_rad_s
     assert np.all(np.abs(f.mean(axis=0) - f_true) < 5 * sa / math.sqrt(n) + 2e-3)  # + bias walk
     assert np.all(np.abs(g.mean(axis=0) - p.imu.gyro_bias_rad_s) < 5 * sg / math.sqrt(n) + 2e-4)
-    assert np.std(f[:, 2]) == pytest.approx(sa, rel=0.2)  # one IMU sample per frame, not an average
+    # the mean of the frame's two 1 kHz samples: the noise density is kept at 500 Hz
+    assert np.std(f[:, 2]) == pytest.approx(sa / math.sqrt(2), rel=0.2)
+    assert np.std(g[:, 0]) == pytest.approx(sg / math.sqrt(2), rel=0.2)
     # joint angles in rad, quantised to the encoder; rotors stopped read 0 (in 0.1 rad/s units)
     eta = np.array([s.joint_angle_rad for _, s in r.frames[250:]])
     assert np.all(np.abs(eta - q[7:9]) <= p.servos.tick)
     w = np.array([s.rotor_speed_rad_s for _, s in r.frames[250:]])
     assert np.all(w >= 0.0) and w.mean() < p.params.rotor_telemetry.noise_std_rad_s
+
+
+def test_latest_imu_output_passes_one_sample_through(nominal):
+    p, fc = make(nominal, seed=4, **{"flight_controller.imu_output": "latest"})
+    r = Runner(fc).run(0.6)
+    f = np.array([s.specific_force_body_m_s2 for _, s in r.frames[50:]])
+    assert np.std(f[:, 2]) == pytest.approx(p.params.imu.accel_noise_std_mps2, rel=0.2)
 
 
 def test_saturation_flags_clip_the_values(nominal):
