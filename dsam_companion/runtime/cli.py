@@ -83,7 +83,7 @@ def cmd_fly(args) -> int:
         exit_when_disarmed=not args.stay,
         idle_exit_s=args.idle_exit,
     )
-    summary = comp.timing.summary()
+    summary = {**comp.timing.summary(), "mocap_wait_timeouts": comp.mocap_wait_timeouts}
     print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in summary.items()))
     return code
 
