@@ -9,15 +9,15 @@ Clock modes
     ``1 / physics.rate_hz``, each computed once its end time has passed; sensor frames every
     ``steps_per_frame`` steps, sent when due); a command acts from the first physics step
     after its arrival. The process sleeps between steps (no busy waiting); disarmed it wakes
-    only once per frame. A lag behind the wall
-    clock larger than ``flight_controller.realtime_max_lag_s`` (the process was descheduled)
-    is *slipped*: simulated time continues from where it is instead of replaying the lag as a
-    burst of steps, which would starve the companion of frames and fake a command timeout.
-    Slips are counted in the summary. ``wait_for_companion`` holds t = 0 until the handshake
-    below, as in lockstep.
+    only once per frame. A lag behind the wall clock larger than
+    ``flight_controller.realtime_max_lag_s`` (the process was descheduled) is *slipped*:
+    simulated time continues from where it is instead of replaying the lag as a burst of
+    steps, which would starve the companion of frames and fake a command timeout. Slips are
+    counted in the summary. ``wait_for_companion`` holds t = 0 until the lockstep handshake.
 
-    ``lockstep``: see :mod:`sitl.lockstep` for the protocol. Simulated time advances one frame
-    period per LS_ACK; it is deterministic for a deterministic companion.
+    ``lockstep``: see :mod:`dsam_companion.io.lockstep` for the protocol. Simulated time
+    advances one frame period per LS_ACK, and the commands sent before the LS_ACK of frame k
+    act from t_k on (no compute latency); deterministic for a deterministic companion.
 
 Mocap
     Every mocap sample the plant's mocap model delivers (``t_arrival_s`` reached in simulated
