@@ -122,7 +122,11 @@ def cmd_loopback(args) -> int:
     from .loopback import run_loopback
 
     return run_loopback(
-        out_dir=args.out, campaign=args.campaign, clock=args.clock, sitl_params=args.sitl, isolated=args.free_ports
+        out_dir=args.out,
+        campaign=args.campaign,
+        clock=args.clock,
+        sitl_params=args.sitl,
+        isolated=args.free_ports,
     )
 
 
@@ -157,7 +161,9 @@ def main(argv: list[str] | None = None) -> int:
     lb.add_argument("--campaign", default="sitl_eight")
     lb.add_argument("--sitl", default="ground")
     lb.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
-    lb.add_argument("--free-ports", action="store_true", help="put every endpoint on a free port (parallel runs)")
+    lb.add_argument(
+        "--free-ports", action="store_true", help="put every endpoint on a free port (parallel runs)"
+    )
     args = parser.parse_args(argv)
     try:
         if args.cmd == "fly":
