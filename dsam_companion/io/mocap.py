@@ -358,7 +358,7 @@ class MocapPublisher:
 
     def has_subscribers(self) -> bool:
         """Whether a subscriber matching the key is currently connected."""
-        return bool(self._pub.matching_status)
+        return bool(self._pub.matching_status.matching)  # the status object itself is always truthy
 
     def wait_for_subscriber(self, timeout_s: float) -> bool:
         """Wait up to ``timeout_s`` for a matching subscriber; True if one appeared."""

@@ -388,3 +388,16 @@ def test_subscriber_close_is_idempotent():
     sub = MocapSubscriber(vary(PARAMS, **{"subscriber.connect_endpoints": [ep]}))
     sub.close()
     sub.close()
+
+
+def test_has_subscribers_is_false_until_a_subscriber_connects():
+    """Zenoh 1.10's MatchingStatus object is always truthy; the flag is ``.matching``."""
+    from dsam_companion.io.mocap import MocapPublisher, MocapSubscriber
+
+    port = _free_port()
+    ep = [f"tcp/127.0.0.1:{port}"]
+    p = vary(PARAMS, **{"publisher.listen_endpoints": ep, "subscriber.connect_endpoints": ep})
+    with MocapPublisher(p) as pub:
+        assert not pub.has_subscribers()
+        with MocapSubscriber(p):
+            assert pub.wait_for_subscriber(10.0)
