@@ -14,14 +14,44 @@ Schemes (``SCHEME_NAMES``):
   angular acceleration; arm PD acceleration 4-37 on the NMPC joint references; thrust = the
   body-z thrust of the NMPC's rotor speeds, G~1[3] u0^2; Newton allocation 4-63 ... 4-70.
 * ``nmpc-ff-cindi`` (4-3): position INDI (whole-body 4-50 or decoupled 4-54) -> T_cmd (world) ->
-  tilt-prioritised attitude 4-57 ... 4-61 -> w_dot_cmd -> attitude INDI -> allocation, with the
-  eta1 correction 4-62 on the joint reference. The thrust asked of the allocation is T_cmd
+  tilt-prioritised attitude 4-57 ... 4-61 -> w_dot_cmd -> attitude INDI -> allocation, with an
+  eta1 correction on the joint goal (below). The thrust asked of the allocation is T_cmd
   projected on the current body z axis (the part the rotors can deliver now; the thesis does not
   say which scalar it takes).
 
 ``coupling`` ("whole-body" | "decoupled") switches BOTH INDI layers (the thesis's ablation).
-``arm_correction`` (default True, as the thesis) switches the eta1 correction 4-62 of
-``nmpc-ff-cindi`` off for ablations: the joint references are then the NMPC's.
+
+The NMPC's initial state and the eta1 correction of ``nmpc-ff-cindi`` (a documented departure)
+------------------------------------------------------------------------------------------------
+The position INDI tilts T_cmd against any external force the NMPC does not model (a gust, the
+5-1-2 pulses, the thrust mismatch): T_cmd = T_f + M (a_mpc - a_f) = T_nom - F_unk with T_nom the
+force the NMPC's model needs for its plan. The thesis then re-solves the NMPC from the measured
+state. That state now contains the INDI's extra tilt, which the disturbance-free NMPC model reads
+as an acceleration it does not want, so every plan un-tilts (w_dot_mpc of ~20 rad/s^2 against a
+2 N push) and the tilt layer's P term and the NMPC's feed-forward settle half way (the "linear
+combination" the thesis describes in 5-1-4). Measured on the SITL plant, hover, 2 N for 1 s
+along world y: NMPC-FF peak EE error 37.7 cm, CINDI as printed 36.7 cm -- no rejection at all.
+Hence, with ``consistent_nmpc_state`` (default True), the NMPC plans for the vehicle WITHOUT the
+disturbance tilt:
+
+* d = the smallest rotation (body frame) from the direction of T_cmd + F_unk to that of T_cmd,
+  with F_unk = M[0:3] a_f,outer - m g_I - T_f,outer - F_ref,0 (the position layer's own
+  external-force estimate, whole-body, minus the reference contact force the NMPC already has in
+  its dynamics 4-9); first-order low-passed with ``disturbance_tilt_time_constant_s``;
+* the NMPC's x0 attitude is q_b (x) exp(-d) (the rest of the measured state is kept);
+* the servo goal of joint 1 is eta1_plan - d_y: the arm turns back by the body pitch the NMPC
+  does not know about, so the arm's world pitch is the planned one. This replaces 4-62, whose
+  acceleration-level form belongs to a PD set point: on a position goal any correction that the
+  NMPC does not know about is integrated by the replanning (each plan starts at the measured,
+  already corrected joint angle and the correction is added again), which is the runaway seen
+  with 4-62 + planned positions (eight_disturbed diverged at the 9 s pulse). To keep the NMPC
+  consistent, its x0 gets eta1 + d_y,servo, d_y passed through a first-order lag of
+  ``servo_time_constant_s`` (the part of the correction the servo has realised).
+
+``arm_correction=False`` drops the joint correction (and the eta1 shift); the NMPC then corrects
+the end-effector direction through its own (slower) arm plan. ``consistent_nmpc_state=False`` is
+the thesis as printed: measured x0 and 4-62 on the joint goal. With ``joint_command=
+"pd_reference"`` (the literal PD set point) the correction is 4-62 as printed as well.
 
 Multirate (``controller.rates``): ``tick`` is the 500 Hz inner loop and must be called once per
 inner period with strictly increasing ``t_s``; the NMPC is solved synchronously on ticks 0, n,
@@ -92,7 +122,14 @@ from .indi import (
     position_indi_whole_body,
     virtual_inputs_from_plan,
 )
-from .tilt import TiltPrioritizedAttitude, eta1_correction, quat_to_rot
+from .tilt import (
+    TiltPrioritizedAttitude,
+    eta1_correction,
+    quat_from_rotvec,
+    quat_mul,
+    quat_to_rot,
+    tilt_offset_body,
+)
 
 SCHEME_NAMES = ("nmpc-ff", "nmpc-ff-indi", "nmpc-ff-cindi")
 JOINT_COMMANDS = ("planned_position", "pd_reference")
@@ -181,6 +218,7 @@ class Diagnostics:
     q_desired: np.ndarray | None  # tilt layer's q_d (cindi only)
     rotor_saturated: np.ndarray  # (4,) bool
     joint_saturated: np.ndarray  # (2,) bool: joint reference clipped to the joint limits
+    disturbance_tilt_body_rad: np.ndarray | None = None  # (3,) taken out of the NMPC's x0 (cindi)
 
 
 @dataclass(frozen=True, slots=True)
@@ -220,6 +258,9 @@ class Scheme:
         coupling: str = "whole-body",
         arm_correction: bool = True,
         joint_command: str = "planned_position",
+        consistent_nmpc_state: bool = True,
+        disturbance_tilt_time_constant_s: float = 0.05,
+        servo_time_constant_s: float = 0.05,
     ):
         if name not in SCHEME_NAMES:
             raise ValueError(f"unknown scheme {name!r}; choose one of {list(SCHEME_NAMES)}")
@@ -233,6 +274,17 @@ class Scheme:
         self.coupling = coupling
         self.whole_body = coupling == "whole-body"
         self.arm_correction = bool(arm_correction)
+        self.consistent_nmpc_state = bool(consistent_nmpc_state) and name == "nmpc-ff-cindi"
+        # the eta1 correction on a position goal (needs the consistent state, else 4-62 as printed)
+        self._position_arm_correction = (
+            self.arm_correction and self.consistent_nmpc_state and joint_command == "planned_position"
+        )
+        self._servo_alpha = 1.0 - math.exp(
+            -1.0 / (controller.rates.inner_rate_hz * max(float(servo_time_constant_s), 1e-9))
+        )
+        self._dist_alpha = 1.0 - math.exp(
+            -1.0 / (controller.rates.inner_rate_hz * max(float(disturbance_tilt_time_constant_s), 1e-9))
+        )
         if joint_command not in JOINT_COMMANDS:
             raise ValueError(f"unknown joint_command {joint_command!r}; choose one of {list(JOINT_COMMANDS)}")
         self.joint_command = joint_command
@@ -305,6 +357,9 @@ class Scheme:
         self._vi = VirtualInputs(np.zeros(3), np.zeros(3), np.zeros(2))
         self._rejected = False
         self._wrench = WrenchEstimate(-math.inf, np.zeros(3), np.zeros(3))
+        self._dist_tilt = np.zeros(3)  # low-passed disturbance tilt (B, rad)
+        self._arm_shift = 0.0  # the part of the eta1 correction the servo has realised (rad)
+        self._F_known = np.zeros(3)
 
     @property
     def wrench(self) -> WrenchEstimate:
@@ -349,14 +404,29 @@ class Scheme:
         )
         self._wrench = WrenchEstimate(t_s, force, moment)
 
-    def _solve_nmpc(self, t_s: float, inp: ControlInput) -> None:
+    def nmpc_initial_state(self, inp: ControlInput) -> np.ndarray:
+        """x0 given to the NMPC: the measured state; for ``nmpc-ff-cindi`` with
+        ``consistent_nmpc_state`` the disturbance tilt d of the position INDI taken out (module
+        doc): q_b -> q_b (x) exp(-d), eta1 -> eta1 + d_y."""
         x0 = inp.nmpc_state()
+        if self.consistent_nmpc_state:
+            d = self._dist_tilt
+            if d.any():
+                x0[X_Q] = quat_mul(x0[X_Q], quat_from_rotvec(-d))
+            if self._position_arm_correction:
+                x0[13] += self._arm_shift
+        return x0
+
+    def _solve_nmpc(self, t_s: float, inp: ControlInput) -> None:
+        x0 = self.nmpc_initial_state(inp)
         ref = self.reference(t_s)
         if not (dataclasses.is_dataclass(ref) and hasattr(ref, "F_hat")):
             raise TypeError(
                 f"reference(t_s) must return an NmpcReference (with F_hat), got {type(ref).__name__}"
             )
         ref = dataclasses.replace(ref, F_hat=self._wrench.force_world_n.copy())
+        F_ref = getattr(ref, "F_ref", None)
+        self._F_known = np.asarray(F_ref[0], dtype=float) if F_ref is not None else np.zeros(3)
         sol = self.nmpc.solve(x0, ref)
         self.n_nmpc_solves += 1
         if self._plan_usable(sol):
@@ -375,7 +445,8 @@ class Scheme:
         self._u0 = np.array(plan.u0, dtype=float)
         self._q_ref = x[1, X_Q].copy()  # q_b^r, omega_b^r: the plan's second state (4-3-3)
         self._w_ref = x[1, X_W].copy()
-        self._thrust_plan = float(self._G1t_thrust @ (self._u0[0:4] * self._u0[0:4]))
+        w2 = self._u0[0:4] * self._u0[0:4]
+        self._thrust_plan = float(self._G1t_thrust @ w2)
 
     def _servo_goal(self, plan, u0: np.ndarray, k: int) -> np.ndarray:
         """The position goal for the joint servos. ``pd_reference``: the NMPC's input eta_r, the
@@ -466,10 +537,19 @@ class Scheme:
                 )
                 wdot_cmd = tc.omega_dot_cmd_body
                 q_d = tc.q_d
-                if self.arm_correction:
-                    eta_r = eta1_correction(eta_servo, wdot_cmd, vi.omega_dot_body, self.kp_arm)
-                else:
+                if self.consistent_nmpc_state:
+                    acc_f = np.concatenate((y[self._s_out_a], y[self._s_out_wd], y[self._s_out_ed]))
+                    F_ext = M[0:3] @ acc_f - self._g_world * self.total_mass_kg - y[self._s_out_T]
+                    d = tilt_offset_body(T_cmd + F_ext - self._F_known, T_cmd, R)
+                    self._dist_tilt = self._dist_tilt + self._dist_alpha * (d - self._dist_tilt)
+                if not self.arm_correction:
                     eta_r = eta_servo
+                elif self._position_arm_correction:  # turn the arm back by the tilt the NMPC does not see
+                    eta_r = np.array(eta_servo, dtype=float)
+                    eta_r[0] -= self._dist_tilt[1]
+                    self._arm_shift += self._servo_alpha * (self._dist_tilt[1] - self._arm_shift)
+                else:  # the NMPC sees the measured state: 4-62 as printed (see the module doc)
+                    eta_r = eta1_correction(eta_servo, wdot_cmd, vi.omega_dot_body, self.kp_arm)
                 thrust_cmd = float(T_cmd @ R[:, 2])
             w_att = y[self._s_att_w]
             tau_f = self._G1t_tau @ (w_att * w_att)
@@ -513,6 +593,7 @@ class Scheme:
             q_desired=q_d,
             rotor_saturated=rotor_sat,
             joint_saturated=joint_sat,
+            disturbance_tilt_body_rad=self._dist_tilt.copy() if self.consistent_nmpc_state else None,
         )
         self.n_ticks = k + 1
         self._last_t_s = t_s
@@ -528,6 +609,9 @@ def build_scheme(
     coupling: str = "whole-body",
     arm_correction: bool = True,
     joint_command: str = "planned_position",
+    consistent_nmpc_state: bool = True,
+    disturbance_tilt_time_constant_s: float = 0.05,
+    servo_time_constant_s: float = 0.05,
     nmpc: NmpcSolver | None = None,
     **nmpc_kwargs,
 ) -> Scheme:
@@ -545,4 +629,7 @@ def build_scheme(
         coupling=coupling,
         arm_correction=arm_correction,
         joint_command=joint_command,
+        consistent_nmpc_state=consistent_nmpc_state,
+        disturbance_tilt_time_constant_s=disturbance_tilt_time_constant_s,
+        servo_time_constant_s=servo_time_constant_s,
     )

@@ -230,3 +230,36 @@ def eta1_correction(
     out = np.array(eta_r_mpc, dtype=float)
     out[0] -= (float(omega_dot_cmd_body[1]) - float(omega_dot_mpc_body[1])) / kp_arm_per_s2
     return out
+
+
+def tilt_offset_body(thrust_plan_world, thrust_cmd_world, R_plan: np.ndarray) -> np.ndarray:
+    """The tilt the position INDI adds on top of the NMPC's plan, as a rotation vector in the
+    plan's body frame (rad, no yaw part): the smallest rotation turning the direction of the plan's
+    own rotor force ``thrust_plan_world`` onto the direction of ``T_cmd``, expressed in B_plan
+    (phi_B = R_plan^T phi_world, so that R_cmd = R_plan exp([phi_B]x)). Zero when either force is
+    (near) zero."""
+    ax, ay, az = float(thrust_plan_world[0]), float(thrust_plan_world[1]), float(thrust_plan_world[2])
+    bx, by, bz = float(thrust_cmd_world[0]), float(thrust_cmd_world[1]), float(thrust_cmd_world[2])
+    na = math.sqrt(ax * ax + ay * ay + az * az)
+    nb = math.sqrt(bx * bx + by * by + bz * bz)
+    if na < 1e-9 or nb < 1e-9:
+        return np.zeros(3)
+    ax, ay, az, bx, by, bz = ax / na, ay / na, az / na, bx / nb, by / nb, bz / nb
+    cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx  # a x b = sin(angle) axis
+    s = math.sqrt(cx * cx + cy * cy + cz * cz)
+    c = ax * bx + ay * by + az * bz
+    if s < 1e-12:
+        return np.zeros(3)
+    k = math.atan2(s, c) / s
+    phi_w = np.array([cx * k, cy * k, cz * k])
+    return np.asarray(R_plan).T @ phi_w
+
+
+def quat_from_rotvec(phi) -> np.ndarray:
+    """[w, x, y, z] of the rotation vector phi (rad)."""
+    px, py, pz = float(phi[0]), float(phi[1]), float(phi[2])
+    a = math.sqrt(px * px + py * py + pz * pz)
+    if a < 1e-12:
+        return np.array([1.0, 0.5 * px, 0.5 * py, 0.5 * pz]) / math.sqrt(1.0 + 0.25 * a * a)
+    s = math.sin(0.5 * a) / a
+    return np.array([math.cos(0.5 * a), px * s, py * s, pz * s])
