@@ -120,6 +120,12 @@ def test_a_ground_station_sees_heartbeat_and_status_text(tmp_path):
     """pymavlink's mavutil, as a ground station does, connected to the companion's GCS port."""
     from pymavlink import mavutil
 
+    from dsam_companion.config.link import load_link
+    from dsam_companion.runtime.loopback import isolated_params
+
+    camp_file, sitl_link, mocap_file, client = isolated_params(tmp_path, CAMPAIGN)
+    gcs_address = load_link(client).transport.udp_remote
+
     sitl = subprocess.Popen(
         [
             sys.executable,
@@ -129,6 +135,10 @@ def test_a_ground_station_sees_heartbeat_and_status_text(tmp_path):
             "realtime",
             "--log-dir",
             str(tmp_path / "sitl"),
+            "--link",
+            sitl_link,
+            "--mocap",
+            mocap_file,
             "--quiet",
             "--duration",
             "20",
@@ -141,7 +151,7 @@ def test_a_ground_station_sees_heartbeat_and_status_text(tmp_path):
             "dsam_companion.runtime.cli",
             "fly",
             "--campaign",
-            CAMPAIGN,
+            camp_file,
             "--log-dir",
             str(tmp_path / "comp"),
             "--max-duration",
@@ -150,24 +160,37 @@ def test_a_ground_station_sees_heartbeat_and_status_text(tmp_path):
     )
     try:
         gcs = mavutil.mavlink_connection(
-            "udpout:127.0.0.1:14570", source_system=255, source_component=190, dialect="common"
+            f"udpout:{gcs_address}", source_system=255, source_component=190, dialect="common"
         )
         deadline = time.monotonic() + 30
         heartbeat = None
         texts: list[str] = []
-        while time.monotonic() < deadline and (heartbeat is None or not any("->" in t for t in texts)):
+        acks = []
+        armed_sent = False
+        while time.monotonic() < deadline and not (
+            heartbeat is not None and acks and any(" -> " in t for t in texts)
+        ):
             gcs.mav.heartbeat_send(
                 mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
             )
-            m = gcs.recv_match(type=["HEARTBEAT", "STATUSTEXT"], blocking=True, timeout=0.5)
+            m = gcs.recv_match(type=["HEARTBEAT", "STATUSTEXT", "COMMAND_ACK"], blocking=True, timeout=0.5)
             if m is None:
                 continue
             if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 191:
                 heartbeat = m
+                if m.custom_mode == 2 and not armed_sent:  # DSAM_COMPANION_STATE_ESTIMATOR_CONVERGED
+                    # the operator arms from the ground station: an ACK and status texts come back
+                    gcs.mav.command_long_send(
+                        1, 191, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+                    )
+                    armed_sent = True
             if m.get_type() == "STATUSTEXT":
                 texts.append(m.text)
+            if m.get_type() == "COMMAND_ACK":
+                acks.append(m)
         assert heartbeat is not None and heartbeat.type == mavutil.mavlink.MAV_TYPE_ONBOARD_CONTROLLER
-        assert any(" -> " in t for t in texts), texts  # a state-machine transition
+        assert acks and acks[0].result == mavutil.mavlink.MAV_RESULT_ACCEPTED
+        assert any("ready -> armed" in t for t in texts), texts
         gcs.close()
     finally:
         for p in (comp, sitl):
