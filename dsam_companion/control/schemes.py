@@ -132,6 +132,14 @@ from .tilt import (
 )
 
 SCHEME_NAMES = ("nmpc-ff", "nmpc-ff-indi", "nmpc-ff-cindi")
+SERVO_LEAD_S = 0.04
+"""build_scheme's default servo lead: the joint goal is the plan's position this far ahead (plus one
+inner period). A Dynamixel-like position servo follows its goal about one position-loop time
+constant late (the SITL's: 1/25 s); fed the plan's current position it runs 40 ms behind the plan,
+and the NMPC, whose arm model 4-13 knows nothing of that, replans around an arm that is always
+late. Measured (SITL, eight_disturbed, Q_eta_ddot as in params/controller/sim.toml): EE RMSE
+NMPC-FF 22.9 -> 6.0 cm, NMPC-FF-CINDI 7.9 -> 3.2 cm, EE direction RMSE 11 -> 1.4 deg (0 vs 40 ms);
+30 and 60 ms give the same within 0.3 cm. ``Scheme`` itself defaults to no lead."""
 JOINT_COMMANDS = ("planned_position", "pd_reference")
 COUPLINGS = ("whole-body", "decoupled")
 
@@ -261,6 +269,7 @@ class Scheme:
         consistent_nmpc_state: bool = True,
         disturbance_tilt_time_constant_s: float = 0.05,
         servo_time_constant_s: float = 0.05,
+        servo_lead_s: float = 0.0,
     ):
         if name not in SCHEME_NAMES:
             raise ValueError(f"unknown scheme {name!r}; choose one of {list(SCHEME_NAMES)}")
@@ -288,6 +297,12 @@ class Scheme:
         if joint_command not in JOINT_COMMANDS:
             raise ValueError(f"unknown joint_command {joint_command!r}; choose one of {list(JOINT_COMMANDS)}")
         self.joint_command = joint_command
+        if not 0.0 <= servo_lead_s < controller.nmpc.step_s * (controller.nmpc.horizon_steps - 1):
+            raise ValueError(
+                f"servo_lead_s must be in [0, {controller.nmpc.step_s} * (N - 1)), got {servo_lead_s}"
+            )
+        self.servo_lead_s = float(servo_lead_s)
+        self._servo_lead_stages = self.servo_lead_s / controller.nmpc.step_s
         self.vehicle = vehicle
         self.controller = controller
         self.nmpc = nmpc
@@ -451,7 +466,9 @@ class Scheme:
     def _servo_goal(self, plan, u0: np.ndarray, k: int) -> np.ndarray:
         """The position goal for the joint servos. ``pd_reference``: the NMPC's input eta_r, the
         set point of its PD arm model 4-13 (literal thesis). ``planned_position``: the joint angle
-        the plan predicts one inner period ahead, interpolated along the plan's states. A position
+        the plan predicts one inner period plus ``servo_lead_s`` ahead, interpolated along the
+        plan's states (the lead makes a servo that lags its goal by about that time follow the
+        plan on time). A position
         servo that is not the PD model turns eta_r's lead (eta_r - eta = (eta_ddot + kd eta_dot)/kp)
         into velocity, which the NMPC then chases: with a Dynamixel-like servo the arm runs away
         (see the README); the planned position has no such lead."""
@@ -460,8 +477,10 @@ class Scheme:
         x = getattr(plan, "x_traj", None)
         if x is None or len(x) < 2:
             return u0[4:6]
-        a = min(((k - self._plan_tick) + 1) / (self.inner_rate_hz * self.step_s), 1.0)
-        return (1.0 - a) * x[0, X_ETA] + a * x[1, X_ETA]
+        a = ((k - self._plan_tick) + 1) / (self.inner_rate_hz * self.step_s) + self._servo_lead_stages
+        i = min(int(a), len(x) - 2)
+        a = min(a - i, 1.0)
+        return (1.0 - a) * x[i, X_ETA] + a * x[i + 1, X_ETA]
 
     def _joints(self, eta_r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         out = np.minimum(np.maximum(eta_r, self._joint_min), self._joint_max)
@@ -612,6 +631,7 @@ def build_scheme(
     consistent_nmpc_state: bool = True,
     disturbance_tilt_time_constant_s: float = 0.05,
     servo_time_constant_s: float = 0.05,
+    servo_lead_s: float = SERVO_LEAD_S,
     nmpc: NmpcSolver | None = None,
     **nmpc_kwargs,
 ) -> Scheme:
@@ -632,4 +652,5 @@ def build_scheme(
         consistent_nmpc_state=consistent_nmpc_state,
         disturbance_tilt_time_constant_s=disturbance_tilt_time_constant_s,
         servo_time_constant_s=servo_time_constant_s,
+        servo_lead_s=servo_lead_s,
     )

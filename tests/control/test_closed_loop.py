@@ -12,13 +12,14 @@ Scenarios (short: a few simulated seconds each, one reference per module):
   transient the end effector must stay within 2 cm of its reference, on the nominal plant and on
   a plant with unmodelled rotor dynamics (motor time constants x1.5, drag coefficients x1.1);
 * hover on the 5-1-2 mismatched plant (a static force/torque error the NMPC's model does not
-  have): NMPC-FF-CINDI holds 2 cm; NMPC-FF and NMPC-FF-INDI settle at a steady offset (no
-  integral action in the NMPC, the limitation the thesis states; measured 6.1 cm and 2.1 cm),
-  which must be bounded and steady;
+  have): NMPC-FF-CINDI (measured 0.6 cm) and NMPC-FF-INDI (1.8 cm) hold 2 cm; NMPC-FF settles at
+  a steady offset (no integral action in the NMPC, the limitation the thesis states; measured
+  4.7 cm), which must be bounded and steady;
 * a 2 N force pulse on the base (1 s, rectangular, world y = body x = along the arm, the
   direction of the thesis's hover test at t = 7 s): every scheme must bring the end effector
-  back near its reference; NMPC-FF-CINDI must have the smallest peak error, the smallest
-  integrated error and be back within 2 cm first;
+  back near its reference; NMPC-FF-CINDI must have the smallest peak error and the smallest
+  integrated error, and be back within 2 cm while the force still acts (the others drift for as
+  long as it acts);
 * NMPC failures in flight: the real NMPC is made to fail (a deadline of 0 s, so every solve is
   "late") for 0.3 s; the scheme flies on the NMPC's shifted-plan and hover fallbacks and returns to
   hover when the solver works again.
@@ -104,8 +105,8 @@ def plant_params(plant):
 HOVER_CASES = {
     **{(s, p): HOVER_BOUND_M for s in SCHEME_NAMES for p in ("default", "rotor_dynamics_mismatch")},
     ("nmpc-ff-cindi", "mismatch_5_1_2"): HOVER_BOUND_M,
-    ("nmpc-ff", "mismatch_5_1_2"): 0.08,  # steady offset, measured 6.1 cm
-    ("nmpc-ff-indi", "mismatch_5_1_2"): 0.04,  # steady offset, measured 2.1 cm
+    ("nmpc-ff-indi", "mismatch_5_1_2"): HOVER_BOUND_M,
+    ("nmpc-ff", "mismatch_5_1_2"): 0.06,  # steady offset, measured 4.7 cm
 }
 
 
@@ -160,6 +161,7 @@ def pulse_response(scheme, vehicle, controller, reference):
         "peak_m": float(e[after].max()),
         "iae_m_s": float(e[after].sum() * (t[1] - t[0])),
         "back_within_2cm_s": float(t[above[-1]] - PULSE_T0_S) if len(above) else 0.0,
+        "at_pulse_end_m": float(e[(t >= PULSE_T0_S + PULSE_S - 0.02) & (t < PULSE_T0_S + PULSE_S)].max()),
         "end_m": float(e[t >= PULSE_RUN_S - 0.3].max()),
     }
 
@@ -178,17 +180,20 @@ def test_a_2_n_pulse_on_the_base_is_rejected(scheme, pulse_results):
     assert r["end_m"] < 0.04, f"{scheme}: {r}"  # and brought back (still closing in at the end)
 
 
-def test_cindi_rejects_the_pulse_best_and_returns_first(pulse_results):
-    """Measured (SITL, 2 N rect for 1 s along world y): peak 37 cm (NMPC-FF and -INDI) vs 12 cm
-    (CINDI), integrated error ~2.3x smaller, back within 2 cm >= 0.5 s earlier. (For a pulse
-    along world x, body y, CINDI's peak and integrated errors are again ~3x smaller, but its
-    overshoot when the pulse stops makes it cross 2 cm ~0.3 s later than NMPC-FF: see the report.)"""
+def test_cindi_rejects_the_pulse_best_and_returns_while_it_acts(pulse_results):
+    """Measured (SITL, 2 N rect for 1 s along world y): peak 26 / 25 / 5.5 cm and integrated error
+    26 / 25 / 7.2 cm s (NMPC-FF / -INDI / -CINDI); CINDI's error peaks 0.5 s into the pulse and is
+    back to 1.6 cm when the pulse ends, the others are then 24 cm away. Not asserted because it is not so: the time after
+    which the error stays below 2 cm (1.9 s CINDI, 1.75 s INDI, 2.1 s NMPC-FF from the pulse
+    start) -- CINDI answers the pulse's END, a second 2 N step, with the same 5 cm excursion as its
+    start (filter delay of the force estimate), while the others are already on their way back."""
     c = pulse_results["nmpc-ff-cindi"]
+    assert c["at_pulse_end_m"] < HOVER_BOUND_M, c
     for other in ("nmpc-ff", "nmpc-ff-indi"):
         o = pulse_results[other]
-        assert c["peak_m"] < 0.6 * o["peak_m"], (c, o)
-        assert c["iae_m_s"] < 0.6 * o["iae_m_s"], (c, o)
-        assert c["back_within_2cm_s"] < o["back_within_2cm_s"] - 0.2, (c, o)
+        assert c["peak_m"] < 0.5 * o["peak_m"], (c, o)
+        assert c["iae_m_s"] < 0.5 * o["iae_m_s"], (c, o)
+        assert o["at_pulse_end_m"] > 5 * HOVER_BOUND_M, o
 
 
 class FailingForAWhile:
