@@ -168,7 +168,7 @@ def test_a_ground_station_sees_heartbeat_and_status_text(tmp_path):
         acks = []
         armed_sent = False
         while time.monotonic() < deadline and not (
-            heartbeat is not None and acks and any(" -> " in t for t in texts)
+            heartbeat is not None and acks and any("ready -> armed" in t for t in texts)
         ):
             gcs.mav.heartbeat_send(
                 mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
