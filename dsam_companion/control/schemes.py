@@ -37,7 +37,11 @@ disturbance tilt:
 * d = the smallest rotation (body frame) from the direction of T_cmd + F_unk to that of T_cmd,
   with F_unk = M[0:3] a_f,outer - m g_I - T_f,outer - F_ref,0 (the position layer's own
   external-force estimate, whole-body, minus the reference contact force the NMPC already has in
-  its dynamics 4-9); first-order low-passed with ``disturbance_tilt_time_constant_s``;
+  its dynamics 4-9), times 1 - i_c of the reference's first stage (4-8): in expected contact the
+  force is the task, regulated through the NMPC's force cost 4-6, and the NMPC sees the measured
+  state as the thesis prints it (taking the contact force out as well made the approach to the
+  vertical wall bounce for 4 s and raised the sliding normal force from 1.11 to 1.33 N);
+  first-order low-passed with ``disturbance_tilt_time_constant_s``;
 * the NMPC's x0 attitude is q_b (x) exp(-d) (the rest of the measured state is kept);
 * the servo goal of joint 1 is eta1_plan - d_y: the arm turns back by the body pitch the NMPC
   does not know about, so the arm's world pitch is the planned one. This replaces 4-62, whose
@@ -132,6 +136,9 @@ from .tilt import (
 )
 
 SCHEME_NAMES = ("nmpc-ff", "nmpc-ff-indi", "nmpc-ff-cindi")
+CONTACT_LOOKAHEAD_S = (
+    0.5  # cindi: contact expected within this time counts as contact (see _contact_indicator_now)
+)
 SERVO_LEAD_S = 0.04
 """build_scheme's default servo lead: the joint goal is the plan's position this far ahead (plus one
 inner period). A Dynamixel-like position servo follows its goal about one position-loop time
@@ -310,6 +317,7 @@ class Scheme:
         self.ticks_per_nmpc = controller.rates.inner_ticks_per_nmpc
         self.inner_rate_hz = controller.rates.inner_rate_hz
         self.step_s = controller.nmpc.step_s
+        self._transition_width_m = float(controller.contact.transition_width_m)
         self.kp_arm = controller.arm_model.kp_arm_per_s2
         self.kd_arm = controller.arm_model.kd_arm_per_s
         maps = rotor_maps(vehicle)
@@ -375,6 +383,7 @@ class Scheme:
         self._dist_tilt = np.zeros(3)  # low-passed disturbance tilt (B, rad)
         self._arm_shift = 0.0  # the part of the eta1 correction the servo has realised (rad)
         self._F_known = np.zeros(3)
+        self._free_flight = 1.0
 
     @property
     def wrench(self) -> WrenchEstimate:
@@ -432,6 +441,29 @@ class Scheme:
                 x0[13] += self._arm_shift
         return x0
 
+    def _contact_indicator_now(self, ref: Any) -> float:
+        """The largest i_c (4-8) of the reference over the next ``CONTACT_LOOKAHEAD_S`` (contact is
+        expected now or soon: the end effector may touch before the reference does); 0 when the
+        reference asks no contact force over its horizon (free flight: the 'surface' of such a
+        reference is a placeholder)."""
+        try:
+            F_ref = np.asarray(ref.F_ref, dtype=float)
+            if not np.any(F_ref):
+                return 0.0
+            n = max(1, min(len(F_ref), int(round(CONTACT_LOOKAHEAD_S / self.step_s)) + 1))
+            p_c = np.asarray(ref.p_c[:n], dtype=float)
+            e_n = np.asarray(ref.e_n[:n], dtype=float)
+            p_e = np.asarray(ref.p_E_ref[:n], dtype=float)
+        except (AttributeError, IndexError, TypeError, ValueError):
+            return 0.0
+        d = float(np.max(np.einsum("ij,ij->i", p_c - p_e, e_n)))
+        w = self._transition_width_m
+        if d <= -0.5 * w:
+            return 0.0
+        if d >= 0.5 * w:
+            return 1.0
+        return 0.5 * (1.0 - math.cos(math.pi * (d + 0.5 * w) / w))
+
     def _solve_nmpc(self, t_s: float, inp: ControlInput) -> None:
         x0 = self.nmpc_initial_state(inp)
         ref = self.reference(t_s)
@@ -442,6 +474,7 @@ class Scheme:
         ref = dataclasses.replace(ref, F_hat=self._wrench.force_world_n.copy())
         F_ref = getattr(ref, "F_ref", None)
         self._F_known = np.asarray(F_ref[0], dtype=float) if F_ref is not None else np.zeros(3)
+        self._free_flight = 1.0 - self._contact_indicator_now(ref)
         sol = self.nmpc.solve(x0, ref)
         self.n_nmpc_solves += 1
         if self._plan_usable(sol):
@@ -559,7 +592,8 @@ class Scheme:
                 if self.consistent_nmpc_state:
                     acc_f = np.concatenate((y[self._s_out_a], y[self._s_out_wd], y[self._s_out_ed]))
                     F_ext = M[0:3] @ acc_f - self._g_world * self.total_mass_kg - y[self._s_out_T]
-                    d = tilt_offset_body(T_cmd + F_ext - self._F_known, T_cmd, R)
+                    F_unk = self._free_flight * (F_ext - self._F_known)
+                    d = tilt_offset_body(T_cmd + F_unk, T_cmd, R)
                     self._dist_tilt = self._dist_tilt + self._dist_alpha * (d - self._dist_tilt)
                 if not self.arm_correction:
                     eta_r = eta_servo
@@ -573,7 +607,11 @@ class Scheme:
             w_att = y[self._s_att_w]
             tau_f = self._G1t_tau @ (w_att * w_att)
             if self.whole_body:
-                eta_dd_cmd = arm_pd_acceleration(eta_r, q[7:9], v[6:8], self.kp_arm, self.kd_arm)
+                # 4-37 on the NMPC's joint reference eta_r (its PD set point u0[4:6], 4-12) moved by
+                # the correction applied to the servo goal; with a position goal the goal itself is
+                # not a PD set point (it leads the joint by the plan's motion, not by eta_ddot/kp)
+                eta_pd = u0[4:6] + (np.asarray(eta_r) - eta_servo)
+                eta_dd_cmd = arm_pd_acceleration(eta_pd, q[7:9], v[6:8], self.kp_arm, self.kd_arm)
                 res = attitude_indi_whole_body(
                     M,
                     tau_f,
