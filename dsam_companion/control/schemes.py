@@ -30,14 +30,16 @@ state. That state now contains the INDI's extra tilt, which the disturbance-free
 as an acceleration it does not want, so every plan un-tilts (w_dot_mpc of ~20 rad/s^2 against a
 2 N push) and the tilt layer's P term and the NMPC's feed-forward settle half way (the "linear
 combination" the thesis describes in 5-1-4). Measured on the SITL plant, hover, 2 N for 1 s
-along world y: NMPC-FF peak EE error 37.7 cm, CINDI as printed 36.7 cm -- no rejection at all.
+along world y: NMPC-FF peak EE error 37.7 cm, CINDI as printed 36.7 cm -- no rejection at all
+(with the changes below and the present tuning: 26 cm vs 4.7 cm, see tests/control/test_closed_loop.py).
 Hence, with ``consistent_nmpc_state`` (default True), the NMPC plans for the vehicle WITHOUT the
 disturbance tilt:
 
 * d = the smallest rotation (body frame) from the direction of T_cmd + F_unk to that of T_cmd,
   with F_unk = M[0:3] a_f,outer - m g_I - T_f,outer - F_ref,0 (the position layer's own
   external-force estimate, whole-body, minus the reference contact force the NMPC already has in
-  its dynamics 4-9), times 1 - i_c of the reference's first stage (4-8): in expected contact the
+  its dynamics 4-9), times 1 - max i_c (4-8) of the reference over the next
+  ``CONTACT_LOOKAHEAD_S`` (free-flight references, which ask no force, never count): in contact the
   force is the task, regulated through the NMPC's force cost 4-6, and the NMPC sees the measured
   state as the thesis prints it (taking the contact force out as well made the approach to the
   vertical wall bounce for 4 s and raised the sliding normal force from 1.11 to 1.33 N);
@@ -56,6 +58,16 @@ disturbance tilt:
 the end-effector direction through its own (slower) arm plan. ``consistent_nmpc_state=False`` is
 the thesis as printed: measured x0 and 4-62 on the joint goal. With ``joint_command=
 "pd_reference"`` (the literal PD set point) the correction is 4-62 as printed as well.
+
+Arm acceleration of the whole-body attitude INDI: 4-37 with the NMPC's joint reference, i.e. its
+PD set point u0[4:6] (4-12), shifted by the correction applied to the servo goal -- not the servo
+goal itself, which under ``planned_position`` is a position ahead of the joint by the plan's motion
+(and ``servo_lead_s``), not by eta_ddot/k_p. (Measured, nominal eight: whole-body CINDI EE RMSE 2.6
+-> 0.7 cm; 2 N pulse peak 5.5 -> 4.7 cm.)
+
+Joint goal timing: under ``planned_position`` the goal is the plan's joint angle one inner period
+plus ``servo_lead_s`` ahead (``build_scheme``: ``SERVO_LEAD_S`` = 40 ms, the position-loop lag of
+a Dynamixel-like servo; ``Scheme`` itself: 0).
 
 Multirate (``controller.rates``): ``tick`` is the 500 Hz inner loop and must be called once per
 inner period with strictly increasing ``t_s``; the NMPC is solved synchronously on ticks 0, n,
