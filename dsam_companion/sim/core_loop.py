@@ -2,8 +2,9 @@
 same ``CompanionCore.tick`` the runtime drives over MAVLink, without the transport. Used by the
 runtime tests (state machine, failsafes) and as a fast stand-in for the loopback flight.
 
-Per inner tick: the plant's new samples -> one flight-controller frame (newest IMU sample,
-newest rotor telemetry and joint encoder values) + every mocap pose that has arrived -> core ->
+Per inner tick: the plant's new samples -> one flight-controller frame (the mean of the
+period's IMU samples, as ``sitl/autopilot.py`` sends it; newest rotor telemetry and joint
+encoder values) + every mocap pose that has arrived -> core ->
 commands held for one inner period. No command (the core's choice outside flight) stops the
 rotors, as the flight controller does when disarmed.
 """
@@ -60,9 +61,9 @@ def fly_core(
     for k in range(n):
         t = k * dt_s
         batch = plant.sensors(t)
-        if batch.imu:
-            s = batch.imu[-1]
-            gyro, f = s.gyro_rad_s_body, s.specific_force_mps2_body
+        if batch.imu:  # like the flight controller: the mean of the frame period's IMU samples
+            gyro = np.mean([s.gyro_rad_s_body for s in batch.imu], axis=0)
+            f = np.mean([s.specific_force_mps2_body for s in batch.imu], axis=0)
         if batch.rotors:
             rotors = batch.rotors[-1].omega_rad_s
         if batch.joints:
