@@ -18,8 +18,8 @@ Scenarios (short: a few simulated seconds each, one reference per module):
 * a 2 N force pulse on the base (1 s, rectangular, world y = body x = along the arm, the
   direction of the thesis's hover test at t = 7 s): every scheme must bring the end effector
   back near its reference; NMPC-FF-CINDI must have the smallest peak error and the smallest
-  integrated error, and be back within 2 cm while the force still acts (the others drift for as
-  long as it acts);
+  integrated error, be back within 2 cm while the force still acts (the others drift for as long
+  as it acts) and be back within 2 cm for good first;
 * NMPC failures in flight: the real NMPC is made to fail (a deadline of 0 s, so every solve is
   "late") for 0.3 s; the scheme flies on the NMPC's shifted-plan and hover fallbacks and returns to
   hover when the solver works again.
@@ -180,20 +180,21 @@ def test_a_2_n_pulse_on_the_base_is_rejected(scheme, pulse_results):
     assert r["end_m"] < 0.04, f"{scheme}: {r}"  # and brought back (still closing in at the end)
 
 
-def test_cindi_rejects_the_pulse_best_and_returns_while_it_acts(pulse_results):
-    """Measured (SITL, 2 N rect for 1 s along world y): peak 26 / 25 / 5.5 cm and integrated error
-    26 / 25 / 7.2 cm s (NMPC-FF / -INDI / -CINDI); CINDI's error peaks 0.5 s into the pulse and is
-    back to 1.6 cm when the pulse ends, the others are then 24 cm away. Not asserted because it is not so: the time after
-    which the error stays below 2 cm (1.9 s CINDI, 1.75 s INDI, 2.1 s NMPC-FF from the pulse
-    start) -- CINDI answers the pulse's END, a second 2 N step, with the same 5 cm excursion as its
-    start (filter delay of the force estimate), while the others are already on their way back."""
+def test_cindi_rejects_the_pulse_best_and_returns_first(pulse_results):
+    """Measured (SITL, 2 N rect for 1 s along world y = body x): peak 26 / 26 / 4.7 cm, integrated
+    error 26 / 26 / 4.8 cm s, error when the pulse ends 26 / 26 / 1.7 cm, back within 2 cm for
+    good 2.11 / 2.14 / 1.54 s after the pulse start (NMPC-FF / -INDI / -CINDI). Along world x
+    (body y) CINDI's peak (8.5 cm) and integrated error (9.2 cm s) are again ~3x smaller, but it
+    answers the pulse's END, a second 2 N step, with the same excursion as its start, and stays
+    above 2 cm until 1.91 s, after NMPC-FF (1.63 s): that direction is not asserted here."""
     c = pulse_results["nmpc-ff-cindi"]
-    assert c["at_pulse_end_m"] < HOVER_BOUND_M, c
+    assert c["at_pulse_end_m"] < HOVER_BOUND_M, c  # back while the force still acts
     for other in ("nmpc-ff", "nmpc-ff-indi"):
         o = pulse_results[other]
         assert c["peak_m"] < 0.5 * o["peak_m"], (c, o)
         assert c["iae_m_s"] < 0.5 * o["iae_m_s"], (c, o)
-        assert o["at_pulse_end_m"] > 5 * HOVER_BOUND_M, o
+        assert o["at_pulse_end_m"] > 5 * HOVER_BOUND_M, o  # the others drift as long as it acts
+        assert c["back_within_2cm_s"] < o["back_within_2cm_s"] - 0.3, (c, o)
 
 
 class FailingForAWhile:
