@@ -147,7 +147,8 @@ def test_mocap_loss_beyond_the_hold_timeout_lands(setup):
     assert states(flight)[-3:] == [State.HOLD, State.LAND, State.DISARMED]
     rec = flight.record.arrays()
     assert rec["p_b_world_m"][-1, 2] == pytest.approx(0.08, abs=0.02)  # down on the gear
-    assert np.linalg.norm(rec["p_b_world_m"][-1, 0:2]) < 0.2
+    x0 = core.mission.ground_state()
+    assert np.linalg.norm(rec["p_b_world_m"][-1, 0:2] - x0[0:2]) < 0.15  # IMU-only drift while landing
     assert any(ev.severity is Severity.CRITICAL and "landing" in ev.text for ev in flight.events)
 
 

@@ -33,7 +33,7 @@ CAMPAIGN = "sitl_eight_short"
 @pytest.fixture(scope="module")
 def loopback_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("loopback")
-    code = run_loopback(out_dir=str(out), campaign=CAMPAIGN, clock="lockstep")
+    code = run_loopback(out_dir=str(out), campaign=CAMPAIGN, clock="lockstep", isolated=True)
     return code, out
 
 
