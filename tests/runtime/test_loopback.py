@@ -53,36 +53,34 @@ def test_loopback_flight_completes_and_writes_everything(loopback_run):
 
 
 def test_loopback_matches_the_in_process_flight(loopback_run):
-    """Same campaign, scheme and SITL seed flown in one process (no transport): the EE RMSE over
-    the trajectory agrees within 20 %."""
+    """Same campaign, scheme and SITL seed flown in one process (no transport), the operator's
+    commands replayed at the simulated times the loopback's companion took them: the EE RMSE
+    over the trajectory agrees within 20 %."""
+    from dsam_companion.io.log import read_structured_log
+    from dsam_companion.runtime.companion import STATE_CODE
+
     code, out = loopback_run
     m_loop = json.loads((out / "metrics.json").read_text())
-    campaign = load_campaign(CAMPAIGN)
+    tick = read_structured_log(out / "companion")["tick"]
+    first = {}
+    for t, code_ in zip(tick["t_fc_s"], tick["state"], strict=True):
+        first.setdefault(int(code_), float(t))
+    script = [
+        (first[STATE_CODE[State.ARMED]], Command.ARM),
+        (first[STATE_CODE[State.TAKEOFF]], Command.TAKEOFF),
+        (first[STATE_CODE[State.TRAJECTORY]], Command.START),
+        (first[STATE_CODE[State.LAND]], Command.LAND),
+    ]
+    campaign = load_campaign(out / "params" / "campaign.toml")
     core = build_core(campaign)
-    core.scheme.nmpc.deadline_s = math.inf
+    core.scheme.nmpc.deadline_s = math.inf  # as in lockstep
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ParameterWarning)
         vehicle = load_vehicle(campaign.vehicle)
     plant = Plant(vehicle, load_sitl("ground"), seed=0)
     x0 = core.mission.ground_state()
     plant.reset(np.r_[x0[0:3], x0[6:10], x0[13:15]], np.zeros(8), np.zeros(4))
-    phase = {"hover": None, "flown": False}
-
-    def pilot(t, o):
-        if o.state is State.READY:
-            return [(t, Command.ARM)]
-        if o.state is State.ARMED:
-            return [(t, Command.TAKEOFF)]
-        if o.state is State.TRAJECTORY:
-            phase["flown"] = True
-        if o.state is State.HOVER:
-            phase["hover"] = t if phase["hover"] is None else phase["hover"]
-            if t - phase["hover"] > 0.5:
-                phase["hover"] = None
-                return [(t, Command.LAND if phase["flown"] else Command.START)]
-        return None
-
-    flight = fly_core(core, plant, 16.0, on_tick=pilot)
+    flight = fly_core(core, plant, script[-1][0] + 4.0, script=script)
     assert [s for _, s in flight.states][-1] is State.DISARMED
     rec = flight.record.arrays()
     t0 = next(t for t, s in flight.states if s is State.TRAJECTORY)
