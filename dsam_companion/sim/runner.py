@@ -290,6 +290,11 @@ def run_experiment(
         force_in_dynamics=exp.scheme.force_in_dynamics,
         force_in_cost=exp.scheme.force_in_cost,
         seed=exp.seed,
+        scheme_kwargs={
+            "arm_correction": exp.scheme.arm_correction,
+            "consistent_nmpc_state": exp.scheme.consistent_nmpc_state,
+            "joint_command": exp.scheme.joint_command,
+        },
         progress_label=f"{exp.name} {scheme_name}" if progress else None,
     )
     wall = time.perf_counter() - t0

@@ -1,0 +1,68 @@
+"""Every experiment file loads, its trajectory arguments fit, its sweep expands; `dsam-sim`
+runs an experiment end to end and writes record, metrics and figures."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import pytest
+
+from dsam_companion.config.core import ParameterError, params_dir
+from dsam_companion.config.experiment import load_experiment
+from dsam_companion.sim.cli import main as dsam_sim
+from dsam_companion.sim.runner import apply_case, make_trajectory, run_experiment, sweep_cases
+
+FILES = sorted((params_dir() / "experiments").glob("*.toml"))
+
+pytestmark = pytest.mark.filterwarnings("ignore::dsam_companion.config.core.ParameterWarning")
+
+
+@pytest.mark.parametrize("path", FILES, ids=lambda p: p.stem)
+def test_experiment_file_is_complete(path):
+    exp = load_experiment(path)
+    for case in sweep_cases(exp):
+        c = apply_case(exp, case)
+        traj = make_trajectory(c)
+        target = traj(0.5 * c.duration_s)
+        assert target.p_e_world_m.shape == (3,)
+
+
+def test_bad_trajectory_argument_names_the_file_and_key(tmp_path):
+    src = (params_dir() / "experiments" / "eight_disturbed.toml").read_text()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(src.replace("freq_hz = 0.2", "frequency = 0.2"))
+    exp = load_experiment(bad)
+    with pytest.raises(ParameterError) as err:
+        make_trajectory(exp)
+    assert err.value.key == "trajectory.args.frequency" and str(bad) in err.value.file
+
+
+def test_list_shows_every_experiment(capsys):
+    assert dsam_sim(["list"]) == 0
+    out = capsys.readouterr().out
+    for p in FILES:
+        assert p.stem in out
+
+
+def test_run_writes_record_metrics_and_figures(tmp_path):
+    exp = dataclasses.replace(load_experiment("hover_disturbed"), duration_s=2.0)  # metrics from 1 s on
+    res = run_experiment(exp, "nmpc-ff-cindi", out_dir=tmp_path)
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    for key in (
+        "ee_pos_rmse_m",
+        "ee_pos_max_m",
+        "ee_att_rmse_rad",
+        "ee_att_max_rad",
+        "force_normal_mean_n",
+        "force_normal_rmse_n",
+        "rotor_saturation_fraction",
+        "diverged",
+        "sim_time_s",
+        "wall_time_s",
+    ):
+        assert key in m
+    assert m["diverged"] is False and m["ee_pos_max_m"] < 0.05
+    assert (tmp_path / "record.npz").stat().st_size > 0
+    assert len(list((tmp_path / "figures").glob("*.png"))) >= 5
+    assert res.metrics["sim_time_s"] == pytest.approx(2.0, abs=0.01)
