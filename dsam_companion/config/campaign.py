@@ -89,14 +89,6 @@ class CampaignParams(ParamsBase):
     failsafe: FailsafeParams = section()
     clock: ClockParams = section()
 
-    @property
-    def source(self) -> str:
-        return getattr(self, "_source", "<in-memory>")
-
-    def _set_provenance(self, source: str, assumptions: dict[str, str]) -> None:
-        object.__setattr__(self, "_source", source)
-        object.__setattr__(self, "_assumptions", assumptions)
-
     def check(self) -> None:
         if self.mission.climb_speed_mps <= 0:
             raise param_error("mission.climb_speed_mps", "must be positive")

@@ -119,18 +119,6 @@ class ControllerParams(ParamsBase):
     filters: FilterParams = section()
     allocation: AllocationParams = section()
 
-    @property
-    def source(self) -> str:
-        return getattr(self, "_source", "<in-memory>")
-
-    @property
-    def assumptions(self) -> dict[str, str]:
-        return dict(getattr(self, "_assumptions", {}))
-
-    def _set_provenance(self, source: str, assumptions: dict[str, str]) -> None:
-        object.__setattr__(self, "_source", source)
-        object.__setattr__(self, "_assumptions", assumptions)
-
     def check(self) -> None:
         # All INDI filters run in the inner loop.
         nyquist_hz = 0.5 * self.rates.inner_rate_hz

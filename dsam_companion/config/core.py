@@ -307,6 +307,21 @@ class ParamsBase:
     def check(self) -> None:
         """Rules across fields; raise :func:`param_error` / call :func:`param_warning`."""
 
+    # -- provenance (set by load_params on the top-level object; in-memory variants have none) --
+    @property
+    def source(self) -> str:
+        """The file this set was loaded from (the last of its ``extends`` chain)."""
+        return getattr(self, "_source", IN_MEMORY)
+
+    @property
+    def assumptions(self) -> dict[str, str]:
+        """The ``[assumptions]`` of the file chain: dotted key -> reason."""
+        return dict(getattr(self, "_assumptions", {}))
+
+    def _set_provenance(self, source: str, assumptions: dict[str, str]) -> None:
+        object.__setattr__(self, "_source", source)
+        object.__setattr__(self, "_assumptions", assumptions)
+
     # -- construction from a plain mapping (parsed TOML) --------------------------------------
     @classmethod
     def from_mapping(cls: type[T], data: Mapping[str, Any], prefix: str = "") -> T:
@@ -491,8 +506,7 @@ def load_params(cls: type[T], path: str | Path) -> T:
             warnings.warn(ParameterWarning(_source_for(m.key, loaded), m.key, m.message), stacklevel=2)
         else:
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-    if hasattr(obj, "_set_provenance"):
-        obj._set_provenance(str(top), dict(loaded.assumptions))
+    obj._set_provenance(str(top), dict(loaded.assumptions))
     return obj
 
 

@@ -115,18 +115,6 @@ class EstimationParams(ParamsBase):
     health: EkfHealthParams = section()
 
     @property
-    def source(self) -> str:
-        return getattr(self, "_source", "<in-memory>")
-
-    @property
-    def assumptions(self) -> dict[str, str]:
-        return dict(getattr(self, "_assumptions", {}))
-
-    def _set_provenance(self, source: str, assumptions: dict[str, str]) -> None:
-        object.__setattr__(self, "_source", source)
-        object.__setattr__(self, "_assumptions", assumptions)
-
-    @property
     def process_noise_density(self) -> np.ndarray:
         """Diagonal continuous-time noise spectral densities of the 15 error states' drivers:
         [accel (3), gyro (3), gyro-bias walk (3), accel-bias walk (3)], squared."""

@@ -37,7 +37,9 @@ class SchemeOptions(ParamsBase):
     arm_correction: bool = spec("bool", doc="CINDI: the eta1 correction (4-62 as adapted; false = ablation)")
     consistent_nmpc_state: bool = spec("bool", doc="CINDI: NMPC re-solved without the position INDI's tilt")
     joint_command: str = spec(
-        "str", choices=("planned_position", "pd_reference"), doc="servo goal: the plan's position or 4-13's eta_r"
+        "str",
+        choices=("planned_position", "pd_reference"),
+        doc="servo goal: the plan's position or 4-13's eta_r",
     )
 
 
@@ -64,14 +66,6 @@ class ExperimentParams(ParamsBase):
     scheme: SchemeOptions = section()
     metrics: MetricOptions = section()
     sweep: dict = spec("table", doc="dotted key -> list of values; the cases are their cartesian product")
-
-    @property
-    def source(self) -> str:
-        return getattr(self, "_source", "<in-memory>")
-
-    def _set_provenance(self, source: str, assumptions: dict[str, str]) -> None:
-        object.__setattr__(self, "_source", source)
-        object.__setattr__(self, "_assumptions", assumptions)
 
     def check(self) -> None:
         for key, values in self.sweep.items():

@@ -163,18 +163,6 @@ class LinkParams(ParamsBase):
     parser: ParserParams = section()
 
     @property
-    def source(self) -> str:
-        return getattr(self, "_source", "<in-memory>")
-
-    @property
-    def assumptions(self) -> dict[str, str]:
-        return dict(getattr(self, "_assumptions", {}))
-
-    def _set_provenance(self, source: str, assumptions: dict[str, str]) -> None:
-        object.__setattr__(self, "_source", source)
-        object.__setattr__(self, "_assumptions", assumptions)
-
-    @property
     def signing_enabled(self) -> bool:
         return bool(self.signing.key_file)
 

@@ -109,18 +109,6 @@ class MocapParams(ParamsBase):
     def key_expr(self) -> str:
         return f"vicon/{self.stream.subject}/pose"
 
-    @property
-    def source(self) -> str:
-        return getattr(self, "_source", "<in-memory>")
-
-    @property
-    def assumptions(self) -> dict[str, str]:
-        return dict(getattr(self, "_assumptions", {}))
-
-    def _set_provenance(self, source: str, assumptions: dict[str, str]) -> None:
-        object.__setattr__(self, "_source", source)
-        object.__setattr__(self, "_assumptions", assumptions)
-
     def check(self) -> None:
         pub, sub = self.publisher, self.subscriber
         if not (pub.multicast_scouting and sub.multicast_scouting) and not (

@@ -514,18 +514,6 @@ class SitlParams(ParamsBase):
     flight_controller: FlightControllerParams = section()
 
     @property
-    def source(self) -> str:
-        return getattr(self, "_source", "<in-memory>")
-
-    @property
-    def assumptions(self) -> dict[str, str]:
-        return dict(getattr(self, "_assumptions", {}))
-
-    def _set_provenance(self, source: str, assumptions: dict[str, str]) -> None:
-        object.__setattr__(self, "_source", source)
-        object.__setattr__(self, "_assumptions", assumptions)
-
-    @property
     def dt_s(self) -> float:
         return 1.0 / self.physics.rate_hz
 

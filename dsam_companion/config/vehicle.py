@@ -120,18 +120,6 @@ class VehicleParams(ParamsBase):
     def total_mass_kg(self) -> float:
         return self.base.mass_kg + self.arm.mass_kg
 
-    @property
-    def source(self) -> str:
-        return getattr(self, "_source", "<in-memory>")
-
-    @property
-    def assumptions(self) -> dict[str, str]:
-        return dict(getattr(self, "_assumptions", {}))
-
-    def _set_provenance(self, source: str, assumptions: dict[str, str]) -> None:
-        object.__setattr__(self, "_source", source)
-        object.__setattr__(self, "_assumptions", assumptions)
-
     def check(self) -> None:
         r = self.rotors
         max_lift_n = float(np.sum(r.thrust_coeff_n_per_rad2_s2 * np.cos(r.tilt_rad)) * r.speed_max_rad_s**2)

@@ -184,6 +184,19 @@ class NmpcReference:
     F_hat: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     @classmethod
+    def from_window(cls, w) -> NmpcReference:
+        """From a :class:`~dsam_companion.reference.ReferenceWindow` (stage-first arrays)."""
+        return cls(
+            x_ref=w.x_ref,
+            u_ref=w.u_ref,
+            p_E_ref=w.p_e_ref_world_m,
+            n_E_ref=w.n_e_ref_world,
+            F_ref=w.f_ref_world_n,
+            p_c=w.p_c_world_m,
+            e_n=w.e_n_world,
+        )
+
+    @classmethod
     def stationary(
         cls,
         nmpc: NmpcFF,

@@ -172,16 +172,7 @@ class Mission:
         )
 
     def _from_table(self, t_local_s: float) -> NmpcReference:
-        w = self.table.window(t_local_s, self.n, self.step_s)
-        return NmpcReference(
-            x_ref=w.x_ref,
-            u_ref=w.u_ref,
-            p_E_ref=w.p_e_ref_world_m,
-            n_E_ref=w.n_e_ref_world,
-            F_ref=w.f_ref_world_n,
-            p_c=w.p_c_world_m,
-            e_n=w.e_n_world,
-        )
+        return NmpcReference.from_window(self.table.window(t_local_s, self.n, self.step_s))
 
     def base_reference_now(self, t_s: float) -> np.ndarray:
         """The reference base position at t (world, m): cheap, for failsafes and logs."""

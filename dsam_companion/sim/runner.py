@@ -89,7 +89,7 @@ def apply_case(exp: ExperimentParams, case: dict[str, Any]) -> ExperimentParams:
         sweep={},
         **top,
     )
-    object.__setattr__(out, "_source", exp.source)
+    out._set_provenance(exp.source, exp.assumptions)
     return out
 
 
@@ -117,16 +117,7 @@ class ReferenceProvider:
         self.step_s = step_s
 
     def __call__(self, t_s: float) -> NmpcReference:
-        w = self.table.window(t_s, self.n, self.step_s)
-        return NmpcReference(
-            x_ref=w.x_ref,
-            u_ref=w.u_ref,
-            p_E_ref=w.p_e_ref_world_m,
-            n_E_ref=w.n_e_ref_world,
-            F_ref=w.f_ref_world_n,
-            p_c=w.p_c_world_m,
-            e_n=w.e_n_world,
-        )
+        return NmpcReference.from_window(self.table.window(t_s, self.n, self.step_s))
 
 
 class Progress:
