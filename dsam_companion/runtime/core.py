@@ -163,12 +163,12 @@ class CompanionCore:
     # -- helpers ----------------------------------------------------------------------------------
     def _estimate(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         out = self.ekf.output()
-        q = np.r_[out.p_b_world, out.q_IB, self.joints.eta]
-        v = np.r_[out.v_b_world, out.omega_b_body, self.joints.eta_dot]
+        q = np.concatenate((out.p_b_world, out.q_IB, self.joints.eta))  # np.r_ costs ~25 us a call
+        v = np.concatenate((out.v_b_world, out.omega_b_body, self.joints.eta_dot))
         return q, v, out.specific_force_body, out.omega_b_body
 
     def _x17(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        return np.r_[q[0:3], v[0:3], q[3:7], v[3:6], q[7:9], v[6:8]]
+        return np.concatenate((q[0:3], v[0:3], q[3:7], v[3:6], q[7:9], v[6:8]))
 
     def _on_state_change(self, t_s: float) -> None:
         new = self.sm.state

@@ -43,7 +43,17 @@ def test_companion_killed_in_flight_the_flight_controller_lands(tmp_path):
         time.sleep(1.0)
         comp.send_signal(signal.SIGKILL)  # the link is gone: no goodbye, no log flush
         comp.wait(timeout=10)
-        time.sleep(8.0)  # the FC's failsafe levels and descends at 0.5 m/s from 0.5 m
+        # the FC's failsafe levels, descends at 0.4 m/s and disarms on touchdown: watch its log
+        deadline = time.monotonic() + 40.0
+        while time.monotonic() < deadline:
+            time.sleep(0.5)
+            try:
+                fc_now = read_structured_log(tmp_path / "sitl")["fc"]
+            except (OSError, KeyError, ValueError):
+                continue
+            if np.any(fc_now["failsafe"] > 0) and fc_now["armed"][-1] == 0.0:
+                time.sleep(0.5)  # a little more of the vehicle at rest in the truth log
+                break
     finally:
         op.close()
         if comp.poll() is None:
