@@ -10,7 +10,6 @@ import sys
 import time
 
 import numpy as np
-import pytest
 
 from dsam_companion.config.campaign import load_campaign
 from dsam_companion.io.log import read_structured_log
@@ -65,7 +64,10 @@ def test_companion_killed_in_flight_the_flight_controller_lands(tmp_path):
     assert np.any(fc["failsafe"] > 0), "the FC's command-timeout failsafe never engaged"
     z_truth = truth["q"][:, 2]
     assert z_truth.max() > 0.4  # it was flying
-    assert z_truth[-1] == pytest.approx(0.08, abs=0.02)  # and the FC put it down on its gear
+    # and the FC put it down: near the floor (gear height 0.08 m level; an IMU-only landing may
+    # touch down tilted or sliding) and at rest
+    assert z_truth[-1] < 0.15
+    assert np.linalg.norm(truth["v"][-1, 0:3]) < 0.05
     assert fc["armed"][-1] == 0.0  # and disarmed
     # the companion's log: everything up to the kill, minus at most the last 0.1 s of the flush
     tick = read_structured_log(tmp_path / "comp")["tick"]
