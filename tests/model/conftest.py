@@ -34,7 +34,7 @@ def random_inertia(rng: np.random.Generator, scale: float) -> np.ndarray:
     while True:
         d = scale * rng.uniform(0.3, 1.0, size=3)
         s = np.sort(d)
-        if s[0] + s[1] > s[2]:
+        if s[0] + s[1] > s[2] * 1.05:  # a margin inside the triangle inequality
             break
     R = random_rotation(rng)
     inertia = R @ np.diag(d) @ R.T
