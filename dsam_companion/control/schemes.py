@@ -73,9 +73,15 @@ Multirate (``controller.rates``): ``tick`` is the 500 Hz inner loop and must be 
 inner period with strictly increasing ``t_s``; the NMPC is solved synchronously on ticks 0, n,
 2n, ... (n = inner_rate / nmpc_rate = 5), i.e. at 100 Hz, with x0 from that tick's state, the
 reference ``reference(t_s)`` and the external-force estimate (4-4) written into a copy of the
-reference's ``F_hat`` (the NMPC takes it there). The solve runs inside the tick and its result
-is used in that same tick (no latency is modelled here; a runtime that solves asynchronously must
-say so). Between solves the plan is held: the virtual inputs are the plan's first-interval
+reference's ``F_hat`` (the NMPC takes it there). By default the solve runs inside the tick and
+its result is used in that same tick (no latency is modelled). With ``nmpc_after_command=True``
+(the companion runtime: the real-time iteration's feedback/preparation split) the NMPC tick
+returns its command from the plan in use and the solve, from that tick's state, runs in
+:meth:`Scheme.finish_tick`, which the caller invokes once the command is out; the new plan is
+used from the next tick on, indexed from the tick whose state it started from (one inner period,
+2 ms, later than in-tick). A caller that never calls ``finish_tick`` gets the solve at the start
+of the next tick (same plan, same inputs). The very first solve after ``reset`` always runs in
+the tick (there is no plan yet). Between solves the plan is held: the virtual inputs are the plan's first-interval
 accelerations (x_1 - x_0) / step_s, the attitude reference q_b^r and w^r are the plan's second
 state (4-3-3), and the NMPC input u0 is held. The wrench estimate is refreshed on NMPC ticks.
 
@@ -289,6 +295,7 @@ class Scheme:
         disturbance_tilt_time_constant_s: float = 0.05,
         servo_time_constant_s: float = 0.05,
         servo_lead_s: float = 0.0,
+        nmpc_after_command: bool = False,
     ):
         if name not in SCHEME_NAMES:
             raise ValueError(f"unknown scheme {name!r}; choose one of {list(SCHEME_NAMES)}")
@@ -321,6 +328,7 @@ class Scheme:
                 f"servo_lead_s must be in [0, {controller.nmpc.step_s} * (N - 1)), got {servo_lead_s}"
             )
         self.servo_lead_s = float(servo_lead_s)
+        self.nmpc_after_command = bool(nmpc_after_command)
         self._servo_lead_stages = self.servo_lead_s / controller.nmpc.step_s
         self.vehicle = vehicle
         self.controller = controller
@@ -396,6 +404,7 @@ class Scheme:
         self._arm_shift = 0.0  # the part of the eta1 correction the servo has realised (rad)
         self._F_known = np.zeros(3)
         self._free_flight = 1.0
+        self._pending = None  # (t_s, ControlInput, R_IB, filter outputs, M, tick) of a deferred solve
 
     @property
     def wrench(self) -> WrenchEstimate:
@@ -476,7 +485,18 @@ class Scheme:
             return 1.0
         return 0.5 * (1.0 - math.cos(math.pi * (d + 0.5 * w) / w))
 
-    def _solve_nmpc(self, t_s: float, inp: ControlInput) -> None:
+    def finish_tick(self) -> bool:
+        """Run the NMPC solve deferred by the last tick (``nmpc_after_command``); returns whether
+        there was one. Its plan is used from the next tick on."""
+        pending, self._pending = self._pending, None
+        if pending is None:
+            return False
+        t_s, inp, R, y, M, k = pending
+        self._update_wrench(t_s, R, y, M)
+        self._solve_nmpc(t_s, inp, k)
+        return True
+
+    def _solve_nmpc(self, t_s: float, inp: ControlInput, tick: int | None = None) -> None:
         x0 = self.nmpc_initial_state(inp)
         ref = self.reference(t_s)
         if not (dataclasses.is_dataclass(ref) and hasattr(ref, "F_hat")):
@@ -489,18 +509,19 @@ class Scheme:
         self._free_flight = 1.0 - self._contact_indicator_now(ref)
         sol = self.nmpc.solve(x0, ref)
         self.n_nmpc_solves += 1
+        tick = self.n_ticks if tick is None else tick
         if self._plan_usable(sol):
             self._rejected = False
-            self._use_plan(sol)
+            self._use_plan(sol, tick)
         else:
             self._rejected = True
             if self.plan is None:
-                self._use_plan(self._hover_plan(x0))
+                self._use_plan(self._hover_plan(x0), tick)
 
-    def _use_plan(self, plan: Any) -> None:
+    def _use_plan(self, plan: Any, tick: int) -> None:
         x = np.asarray(plan.x_traj, dtype=float)
         self.plan = plan
-        self._plan_tick = self.n_ticks
+        self._plan_tick = tick  # the tick whose state the plan starts from
         self._vi = virtual_inputs_from_plan(x, self.step_s)
         self._u0 = np.array(plan.u0, dtype=float)
         self._q_ref = x[1, X_Q].copy()  # q_b^r, omega_b^r: the plan's second state (4-3-3)
@@ -541,6 +562,8 @@ class Scheme:
             )
         if not isinstance(inp, ControlInput):
             raise TypeError(f"tick needs a ControlInput, got {type(inp).__name__}")
+        if self._pending is not None:  # the caller did not call finish_tick after the last tick
+            self.finish_tick()
         q, v = inp.q, inp.v
         R = quat_to_rot(q[3:7])
         f = inp.specific_force_body_mps2
@@ -558,8 +581,11 @@ class Scheme:
         solve_now = k % self.ticks_per_nmpc == 0
         M = self.mass(q)
         if solve_now:
-            self._update_wrench(t_s, R, y, M)
-            self._solve_nmpc(t_s, inp)
+            if self.nmpc_after_command and self.plan is not None:
+                self._pending = (t_s, inp, R, y, M, k)
+            else:
+                self._update_wrench(t_s, R, y, M)
+                self._solve_nmpc(t_s, inp)
         plan = self.plan
         u0 = self._u0
         vi = self._vi
@@ -682,6 +708,7 @@ def build_scheme(
     disturbance_tilt_time_constant_s: float = 0.05,
     servo_time_constant_s: float = 0.05,
     servo_lead_s: float = SERVO_LEAD_S,
+    nmpc_after_command: bool = False,
     nmpc: NmpcSolver | None = None,
     **nmpc_kwargs,
 ) -> Scheme:
@@ -703,4 +730,5 @@ def build_scheme(
         disturbance_tilt_time_constant_s=disturbance_tilt_time_constant_s,
         servo_time_constant_s=servo_time_constant_s,
         servo_lead_s=servo_lead_s,
+        nmpc_after_command=nmpc_after_command,
     )

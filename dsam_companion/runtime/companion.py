@@ -319,6 +319,7 @@ class Companion:
             self.fc.send_rotor_speeds(out.rotor_speed_cmd_rad_s, s.sample_time_us)
         latency = time.monotonic() - t_recv
         self.timing.add(latency, self.campaign.failsafe.deadline_s)
+        self.core.after_command()  # the deferred NMPC solve, once the commands are out
         for ev in out.events:
             self._statustext(ev.text, int(ev.severity))
         self._after_state_change()

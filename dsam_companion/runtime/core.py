@@ -94,6 +94,9 @@ class CoreOptions:
     landed_height_m: float = 0.015
     max_takeoff_offset_m: float = 0.1
     timeouts: FailsafeTimeouts = field(default_factory=FailsafeTimeouts)
+    # the NMPC tick's command goes out before the solve (Scheme.nmpc_after_command): the caller
+    # calls after_command() once the tick's commands are sent
+    nmpc_after_command: bool = True
     nmpc_kwargs: dict = field(default_factory=dict)
 
 
@@ -122,7 +125,13 @@ class CompanionCore:
             ground_z_m=opt.ground_z_m,
         )
         self.scheme: Scheme = build_scheme(
-            opt.scheme, vehicle, controller, self.mission, coupling=opt.coupling, **opt.nmpc_kwargs
+            opt.scheme,
+            vehicle,
+            controller,
+            self.mission,
+            coupling=opt.coupling,
+            nmpc_after_command=opt.nmpc_after_command,
+            **opt.nmpc_kwargs,
         )
         self._mocap: list = []
         self._t_imu: float = -math.inf
@@ -137,6 +146,7 @@ class CompanionCore:
         self.dropped_commands = 0
         self.skipped_frames = 0
         self.ticks = 0
+        self._t_last_tick = -math.inf
 
     # -- inputs -----------------------------------------------------------------------------------
     def on_mocap(self, reading) -> None:
@@ -201,7 +211,23 @@ class CompanionCore:
             w = self.model.hover_rotor_speeds(np.zeros(2))
         return w, eta
 
+    def _report_fallback(self, t_s: float, fallback: object, status: object) -> None:
+        self.sm.report(t_s, Severity.WARNING, f"NMPC fallback: {fallback} ({status})")
+
     # -- the tick ---------------------------------------------------------------------------------
+    def after_command(self) -> None:
+        """Once the tick's commands are out: the NMPC solve the tick deferred (every 5th tick in
+        flight; see ``CoreOptions.nmpc_after_command``). A fallback plan is reported (its event
+        goes out with the next tick's)."""
+        if self.scheme.finish_tick():
+            plan = self.scheme.plan
+            if not bool(getattr(plan, "ok", False)):
+                self._report_fallback(
+                    self._t_last_tick,
+                    getattr(plan, "fallback_used", None),
+                    getattr(plan, "status_str", getattr(plan, "status", None)),
+                )
+
     def absorb(self, s: FcSample) -> None:
         """A frame that arrived too late to be ticked on (a newer one is waiting): its IMU sample
         still goes into the estimator, its joints into the tracker; no control, no command."""
@@ -216,6 +242,7 @@ class CompanionCore:
     def tick(self, s: FcSample) -> TickOutput:
         t = float(s.t_s)
         self.ticks += 1
+        self._t_last_tick = t
         if self.ekf.predict(t, s.gyro_body_rad_s, s.specific_force_body_mps2):
             self._t_imu = t
         for m in self._mocap:
@@ -285,10 +312,8 @@ class CompanionCore:
             d = diag = cmd.diagnostics
             nmpc_ok, nmpc_solved = bool(d.nmpc_ok), bool(d.nmpc_solved)
             f_ext = d.wrench.force_world_n
-            if d.nmpc_solved and not d.nmpc_ok:
-                self.sm.report(
-                    t, Severity.WARNING, f"NMPC fallback: {d.nmpc_fallback_used} ({d.nmpc_status})"
-                )
+            if d.nmpc_solved and not d.nmpc_ok and not self.scheme.nmpc_after_command:
+                self._report_fallback(t, d.nmpc_fallback_used, d.nmpc_status)
         if rotor_cmd is not None and not (np.all(np.isfinite(rotor_cmd)) and np.all(np.isfinite(joint_cmd))):
             self.dropped_commands += 1
             self.sm.report(t, Severity.ERROR, "non-finite command replaced by the hover command")

@@ -75,6 +75,7 @@ def fly_core(
             _, cmd = pending.pop(0)
             core.command(t, cmd)
         out = core.tick(FcSample(t, gyro, f, rotors, joints))
+        core.after_command()  # as the runtime: after the commands are out
         flight.outputs += 1
         if out.state is not last_state:
             flight.states.append((t, out.state))

@@ -356,3 +356,47 @@ def test_bad_inputs_raise(vehicle, controller, w_hover):
     bad_ref = Scheme("nmpc-ff", vehicle, controller, nmpc, lambda t: {"x_ref": 0})
     with pytest.raises(TypeError, match="NmpcReference"):
         bad_ref.tick(0.0, inp)
+
+
+@pytest.mark.parametrize("name", SCHEME_NAMES)
+def test_nmpc_after_command_defers_the_solve_past_the_tick(name, vehicle, controller, w_hover):
+    """nmpc_after_command: an NMPC tick (other than the first) answers from the plan in use; the
+    solve from that tick's state runs in finish_tick and its plan drives the next tick, indexed
+    from the solve's tick. Skipping finish_tick gives the same commands (the solve runs at the
+    start of the next tick)."""
+    inp = hover_input(vehicle, w_hover)
+    u_a, u_b = np.r_[w_hover * 0.98, ETA], np.r_[w_hover * 1.02, ETA]
+
+    def flight(finish: bool):
+        nmpc = StandInNmpc(u_a)
+        x_up = np.tile(inp.nmpc_state(), (21, 1))
+        x_up[:, X_V][:, 2] += np.arange(21) * 0.05 * 1.0  # climbs at 1 m/s^2
+        nmpc.script = {1: {"u0": u_b, "x_traj": x_up}}  # the second plan: more rotor speed, climb
+        scheme = Scheme(
+            name, vehicle, controller, nmpc, lambda t: Ref(x_ref=np.zeros(17)), nmpc_after_command=True
+        )
+        cmds, n_calls = [], []
+        for i in range(8):
+            cmds.append(scheme.tick(i * 0.002, inp))
+            n_calls.append(len(nmpc.calls))
+            if finish:
+                assert scheme.finish_tick() is (i == 5)
+                n_calls[-1] = len(nmpc.calls)
+        return cmds, n_calls, scheme
+
+    cmds, n_calls, scheme = flight(finish=True)
+    assert n_calls == [1, 1, 1, 1, 1, 2, 2, 2]  # first solve in the tick; the second after tick 5
+    assert [c.diagnostics.nmpc_solved for c in cmds] == [i % 5 == 0 for i in range(8)]
+    # tick 5 still answers from the first plan, tick 6 from the second, whose age counts from 5
+    assert [c.diagnostics.plan_age_ticks for c in cmds] == [0, 1, 2, 3, 4, 5, 1, 2]
+    if name == "nmpc-ff":
+        np.testing.assert_allclose(cmds[5].rotor_speeds_rad_s, u_a[0:4])
+        np.testing.assert_allclose(cmds[6].rotor_speeds_rad_s, u_b[0:4])
+    else:  # INDI: the plan's rotor speeds, CINDI: its climb; more thrust asked from tick 6 on
+        assert cmds[6].diagnostics.thrust_cmd_n > cmds[5].diagnostics.thrust_cmd_n + 0.1
+    lazy, lazy_calls, _ = flight(finish=False)
+    assert lazy_calls == [1, 1, 1, 1, 1, 1, 2, 2]
+    for a, b in zip(cmds, lazy, strict=True):
+        np.testing.assert_array_equal(a.rotor_speeds_rad_s, b.rotor_speeds_rad_s)
+        np.testing.assert_array_equal(a.joint_positions_rad, b.joint_positions_rad)
+    assert scheme.finish_tick() is False  # nothing pending

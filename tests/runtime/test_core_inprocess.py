@@ -228,8 +228,11 @@ def test_takeoff_refused_away_from_the_start(setup):
     assert states(flight)[-1] is State.ARMED
 
 
-def test_nmpc_failure_takes_the_fallback_within_the_tick(setup):
+def test_nmpc_failure_takes_the_fallback_from_the_next_command_on(setup):
+    """The solve runs after the tick's command (nmpc_after_command): a failed or late solve never
+    reaches the rotors; the next tick already flies its fallback plan (shifted, then hover)."""
     core, plant = make(setup)
+    assert core.scheme.nmpc_after_command
     nmpc = core.scheme.nmpc
     flight_box = {}
 
