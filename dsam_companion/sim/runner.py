@@ -251,11 +251,20 @@ def run_experiment(
     out_dir: str | Path | None = None,
     progress: bool = False,
     plots: bool = True,
+    duration_s: float | None = None,
 ) -> RunResult:
     """Run one experiment case (no sweep) with one scheme; write the record, metrics.json and
-    the figures to ``out_dir`` when given."""
+    the figures to ``out_dir`` when given. ``duration_s`` flies only the first ``duration_s``
+    seconds of the experiment (same reference, same metric definitions over the shorter record);
+    default: the experiment's ``duration_s``."""
     if exp.sweep:
         raise ValueError("run_experiment runs one case; expand the sweep with sweep_cases/apply_case")
+    if duration_s is None:
+        duration_s = exp.duration_s
+    elif not (math.isfinite(duration_s) and 0.0 < duration_s <= exp.duration_s):
+        raise ValueError(
+            f"duration_s must be in (0, {exp.duration_s:g}] s (the experiment's), got {duration_s}"
+        )
     scheme_name = scheme_name or exp.default_scheme
     vehicle = quiet_load_vehicle(exp.vehicle)
     controller = load_controller(exp.controller)
@@ -265,7 +274,7 @@ def run_experiment(
     reference = build_reference(
         traj,
         vehicle,
-        exp.duration_s + horizon_s + 0.1,
+        duration_s + horizon_s + 0.1,
         transition_width_m=controller.contact.transition_width_m,
         arm_model_gains=(controller.arm_model.kp_arm_per_s2, controller.arm_model.kd_arm_per_s),
     )
@@ -276,7 +285,7 @@ def run_experiment(
         controller=controller,
         sitl=sitl,
         reference=reference,
-        duration_s=exp.duration_s,
+        duration_s=duration_s,
         coupling=exp.scheme.coupling,
         force_in_dynamics=exp.scheme.force_in_dynamics,
         force_in_cost=exp.scheme.force_in_cost,
