@@ -62,7 +62,23 @@ class NmpcParams(ParamsBase):
     rotor_speed_cost_scale_rad_s: float = spec(
         "float", gt=0.0, unit="rad/s", doc="rotor-speed errors are divided by this before Q_u weighs them"
     )
+    disturbance_model_schemes: tuple[str, ...] = spec(
+        "str_list",
+        doc="schemes whose NMPC predicts with the estimated external wrench as a constant disturbance "
+        "on the base outside contact (offset-free NMPC; a departure from the thesis, see control/nmpc.py)",
+    )
     weights: NmpcWeights = section()
+
+    SCHEMES: ClassVar[tuple[str, ...]] = ("nmpc-ff", "nmpc-ff-indi", "nmpc-ff-cindi")
+
+    def check(self) -> None:
+        names = self.disturbance_model_schemes
+        bad = [n for n in names if n not in self.SCHEMES]
+        if bad or len(set(names)) != len(names):
+            raise param_error(
+                self.key("disturbance_model_schemes"),
+                f"must list distinct schemes out of {list(self.SCHEMES)}, got {list(names)}",
+            )
 
 
 @dataclass(frozen=True)

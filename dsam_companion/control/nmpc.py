@@ -47,6 +47,30 @@ The terminal cost (4-30) drops e_u and e_eta_ddot (they need an input).
 Bounds (4-18): rotor speeds in [speed_min, speed_max] of the vehicle file, eta_r within the
 joint limits.
 
+Offset-free disturbance model (a departure from the thesis)
+------------------------------------------------------------
+The thesis's NMPC has no integral action (its stated limitation): a constant force or moment its
+model lacks (the 5-1-2 mismatch: heavier arm, stronger rotors; a gust; the 2 N pulse) leaves a
+steady end-effector offset (measured on the SITL, hover, 5-1-2 plant: 4.7 cm). The standard
+remedy (offset-free MPC with a disturbance estimate) is built in: the prediction model carries a
+constant disturbance wrench on the base over the whole horizon,
+``tau6 += [F_dist (world, N); M_dist (body, N m)]`` (``NmpcReference.F_dist``/``M_dist``, one per
+solve; zero -- the default -- is the thesis's model exactly). The scheme fills it from its
+external wrench estimate (4-4, 4-5) outside contact only (``Scheme._nmpc_disturbance``):
+``F_dist = (1 - i_c) (F_hat - F_ref,0)``, ``M_dist = (1 - i_c) (M_hat - p_E x F_ref,0)`` with
+``1 - i_c`` the scheme's free-flight factor (1 - the largest contact indicator 4-8 of the
+reference over the next 0.5 s; 1 for references that ask no force). In contact the estimate is
+mostly the contact force, which the OCP already has -- the reference force i_c F_ref in the
+dynamics (4-9) and the measured F_hat in the force cost (4-6) -- and which depends on the
+penetration, not a constant: adding it again as a disturbance would count it twice, so there
+the model is the thesis's. The moment is needed as well as the force: most of the 5-1-2 offset is
+the heavier arm's moment (force only: 4.7 -> 3.4 cm; force and moment: 0.6 cm). Which schemes use
+it is the controller parameter ``nmpc.disturbance_model_schemes`` (params/controller/sim.toml
+gives the measurements behind the default): not NMPC-FF-CINDI, whose position INDI already
+rejects the force and whose NMPC plans without the INDI's disturbance tilt (with it the 2 N pulse
+peak rose 4.7 -> 17 cm: compensated twice). ``force_in_dynamics`` / ``force_in_cost`` do not
+touch it.
+
 Ablations (5-1-4): ``force_in_dynamics=False`` drops J_E^T F_c,dyn (NMPC without the reference
 force in the dynamics), ``force_in_cost=False`` drops e_f (NMPC-noFF); both False is the
 contact-unaware NMPC.
@@ -171,7 +195,10 @@ class NmpcReference:
     end-effector x axis; F_ref (N+1, 3) reference contact force on the vehicle (N, along e_n for
     a push); p_c (N+1, 3) a point of the contact surface; e_n (N+1, 3) the unit surface normal
     pointing out of the surface, towards the vehicle; F_hat (3,) the current external force
-    estimate (N, world, on the vehicle), one per solve. Stage k is at time k * step_s from now.
+    estimate (N, world, on the vehicle), one per solve, used in the force cost 4-6 only;
+    F_dist (3,) (N, world) and M_dist (3,) (N m, body) the constant disturbance wrench on the base
+    that the prediction model carries over the whole horizon (offset-free model, module doc; zero:
+    the thesis's model), one per solve. Stage k is at time k * step_s from now.
     """
 
     x_ref: np.ndarray
@@ -182,6 +209,8 @@ class NmpcReference:
     p_c: np.ndarray
     e_n: np.ndarray
     F_hat: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    F_dist: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    M_dist: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     @classmethod
     def from_window(cls, w) -> NmpcReference:
@@ -209,6 +238,8 @@ class NmpcReference:
         p_c=(0.0, 0.0, -1.0e3),
         e_n=(0.0, 0.0, 1.0),
         F_hat=(0.0, 0.0, 0.0),
+        F_dist=(0.0, 0.0, 0.0),
+        M_dist=(0.0, 0.0, 0.0),
     ) -> NmpcReference:
         """The same reference at every stage. Defaults: hover inputs for the reference joint
         angles, the end-effector pose of ``x_ref``, no force and a surface far below (no contact)."""
@@ -230,6 +261,8 @@ class NmpcReference:
             p_c=tile(p_c, 3),
             e_n=tile(e_n, 3),
             F_hat=np.asarray(F_hat, dtype=float).reshape(3).copy(),
+            F_dist=np.asarray(F_dist, dtype=float).reshape(3).copy(),
+            M_dist=np.asarray(M_dist, dtype=float).reshape(3).copy(),
         )
 
     def stage_matrix(self, N: int, out: np.ndarray | None = None) -> np.ndarray:
@@ -339,7 +372,9 @@ class _Ocp:
         self._build()
 
     # -- dynamics --------------------------------------------------------------------------------
-    def xdot(self, x, u, f_ee_world, kp, kd):
+    def xdot(self, x, u, f_ee_world, kp, kd, w_dist):
+        """State derivative; ``w_dist`` = [F_dist (3, world, N) on the base; M_dist (3, body, N m)],
+        the constant disturbance wrench of the offset-free model (zero: the thesis's model)."""
         fn = self.model.fn
         q_b = x[X_QUAT]
         qg = ca.vertcat(x[X_POS], q_b, x[X_ETA])
@@ -350,13 +385,14 @@ class _Ocp:
         wrench = self.G1 @ (u[U_ROTORS] * u[U_ROTORS])  # [torque_B; force_B] (4-14)
         tau6 = ca.vertcat(quat_to_rot(q_b) @ wrench[3:6], wrench[0:3])  # (2-15)
         tau6 = tau6 + ee_force_generalized(J_E, f_ee_world)[0:6]  # J_E^T F_c,dyn (4-10)
+        tau6 = tau6 + w_dist  # disturbance wrench on the base (offset-free model, module doc)
         eta_ddot = kp * (u[U_ETA_REF] - x[X_ETA]) - kd * x[X_ETA_DOT]  # (4-13)
         a = _ldl_solve(M[0:6, 0:6], tau6 - h[0:6] - M[0:6, 6:8] @ eta_ddot)
         return ca.vertcat(
             x[X_VEL], a[0:3], 0.5 * quat_rate_matrix(q_b) @ x[X_OMEGA], a[3:6], x[X_ETA_DOT], eta_ddot
         )
 
-    def _rk4_with_jacobian(self, fj, x, u, F, kp, kd):
+    def _rk4_with_jacobian(self, fj, x, u, F, kp, kd, wd):
         """RK4 step and its exact Jacobian w.r.t. [x; u] by forward sensitivity propagation
         through the RK4 stages (the variational equations of the discrete scheme): the same
         numbers as differentiating the RK4 expression, at ~55 % of CasADi's operation count."""
@@ -365,16 +401,16 @@ class _Ocp:
         Z = ca.DM(NX, NX)
         D = E  # d x / d [x0; u]
         for _ in range(self.substeps):
-            k1, J1 = fj(x, u, F, kp, kd)
+            k1, J1 = fj(x, u, F, kp, kd, wd)
             dk1 = J1[:, 0:NX] @ D + ca.horzcat(Z, J1[:, NX:])
             x2, D2 = x + 0.5 * dt * k1, D + 0.5 * dt * dk1
-            k2, J2 = fj(x2, u, F, kp, kd)
+            k2, J2 = fj(x2, u, F, kp, kd, wd)
             dk2 = J2[:, 0:NX] @ D2 + ca.horzcat(Z, J2[:, NX:])
             x3, D3 = x + 0.5 * dt * k2, D + 0.5 * dt * dk2
-            k3, J3 = fj(x3, u, F, kp, kd)
+            k3, J3 = fj(x3, u, F, kp, kd, wd)
             dk3 = J3[:, 0:NX] @ D3 + ca.horzcat(Z, J3[:, NX:])
             x4, D4 = x + dt * k3, D + dt * dk3
-            k4, J4 = fj(x4, u, F, kp, kd)
+            k4, J4 = fj(x4, u, F, kp, kd, wd)
             dk4 = J4[:, 0:NX] @ D4 + ca.horzcat(Z, J4[:, NX:])
             x = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
             D = D + dt / 6.0 * (dk1 + 2 * dk2 + 2 * dk3 + dk4)
@@ -386,13 +422,13 @@ class _Ocp:
             D = ca.vertcat(D[0:6, :], Dq, D[10:17, :])
         return x, D
 
-    def _rk4(self, f, x, u, F, kp, kd):
+    def _rk4(self, f, x, u, F, kp, kd, wd):
         dt = self.step_s / self.substeps
         for _ in range(self.substeps):
-            k1 = f(x, u, F, kp, kd)
-            k2 = f(x + 0.5 * dt * k1, u, F, kp, kd)
-            k3 = f(x + 0.5 * dt * k2, u, F, kp, kd)
-            k4 = f(x + dt * k3, u, F, kp, kd)
+            k1 = f(x, u, F, kp, kd, wd)
+            k2 = f(x + 0.5 * dt * k1, u, F, kp, kd, wd)
+            k3 = f(x + 0.5 * dt * k2, u, F, kp, kd, wd)
+            k4 = f(x + dt * k3, u, F, kp, kd, wd)
             x = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
             q = x[X_QUAT]
             x = ca.vertcat(x[0:6], q / ca.norm_2(q), x[10:17])
@@ -445,14 +481,15 @@ class _Ocp:
         th = ca.SX.sym("theta", NTHETA)
         F = ca.SX.sym("F", 3)
         kp, kd = ca.SX.sym("kp"), ca.SX.sym("kd")
+        wd = ca.SX.sym("w_dist", 6)
         opts = {"cse": True}
-        f_ct = ca.Function("nmpc_xdot", [x, u, F, kp, kd], [self.xdot(x, u, F, kp, kd)], opts)
+        f_ct = ca.Function("nmpc_xdot", [x, u, F, kp, kd, wd], [self.xdot(x, u, F, kp, kd, wd)], opts)
         self.f_cont = f_ct
         self.f_disc = ca.Function(
             "nmpc_fd",
-            [x, u, F, kp, kd],
-            [self._rk4(f_ct, x, u, F, kp, kd)],
-            ["x", "u", "F", "kp", "kd"],
+            [x, u, F, kp, kd, wd],
+            [self._rk4(f_ct, x, u, F, kp, kd, wd)],
+            ["x", "u", "F", "kp", "kd", "w_dist"],
             ["x_next"],
             opts,
         )
@@ -465,9 +502,9 @@ class _Ocp:
         su = ca.DM(self.u_scale)
         # stage linearisation: gap, A, B (scaled), GN Hessian and gradient over [x; u_scaled]
         xu = ca.vertcat(x, u)
-        xd = self.xdot(x, u, F, kp, kd)
-        f_jac = ca.Function("nmpc_xdot_jac", [x, u, F, kp, kd], [xd, ca.jacobian(xd, xu)], opts)
-        xn, D = self._rk4_with_jacobian(f_jac, x, u, F_dyn, th[32], th[33])
+        xd = self.xdot(x, u, F, kp, kd, wd)
+        f_jac = ca.Function("nmpc_xdot_jac", [x, u, F, kp, kd, wd], [xd, ca.jacobian(xd, xu)], opts)
+        xn, D = self._rk4_with_jacobian(f_jac, x, u, F_dyn, th[32], th[33], wd)
         gap = xn - x_next
         A = D[:, 0:NX]
         B = D[:, NX:] @ ca.diag(su)
@@ -478,7 +515,7 @@ class _Ocp:
         g = 2.0 * (WJ.T @ r)
         cost = ca.dot(W * r, r)
         self.stage_lin = ca.Function(
-            "nmpc_stage", [x, u, x_next, p, F_hat, th], [gap, A, B, H, g, cost], opts
+            "nmpc_stage", [x, u, x_next, p, F_hat, th, wd], [gap, A, B, H, g, cost], opts
         )
         rN, WN = self._residual(x, u, p, F_hat, th, terminal=True)
         JN = ca.jacobian(rN, x)
@@ -504,8 +541,9 @@ class _Ocp:
         P = ca.MX.sym("P", NP, N + 1)
         F_hat = ca.MX.sym("F_hat", 3)
         th = ca.MX.sym("theta", NTHETA)
+        wd = ca.MX.sym("w_dist", 6)
         X_prev = ca.horzcat(x0, Xg[:, 0 : N - 1])
-        gap, A, B, H, g, cost = self.stage_lin.map(N, "serial")(X_prev, Ug, Xg, P[:, 0:N], F_hat, th)
+        gap, A, B, H, g, cost = self.stage_lin.map(N, "serial")(X_prev, Ug, Xg, P[:, 0:N], F_hat, th, wd)
         HN, gN, costN = self.term_lin(Xg[:, N - 1], P[:, N], F_hat, th)
         nz = (NX + NU) * N
         # Hessian: stage 0 keeps only its input block (x0 is eliminated)
@@ -552,8 +590,8 @@ class _Ocp:
         lbx, ubx = ca.vertcat(*lbx_parts), ca.vertcat(*ubx_parts)
         total_cost = ca.sum2(cost) + costN
         max_gap = ca.mmax(ca.fabs(gap))
-        ins = [x0, Xg, Ug, P, F_hat, th]
-        names = ["x0", "Xg", "Ug", "P", "F_hat", "theta"]
+        ins = [x0, Xg, Ug, P, F_hat, th, wd]
+        names = ["x0", "Xg", "Ug", "P", "F_hat", "theta", "w_dist"]
         qp_build = ca.Function(
             "nmpc_qp_build",
             ins,
@@ -584,19 +622,20 @@ class _Ocp:
         return qp_build, update
 
     def rollout(self):
-        """MX function: x0, U (6xN), P, theta -> X (17xN) by the discrete dynamics."""
+        """MX function: x0, U (6xN), P, theta, w_dist -> X (17xN) by the discrete dynamics."""
         N = self.N
         x0 = ca.MX.sym("x0", NX)
         U = ca.MX.sym("U", NU, N)
         P = ca.MX.sym("P", NP, N + 1)
         th = ca.MX.sym("theta", NTHETA)
+        wd = ca.MX.sym("w_dist", 6)
         xs = []
         xk = x0
         F = self.force_dyn.map(N)(P[:, 0:N], th)
         for k in range(N):
-            xk = self.f_disc(xk, U[:, k], F[:, k], th[32], th[33])
+            xk = self.f_disc(xk, U[:, k], F[:, k], th[32], th[33], wd)
             xs.append(xk)
-        return ca.Function("nmpc_rollout", [x0, U, P, th], [ca.horzcat(*xs)])
+        return ca.Function("nmpc_rollout", [x0, U, P, th, wd], [ca.horzcat(*xs)])
 
 
 def _hpipm_options(user: dict | None) -> dict:
@@ -737,15 +776,16 @@ class NmpcFF:
         P = ca.MX.sym("P", NP, N + 1)
         F_hat = ca.MX.sym("F_hat", 3)
         th = ca.MX.sym("theta", NTHETA)
-        h, g, a, b, lbx, ubx, cost, max_gap = self._qp_build(x0, Xg, Ug, P, F_hat, th)
+        wd = ca.MX.sym("w_dist", 6)
+        h, g, a, b, lbx, ubx, cost, max_gap = self._qp_build(x0, Xg, Ug, P, F_hat, th, wd)
         sol = self._conic(h=h, g=g, a=a, lba=b, uba=b, lbx=lbx, ubx=ubx)
         X, U = self._update(Xg, Ug, sol["x"], th[36])
         # the multipliers are outputs so that the generated HPIPM code never writes through NULL
         return ca.Function(
             "dsam_nmpc_rti",
-            [x0, Xg, Ug, P, F_hat, th],
+            [x0, Xg, Ug, P, F_hat, th, wd],
             [X, U, cost, max_gap, sol["lam_a"], sol["lam_x"], sol["cost"]],
-            ["x0", "Xg", "Ug", "P", "F_hat", "theta"],
+            ["x0", "Xg", "Ug", "P", "F_hat", "theta", "w_dist"],
             ["X", "U", "cost", "max_gap", "lam_a", "lam_x", "qp_cost"],
         )
 
@@ -795,20 +835,27 @@ class NmpcFF:
         p, R = self.model.ee_pose(np.r_[x[X_POS], x[X_QUAT], x[X_ETA]])
         return p, R[:, 0]
 
-    def discrete_dynamics(self, x, u, f_ee_world=(0.0, 0.0, 0.0)) -> np.ndarray:
-        """f_d of the OCP (RK4 over step_s, quaternion renormalised) with a given end-effector force."""
+    def discrete_dynamics(
+        self, x, u, f_ee_world=(0.0, 0.0, 0.0), f_dist_world=(0.0, 0.0, 0.0), m_dist_body=(0.0, 0.0, 0.0)
+    ) -> np.ndarray:
+        """f_d of the OCP (RK4 over step_s, quaternion renormalised) with a given end-effector force
+        and disturbance wrench on the base."""
         th = self.theta
+        wd = np.r_[np.asarray(f_dist_world, float).reshape(3), np.asarray(m_dist_body, float).reshape(3)]
         return np.asarray(
             self._ocp.f_disc(
-                np.asarray(x, float), np.asarray(u, float), np.asarray(f_ee_world, float), th[32], th[33]
+                np.asarray(x, float), np.asarray(u, float), np.asarray(f_ee_world, float), th[32], th[33], wd
             )
         ).reshape(NX)
 
-    def continuous_dynamics(self, x, u, f_ee_world=(0.0, 0.0, 0.0)) -> np.ndarray:
+    def continuous_dynamics(
+        self, x, u, f_ee_world=(0.0, 0.0, 0.0), f_dist_world=(0.0, 0.0, 0.0), m_dist_body=(0.0, 0.0, 0.0)
+    ) -> np.ndarray:
         th = self.theta
+        wd = np.r_[np.asarray(f_dist_world, float).reshape(3), np.asarray(m_dist_body, float).reshape(3)]
         return np.asarray(
             self._ocp.f_cont(
-                np.asarray(x, float), np.asarray(u, float), np.asarray(f_ee_world, float), th[32], th[33]
+                np.asarray(x, float), np.asarray(u, float), np.asarray(f_ee_world, float), th[32], th[33], wd
             )
         ).reshape(NX)
 
@@ -821,7 +868,7 @@ class NmpcFF:
         """The OCP objective (4-15) of a trajectory."""
         P = ref.stage_matrix(self.N)
         F_hat = np.asarray(ref.F_hat, float)
-        total = 0.0
+        total = 0.0  # (the disturbance wrench enters the dynamics, not the cost)
         for k in range(self.N):
             total += float(self._ocp.stage_cost(x_traj[k], u_traj[k], P[k], F_hat, self.theta))
         return total + float(self._ocp.term_cost(x_traj[self.N], P[self.N], F_hat, self.theta))
@@ -845,6 +892,7 @@ class NmpcFF:
 
     def reset(self):
         """Forget the warm start and the failure history."""
+        self._w_dist = np.zeros(6)  # [F_dist; M_dist] of the current solve
         self._Xg = None  # (N, 17): warm start x_1..x_N (last valid iterate)
         self._Ug = None  # (N, 6)
         self._x0_prev = None  # the x_0 that trajectory starts from
@@ -917,12 +965,13 @@ class NmpcFF:
         dynamics forward from x0 (all gaps zero)."""
         Ug = np.clip(P[: self.N, 17:23], self.u_min, self.u_max)
         if self.initial_guess == "rollout":
-            X = np.asarray(self._rollout(x0, Ug.T, P.T, self.theta)).T
+            X = np.asarray(self._rollout(x0, Ug.T, P.T, self.theta, self._w_dist)).T
             if np.all(np.isfinite(X)):
                 return X, Ug
         return np.tile(x0, (self.N, 1)), Ug
 
     def _call(self, x0, Xg, Ug, P, F_hat, step_size=1.0):
+        wd = self._w_dist
         """One RTI step from the guess (Xg: x_1..x_N, Ug: u_0..u_{N-1}).
         Returns (X (N,17), U (N,6), cost, max_gap, status, iters); X is None if the compiled
         function itself reported an error."""
@@ -935,6 +984,7 @@ class NmpcFF:
             b_in[4][:] = F_hat
             b_in[5][:] = self.theta
             b_in[5][36] = step_size
+            b_in[6][:] = wd
             t = time.perf_counter()
             rc = self._run()
             self.last_compiled_call_s = time.perf_counter() - t
@@ -949,7 +999,7 @@ class NmpcFF:
                 status,
                 iters,
             )
-        h, g, a, b, lbx, ubx, cost, gap = self._qp_build(x0, Xg.T, Ug.T, P.T, F_hat, self.theta)
+        h, g, a, b, lbx, ubx, cost, gap = self._qp_build(x0, Xg.T, Ug.T, P.T, F_hat, self.theta, wd)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             sol = self._conic(h=h, g=g, a=a, lba=b, uba=b, lbx=lbx, ubx=ubx)
@@ -980,6 +1030,12 @@ class NmpcFF:
         F_hat = np.asarray(ref.F_hat, dtype=float)
         if F_hat.shape != (3,) or not np.all(np.isfinite(F_hat)):
             raise ValueError(f"NmpcReference.F_hat: expected 3 finite numbers, got {ref.F_hat!r}")
+        wd = self._w_dist
+        for sl, name in ((slice(0, 3), "F_dist"), (slice(3, 6), "M_dist")):
+            a = np.asarray(getattr(ref, name, (0.0, 0.0, 0.0)), dtype=float)
+            if a.shape != (3,) or not np.all(np.isfinite(a)):
+                raise ValueError(f"NmpcReference.{name}: expected 3 finite numbers, got {a!r}")
+            wd[sl] = a
         if not 0.0 < step_size <= 1.0:
             raise ValueError(f"step_size must be in (0, 1], got {step_size!r}")
         shift = self.shift_s if shift_s is None else float(shift_s)

@@ -59,6 +59,20 @@ the end-effector direction through its own (slower) arm plan. ``consistent_nmpc_
 the thesis as printed: measured x0 and 4-62 on the joint goal. With ``joint_command=
 "pd_reference"`` (the literal PD set point) the correction is 4-62 as printed as well.
 
+The NMPC's disturbance model (offset-free NMPC, a documented departure)
+-----------------------------------------------------------------------
+For the schemes in ``controller.nmpc.disturbance_model_schemes`` (``disturbance_model`` overrides)
+every solve gets the wrench estimate 4-4 / 4-5 as the constant base disturbance of the NMPC's
+prediction model (:mod:`.nmpc`, "Offset-free disturbance model"), gated out where the reference
+asks for contact: F_dist = g (F_hat - F_ref,0), M_dist = g (M_hat - p_E,B x R_IB^T F_ref,0), with
+g = 1 - max i_c of the reference over the next ``CONTACT_LOOKAHEAD_S`` (the same free-flight factor
+as the disturbance tilt above; 1 for references that ask no force). In contact the force is the
+task: the OCP has the reference force in its dynamics (4-9) and the measured one in its force cost
+(4-6), and the estimate, mostly that contact force, is not counted a second time. F_hat still
+goes to the force cost unchanged. Default (sim.toml, with the measurements): NMPC-FF and
+NMPC-FF-INDI; not NMPC-FF-CINDI, whose position INDI already rejects the force (both together
+compensate twice).
+
 Arm acceleration of the whole-body attitude INDI: 4-37 with the NMPC's joint reference, i.e. its
 PD set point u0[4:6] (4-12), shifted by the correction applied to the servo goal -- not the servo
 goal itself, which under ``planned_position`` is a position ahead of the joint by the plan's motion
@@ -252,6 +266,7 @@ class Diagnostics:
     rotor_saturated: np.ndarray  # (4,) bool
     joint_saturated: np.ndarray  # (2,) bool: joint reference clipped to the joint limits
     disturbance_tilt_body_rad: np.ndarray | None = None  # (3,) taken out of the NMPC's x0 (cindi)
+    nmpc_disturbance_wrench: np.ndarray | None = None  # (6,) [F_dist world N; M_dist B N m] in the NMPC
 
 
 @dataclass(frozen=True, slots=True)
@@ -296,6 +311,7 @@ class Scheme:
         servo_time_constant_s: float = 0.05,
         servo_lead_s: float = 0.0,
         nmpc_after_command: bool = False,
+        disturbance_model: bool | None = None,
     ):
         if name not in SCHEME_NAMES:
             raise ValueError(f"unknown scheme {name!r}; choose one of {list(SCHEME_NAMES)}")
@@ -329,6 +345,9 @@ class Scheme:
             )
         self.servo_lead_s = float(servo_lead_s)
         self.nmpc_after_command = bool(nmpc_after_command)
+        if disturbance_model is None:
+            disturbance_model = name in controller.nmpc.disturbance_model_schemes
+        self.disturbance_model = bool(disturbance_model)
         self._servo_lead_stages = self.servo_lead_s / controller.nmpc.step_s
         self.vehicle = vehicle
         self.controller = controller
@@ -347,6 +366,8 @@ class Scheme:
         self._G1t_thrust = np.ascontiguousarray(maps.G1_tilde[3])
         self.total_mass_kg = vehicle.total_mass_kg
         self._g_world = np.array([0.0, 0.0, -vehicle.gravity_mps2])
+        self._p_br = np.asarray(vehicle.arm.p_br_body_m, dtype=float)
+        self._p_re = np.asarray(vehicle.arm.p_re_arm_m, dtype=float)
         self._joint_min = np.asarray(vehicle.arm.joint_min_rad, dtype=float)
         self._joint_max = np.asarray(vehicle.arm.joint_max_rad, dtype=float)
         self._speed_min = vehicle.rotors.speed_min_rad_s
@@ -404,6 +425,7 @@ class Scheme:
         self._arm_shift = 0.0  # the part of the eta1 correction the servo has realised (rad)
         self._F_known = np.zeros(3)
         self._free_flight = 1.0
+        self._dist_wrench = np.zeros(6)  # [F_dist (world, N); M_dist (B, N m)] of the last solve
         self._pending = None  # (t_s, ControlInput, R_IB, filter outputs, M, tick) of a deferred solve
 
     @property
@@ -485,6 +507,26 @@ class Scheme:
             return 1.0
         return 0.5 * (1.0 - math.cos(math.pi * (d + 0.5 * w) / w))
 
+    def _nmpc_disturbance(self, inp: ControlInput) -> tuple[np.ndarray, np.ndarray]:
+        """The disturbance wrench of the offset-free NMPC model (module doc):
+        F_dist = g (F_hat - F_ref,0), M_dist = g (M_hat - p_E,B x R_IB^T F_ref,0), with g = 1 - i_c
+        (``_free_flight``, set by the solve) and F_hat, M_hat the wrench estimate 4-4 / 4-5."""
+        g = self._free_flight
+        F_known = self._F_known
+        M_known = np.zeros(3)
+        if g > 0.0 and F_known.any():  # the moment about the base of the force the NMPC already has
+            q = inp.q
+            R = quat_to_rot(q[3:7])
+            e1, e2 = float(q[7]), float(q[8])
+            c1, s1, c2, s2 = math.cos(e1), math.sin(e1), math.cos(e2), math.sin(e2)
+            R_BA = np.array([[c1, s1 * s2, s1 * c2], [0.0, c2, -s2], [-s1, c1 * s2, c1 * c2]])  # R_y R_x
+            p_e_body = self._p_br + R_BA @ self._p_re
+            M_known = np.cross(p_e_body, R.T @ F_known)
+        F_dist = g * (self._wrench.force_world_n - F_known)
+        M_dist = g * (self._wrench.moment_body_nm - M_known)
+        self._dist_wrench = np.concatenate((F_dist, M_dist))
+        return F_dist, M_dist
+
     def finish_tick(self) -> bool:
         """Run the NMPC solve deferred by the last tick (``nmpc_after_command``); returns whether
         there was one. Its plan is used from the next tick on."""
@@ -503,10 +545,20 @@ class Scheme:
             raise TypeError(
                 f"reference(t_s) must return an NmpcReference (with F_hat), got {type(ref).__name__}"
             )
-        ref = dataclasses.replace(ref, F_hat=self._wrench.force_world_n.copy())
         F_ref = getattr(ref, "F_ref", None)
         self._F_known = np.asarray(F_ref[0], dtype=float) if F_ref is not None else np.zeros(3)
         self._free_flight = 1.0 - self._contact_indicator_now(ref)
+        F_hat = self._wrench.force_world_n.copy()
+        if self.disturbance_model:
+            F_dist, M_dist = self._nmpc_disturbance(inp)
+            if not all(hasattr(ref, n) for n in ("F_dist", "M_dist")):
+                raise TypeError(
+                    f"{self.name} with the disturbance model needs a reference with F_dist and M_dist "
+                    f"(an NmpcReference), got {type(ref).__name__}"
+                )
+            ref = dataclasses.replace(ref, F_hat=F_hat, F_dist=F_dist, M_dist=M_dist)
+        else:
+            ref = dataclasses.replace(ref, F_hat=F_hat)
         sol = self.nmpc.solve(x0, ref)
         self.n_nmpc_solves += 1
         tick = self.n_ticks if tick is None else tick
@@ -689,6 +741,7 @@ class Scheme:
             rotor_saturated=rotor_sat,
             joint_saturated=joint_sat,
             disturbance_tilt_body_rad=self._dist_tilt.copy() if self.consistent_nmpc_state else None,
+            nmpc_disturbance_wrench=self._dist_wrench.copy() if self.disturbance_model else None,
         )
         self.n_ticks = k + 1
         self._last_t_s = t_s
@@ -709,6 +762,7 @@ def build_scheme(
     servo_time_constant_s: float = 0.05,
     servo_lead_s: float = SERVO_LEAD_S,
     nmpc_after_command: bool = False,
+    disturbance_model: bool | None = None,
     nmpc: NmpcSolver | None = None,
     **nmpc_kwargs,
 ) -> Scheme:
@@ -731,4 +785,5 @@ def build_scheme(
         servo_time_constant_s=servo_time_constant_s,
         servo_lead_s=servo_lead_s,
         nmpc_after_command=nmpc_after_command,
+        disturbance_model=disturbance_model,
     )

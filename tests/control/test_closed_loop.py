@@ -12,14 +12,18 @@ Scenarios (short: a few simulated seconds each, one reference per module):
   transient the end effector must stay within 2 cm of its reference, on the nominal plant and on
   a plant with unmodelled rotor dynamics (motor time constants x1.5, drag coefficients x1.1);
 * hover on the 5-1-2 mismatched plant (a static force/torque error the NMPC's model does not
-  have): NMPC-FF-CINDI (measured 0.6 cm) and NMPC-FF-INDI (1.8 cm) hold 2 cm; NMPC-FF settles at
-  a steady offset (no integral action in the NMPC, the limitation the thesis states; measured
-  4.7 cm), which must be bounded and steady;
+  have): every scheme holds 2 cm -- NMPC-FF and NMPC-FF-INDI with the offset-free disturbance
+  model of their NMPC (``nmpc.disturbance_model_schemes``, measured 0.6 / 0.8 cm), NMPC-FF-CINDI
+  through its position INDI (0.6 cm). The thesis's own NMPC-FF (disturbance model off) settles at
+  a steady offset (no integral action, the limitation the thesis states; measured 4.7 cm), which
+  must be bounded, steady and really above 2 cm (so that the model is what removes it);
 * a 2 N force pulse on the base (1 s, rectangular, world y = body x = along the arm, the
-  direction of the thesis's hover test at t = 7 s): every scheme must bring the end effector
-  back near its reference; NMPC-FF-CINDI must have the smallest peak error and the smallest
-  integrated error, be back within 2 cm while the force still acts (the others drift for as long
-  as it acts) and be back within 2 cm for good first;
+  direction of the thesis's hover test at t = 7 s): every scheme, with and without the
+  disturbance model, must bring the end effector back near its reference; NMPC-FF-CINDI must
+  have the smallest peak error and be back within 2 cm for good first; against the thesis's
+  NMPC-FF and NMPC-FF-INDI (no disturbance model) it must also halve the peak and the integrated
+  error and be back within 2 cm while the force still acts (those drift for as long as it acts),
+  which the disturbance model lets them do as well;
 * NMPC failures in flight: the real NMPC is made to fail (a deadline of 0 s, so every solve is
   "late") for 0.3 s; the scheme flies on the NMPC's shifted-plan and hover fallbacks and returns to
   hover when the solver works again.
@@ -101,39 +105,54 @@ def plant_params(plant):
     return sitl
 
 
-# (scheme, plant) -> bound on the settled end-effector error
+THESIS = "thesis"  # the scheme with the thesis's NMPC model (disturbance model off)
+PLANTS = ("default", "rotor_dynamics_mismatch", "mismatch_5_1_2")
+# (scheme, plant, variant) -> bound on the settled end-effector error
 HOVER_CASES = {
-    **{(s, p): HOVER_BOUND_M for s in SCHEME_NAMES for p in ("default", "rotor_dynamics_mismatch")},
-    ("nmpc-ff-cindi", "mismatch_5_1_2"): HOVER_BOUND_M,
-    ("nmpc-ff-indi", "mismatch_5_1_2"): HOVER_BOUND_M,
-    ("nmpc-ff", "mismatch_5_1_2"): 0.06,  # steady offset, measured 4.7 cm
+    **{(s, p, "default"): HOVER_BOUND_M for s in SCHEME_NAMES for p in PLANTS},
+    ("nmpc-ff", "default", THESIS): HOVER_BOUND_M,
+    ("nmpc-ff", "mismatch_5_1_2", THESIS): 0.06,  # steady offset, measured 4.7 cm
 }
 
 
-@pytest.mark.parametrize(("scheme", "plant"), list(HOVER_CASES))
-def test_hover_holds_the_end_effector(scheme, plant, vehicle, controller, displaced_reference):
+def variant_kwargs(variant):
+    return {"disturbance_model": False} if variant == THESIS else {}
+
+
+def test_the_default_tuning_models_the_disturbance_for_nmpc_ff_and_indi(controller):
+    assert set(controller.nmpc.disturbance_model_schemes) == {"nmpc-ff", "nmpc-ff-indi"}
+
+
+@pytest.mark.parametrize(("scheme", "plant", "variant"), list(HOVER_CASES))
+def test_hover_holds_the_end_effector(scheme, plant, variant, vehicle, controller, displaced_reference):
     sitl = plant_params(plant)
-    bound = HOVER_CASES[(scheme, plant)]
-    rec, diverged, _ = run_closed_loop(
+    bound = HOVER_CASES[(scheme, plant, variant)]
+    rec, diverged, sch = run_closed_loop(
         scheme_name=scheme,
         vehicle=vehicle,
         controller=controller,
         sitl=sitl,
         reference=displaced_reference,
         duration_s=HOVER_S,
+        scheme_kwargs=variant_kwargs(variant),
+    )
+    assert sch.disturbance_model is (
+        variant != THESIS and scheme in controller.nmpc.disturbance_model_schemes
     )
     t, e = ee_error(rec)
     assert not diverged
     assert e[0] > 0.05  # the start really is off the reference ...
     settled = t >= 1.5
     assert e[settled].max() < bound, f"{scheme} on {plant}: {e[settled].max() * 100:.2f} cm"
+    if bound > HOVER_BOUND_M:  # the thesis's NMPC on the mismatched plant: really off, and steady
+        assert e[settled].min() > 1.5 * HOVER_BOUND_M
     # ... and the vehicle came to rest there (not drifting through the window)
     r = rec.arrays()
     drift = np.linalg.norm(r["p_b_world_m"][-1] - r["p_b_world_m"][np.argmax(settled)])
     assert drift < 0.01
 
 
-def pulse_response(scheme, vehicle, controller, reference):
+def pulse_response(scheme, vehicle, controller, reference, variant="default"):
     pulse = ForcePulseParams(
         t_start_s=PULSE_T0_S, duration_s=PULSE_S, force_world_n=np.array([0.0, PULSE_N, 0.0]), shape="rect"
     )
@@ -145,6 +164,7 @@ def pulse_response(scheme, vehicle, controller, reference):
         sitl=sitl,
         reference=reference,
         duration_s=PULSE_RUN_S,
+        scheme_kwargs=variant_kwargs(variant),
     )
     t, e = ee_error(rec)
     r = rec.arrays()
@@ -166,35 +186,45 @@ def pulse_response(scheme, vehicle, controller, reference):
     }
 
 
+PULSE_CASES = [(s, "default") for s in SCHEME_NAMES] + [("nmpc-ff", THESIS), ("nmpc-ff-indi", THESIS)]
+
+
 @pytest.fixture(scope="module")
 def pulse_results(vehicle, controller, reference):
-    return {s: pulse_response(s, vehicle, controller, reference) for s in SCHEME_NAMES}
+    return {c: pulse_response(*c[:1], vehicle, controller, reference, c[1]) for c in PULSE_CASES}
 
 
-@pytest.mark.parametrize("scheme", SCHEME_NAMES)
-def test_a_2_n_pulse_on_the_base_is_rejected(scheme, pulse_results):
-    r = pulse_results[scheme]
+@pytest.mark.parametrize("case", PULSE_CASES)
+def test_a_2_n_pulse_on_the_base_is_rejected(case, pulse_results):
+    r = pulse_results[case]
     assert not r["diverged"]
     assert r["before_m"] < HOVER_BOUND_M  # hovering before the pulse
     assert r["peak_m"] < 0.5  # pushed, but not lost (1 s of 2 N unopposed would be ~1 m)
-    assert r["end_m"] < 0.04, f"{scheme}: {r}"  # and brought back (still closing in at the end)
+    assert r["end_m"] < 0.04, f"{case}: {r}"  # and brought back (still closing in at the end)
 
 
 def test_cindi_rejects_the_pulse_best_and_returns_first(pulse_results):
     """Measured (SITL, 2 N rect for 1 s along world y = body x): peak 26 / 26 / 4.7 cm, integrated
     error 26 / 26 / 4.8 cm s, error when the pulse ends 26 / 26 / 1.7 cm, back within 2 cm for
-    good 2.11 / 2.14 / 1.54 s after the pulse start (NMPC-FF / -INDI / -CINDI). Along world x
-    (body y) CINDI's peak (8.5 cm) and integrated error (9.2 cm s) are again ~3x smaller, but it
-    answers the pulse's END, a second 2 N step, with the same excursion as its start, and stays
-    above 2 cm until 1.91 s, after NMPC-FF (1.63 s): that direction is not asserted here."""
-    c = pulse_results["nmpc-ff-cindi"]
+    good 2.11 / 2.14 / 1.54 s after the pulse start (thesis NMPC-FF / -INDI / -CINDI). With the
+    disturbance model NMPC-FF / -INDI: peak 8.2 / 8.5 cm, integrated error 9.0 / 9.7 cm s, 0.3 /
+    0.9 cm when the pulse ends, back within 2 cm for good after 1.88 / 1.93 s. Along world x
+    (body y, thesis models) CINDI's peak (8.5 cm) and integrated error (9.2 cm s) are again ~3x
+    smaller, but it answers the pulse's END, a second 2 N step, with the same excursion as its
+    start, and stays above 2 cm until 1.91 s, after NMPC-FF (1.63 s): not asserted here."""
+    c = pulse_results[("nmpc-ff-cindi", "default")]
     assert c["at_pulse_end_m"] < HOVER_BOUND_M, c  # back while the force still acts
     for other in ("nmpc-ff", "nmpc-ff-indi"):
-        o = pulse_results[other]
+        o = pulse_results[(other, THESIS)]  # the thesis's comparison
         assert c["peak_m"] < 0.5 * o["peak_m"], (c, o)
         assert c["iae_m_s"] < 0.5 * o["iae_m_s"], (c, o)
-        assert o["at_pulse_end_m"] > 5 * HOVER_BOUND_M, o  # the others drift as long as it acts
+        assert o["at_pulse_end_m"] > 5 * HOVER_BOUND_M, o  # they drift as long as it acts
         assert c["back_within_2cm_s"] < o["back_within_2cm_s"] - 0.3, (c, o)
+        d = pulse_results[(other, "default")]  # with the disturbance model
+        assert c["peak_m"] < d["peak_m"], (c, d)
+        assert c["back_within_2cm_s"] < d["back_within_2cm_s"] - 0.15, (c, d)
+        assert d["at_pulse_end_m"] < HOVER_BOUND_M, d  # they are back while it acts, too ...
+        assert d["peak_m"] < 0.5 * o["peak_m"] and d["iae_m_s"] < 0.5 * o["iae_m_s"], (d, o)  # ... halved
 
 
 class FailingForAWhile:

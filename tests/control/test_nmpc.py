@@ -82,7 +82,8 @@ class NumpyPlant:
         self.kp = controller.arm_model.kp_arm_per_s2
         self.kd = controller.arm_model.kd_arm_per_s
 
-    def xdot(self, x, u, f_ee=None):
+    def xdot(self, x, u, f_ee=None, f_dist=None, m_dist=None):
+        """f_dist (world) / m_dist (body): a force / torque on the base, through the model's 2-15."""
         f_ee = np.zeros(3) if f_ee is None else f_ee
         m = self.m
         q = np.r_[x[0:3], x[6:10], x[13:15]]
@@ -90,17 +91,22 @@ class NumpyPlant:
         M, h, J = m.mass_matrix(q), m.bias(q, v), m.ee_jacobian(q)
         torque_b, force_b = m.rotors.body_wrench(u[0:4])
         tau = np.r_[quat_to_rot_np(x[6:10]) @ force_b, torque_b] + (J[0:3].T @ f_ee)[0:6]
+        if f_dist is not None or m_dist is not None:
+            R = quat_to_rot_np(x[6:10])
+            fd = np.zeros(3) if f_dist is None else np.asarray(f_dist, float)
+            md = np.zeros(3) if m_dist is None else np.asarray(m_dist, float)
+            tau = tau + m.generalized_force(q, md, R.T @ fd)[0:6]
         eta_ddot = self.kp * (u[4:6] - x[13:15]) - self.kd * x[15:17]
         a = np.linalg.solve(M[0:6, 0:6], tau - h[0:6] - M[0:6, 6:8] @ eta_ddot)
         w, qx, qy, qz = x[6:10]
         Lam = np.array([[-qx, -qy, -qz], [w, -qz, qy], [qz, w, -qx], [-qy, qx, w]])
         return np.r_[x[3:6], a[0:3], 0.5 * Lam @ x[10:13], a[3:6], x[15:17], eta_ddot]
 
-    def step(self, x, u, dt, f_ee=None):
-        k1 = self.xdot(x, u, f_ee)
-        k2 = self.xdot(x + 0.5 * dt * k1, u, f_ee)
-        k3 = self.xdot(x + 0.5 * dt * k2, u, f_ee)
-        k4 = self.xdot(x + dt * k3, u, f_ee)
+    def step(self, x, u, dt, f_ee=None, f_dist=None, m_dist=None):
+        k1 = self.xdot(x, u, f_ee, f_dist, m_dist)
+        k2 = self.xdot(x + 0.5 * dt * k1, u, f_ee, f_dist, m_dist)
+        k3 = self.xdot(x + 0.5 * dt * k2, u, f_ee, f_dist, m_dist)
+        k4 = self.xdot(x + dt * k3, u, f_ee, f_dist, m_dist)
         x = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
         x[6:10] /= np.linalg.norm(x[6:10])
         return x
@@ -137,6 +143,34 @@ def test_continuous_dynamics_equal_independent_numpy_formulation(nmpc, plant):
         f = rng.normal(size=3)
         ref = plant.xdot(x, u, f)
         assert np.allclose(nmpc.continuous_dynamics(x, u, f), ref, rtol=1e-10, atol=1e-10)
+
+
+def test_disturbance_wrench_is_a_force_and_torque_on_the_base(nmpc, plant, vehicle):
+    """The offset-free model's [F_dist (world); M_dist (body)] equals the model's generalized force
+    of that base wrench (2-15), and with the rotors off and the arm held the whole vehicle obeys
+    Newton: m_total a_CoM = F_dist + m_total g_I (the base force moves the composite body)."""
+    rng = np.random.default_rng(4)
+    for _ in range(6):
+        x = random_state(rng, nmpc, 1.0)
+        u = np.r_[rng.uniform(600, 1400, 4), rng.uniform(-1, 1, 2)]
+        f, fd, md = rng.normal(size=3), rng.normal(size=3), 0.1 * rng.normal(size=3)
+        ref = plant.xdot(x, u, f, fd, md)
+        assert np.allclose(nmpc.continuous_dynamics(x, u, f, fd, md), ref, rtol=1e-10, atol=1e-10)
+        assert not np.allclose(ref, plant.xdot(x, u, f), atol=1e-3)  # it does act
+    m_b, m_a = vehicle.base.mass_kg, vehicle.arm.mass_kg
+    for eta in ([0.0, 0.0], [0.5, -0.4]):
+        x = nmpc.hover_state(eta=eta)
+        x[6:10] = [np.cos(0.2), np.sin(0.2) * 0.6, 0.0, np.sin(0.2) * 0.8]
+        u = np.r_[0.0, 0.0, 0.0, 0.0, eta]  # rotors off, arm held (eta_ddot = 0), at rest
+        fd = np.array([0.7, -1.1, 3.0])
+        xd = nmpc.continuous_dynamics(x, u, f_dist_world=fd)
+        R = quat_to_rot_np(x[6:10])
+        q = np.r_[x[0:3], x[6:10], x[13:15]]
+        p_ba_body = R.T @ (DSAMModel(vehicle).arm_com(q) - x[0:3])
+        a_b, w_dot = xd[3:6], xd[10:13]
+        a_arm = a_b + R @ np.cross(w_dot, p_ba_body)  # rigid, at rest
+        g_I = np.array([0.0, 0.0, -vehicle.gravity_mps2])
+        np.testing.assert_allclose(m_b * a_b + m_a * a_arm, fd + (m_b + m_a) * g_I, atol=1e-9)
 
 
 def test_hover_speeds_are_an_equilibrium_of_the_dynamics(nmpc):
@@ -189,19 +223,25 @@ def test_stage_linearisation_equals_finite_differences_of_the_discrete_dynamics(
     u = np.r_[rng.uniform(800, 1200, 4), rng.uniform(-0.5, 0.5, 2)]
     ref = NmpcReference.stationary(nmpc, nmpc.hover_state())
     p = ref.stage_matrix(nmpc.N)[0]
-    gap, A, B, *_ = ocp.stage_lin(x, u, np.zeros(17), p, np.zeros(3), nmpc.theta)
+    fd_, md_ = np.array([0.4, -0.7, 1.1]), np.array([0.02, -0.05, 0.01])  # a disturbance wrench too
+    gap, A, B, *_ = ocp.stage_lin(x, u, np.zeros(17), p, np.zeros(3), nmpc.theta, np.r_[fd_, md_])
     A, B = np.asarray(A), np.asarray(B) / ocp.u_scale  # B is w.r.t. scaled inputs
-    assert np.allclose(np.asarray(gap).ravel(), nmpc.discrete_dynamics(x, u))
+
+    def f_d(x, u):
+        return nmpc.discrete_dynamics(x, u, f_dist_world=fd_, m_dist_body=md_)
+
+    assert np.allclose(np.asarray(gap).ravel(), f_d(x, u))
+    assert not np.allclose(f_d(x, u), nmpc.discrete_dynamics(x, u), atol=1e-3)
     h = 1e-6
     for j in range(17):
         d = np.zeros(17)
         d[j] = h
-        fd = (nmpc.discrete_dynamics(x + d, u) - nmpc.discrete_dynamics(x - d, u)) / (2 * h)
+        fd = (f_d(x + d, u) - f_d(x - d, u)) / (2 * h)
         assert np.allclose(A[:, j], fd, rtol=1e-5, atol=1e-6), j
     for j in range(6):
         d = np.zeros(6)
         d[j] = h * (1e3 if j < 4 else 1.0)
-        fd = (nmpc.discrete_dynamics(x, u + d) - nmpc.discrete_dynamics(x, u - d)) / (2 * d[j])
+        fd = (f_d(x, u + d) - f_d(x, u - d)) / (2 * d[j])
         assert np.allclose(B[:, j], fd, rtol=1e-5, atol=1e-8), j
 
 
@@ -633,6 +673,11 @@ def test_bad_inputs_raise_clear_errors(fresh):
     r.F_hat = np.array([0.0, np.nan, 0.0])
     with pytest.raises(ValueError, match="F_hat"):
         fresh.solve(x0, r)
+    for name, bad in (("F_dist", [0.0, np.inf, 0.0]), ("M_dist", [0.0, 0.0])):
+        r = NmpcReference.stationary(fresh, x0)
+        setattr(r, name, np.array(bad))
+        with pytest.raises(ValueError, match=name):
+            fresh.solve(x0, r)
     # nothing of that reached the solver's state: the next good call is a normal first solve
     first = fresh.solve(x0, ref)
     assert first.ok
@@ -672,6 +717,41 @@ def test_closed_loop_on_the_model_returns_towards_hover(fresh, plant):
     assert worst_tilt < 5.0
     yaw = 2 * np.arctan2(x[9], x[6])
     assert abs(yaw) < np.deg2rad(2.0)
+
+
+def test_disturbance_in_the_model_removes_the_steady_offset(fresh, plant):
+    """Offset-free NMPC on the independent plant with a constant unmodelled base wrench (like
+    the 5-1-2 mismatch: an upward force and a pitch moment, plus a side force): the thesis's model
+    (no disturbance) settles centimetres off; the same wrench given as F_dist / M_dist settles on
+    the reference."""
+    f_dist, m_dist = np.array([0.3, -0.4, 0.5]), np.array([0.0, 0.04, 0.0])
+    x_ref = fresh.hover_state(position=(0.0, 0.0, 1.0), eta=(0.3, 0.0))
+    p_e_ref, _ = fresh.ee_position_direction(x_ref)
+    dt = 2e-3
+    ticks = round(1.0 / (fresh.controller.rates.nmpc_rate_hz * dt))
+
+    def settle(with_model: bool):
+        fresh.reset()
+        z = (0.0, 0.0, 0.0)
+        ref = NmpcReference.stationary(
+            fresh, x_ref, F_dist=f_dist if with_model else z, M_dist=m_dist if with_model else z
+        )
+        x = x_ref.copy()
+        errs = []
+        for k in range(1500):  # 3 s
+            if k % ticks == 0:
+                sol = fresh.solve(x, ref)
+                assert sol.ok
+                u = sol.u0
+            x = plant.step(x, u, dt, f_dist=f_dist, m_dist=m_dist)
+            errs.append(np.linalg.norm(fresh.ee_position_direction(x)[0] - p_e_ref))
+        return np.array(errs), x
+
+    e_off, _ = settle(False)
+    e_on, x_on = settle(True)
+    assert e_off[-250:].min() > 0.01  # the thesis's NMPC: a steady offset
+    assert e_on[-250:].max() < 0.002, e_on[-250:].max()  # offset-free
+    assert np.linalg.norm(x_on[3:6]) < 1e-3  # and at rest
 
 
 # ---------------------------------------------------------------------------------------------

@@ -14,11 +14,13 @@ import numpy as np
 import pytest
 
 from dsam_companion.config.controller import load_controller
+from dsam_companion.config.core import ParameterError, vary
 from dsam_companion.config.vehicle import load_vehicle
 from dsam_companion.control.indi import X_ETA_DOT, X_V, X_W
 from dsam_companion.control.schemes import COUPLINGS, SCHEME_NAMES, Command, ControlInput, Scheme
 from dsam_companion.control.tilt import eta1_correction
 from dsam_companion.model.model import DSAMModel
+from dsam_companion.model.so3 import quat_to_rot_np
 
 pytestmark = pytest.mark.filterwarnings("ignore::dsam_companion.config.core.ParameterWarning")
 
@@ -29,6 +31,18 @@ ETA = np.array([0.3, 0.0])
 class Ref:
     x_ref: np.ndarray
     F_hat: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
+    F_dist: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
+    M_dist: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
+
+
+@dataclasses.dataclass
+class ContactRef(Ref):
+    """A reference asking a contact force: what ``Scheme._contact_indicator_now`` reads."""
+
+    F_ref: np.ndarray = None
+    p_c: np.ndarray = None
+    e_n: np.ndarray = None
+    p_E_ref: np.ndarray = None
 
 
 @dataclasses.dataclass
@@ -400,3 +414,104 @@ def test_nmpc_after_command_defers_the_solve_past_the_tick(name, vehicle, contro
         np.testing.assert_array_equal(a.rotor_speeds_rad_s, b.rotor_speeds_rad_s)
         np.testing.assert_array_equal(a.joint_positions_rad, b.joint_positions_rad)
     assert scheme.finish_tick() is False  # nothing pending
+
+
+# ------------------------------------------------------------------------------------------------
+# the offset-free disturbance model (nmpc.disturbance_model_schemes)
+# ------------------------------------------------------------------------------------------------
+PUSH = np.array([0.0, -0.5, 0.2])
+
+
+def pushed_input(vehicle, w_hover):
+    """Hover speeds while the base accelerates: an external force (and, through the arm, a moment)."""
+    return hover_input(vehicle, w_hover, extra_acc_world=PUSH, gyro=np.array([0.0, 0.0, 0.0]))
+
+
+def test_disturbance_model_default_comes_from_the_controller_file(vehicle, controller, w_hover):
+    on = set(controller.nmpc.disturbance_model_schemes)
+    assert on == {"nmpc-ff", "nmpc-ff-indi"}  # params/controller/sim.toml: not CINDI (see there)
+    for name in SCHEME_NAMES:
+        scheme, _ = make(name, vehicle, controller, w_hover)
+        assert scheme.disturbance_model is (name in on)
+    with pytest.raises(ParameterError, match="disturbance_model_schemes"):
+        vary(controller, **{"nmpc.disturbance_model_schemes": ("nmpc-ff", "nmpc-x")})
+    with pytest.raises(ParameterError, match="disturbance_model_schemes"):
+        vary(controller, **{"nmpc.disturbance_model_schemes": ("nmpc-ff", "nmpc-ff")})
+
+
+@pytest.mark.parametrize("name", SCHEME_NAMES)
+def test_free_flight_nmpc_gets_the_wrench_estimate_as_its_disturbance(name, vehicle, controller, w_hover):
+    nmpc = StandInNmpc(np.r_[w_hover, ETA])
+    scheme = Scheme(name, vehicle, controller, nmpc, lambda t: Ref(np.zeros(17)), disturbance_model=True)
+    cmd = run(scheme, pushed_input(vehicle, w_hover), 6)[-1]
+    sent = nmpc.calls[-1][1]
+    w = scheme.wrench
+    assert abs(w.force_world_n[1]) > 0.4 and np.abs(w.moment_body_nm).max() > 1e-3  # something to model
+    np.testing.assert_allclose(sent.F_dist, w.force_world_n, atol=1e-12)
+    np.testing.assert_allclose(sent.M_dist, w.moment_body_nm, atol=1e-12)
+    np.testing.assert_allclose(sent.F_hat, w.force_world_n, atol=1e-12)  # the force cost's 4-4 as before
+    np.testing.assert_allclose(
+        cmd.diagnostics.nmpc_disturbance_wrench, np.r_[w.force_world_n, w.moment_body_nm], atol=1e-12
+    )
+    off = StandInNmpc(np.r_[w_hover, ETA])
+    scheme = Scheme(name, vehicle, controller, off, lambda t: Ref(np.zeros(17)), disturbance_model=False)
+    cmd = run(scheme, pushed_input(vehicle, w_hover), 6)[-1]
+    np.testing.assert_array_equal(off.calls[-1][1].F_dist, 0.0)  # the thesis's model
+    np.testing.assert_array_equal(off.calls[-1][1].M_dist, 0.0)
+    assert cmd.diagnostics.nmpc_disturbance_wrench is None
+
+
+def contact_ref(model, w_t, depth_m):
+    """The reference asks 1.5 N against a wall (normal -x, towards the vehicle) whose surface is
+    ``depth_m`` beyond the end effector's reference (the end effector at its hover pose)."""
+    q = np.r_[0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, ETA]
+    p_e, _ = model.ee_pose(q)
+    e_n = np.array([-1.0, 0.0, 0.0])
+    rows = 21
+    tile = lambda a: np.tile(np.asarray(a, float), (rows, 1))  # noqa: E731
+    return ContactRef(
+        x_ref=np.zeros(17),
+        F_ref=tile(1.5 * e_n),
+        p_c=tile(p_e + depth_m * e_n),  # (p_c - p_E,ref) . e_n = depth: the reference is inside
+        e_n=tile(e_n),
+        p_E_ref=tile(p_e),
+    )
+
+
+@pytest.mark.parametrize(("depth_m", "free_flight"), [(0.01, 0.0), (0.0, 0.5)])
+def test_disturbance_model_is_gated_out_where_the_reference_asks_for_contact(
+    depth_m, free_flight, vehicle, controller, model, w_hover
+):
+    """In contact the estimate is the contact force the OCP already has (4-9, 4-6): the disturbance
+    is (1 - i_c) (F_hat - F_ref,0) and (1 - i_c) (M_hat - p_E x R^T F_ref,0), i_c of 4-8 (w_t = 1 cm:
+    1 for the reference 1 cm inside the surface, 0.5 on it)."""
+    ref = contact_ref(model, controller.contact.transition_width_m, depth_m)
+    nmpc = StandInNmpc(np.r_[w_hover, ETA])
+    scheme = Scheme("nmpc-ff", vehicle, controller, nmpc, lambda t: ref, disturbance_model=True)
+    inp = pushed_input(vehicle, w_hover)
+    run(scheme, inp, 6)
+    sent = nmpc.calls[-1][1]
+    w = scheme.wrench
+    F0 = ref.F_ref[0]
+    p_e, _ = model.ee_pose(inp.q)  # independent of the scheme's inline arm kinematics
+    R = quat_to_rot_np(inp.q[3:7])
+    M_known = np.cross(R.T @ (p_e - inp.q[0:3]), R.T @ F0)
+    np.testing.assert_allclose(sent.F_dist, free_flight * (w.force_world_n - F0), atol=1e-12)
+    np.testing.assert_allclose(sent.M_dist, free_flight * (w.moment_body_nm - M_known), atol=1e-12)
+    np.testing.assert_allclose(sent.F_hat, w.force_world_n, atol=1e-12)  # the force cost keeps it
+    if free_flight == 0.0:
+        np.testing.assert_array_equal(sent.F_dist, 0.0)
+
+
+def test_disturbance_model_needs_a_reference_that_can_carry_it(vehicle, controller, w_hover):
+    @dataclasses.dataclass
+    class OldRef:
+        x_ref: np.ndarray
+        F_hat: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
+
+    nmpc = StandInNmpc(np.r_[w_hover, ETA])
+    scheme = Scheme(
+        "nmpc-ff", vehicle, controller, nmpc, lambda t: OldRef(np.zeros(17)), disturbance_model=True
+    )
+    with pytest.raises(TypeError, match="F_dist"):
+        scheme.tick(0.0, hover_input(vehicle, w_hover))
