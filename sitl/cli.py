@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import signal
 import sys
 import time
@@ -124,6 +125,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-mocap-wait",
         action="store_true",
         help="the start handshake does not wait for a Zenoh mocap subscriber",
+    )
+    ap.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        help="SCHED_FIFO priority of the emulator's loop (0: off); it stands in for the flight "
+        "controller's own processor, so a benchmark may keep other load off it",
     )
     ap.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
     return ap
@@ -260,6 +268,11 @@ def main(argv: list[str] | None = None) -> int:
         f"{args.clock}, link {where}, mocap {mocap_params.key_expr}, "
         f"{'in the air (armed)' if in_air else 'on the ground'} at {np.round(q0[0:3], 3).tolist()}, log {run_dir}"
     )
+    if args.rt_priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.rt_priority))
+        except (PermissionError, OSError) as exc:
+            say(f"no real-time priority ({exc}); running SCHED_OTHER")
     summary = None
     try:
         summary = server.run()

@@ -1,4 +1,4 @@
-"""Benchmark of the companion in real time (issue 7): control tick latency (sensor frame parsed
+"""Benchmark of the companion in real time (issue 7): control tick latency (sensor frame arrived
 -> rotor command written) median / p99, deadline misses at 500 Hz.
 
     .venv/bin/python tools/bench_runtime.py [--campaign sitl_eight_short] [--out /tmp/bench_runtime]
@@ -23,13 +23,26 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--campaign", default="sitl_eight_short")
     ap.add_argument("--out", default=None)
+    ap.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        help="SCHED_FIFO priority of the companion's control loop and the SITL's emulator (0: off)",
+    )
     args = ap.parse_args()
     from dsam_companion.runtime.loopback import run_loopback
 
     out = Path(args.out or tempfile.mkdtemp(prefix="bench_runtime_"))
-    code = run_loopback(out_dir=str(out), campaign=args.campaign, clock="realtime", isolated=True)
+    code = run_loopback(
+        out_dir=str(out),
+        campaign=args.campaign,
+        clock="realtime",
+        isolated=True,
+        rt_priority=args.rt_priority,
+    )
     m = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").exists() else {}
-    print(f"\nbench_runtime (real time, load average {os.getloadavg()[0]:.2f}):")
+    prio = f"SCHED_FIFO {args.rt_priority}" if args.rt_priority > 0 else "SCHED_OTHER"
+    print(f"\nbench_runtime (real time, {prio}, load average {os.getloadavg()[0]:.2f}):")
     for k in (
         "tick_ticks",
         "tick_latency_median_ms",

@@ -99,19 +99,26 @@ class _AppendFile:
             self._buf += data
             stale = now - self._first_unflushed >= 1.5 * self.flush_interval_s
         if stale:
-            self.flush()
+            self.flush(wait=False)
 
     def age_s(self, now: float) -> float:
         with self._buf_lock:
             return now - self._first_unflushed if self._buf else 0.0
 
-    def flush(self) -> None:
-        with self._write_lock:
+    def flush(self, wait: bool = True) -> None:
+        """Write the buffer. ``wait=False`` (the writer's own stale-buffer flush): return at once
+        if another thread is writing or fsyncing this file -- a control loop must not wait on
+        the disk; that thread's write, or the next, takes the buffer."""
+        if not self._write_lock.acquire(blocking=wait):
+            return
+        try:
             with self._buf_lock:
                 if not self._buf or self.fd < 0:
                     return
                 buf, self._buf = self._buf, bytearray()
             self._write_all(buf)
+        finally:
+            self._write_lock.release()
 
     def fsync(self) -> None:
         with self._write_lock:

@@ -52,14 +52,17 @@ and wrap (:class:`SampleTimeUnwrapper`).
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import hashlib
 import math
 import os
 import socket
+import struct
+import sys
 import time
 from collections import deque
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any, Protocol
 
@@ -128,8 +131,7 @@ def rad_s_to_decirad_s(rotor_speed_rad_s: Any) -> list[int]:
 
 def decirad_s_to_rad_s(values: Sequence[int]) -> np.ndarray:
     """Wire units (0.1 rad/s) -> rad/s; the reserved value 65535 becomes NaN."""
-    arr = np.asarray(values, dtype=float)
-    return np.where(arr == ROTOR_SPEED_INVALID, np.nan, arr / DECIRAD_PER_RAD)
+    return np.array([math.nan if v == ROTOR_SPEED_INVALID else v / DECIRAD_PER_RAD for v in values])
 
 
 def rotor_speed_cmd(
@@ -634,15 +636,35 @@ def _split_host_port(value: str) -> tuple[str, int]:
     return host, int(port)
 
 
+# Linux's SO_TIMESTAMPNS (= SCM_TIMESTAMPNS; asm-generic and x86: 35), not exported by Python's
+# socket module: the kernel stamps each datagram with CLOCK_REALTIME (struct timespec) on arrival.
+_SO_TIMESTAMPNS = 35
+_TIMESPEC = struct.Struct("@qq")
+
+
 class UdpTransport:
     """Non-blocking UDP datagram transport. ``remote=None`` answers whoever sent the last
-    datagram (nothing is sent before the first one arrives: counted in ``tx_no_peer``)."""
+    datagram (nothing is sent before the first one arrives: counted in ``tx_no_peer``).
+
+    ``rx_time_monotonic_s``: when the first datagram of the last non-empty ``read`` arrived, on
+    the monotonic clock -- the kernel's receive timestamp (SO_TIMESTAMPNS, CLOCK_REALTIME mapped
+    to CLOCK_MONOTONIC at the read) where the platform has it, else the time of the read. Time
+    spent waiting in the socket buffer while the process was busy is therefore counted."""
 
     def __init__(
         self, local: tuple[str, int], remote: tuple[str, int] | None = None, rcvbuf_bytes: int = 1 << 20
     ):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf_bytes)
+        self.kernel_rx_timestamps = False
+        if sys.platform.startswith("linux"):
+            try:
+                self.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+                self.kernel_rx_timestamps = True
+            except OSError:
+                pass
+        self._anc_size = socket.CMSG_SPACE(_TIMESPEC.size)
+        self.rx_time_monotonic_s: float | None = None
         try:
             self.sock.bind(local)
         except OSError as exc:
@@ -663,16 +685,34 @@ class UdpTransport:
 
     def read(self) -> bytes:
         chunks = []
+        first_ns = None
         while True:
             try:
-                data, addr = self.sock.recvfrom(65535)
+                data, anc, _flags, addr = self.sock.recvmsg(65535, self._anc_size)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:  # e.g. ECONNREFUSED reported from an earlier send
                 break
             chunks.append(data)
+            if first_ns is None:
+                for level, kind, payload in anc:
+                    if (
+                        level == socket.SOL_SOCKET
+                        and kind == _SO_TIMESTAMPNS
+                        and len(payload) >= _TIMESPEC.size
+                    ):
+                        sec, nsec = _TIMESPEC.unpack_from(payload)
+                        first_ns = sec * 1_000_000_000 + nsec
+                if first_ns is None:
+                    first_ns = -1  # no stamp: the time of the read below
             if self._learn:
                 self.remote = addr
+        if chunks:
+            mono_ns, real_ns = time.monotonic_ns(), time.time_ns()
+            if first_ns is not None and first_ns > 0:
+                self.rx_time_monotonic_s = (mono_ns - min(max(real_ns - first_ns, 0), 10**9)) * 1e-9
+            else:
+                self.rx_time_monotonic_s = mono_ns * 1e-9
         return b"".join(chunks)
 
     def write(self, data: bytes) -> bool:
@@ -693,7 +733,8 @@ class UdpTransport:
 class SerialTransport:
     """Raw 8N1 UART through termios (no pyserial), non-blocking. Writes that the kernel cannot
     take at once are queued (up to ``max_queue_bytes``; whole frames beyond that are dropped and
-    counted in ``tx_dropped``) and retried on every read/write."""
+    counted in ``tx_dropped``) and retried on every read/write. ``rx_time_monotonic_s``: the
+    time of the last non-empty read (a UART has no per-byte kernel timestamp)."""
 
     def __init__(self, device: str, baud: int, rtscts: bool = False, max_queue_bytes: int = 16384):
         import termios
@@ -734,6 +775,7 @@ class SerialTransport:
         self.tx_errors = 0
         self.tx_dropped = 0
         self.rx_errors = 0
+        self.rx_time_monotonic_s: float | None = None
 
     def fileno(self) -> int:
         return self.fd
@@ -766,6 +808,8 @@ class SerialTransport:
             if not data:
                 break
             chunks.append(data)
+        if chunks:
+            self.rx_time_monotonic_s = time.monotonic()
         return b"".join(chunks)
 
     def write(self, data: bytes) -> bool:
@@ -956,6 +1000,8 @@ class MavlinkLink:
         self.custom_mode = 0
         self.system_status = dialect.MAV_STATE_STANDBY
         self._statustext_id = 0
+        self._batch: list[bytes] | None = None
+        self._held_answers: list[MAVLink_message] = []
 
     # -- receive --------------------------------------------------------------------------
     def _is_peer(self, m: MAVLink_message) -> bool:
@@ -964,7 +1010,18 @@ class MavlinkLink:
             p.component_id == 0 or m.get_srcComponent() == p.component_id
         )
 
-    def poll(self) -> list[MAVLink_message]:
+    @property
+    def rx_time_monotonic_s(self) -> float | None:
+        """When the first frame of the last non-empty ``poll`` arrived (monotonic clock, s): the
+        transport's receive timestamp (the kernel's for UDP), None if it has none."""
+        return getattr(self.transport, "rx_time_monotonic_s", None)
+
+    def poll(self, *, service: bool = True) -> list[MAVLink_message]:
+        """Read, parse and return the accepted messages. ``service=False`` (a control loop that
+        answers a sensor frame first): TIMESYNC answers are queued (stamped now, when the request
+        is handled) and the heartbeat/TIMESYNC requests are not sent until :meth:`service`. The
+        delay d before a queued answer goes out biases the peer's offset estimate by d/2 at most
+        (its minimum-RTT filter prefers the least delayed)."""
         data = self.transport.read()
         now = self.clock_ns()
         out: list[MAVLink_message] = []
@@ -984,16 +1041,29 @@ class MavlinkLink:
                         self._hb_ref_ns = now
                         self.peer_heartbeat = m
                 if mid == dialect.MAVLINK_MSG_ID_TIMESYNC:
-                    self._handle_timesync(m, now)
+                    self._handle_timesync(m, now, service)
                     continue
                 out.append(m)
-        self._housekeeping(now)
+        if service:
+            self._housekeeping(now)
         return out
 
-    def _handle_timesync(self, m: MAVLink_message, now: int) -> None:
+    def service(self) -> None:
+        """Send what ``poll(service=False)`` held back: TIMESYNC answers, heartbeat, TIMESYNC
+        requests when due."""
+        answers, self._held_answers = self._held_answers, []
+        for msg in answers:
+            self.send(msg)
+        self._housekeeping(self.clock_ns())
+
+    def _handle_timesync(self, m: MAVLink_message, now: int, send_now: bool = True) -> None:
         if m.tc1 == 0:  # a request: answer with our clock, mirror ts1
             self.timesync_requests_answered += 1
-            self.send(dialect.MAVLink_timesync_message(max(1, self.clock_ns()), m.ts1))
+            answer = dialect.MAVLink_timesync_message(max(1, self.clock_ns()), m.ts1)
+            if send_now:
+                self.send(answer)
+            else:
+                self._held_answers.append(answer)
             return
         if self._is_peer(m) and m.ts1 in self._ts_outstanding:
             self._ts_outstanding.remove(m.ts1)
@@ -1048,13 +1118,39 @@ class MavlinkLink:
 
     # -- send -----------------------------------------------------------------------------
     def send(self, msg: MAVLink_message) -> bytes:
-        """Encode, write to the transport and (if it went out) to the tlog; returns the frame."""
+        """Encode, write to the transport and (if it went out) to the tlog; returns the frame.
+        Inside :meth:`batched` the frame is queued and written with the others at its end."""
         buf = self.codec.encode(msg)
-        if not self.transport.write(buf):
-            self.tx_failed += 1  # not in the tlog: it never left
-        elif self.tlog is not None:
-            self.tlog.write_frame(buf)
+        if self._batch is not None:
+            self._batch.append(buf)
+        else:
+            self._write((buf,))
         return buf
+
+    def _write(self, frames: Sequence[bytes]) -> None:
+        if not self.transport.write(frames[0] if len(frames) == 1 else b"".join(frames)):
+            self.tx_failed += len(frames)  # not in the tlog: they never left
+        elif self.tlog is not None:
+            for f in frames:
+                self.tlog.write_frame(f)
+
+    @contextlib.contextmanager
+    def batched(self) -> Iterator[None]:
+        """Frames sent inside the block go out together at its end, in order: one datagram on
+        UDP (a MAVLink stream may carry several frames per datagram), one write on a serial
+        line. One system call per control tick instead of one per command: each send on a busy
+        loopback costs a wake-up of the receiver. Frames queued before an exception are still
+        sent."""
+        if self._batch is not None:  # nested: the outer block writes
+            yield
+            return
+        self._batch = []
+        try:
+            yield
+        finally:
+            frames, self._batch = self._batch, None
+            if frames:
+                self._write(frames)
 
     def _target(self, target_system: int | None, target_component: int | None) -> tuple[int, int]:
         p = self.params.peer

@@ -4,8 +4,10 @@ stations, the flight log, systemd notification and the lockstep protocol of the 
 
 Per DSAM_SENSOR frame (500 Hz): [lockstep: wait for the announced mocap frame] -> newest mocap
 pose into the core -> ``core.tick`` -> joint command, rotor command (both echoing the frame's
-``sample_time_us``) -> [lockstep: LS_ACK]. The tick latency (frame parsed -> rotor command
-written) is measured and a tick slower than ``failsafe.deadline_s`` counts as a miss.
+``sample_time_us``) -> the NMPC solve the tick deferred (``core.after_command``, every 5th
+tick) -> [lockstep: LS_ACK]. The tick latency (frame arrived, by the kernel's receive timestamp
+-> rotor command written) is measured and a tick slower than ``failsafe.deadline_s`` counts as a
+miss, as does a frame skipped because a newer one was already waiting.
 
 State changes go out as STATUSTEXT (to the FC link and the ground station) and in the
 heartbeat's ``custom_mode`` (DSAM_COMPANION_STATE); entering ARMED arms the flight controller,
@@ -19,10 +21,12 @@ the reference, the commands, timing; :func:`dsam_companion.io.log.read_structure
 
 from __future__ import annotations
 
+import gc
 import math
 import os
 import select
 import signal
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -58,6 +62,8 @@ STATE_CODE = {
     State.FC_FAILSAFE: dialect.DSAM_COMPANION_STATE_FAILSAFE,
 }
 CODE_STATE = {v: k for k, v in STATE_CODE.items() if k is not State.HOLD}
+
+GIL_SWITCH_INTERVAL_S = 2e-4
 
 # Operator commands as standard MAVLink COMMAND_LONGs (the companion never kills motors in flight)
 MAV_CMD_TO_COMMAND = {
@@ -101,7 +107,7 @@ def build_core(campaign: CampaignParams) -> CompanionCore:
 
 @dataclass
 class TickTiming:
-    """Tick latency (frame parsed -> rotor command written) and deadline misses; a frame that
+    """Tick latency (frame arrived -> rotor command written) and deadline misses; a frame that
     was skipped because a newer one was already waiting counts as a miss too."""
 
     latencies_s: list[float] = field(default_factory=list)
@@ -313,18 +319,21 @@ class Companion:
         out = self.core.tick(
             FcSample(t, s.gyro_body_rad_s, s.specific_force_body_m_s2, rotors, s.joint_angle_rad)
         )
-        if out.joint_cmd_rad is not None:
-            self.fc.send_joint_positions(out.joint_cmd_rad, s.sample_time_us)
-        if out.rotor_speed_cmd_rad_s is not None:
-            self.fc.send_rotor_speeds(out.rotor_speed_cmd_rad_s, s.sample_time_us)
+        # one datagram: rotor and joint commands [, arm/disarm on a state change] [, the
+        # lockstep ack: the SITL steps while we solve the NMPC -- it has all it needs]
+        with self.fc.batched():
+            if out.rotor_speed_cmd_rad_s is not None:
+                self.fc.send_rotor_speeds(out.rotor_speed_cmd_rad_s, s.sample_time_us)
+            if out.joint_cmd_rad is not None:
+                self.fc.send_joint_positions(out.joint_cmd_rad, s.sample_time_us)
+            self._after_state_change()
+            if self.lockstep:
+                self.fc.send(lockstep.ack_message(s.sample_time_us))
         latency = time.monotonic() - t_recv
         self.timing.add(latency, self.campaign.failsafe.deadline_s)
         self.core.after_command()  # the deferred NMPC solve, once the commands are out
         for ev in out.events:
             self._statustext(ev.text, int(ev.severity))
-        self._after_state_change()
-        if self.lockstep:
-            self.fc.send(lockstep.ack_message(s.sample_time_us))
         self._ch_tick.write(
             t_fc_s=t,
             state=float(STATE_CODE[out.state]),
@@ -354,6 +363,14 @@ class Companion:
         exit_when_disarmed: bool = True,
         idle_exit_s: float = math.inf,
     ) -> int:
+        # Python's real-time hygiene for the control loop: the start-up heap (casadi, numpy, the
+        # model, the reference table) is frozen out of the cyclic garbage collector, so a full
+        # collection during flight scans only what the flight allocated; and another thread
+        # (the Zenoh callback, the log flusher) holding the GIL must hand it over after
+        # GIL_SWITCH_INTERVAL_S instead of Python's default 5 ms.
+        gc.collect()
+        gc.freeze()
+        sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
         if self.rt_priority > 0:
             try:
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.rt_priority))
@@ -383,10 +400,14 @@ class Companion:
                     select.select(fds, [], [], 0.005)
                 except InterruptedError:
                     continue
-                t_recv = time.monotonic()
-                msgs = self.fc.poll()
+                t_read = time.monotonic()
+                msgs = self.fc.poll(service=False)  # heartbeat/TIMESYNC after the command
+                # latency counts from the frame's arrival (the kernel's receive timestamp of the
+                # batch's first datagram): time spent queued while we were busy is counted
+                t_rx = self.fc.rx_time_monotonic_s
+                t_recv = t_read if t_rx is None else min(t_rx, t_read)
                 if msgs:
-                    t_last_fc = t_recv
+                    t_last_fc = t_read
                 # In real time a late companion ticks only on the newest frame of a batch (the
                 # older ones still feed the estimator): commands never queue up behind a backlog.
                 # In lockstep every frame is ticked and acknowledged.
@@ -405,6 +426,7 @@ class Companion:
                         p = lockstep.parse(m)
                         if p is not None and p[0] == "mocap":
                             self._announced_mocap = p[1]
+                self.fc.service()
                 if self.gcs is not None:
                     self._handle_gcs(self.gcs.poll())
                 self.notifier.watchdog()

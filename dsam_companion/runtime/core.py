@@ -171,8 +171,8 @@ class CompanionCore:
         return ok, why
 
     # -- helpers ----------------------------------------------------------------------------------
-    def _estimate(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        out = self.ekf.output()
+    def _estimate(self, out=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        out = self.ekf.output() if out is None else out
         q = np.concatenate((out.p_b_world, out.q_IB, self.joints.eta))  # np.r_ costs ~25 us a call
         v = np.concatenate((out.v_b_world, out.omega_b_body, self.joints.eta_dot))
         return q, v, out.specific_force_body, out.omega_b_body
@@ -262,7 +262,7 @@ class CompanionCore:
         q = v = None
         tracking = 0.0
         if out is not None:
-            q, v, f_corr, gyro_corr = self._estimate()
+            q, v, f_corr, gyro_corr = self._estimate(out)
             landed = q[2] <= self.mission.ground_z_m + self.options.landed_height_m and abs(v[2]) < 0.1
             if self.sm.flying:
                 tracking = float(np.linalg.norm(q[0:3] - self.mission.base_reference_now(t)))

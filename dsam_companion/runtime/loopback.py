@@ -153,9 +153,13 @@ def run_loopback(
     clock: str = "lockstep",
     sitl_params: str = "ground",
     isolated: bool = False,
+    rt_priority: int = 0,
 ) -> int:
     """Fly the campaign in loopback (see the module doc). ``isolated``: every endpoint on a free
-    port (parameter overlays in ``out_dir/params``) instead of the parameter files' ports."""
+    port (parameter overlays in ``out_dir/params``) instead of the parameter files' ports.
+    ``rt_priority`` > 0: the companion's control loop and the SITL's emulator loop run SCHED_FIFO
+    at that priority (as the service runs the companion; the SITL stands in for the flight
+    controller's own processor)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     sitl_link, mocap_params, client = "sitl_udp", None, "gcs_client"
@@ -170,11 +174,11 @@ def run_loopback(
     sitl_cmd = [
         py, "-m", "sitl.cli", "--clock", clock, "--sitl", sitl_params, "--vehicle", camp.vehicle,
         f"--start={x},{y},{z},{yaw}", "--log-dir", str(out / "sitl"), "--quiet",
-        "--link", sitl_link, "--mocap", mocap_params,
+        "--link", sitl_link, "--mocap", mocap_params, "--rt-priority", str(rt_priority),
     ]  # fmt: skip
     comp_cmd = [
         py, "-m", "dsam_companion.runtime.cli", "fly", "--campaign", campaign,
-        "--log-dir", str(out / "companion"), "--idle-exit", "20",
+        "--log-dir", str(out / "companion"), "--idle-exit", "20", "--rt-priority", str(rt_priority),
     ] + (["--lockstep"] if clock == "lockstep" else [])  # fmt: skip
     print(f"loopback: SITL ({clock}) and companion ({camp.scheme}) on 127.0.0.1; logs in {out}", flush=True)
     sitl = subprocess.Popen(sitl_cmd, env=env)

@@ -478,3 +478,110 @@ def test_serial_transport_on_a_pty() -> None:
     finally:
         os.close(master)
         os.close(slave)
+
+
+# ---------------------------------------------------------------------------------------------
+# What the control loop relies on: arrival time, one datagram per tick, housekeeping held back
+# ---------------------------------------------------------------------------------------------
+def test_udp_arrival_time_counts_the_time_a_datagram_waited_in_the_socket() -> None:
+    rx = UdpTransport(("127.0.0.1", 0), None)
+    tx = UdpTransport(("127.0.0.1", 0), rx.local_address)
+    try:
+        assert rx.rx_time_monotonic_s is None and rx.read() == b""
+        t_send = time.monotonic()
+        tx.write(b"first")
+        tx.write(b"second")
+        time.sleep(0.05)  # the receiver is busy elsewhere
+        t_read = time.monotonic()
+        assert rx.read() == b"firstsecond"
+        # the first datagram's arrival, not the read
+        assert t_send - 1e-3 <= rx.rx_time_monotonic_s <= t_send + 0.02 < t_read
+        assert rx.kernel_rx_timestamps  # Linux: the kernel's SO_TIMESTAMPNS
+    finally:
+        rx.close()
+        tx.close()
+
+
+class _CountingTransport:
+    """Wraps a transport and records every write (one entry per system call)."""
+
+    def __init__(self, inner) -> None:
+        self.inner = inner
+        self.writes: list[bytes] = []
+
+    def write(self, data: bytes) -> bool:
+        self.writes.append(bytes(data))
+        return self.inner.write(data)
+
+    def read(self) -> bytes:
+        return self.inner.read()
+
+    def fileno(self) -> int:
+        return self.inner.fileno()
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+class _Tlog:
+    def __init__(self) -> None:
+        self.frames: list[bytes] = []
+
+    def write_frame(self, frame: bytes, t_unix_us: int | None = None) -> None:
+        self.frames.append(bytes(frame))
+
+
+def test_batched_commands_leave_in_one_write_and_arrive_in_order() -> None:
+    fc, co = _pair()
+    try:
+        counting = _CountingTransport(co.transport)
+        co.transport = counting
+        co.tlog = tlog = _Tlog()
+        with co.batched():
+            a = co.send_rotor_speeds([800.0, 801.0, 802.0, 803.0], 4000)
+            b = co.send_joint_positions([0.3, -0.4], 4000)
+            with co.batched():  # nested blocks write once, at the outer end
+                c = co.send_arm(True)
+            assert counting.writes == [] and tlog.frames == []
+        assert counting.writes == [a + b + c] and tlog.frames == [a, b, c]
+        with pytest.raises(NonFiniteCommandError), co.batched():  # queued frames still go out
+            d = co.send_joint_positions([0.1, 0.2], 4002)
+            co.send_rotor_speeds([800.0, np.nan, 800.0, 800.0], 4002)
+        assert counting.writes[-1] == d
+        fc_got, _ = _pump([fc, co], lambda r: len(r[0]) >= 4)
+        ids = [m.get_msgId() for m in fc_got if m.get_msgId() != dialect.MAVLINK_MSG_ID_HEARTBEAT]
+        assert ids == [
+            dialect.MAVLINK_MSG_ID_DSAM_ROTOR_SPEED_CMD,
+            dialect.MAVLINK_MSG_ID_DSAM_JOINT_POSITION_CMD,
+            dialect.MAVLINK_MSG_ID_COMMAND_LONG,
+            dialect.MAVLINK_MSG_ID_DSAM_JOINT_POSITION_CMD,
+        ]
+        assert fc.stats.parser["frames_dropped"] == 0
+    finally:
+        fc.close()
+        co.close()
+
+
+def test_poll_without_service_holds_heartbeat_and_timesync_until_service() -> None:
+    fc_clock, co_clock = FakeClock(), FakeClock()
+    fc, co = _pair(co_over={"timing.timesync_rate_hz": 0.0}, fc_clock=fc_clock, co_clock=co_clock)
+    try:
+        counting = _CountingTransport(co.transport)
+        co.transport = counting
+        fc.poll()  # the FC sends its heartbeat and a TIMESYNC request
+        time.sleep(0.02)
+        got = co.poll(service=False)
+        assert dialect.MAVLINK_MSG_ID_HEARTBEAT in _ids(got)
+        assert counting.writes == []  # no heartbeat, no TIMESYNC answer yet
+        assert co.timesync_requests_answered == 1
+        co.service()
+        sent = MavlinkCodec(99, 1).feed(b"".join(counting.writes))
+        assert sorted(_ids(sent)) == sorted(
+            [dialect.MAVLINK_MSG_ID_HEARTBEAT, dialect.MAVLINK_MSG_ID_TIMESYNC]
+        )
+        n = len(counting.writes)
+        co.service()  # nothing due, nothing held
+        assert len(counting.writes) == n
+    finally:
+        fc.close()
+        co.close()

@@ -244,3 +244,31 @@ def test_sigkill_loses_at_most_the_last_tenth_of_a_second(tmp_path: Path, mode: 
         assert t_last - times_s[-1] <= MAX_LOSS_S, (mode, t_last - times_s[-1])
     if mode == "idle":  # no writes for 0.6 s before the kill: everything was flushed by time
         assert len(ekf) == len(tl) == n_produced
+
+
+def test_the_writer_never_waits_for_a_slow_fsync(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A control loop writing its log must not block while the flusher thread fsyncs a slow disk:
+    a stale buffer is left for the flusher when the file is busy, and nothing is lost."""
+    import dsam_companion.io.log as log_mod
+
+    real_fsync = log_mod.os.fsync
+    fsync_s = 1.0
+
+    def slow_fsync(fd: int) -> None:
+        time.sleep(fsync_s)
+        real_fsync(fd)
+
+    monkeypatch.setattr(log_mod.os, "fsync", slow_fsync)
+    log = FlightLog(tmp_path / "run", flush_interval_s=0.02, fsync_interval_s=0.05)
+    ch = log.channel("tick", [Field("k", "", (), "u4")])
+    longest, k = 0.0, 0
+    t_end = time.monotonic() + 2.5 * fsync_s  # spans at least one slow fsync
+    while time.monotonic() < t_end:
+        t0 = time.monotonic()
+        ch.write(k=k)
+        longest = max(longest, time.monotonic() - t0)
+        k += 1
+        time.sleep(0.002)
+    log.close()
+    assert longest < 0.25 * fsync_s, longest  # a blocked writer would wait ~fsync_s
+    assert read_structured_log(tmp_path / "run")["tick"]["k"].tolist() == list(range(k))
