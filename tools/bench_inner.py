@@ -34,6 +34,8 @@ from dsam_companion.model.model import DSAMModel
 @dataclasses.dataclass
 class _Ref:
     F_hat: np.ndarray
+    F_dist: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))  # disturbance model
+    M_dist: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
 
 
 @dataclasses.dataclass

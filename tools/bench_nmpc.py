@@ -2,6 +2,8 @@
 
     .venv/bin/python tools/bench_nmpc.py [--calls 1000] [--controller sim] [--vehicle sim_nominal]
                                          [--interpreted] [--warmup 50]
+    .venv/bin/python tools/bench_nmpc.py --flight [--flight-scheme nmpc-ff-cindi] [--flight-s 20]
+                                         [--repeats 3]
 
 Flies the NMPC closed loop on its own discrete model along a figure-eight reference (thesis
 eq. 5-1 shape, f_r = 0.2 Hz, 1 m amplitude, base at 1 m height, hover attitude and hover rotor
@@ -11,6 +13,13 @@ speeds as input reference), one solve per 10 ms NMPC period, and prints median /
   shift, buffers, status, result object);
 * ``compiled``: the generated C function alone (linearisation + QP assembly + HPIPM + update),
   timed on the same inputs right after each solve.
+
+``--flight`` instead flies the issue's in-process closed loop (issue 4: a 20 s NMPC-FF-CINDI
+flight at >= 2x real time): ``sim.runner.run_closed_loop`` -- SITL plant (default preset, 1 kHz
+physics, sensors), the scheme at 500 Hz with the NMPC at 100 Hz, ground-truth feedback -- along
+the 1 m eight (5-1, 0.2 Hz), ``--repeats`` times, and prints the wall time and the real-time
+factor (simulated / wall seconds) of each flight, their median and minimum, and the same by the
+process's CPU time (what the flight costs, whatever else the machine runs).
 
 The compiled library comes from the cache (``$DSAM_CACHE_DIR`` or ~/.cache/dsam_companion); the
 first run compiles it (tens of seconds). The machine's load matters: run it more than once.
@@ -58,7 +67,13 @@ def main(argv=None) -> int:
     ap.add_argument("--controller", default="sim")
     ap.add_argument("--vehicle", default="sim_nominal")
     ap.add_argument("--interpreted", action="store_true", help="CasADi virtual machine instead of C")
+    ap.add_argument("--flight", action="store_true", help="real-time factor of an in-process flight")
+    ap.add_argument("--flight-scheme", default="nmpc-ff-cindi")
+    ap.add_argument("--flight-s", type=float, default=20.0, help="simulated seconds per flight")
+    ap.add_argument("--repeats", type=int, default=3, help="flights (--flight)")
     args = ap.parse_args(argv)
+    if args.flight:
+        return flight(args)
 
     from dsam_companion.config.controller import load_controller
     from dsam_companion.config.core import ParameterWarning
@@ -112,6 +127,54 @@ def main(argv=None) -> int:
         print(f"load average: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} CPUs")
     except OSError:
         pass
+    return 0
+
+
+def flight(args) -> int:
+    from dsam_companion.config.controller import load_controller
+    from dsam_companion.config.sitl import load_sitl
+    from dsam_companion.reference import build_reference, trajectories
+    from dsam_companion.sim.runner import quiet_load_vehicle, run_closed_loop
+
+    vehicle = quiet_load_vehicle(args.vehicle)
+    controller = load_controller(args.controller)
+    sitl = load_sitl("default")
+    a = controller.arm_model
+    horizon_s = controller.nmpc.horizon_steps * controller.nmpc.step_s
+    reference = build_reference(
+        trajectories.eight(duration_s=args.flight_s),
+        vehicle,
+        args.flight_s + horizon_s + 0.1,
+        transition_width_m=controller.contact.transition_width_m,
+        arm_model_gains=(a.kp_arm_per_s2, a.kd_arm_per_s),
+    )
+    print(
+        f"in-process closed-loop flight: {args.flight_scheme}, {args.flight_s:g} s eight, SITL default, "
+        f"{args.vehicle} / {args.controller}, pid {os.getpid()}"
+    )
+    rtf, rtf_cpu = [], []
+    for i in range(args.repeats):
+        t, c = time.perf_counter(), time.process_time()
+        rec, diverged, scheme = run_closed_loop(
+            scheme_name=args.flight_scheme,
+            vehicle=vehicle,
+            controller=controller,
+            sitl=sitl,
+            reference=reference,
+            duration_s=args.flight_s,
+        )
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
+        sim_s = float(rec.arrays()["t_s"][-1]) + 1.0 / controller.rates.inner_rate_hz
+        rtf.append(sim_s / wall)
+        rtf_cpu.append(sim_s / cpu)
+        print(
+            f"  flight {i + 1}: {sim_s:.2f} s simulated in {wall:.2f} s wall -> {rtf[-1]:.2f}x real time"
+            f" ({cpu:.2f} s CPU -> {rtf_cpu[-1]:.2f}x)"
+            f"{'  (DIVERGED)' if diverged else ''}   NMPC solves {scheme.n_nmpc_solves}   "
+            f"load {os.getloadavg()[0]:.2f}"
+        )
+    print(f"real-time factor: median {np.median(rtf):.2f}x   min {np.min(rtf):.2f}x   (target >= 2x)")
+    print(f"by CPU time     : median {np.median(rtf_cpu):.2f}x   (this process only; less load-dependent)")
     return 0
 
 
