@@ -127,10 +127,11 @@ def cmd_loopback(args) -> int:
         clock=args.clock,
         sitl_params=args.sitl,
         isolated=args.free_ports,
+        rt_priority=args.rt_priority,
     )
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="dsam-companion", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -164,7 +165,17 @@ def main(argv: list[str] | None = None) -> int:
     lb.add_argument(
         "--free-ports", action="store_true", help="put every endpoint on a free port (parallel runs)"
     )
-    args = parser.parse_args(argv)
+    lb.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        help="SCHED_FIFO priority of the companion's control loop and the SITL's emulator (0: off)",
+    )
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     try:
         if args.cmd == "fly":
             return cmd_fly(args)

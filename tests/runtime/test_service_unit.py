@@ -1,0 +1,49 @@
+"""The systemd unit in deploy/: the options the issue asks for, and an ExecStart the companion's
+own command line accepts (real-time priority within the unit's RTPRIO limit)."""
+
+from __future__ import annotations
+
+import shlex
+from pathlib import Path
+
+from dsam_companion.runtime.cli import build_parser
+
+UNIT = Path(__file__).resolve().parents[2] / "deploy" / "dsam-companion@.service"
+
+
+def _unit() -> dict[str, dict[str, list[str]]]:
+    sections: dict[str, dict[str, list[str]]] = {}
+    cur = None
+    for raw in UNIT.read_text().splitlines():
+        line = raw.strip()
+        if not line or line.startswith("#"):
+            continue
+        if line.startswith("[") and line.endswith("]"):
+            cur = sections.setdefault(line[1:-1], {})
+            continue
+        key, _, value = line.partition("=")
+        assert cur is not None, f"{UNIT}: {line!r} outside a section"
+        cur.setdefault(key.strip(), []).append(value.strip())
+    return sections
+
+
+def test_unit_is_notify_with_watchdog_restart_and_hardening():
+    svc = _unit()["Service"]
+    assert svc["Type"] == ["notify"] and svc["NotifyAccess"] == ["main"]
+    assert svc["WatchdogSec"][0].endswith("s") and float(svc["WatchdogSec"][0][:-1]) > 0
+    assert svc["Restart"] == ["on-failure"]
+    assert svc["KillSignal"] == ["SIGINT"]  # the companion closes its log on SIGINT
+    for key in ("NoNewPrivileges", "ProtectSystem", "ProtectHome", "PrivateTmp", "RestrictNamespaces"):
+        assert key in svc, key
+    assert svc["CPUSchedulingPolicy"] == ["other"]  # the process stays SCHED_OTHER ...
+
+
+def test_execstart_parses_and_raises_the_control_thread_within_the_limit():
+    svc = _unit()["Service"]
+    argv = shlex.split(svc["ExecStart"][0])
+    assert Path(argv[0]).name == "dsam-companion"
+    args = build_parser().parse_args(argv[1:])
+    assert args.cmd == "fly" and not args.lockstep
+    assert args.campaign.endswith("%i.toml") and args.log_dir.endswith("%i")
+    # ... and asks SCHED_FIFO for its control thread alone, within what the unit allows
+    assert 0 < args.rt_priority <= int(svc["LimitRTPRIO"][0])
