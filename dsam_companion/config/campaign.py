@@ -73,6 +73,18 @@ class ClockParams(ParamsBase):
 
 
 @dataclass(frozen=True)
+class TelemetryParams(ParamsBase):
+    _section: ClassVar[str] = "telemetry"
+    status_rate_hz: float = spec(
+        "float",
+        ge=0.0,
+        le=50.0,
+        unit="Hz",
+        doc="DSAM_CONTROLLER_STATUS to the FC and ground-station links (0: never)",
+    )
+
+
+@dataclass(frozen=True)
 class CampaignParams(ParamsBase):
     name: str = spec("str")
     description: str = spec("str")
@@ -88,6 +100,7 @@ class CampaignParams(ParamsBase):
     mission: MissionParams = section()
     failsafe: FailsafeParams = section()
     clock: ClockParams = section()
+    telemetry: TelemetryParams = section()
 
     def check(self) -> None:
         if self.mission.climb_speed_mps <= 0:

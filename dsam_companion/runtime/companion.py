@@ -14,6 +14,10 @@ heartbeat's ``custom_mode`` (DSAM_COMPANION_STATE); entering ARMED arms the flig
 entering DISARMED disarms it. In FC_FAILSAFE the companion stops commanding: the flight
 controller's own command timeout takes over.
 
+DSAM_CONTROLLER_STATUS goes to both links at ``telemetry.status_rate_hz`` (after the tick's
+command): state, active failsafe causes, estimated end-effector error, the tick latency, the
+last NMPC solve's wall time, the deadline misses so far.
+
 Logs in ``log_dir``: ``flight.tlog`` (every MAVLink frame in and out, both links; open with
 ``mavlogdump.py --dialect dsam``) and ``structured/`` (numpy channels: the tick, the estimate,
 the reference, the commands, timing; :func:`dsam_companion.io.log.read_structured_log`).
@@ -41,7 +45,14 @@ from ..config.mocap import load_mocap
 from ..config.vehicle import load_vehicle
 from ..io import lockstep
 from ..io.log import Field, FlightLog
-from ..io.mavlink import MavlinkLink, SampleTimeUnwrapper, decode_sensor, dialect
+from ..io.mavlink import (
+    LinkState,
+    MavlinkLink,
+    SampleTimeUnwrapper,
+    controller_status_msg,
+    decode_sensor,
+    dialect,
+)
 from ..io.mocap import MocapSubscriber
 from ..reference import build_reference, trajectories
 from .core import CompanionCore, CoreOptions, FcSample
@@ -204,6 +215,11 @@ class Companion:
         )
         self._ch_event = self.log.channel("events", [Field("t_fc_s", "s"), Field("severity", "MAV_SEVERITY")])
         self.event_texts: list[tuple[float, int, str]] = []
+        rate = campaign.telemetry.status_rate_hz
+        self._status_period_s = 1.0 / rate if rate > 0 else None
+        self._next_status_t = -math.inf
+        self._nmpc_solve_s = math.nan  # wall time of the last NMPC solve (after the command)
+        self._dropped_reported = 0
         self._set_heartbeat(State.BOOT)
 
     # -- helpers ----------------------------------------------------------------------------------
@@ -231,6 +247,41 @@ class Companion:
         for link in (self.fc, self.gcs):
             if link is not None:
                 link.send_statustext(text[:200], severity)
+
+    def _status(self, out, latency_s: float) -> None:
+        """DSAM_CONTROLLER_STATUS at ``telemetry.status_rate_hz`` (FC clock), to both links."""
+        if self._status_period_s is None or self._t_fc < self._next_status_t:
+            return
+        self._next_status_t = self._t_fc + self._status_period_s
+        h, fs = self.core.health, self.campaign.failsafe
+        flags = 0
+        if h is not None and h.mocap_age_s > fs.mocap_timeout_s and self.core.sm.flying:
+            flags |= dialect.DSAM_FAILSAFE_FLAGS_MOCAP_LOST
+        if self.fc.state is LinkState.LOST:
+            flags |= dialect.DSAM_FAILSAFE_FLAGS_LINK_LOST
+        if out.diagnostics is not None and not out.nmpc_ok:
+            flags |= dialect.DSAM_FAILSAFE_FLAGS_NMPC_FAILURE
+        if latency_s > fs.deadline_s:
+            flags |= dialect.DSAM_FAILSAFE_FLAGS_DEADLINE_OVERRUN
+        if self.core.dropped_commands > self._dropped_reported:
+            self._dropped_reported = self.core.dropped_commands
+            flags |= dialect.DSAM_FAILSAFE_FLAGS_NONFINITE_COMMAND
+        ee_err = math.nan
+        if self.core.sm.flying and self.core.ekf.initialized:
+            p_e, _ = self.core.model.ee_pose(out.q_est)
+            ee_err = float(np.linalg.norm(np.asarray(p_e) - out.p_e_ref_world_m))
+        msg = controller_status_msg(
+            int(self._t_fc * 1e3),
+            STATE_CODE[out.state],
+            flags,
+            ee_err,
+            latency_s * 1e3,
+            self._nmpc_solve_s * 1e3,
+            self.timing.misses,
+        )
+        for link in (self.fc, self.gcs):
+            if link is not None:
+                link.send(msg)
 
     def request_stop(self, *_args) -> None:
         self._stop = True
@@ -329,11 +380,16 @@ class Companion:
             self._after_state_change()
             if self.lockstep:
                 self.fc.send(lockstep.ack_message(s.sample_time_us))
-        latency = time.monotonic() - t_recv
+        t_sent = time.monotonic()
+        latency = t_sent - t_recv
         self.timing.add(latency, self.campaign.failsafe.deadline_s)
+        solves = self.core.scheme.n_nmpc_solves
         self.core.after_command()  # the deferred NMPC solve, once the commands are out
+        if self.core.scheme.n_nmpc_solves != solves:
+            self._nmpc_solve_s = time.monotonic() - t_sent
         for ev in out.events:
             self._statustext(ev.text, int(ev.severity))
+        self._status(out, latency)
         self._ch_tick.write(
             t_fc_s=t,
             state=float(STATE_CODE[out.state]),

@@ -147,6 +147,7 @@ class CompanionCore:
         self.skipped_frames = 0
         self.ticks = 0
         self._t_last_tick = -math.inf
+        self.health: Health | None = None  # of the last tick
 
     # -- inputs -----------------------------------------------------------------------------------
     def on_mocap(self, reading) -> None:
@@ -274,6 +275,7 @@ class CompanionCore:
             estimator_diverged=bool(out is not None and not out.healthy),
             tracking_error_m=tracking,
         )
+        self.health = health
         self.sm.update(
             t,
             health,

@@ -197,3 +197,38 @@ def test_a_ground_station_sees_heartbeat_and_status_text(tmp_path):
                 p.wait(timeout=15)
             except subprocess.TimeoutExpired:
                 p.kill()
+
+
+def test_controller_status_is_sent_and_logged(loopback_run):
+    """DSAM_CONTROLLER_STATUS at the campaign's 10 Hz (FC clock) in the companion's tlog: states
+    in flight order, no failsafe cause in a nominal lockstep flight other than late ticks (the
+    wall clock means nothing in lockstep), the estimated EE error of the flight, NMPC solve
+    times, a deadline-miss count that only grows."""
+    from dsam_companion.io.log import iter_tlog
+    from dsam_companion.io.mavlink import dialect
+    from dsam_companion.runtime.companion import STATE_CODE
+
+    _, out = loopback_run
+    mav = dialect.MAVLink(None)
+    status = []
+    for _, frame in iter_tlog(out / "companion" / "flight.tlog"):
+        m = mav.decode(bytearray(frame))
+        if m.get_msgId() == dialect.MAVLINK_MSG_ID_DSAM_CONTROLLER_STATUS:
+            status.append(m)
+    t_s = np.array([m.time_boot_ms for m in status]) * 1e-3
+    # one per 0.1 s of FC time, to the FC link and the ground-station link (both in this tlog)
+    assert len(status) == pytest.approx(2 * (t_s[-1] - t_s[0]) / 0.1, rel=0.05)
+    states = [m.state for m in status]
+    order = [STATE_CODE[s] for s in (State.ARMED, State.TAKEOFF, State.HOVER, State.TRAJECTORY, State.LAND)]
+    firsts = [states.index(c) for c in order]
+    assert firsts == sorted(firsts)
+    traj = [m for m in status if m.state == STATE_CODE[State.TRAJECTORY]]
+    assert all(m.failsafe_flags & ~dialect.DSAM_FAILSAFE_FLAGS_DEADLINE_OVERRUN == 0 for m in status)
+    err = np.array([m.ee_pos_err_m for m in traj])
+    m_loop = json.loads((out / "metrics.json").read_text())
+    assert 0.0 < err.max() < 3 * m_loop["ee_pos_max_m"] + 0.01  # the estimate's view of the same flight
+    assert all(0.0 < m.nmpc_solve_ms < 1000.0 for m in traj)
+    misses = [m.deadline_misses for m in status]
+    assert misses == sorted(misses)
+    ground = [m for m in status if m.state == STATE_CODE[State.ARMED]]
+    assert ground and all(math.isnan(m.ee_pos_err_m) for m in ground)
