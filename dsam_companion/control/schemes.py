@@ -73,6 +73,16 @@ goes to the force cost unchanged. Default (sim.toml, with the measurements): NMP
 NMPC-FF-INDI; not NMPC-FF-CINDI, whose position INDI already rejects the force (both together
 compensate twice).
 
+Known behaviour at hover on the SITL (measured, not a controller bug): successive NMPC plans
+alternate slightly (planned angular acceleration +-0.3 / +-0.5 rad/s^2 about body x / y, joint goal
++-2 mrad, rotor speeds +-0.3 rad/s, every scheme). The cause is the servo's 4096-tick encoder: below
+one tick (1.5 mrad) the Dynamixel-like loop dithers, the joint and base motion it makes are sampled
+by the 100 Hz NMPC at its Nyquist rate, and the plan's joint goal feeds it back. With a 2^22-tick
+encoder the alternation vanishes (0.000 rad/s^2 for NMPC-FF, 0.03 for CINDI); on the NMPC's own
+model, with or without a 20-40 ms motor lag, there is none. Holding the joint goal fixed reduces it
+(0.49 -> 0.12 rad/s^2 about y); converging the SQP (3 iterations per solve) or low-passing the
+NMPC's joint rate leave the planned acceleration unchanged.
+
 Arm acceleration of the whole-body attitude INDI: 4-37 with the NMPC's joint reference, i.e. its
 PD set point u0[4:6] (4-12), shifted by the correction applied to the servo goal -- not the servo
 goal itself, which under ``planned_position`` is a position ahead of the joint by the plan's motion
@@ -132,6 +142,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import queue
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -289,6 +301,39 @@ class _HoverPlan:
     fallback_used: str = "scheme_hover"
 
 
+class _Solve(threading.Event):
+    """One background solve: set when ``solution`` (or ``error``) is there."""
+
+    solution: Any = None
+    error: BaseException | None = None
+
+
+class _SolveWorker:
+    """A daemon thread that runs ``nmpc.solve`` for the scheme, one solve at a time. It is
+    started at the first background solve, i.e. from the control loop's thread, and inherits
+    its scheduling policy (a real-time control thread gets a real-time solver)."""
+
+    def __init__(self, nmpc: Any):
+        self._nmpc = nmpc
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._run, name="dsam-nmpc", daemon=True)
+        self._thread.start()
+
+    def submit(self, x0: np.ndarray, ref: Any) -> _Solve:
+        done = _Solve()
+        self._queue.put((done, x0, ref))
+        return done
+
+    def _run(self) -> None:
+        while True:
+            done, x0, ref = self._queue.get()
+            try:
+                done.solution = self._nmpc.solve(x0, ref)
+            except BaseException as exc:  # noqa: BLE001 - handed to the control thread
+                done.error = exc
+            done.set()
+
+
 # ------------------------------------------------------------------------------------------------
 # The scheme
 # ------------------------------------------------------------------------------------------------
@@ -352,6 +397,7 @@ class Scheme:
         self.vehicle = vehicle
         self.controller = controller
         self.nmpc = nmpc
+        self._worker: _SolveWorker | None = None  # background solves (finish_tick(background=True))
         self.reference = reference
         self.ticks_per_nmpc = controller.rates.inner_ticks_per_nmpc
         self.inner_rate_hz = controller.rates.inner_rate_hz
@@ -427,6 +473,10 @@ class Scheme:
         self._free_flight = 1.0
         self._dist_wrench = np.zeros(6)  # [F_dist (world, N); M_dist (B, N m)] of the last solve
         self._pending = None  # (t_s, ControlInput, R_IB, filter outputs, M, tick) of a deferred solve
+        self.n_nmpc_skipped = 0
+        if getattr(self, "_job", None) is not None:  # a background solve still running: let it end
+            self._job[0].wait()
+        self._job = None  # (done event with solution, x0, tick) of a background solve
 
     @property
     def wrench(self) -> WrenchEstimate:
@@ -527,18 +577,49 @@ class Scheme:
         self._dist_wrench = np.concatenate((F_dist, M_dist))
         return F_dist, M_dist
 
-    def finish_tick(self) -> bool:
+    def finish_tick(self, background: bool = False) -> bool:
         """Run the NMPC solve deferred by the last tick (``nmpc_after_command``); returns whether
-        there was one. Its plan is used from the next tick on."""
+        there was one. Its plan is used from the next tick on.
+
+        ``background=True`` (a real-time loop): the solve's inputs are prepared here, the solve
+        itself runs on the scheme's worker thread (the compiled solver releases the GIL, so it
+        runs beside the next ticks on another core) and the first tick after it has finished
+        adopts its plan, indexed from the tick whose state it started from. Until then the ticks
+        fly the previous plan; an NMPC tick that comes while a solve is still running skips its
+        solve (``n_nmpc_skipped``)."""
         pending, self._pending = self._pending, None
         if pending is None:
             return False
         t_s, inp, R, y, M, k = pending
+        if background and self._job is not None:  # the previous solve is still running
+            self.n_nmpc_skipped += 1
+            return False
         self._update_wrench(t_s, R, y, M)
-        self._solve_nmpc(t_s, inp, k)
+        if not background:
+            self._solve_nmpc(t_s, inp, k)
+            return True
+        x0, ref = self._prepare_solve(t_s, inp)
+        if self._worker is None:
+            self._worker = _SolveWorker(self.nmpc)
+        self._job = (self._worker.submit(x0, ref), x0, k)
         return True
 
-    def _solve_nmpc(self, t_s: float, inp: ControlInput, tick: int | None = None) -> None:
+    def wait_for_solve(self) -> None:
+        """Block until a background solve has finished and adopt its plan (tests, shutdown)."""
+        if self._job is not None:
+            self._job[0].wait()
+            self._adopt_background()
+
+    def _adopt_background(self) -> None:
+        done, x0, k = self._job
+        if not done.is_set():
+            return
+        self._job = None
+        if done.error is not None:
+            raise done.error  # a bug in solve (a solver failure comes back as a fallback plan)
+        self._adopt(done.solution, x0, k)
+
+    def _prepare_solve(self, t_s: float, inp: ControlInput) -> tuple[np.ndarray, Any]:
         x0 = self.nmpc_initial_state(inp)
         ref = self.reference(t_s)
         if not (dataclasses.is_dataclass(ref) and hasattr(ref, "F_hat")):
@@ -559,9 +640,14 @@ class Scheme:
             ref = dataclasses.replace(ref, F_hat=F_hat, F_dist=F_dist, M_dist=M_dist)
         else:
             ref = dataclasses.replace(ref, F_hat=F_hat)
-        sol = self.nmpc.solve(x0, ref)
+        return x0, ref
+
+    def _solve_nmpc(self, t_s: float, inp: ControlInput, tick: int | None = None) -> None:
+        x0, ref = self._prepare_solve(t_s, inp)
+        self._adopt(self.nmpc.solve(x0, ref), x0, self.n_ticks if tick is None else tick)
+
+    def _adopt(self, sol: Any, x0: np.ndarray, tick: int) -> None:
         self.n_nmpc_solves += 1
-        tick = self.n_ticks if tick is None else tick
         if self._plan_usable(sol):
             self._rejected = False
             self._use_plan(sol, tick)
@@ -616,6 +702,8 @@ class Scheme:
             raise TypeError(f"tick needs a ControlInput, got {type(inp).__name__}")
         if self._pending is not None:  # the caller did not call finish_tick after the last tick
             self.finish_tick()
+        if self._job is not None:  # a background solve: adopt its plan once it has finished
+            self._adopt_background()
         q, v = inp.q, inp.v
         R = quat_to_rot(q[3:7])
         f = inp.specific_force_body_mps2
