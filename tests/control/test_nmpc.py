@@ -727,7 +727,7 @@ def test_disturbance_in_the_model_removes_the_steady_offset(fresh, plant):
     f_dist, m_dist = np.array([0.3, -0.4, 0.5]), np.array([0.0, 0.04, 0.0])
     x_ref = fresh.hover_state(position=(0.0, 0.0, 1.0), eta=(0.3, 0.0))
     p_e_ref, _ = fresh.ee_position_direction(x_ref)
-    dt = 2e-3
+    dt = 5e-3
     ticks = round(1.0 / (fresh.controller.rates.nmpc_rate_hz * dt))
 
     def settle(with_model: bool):
@@ -738,7 +738,7 @@ def test_disturbance_in_the_model_removes_the_steady_offset(fresh, plant):
         )
         x = x_ref.copy()
         errs = []
-        for k in range(1500):  # 3 s
+        for k in range(600):  # 3 s
             if k % ticks == 0:
                 sol = fresh.solve(x, ref)
                 assert sol.ok
@@ -749,8 +749,8 @@ def test_disturbance_in_the_model_removes_the_steady_offset(fresh, plant):
 
     e_off, _ = settle(False)
     e_on, x_on = settle(True)
-    assert e_off[-250:].min() > 0.01  # the thesis's NMPC: a steady offset
-    assert e_on[-250:].max() < 0.002, e_on[-250:].max()  # offset-free
+    assert e_off[-100:].min() > 0.05  # the thesis's NMPC: a steady offset (measured 10.8 cm)
+    assert e_on[-100:].max() < 0.002, e_on[-100:].max()  # offset-free (measured 0.7 mm)
     assert np.linalg.norm(x_on[3:6]) < 1e-3  # and at rest
 
 
