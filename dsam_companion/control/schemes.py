@@ -473,7 +473,6 @@ class Scheme:
         self._free_flight = 1.0
         self._dist_wrench = np.zeros(6)  # [F_dist (world, N); M_dist (B, N m)] of the last solve
         self._pending = None  # (t_s, ControlInput, R_IB, filter outputs, M, tick) of a deferred solve
-        self.n_nmpc_skipped = 0
         if getattr(self, "_job", None) is not None:  # a background solve still running: let it end
             self._job[0].wait()
         self._job = None  # (done event with solution, x0, tick) of a background solve
@@ -583,17 +582,15 @@ class Scheme:
 
         ``background=True`` (a real-time loop): the solve's inputs are prepared here, the solve
         itself runs on the scheme's worker thread (the compiled solver releases the GIL, so it
-        runs beside the next ticks on another core) and the first tick after it has finished
-        adopts its plan, indexed from the tick whose state it started from. Until then the ticks
-        fly the previous plan; an NMPC tick that comes while a solve is still running skips its
-        solve (``n_nmpc_skipped``)."""
+        runs on another core while the caller returns to its loop, reads the next frame and runs
+        the estimator) and the next tick waits for it, if it has not finished yet, before its
+        control law: the plan is used from the same tick as without ``background`` (same
+        commands; measured: flying a plan 3 inner ticks late doubles the CINDI hover error, 5
+        ticks late makes it 20x), only the waiting is shorter."""
         pending, self._pending = self._pending, None
         if pending is None:
             return False
         t_s, inp, R, y, M, k = pending
-        if background and self._job is not None:  # the previous solve is still running
-            self.n_nmpc_skipped += 1
-            return False
         self._update_wrench(t_s, R, y, M)
         if not background:
             self._solve_nmpc(t_s, inp, k)
@@ -604,16 +601,9 @@ class Scheme:
         self._job = (self._worker.submit(x0, ref), x0, k)
         return True
 
-    def wait_for_solve(self) -> None:
-        """Block until a background solve has finished and adopt its plan (tests, shutdown)."""
-        if self._job is not None:
-            self._job[0].wait()
-            self._adopt_background()
-
     def _adopt_background(self) -> None:
         done, x0, k = self._job
-        if not done.is_set():
-            return
+        done.wait()
         self._job = None
         if done.error is not None:
             raise done.error  # a bug in solve (a solver failure comes back as a fallback plan)
@@ -702,7 +692,7 @@ class Scheme:
             raise TypeError(f"tick needs a ControlInput, got {type(inp).__name__}")
         if self._pending is not None:  # the caller did not call finish_tick after the last tick
             self.finish_tick()
-        if self._job is not None:  # a background solve: adopt its plan once it has finished
+        if self._job is not None:  # a background solve: wait for it (if still running), adopt
             self._adopt_background()
         q, v = inp.q, inp.v
         R = quat_to_rot(q[3:7])

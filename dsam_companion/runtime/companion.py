@@ -4,10 +4,12 @@ stations, the flight log, systemd notification and the lockstep protocol of the 
 
 Per DSAM_SENSOR frame (500 Hz): [lockstep: wait for the announced mocap frame] -> newest mocap
 pose into the core -> ``core.tick`` -> joint command, rotor command (both echoing the frame's
-``sample_time_us``) -> the NMPC solve the tick deferred (``core.after_command``, every 5th
-tick) -> [lockstep: LS_ACK]. The tick latency (frame arrived, by the kernel's receive timestamp
--> rotor command written) is measured and a tick slower than ``failsafe.deadline_s`` counts as a
-miss, as does a frame skipped because a newer one was already waiting.
+``sample_time_us``) [, lockstep: LS_ACK] in one datagram -> the NMPC solve the tick deferred
+(``core.after_command``, every 5th tick) starts on the scheme's worker thread while the loop
+reads the next frame; the next tick waits for it before its control law. The tick latency
+(frame arrived, by the kernel's receive timestamp -> rotor command written) is measured and a
+tick slower than ``failsafe.deadline_s`` counts as a miss, as does a frame skipped because a
+newer one was already waiting.
 
 State changes go out as STATUSTEXT (to the FC link and the ground station) and in the
 heartbeat's ``custom_mode`` (DSAM_COMPANION_STATE); entering ARMED arms the flight controller,
@@ -218,7 +220,6 @@ class Companion:
         rate = campaign.telemetry.status_rate_hz
         self._status_period_s = 1.0 / rate if rate > 0 else None
         self._next_status_t = -math.inf
-        self._nmpc_solve_s = math.nan  # wall time of the last NMPC solve (after the command)
         self._dropped_reported = 0
         self._set_heartbeat(State.BOOT)
 
@@ -276,7 +277,7 @@ class Companion:
             flags,
             ee_err,
             latency_s * 1e3,
-            self._nmpc_solve_s * 1e3,
+            self.core.last_nmpc_solve_s * 1e3,
             self.timing.misses,
         )
         for link in (self.fc, self.gcs):
@@ -383,10 +384,7 @@ class Companion:
         t_sent = time.monotonic()
         latency = t_sent - t_recv
         self.timing.add(latency, self.campaign.failsafe.deadline_s)
-        solves = self.core.scheme.n_nmpc_solves
         self.core.after_command()  # the deferred NMPC solve, once the commands are out
-        if self.core.scheme.n_nmpc_solves != solves:
-            self._nmpc_solve_s = time.monotonic() - t_sent
         for ev in out.events:
             self._statustext(ev.text, int(ev.severity))
         self._status(out, latency)

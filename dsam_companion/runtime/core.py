@@ -97,6 +97,10 @@ class CoreOptions:
     # the NMPC tick's command goes out before the solve (Scheme.nmpc_after_command): the caller
     # calls after_command() once the tick's commands are sent
     nmpc_after_command: bool = True
+    # with nmpc_after_command: after_command() hands the solve to the scheme's worker thread and
+    # returns at once; the next tick waits for it before its control law (same commands as
+    # solving in after_command, deterministic; the estimator and the I/O overlap the solve)
+    nmpc_background: bool = True
     nmpc_kwargs: dict = field(default_factory=dict)
 
 
@@ -148,6 +152,8 @@ class CompanionCore:
         self.ticks = 0
         self._t_last_tick = -math.inf
         self.health: Health | None = None  # of the last tick
+        self._solves_seen = 0
+        self.last_nmpc_solve_s = math.nan  # the solver's wall time for the newest plan
 
     # -- inputs -----------------------------------------------------------------------------------
     def on_mocap(self, reading) -> None:
@@ -212,22 +218,27 @@ class CompanionCore:
             w = self.model.hover_rotor_speeds(np.zeros(2))
         return w, eta
 
-    def _report_fallback(self, t_s: float, fallback: object, status: object) -> None:
-        self.sm.report(t_s, Severity.WARNING, f"NMPC fallback: {fallback} ({status})")
+    def _check_new_plan(self, t_s: float) -> None:
+        """Report a new NMPC plan that is a fallback (however it was solved: in the tick, after
+        the command or in the background)."""
+        n = self.scheme.n_nmpc_solves
+        if n == self._solves_seen:
+            return
+        self._solves_seen = n
+        plan = self.scheme.plan
+        self.last_nmpc_solve_s = float(getattr(plan, "solve_time_s", math.nan))
+        if not bool(getattr(plan, "ok", False)):
+            fallback = getattr(plan, "fallback_used", None)
+            status = getattr(plan, "status_str", getattr(plan, "status", None))
+            self.sm.report(t_s, Severity.WARNING, f"NMPC fallback: {fallback} ({status})")
 
     # -- the tick ---------------------------------------------------------------------------------
     def after_command(self) -> None:
         """Once the tick's commands are out: the NMPC solve the tick deferred (every 5th tick in
-        flight; see ``CoreOptions.nmpc_after_command``). A fallback plan is reported (its event
-        goes out with the next tick's)."""
-        if self.scheme.finish_tick():
-            plan = self.scheme.plan
-            if not bool(getattr(plan, "ok", False)):
-                self._report_fallback(
-                    self._t_last_tick,
-                    getattr(plan, "fallback_used", None),
-                    getattr(plan, "status_str", getattr(plan, "status", None)),
-                )
+        flight; see ``CoreOptions.nmpc_after_command`` / ``nmpc_background``). A fallback plan is
+        reported (its event goes out with the next tick's)."""
+        if self.scheme.finish_tick(background=self.options.nmpc_background):
+            self._check_new_plan(self._t_last_tick)
 
     def absorb(self, s: FcSample) -> None:
         """A frame that arrived too late to be ticked on (a newer one is waiting): its IMU sample
@@ -314,8 +325,7 @@ class CompanionCore:
             d = diag = cmd.diagnostics
             nmpc_ok, nmpc_solved = bool(d.nmpc_ok), bool(d.nmpc_solved)
             f_ext = d.wrench.force_world_n
-            if d.nmpc_solved and not d.nmpc_ok and not self.scheme.nmpc_after_command:
-                self._report_fallback(t, d.nmpc_fallback_used, d.nmpc_status)
+            self._check_new_plan(t)
         if rotor_cmd is not None and not (np.all(np.isfinite(rotor_cmd)) and np.all(np.isfinite(joint_cmd))):
             self.dropped_commands += 1
             self.sm.report(t, Severity.ERROR, "non-finite command replaced by the hover command")

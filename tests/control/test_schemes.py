@@ -515,3 +515,42 @@ def test_disturbance_model_needs_a_reference_that_can_carry_it(vehicle, controll
     )
     with pytest.raises(TypeError, match="F_dist"):
         scheme.tick(0.0, hover_input(vehicle, w_hover))
+
+
+@pytest.mark.parametrize("name", SCHEME_NAMES)
+def test_background_solve_gives_the_same_commands_off_the_calling_thread(name, vehicle, controller, w_hover):
+    """finish_tick(background=True): the solve runs on the worker thread and the next tick waits
+    for it, so the commands are those of the synchronous deferred solve, tick for tick."""
+    import threading
+
+    inp = hover_input(vehicle, w_hover)
+
+    def flight(background: bool):
+        nmpc = StandInNmpc(np.r_[w_hover, ETA], acc=[0.0, 0.0, 0.5, 0.3, -0.2, 0.1, 0.0, 0.0])
+        threads = []
+        solve = nmpc.solve
+
+        def solve_recording_thread(x0, ref):
+            threads.append(threading.current_thread())
+            return solve(x0, ref)
+
+        nmpc.solve = solve_recording_thread
+        nmpc.script = {2: {"u0": np.r_[w_hover * 1.01, ETA]}}
+        scheme = Scheme(
+            name, vehicle, controller, nmpc, lambda t: Ref(x_ref=np.zeros(17)), nmpc_after_command=True
+        )
+        cmds = []
+        for i in range(17):
+            cmds.append(scheme.tick(i * 0.002, inp))
+            scheme.finish_tick(background=background)
+        return cmds, threads
+
+    sync, t_sync = flight(False)
+    bg, t_bg = flight(True)
+    for a, b in zip(sync, bg, strict=True):
+        np.testing.assert_array_equal(a.rotor_speeds_rad_s, b.rotor_speeds_rad_s)
+        np.testing.assert_array_equal(a.joint_positions_rad, b.joint_positions_rad)
+        assert a.diagnostics.plan_age_ticks == b.diagnostics.plan_age_ticks
+    main = threading.current_thread()
+    assert len(t_sync) == len(t_bg) == 4 and all(t is main for t in t_sync)
+    assert t_bg[0] is main and all(t is not main for t in t_bg[1:])  # the first solve is in the tick
