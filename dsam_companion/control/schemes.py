@@ -102,10 +102,13 @@ its result is used in that same tick (no latency is modelled). With ``nmpc_after
 (the companion runtime: the real-time iteration's feedback/preparation split) the NMPC tick
 returns its command from the plan in use and the solve, from that tick's state, runs in
 :meth:`Scheme.finish_tick`, which the caller invokes once the command is out; the new plan is
-used from the next tick on, indexed from the tick whose state it started from (one inner period,
-2 ms, later than in-tick). A caller that never calls ``finish_tick`` gets the solve at the start
-of the next tick (same plan, same inputs). The very first solve after ``reset`` always runs in
-the tick (there is no plan yet). Between solves the plan is held: the virtual inputs are the plan's first-interval
+flown from the next tick on, indexed from the tick whose state it started from (one inner
+period, 2 ms, later than in-tick). Never later: measured (SITL hover, CINDI), a plan flown 3
+inner ticks late doubles the EE error and 5 ticks late makes it 20x, so a solve is never left
+running beside the ticks. (A worker thread was measured too: the solver's Python side then
+contends for the GIL with the tick and both got slower.) A caller that never calls
+``finish_tick`` gets the solve at the start of the next tick (same plan, same inputs). The very
+first solve after ``reset`` always runs in the tick (there is no plan yet). Between solves the plan is held: the virtual inputs are the plan's first-interval
 accelerations (x_1 - x_0) / step_s, the attitude reference q_b^r and w^r are the plan's second
 state (4-3-3), and the NMPC input u0 is held. The wrench estimate is refreshed on NMPC ticks.
 
@@ -142,8 +145,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import queue
-import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -301,39 +302,6 @@ class _HoverPlan:
     fallback_used: str = "scheme_hover"
 
 
-class _Solve(threading.Event):
-    """One background solve: set when ``solution`` (or ``error``) is there."""
-
-    solution: Any = None
-    error: BaseException | None = None
-
-
-class _SolveWorker:
-    """A daemon thread that runs ``nmpc.solve`` for the scheme, one solve at a time. It is
-    started at the first background solve, i.e. from the control loop's thread, and inherits
-    its scheduling policy (a real-time control thread gets a real-time solver)."""
-
-    def __init__(self, nmpc: Any):
-        self._nmpc = nmpc
-        self._queue: queue.SimpleQueue = queue.SimpleQueue()
-        self._thread = threading.Thread(target=self._run, name="dsam-nmpc", daemon=True)
-        self._thread.start()
-
-    def submit(self, x0: np.ndarray, ref: Any) -> _Solve:
-        done = _Solve()
-        self._queue.put((done, x0, ref))
-        return done
-
-    def _run(self) -> None:
-        while True:
-            done, x0, ref = self._queue.get()
-            try:
-                done.solution = self._nmpc.solve(x0, ref)
-            except BaseException as exc:  # noqa: BLE001 - handed to the control thread
-                done.error = exc
-            done.set()
-
-
 # ------------------------------------------------------------------------------------------------
 # The scheme
 # ------------------------------------------------------------------------------------------------
@@ -397,7 +365,6 @@ class Scheme:
         self.vehicle = vehicle
         self.controller = controller
         self.nmpc = nmpc
-        self._worker: _SolveWorker | None = None  # background solves (finish_tick(background=True))
         self.reference = reference
         self.ticks_per_nmpc = controller.rates.inner_ticks_per_nmpc
         self.inner_rate_hz = controller.rates.inner_rate_hz
@@ -473,9 +440,6 @@ class Scheme:
         self._free_flight = 1.0
         self._dist_wrench = np.zeros(6)  # [F_dist (world, N); M_dist (B, N m)] of the last solve
         self._pending = None  # (t_s, ControlInput, R_IB, filter outputs, M, tick) of a deferred solve
-        if getattr(self, "_job", None) is not None:  # a background solve still running: let it end
-            self._job[0].wait()
-        self._job = None  # (done event with solution, x0, tick) of a background solve
 
     @property
     def wrench(self) -> WrenchEstimate:
@@ -576,38 +540,16 @@ class Scheme:
         self._dist_wrench = np.concatenate((F_dist, M_dist))
         return F_dist, M_dist
 
-    def finish_tick(self, background: bool = False) -> bool:
+    def finish_tick(self) -> bool:
         """Run the NMPC solve deferred by the last tick (``nmpc_after_command``); returns whether
-        there was one. Its plan is used from the next tick on.
-
-        ``background=True`` (a real-time loop): the solve's inputs are prepared here, the solve
-        itself runs on the scheme's worker thread (the compiled solver releases the GIL, so it
-        runs on another core while the caller returns to its loop, reads the next frame and runs
-        the estimator) and the next tick waits for it, if it has not finished yet, before its
-        control law: the plan is used from the same tick as without ``background`` (same
-        commands; measured: flying a plan 3 inner ticks late doubles the CINDI hover error, 5
-        ticks late makes it 20x), only the waiting is shorter."""
+        there was one. Its plan is used from the next tick on."""
         pending, self._pending = self._pending, None
         if pending is None:
             return False
         t_s, inp, R, y, M, k = pending
         self._update_wrench(t_s, R, y, M)
-        if not background:
-            self._solve_nmpc(t_s, inp, k)
-            return True
-        x0, ref = self._prepare_solve(t_s, inp)
-        if self._worker is None:
-            self._worker = _SolveWorker(self.nmpc)
-        self._job = (self._worker.submit(x0, ref), x0, k)
+        self._solve_nmpc(t_s, inp, k)
         return True
-
-    def _adopt_background(self) -> None:
-        done, x0, k = self._job
-        done.wait()
-        self._job = None
-        if done.error is not None:
-            raise done.error  # a bug in solve (a solver failure comes back as a fallback plan)
-        self._adopt(done.solution, x0, k)
 
     def _prepare_solve(self, t_s: float, inp: ControlInput) -> tuple[np.ndarray, Any]:
         x0 = self.nmpc_initial_state(inp)
@@ -692,8 +634,6 @@ class Scheme:
             raise TypeError(f"tick needs a ControlInput, got {type(inp).__name__}")
         if self._pending is not None:  # the caller did not call finish_tick after the last tick
             self.finish_tick()
-        if self._job is not None:  # a background solve: wait for it (if still running), adopt
-            self._adopt_background()
         q, v = inp.q, inp.v
         R = quat_to_rot(q[3:7])
         f = inp.specific_force_body_mps2
@@ -712,7 +652,7 @@ class Scheme:
         M = self.mass(q)
         if solve_now:
             if self.nmpc_after_command and self.plan is not None:
-                self._pending = (t_s, inp, R, y, M, k)
+                self._pending = (t_s, inp, R, y, M, k)  # solved by finish_tick, flown from k + 1
             else:
                 self._update_wrench(t_s, R, y, M)
                 self._solve_nmpc(t_s, inp)

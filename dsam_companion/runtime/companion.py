@@ -5,8 +5,7 @@ stations, the flight log, systemd notification and the lockstep protocol of the 
 Per DSAM_SENSOR frame (500 Hz): [lockstep: wait for the announced mocap frame] -> newest mocap
 pose into the core -> ``core.tick`` -> joint command, rotor command (both echoing the frame's
 ``sample_time_us``) [, lockstep: LS_ACK] in one datagram -> the NMPC solve the tick deferred
-(``core.after_command``, every 5th tick) starts on the scheme's worker thread while the loop
-reads the next frame; the next tick waits for it before its control law. The tick latency
+(``core.after_command``, every 5th tick; its plan is flown from the next tick on). The tick latency
 (frame arrived, by the kernel's receive timestamp -> rotor command written) is measured and a
 tick slower than ``failsafe.deadline_s`` counts as a miss, as does a frame skipped because a
 newer one was already waiting.

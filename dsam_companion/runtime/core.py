@@ -97,10 +97,6 @@ class CoreOptions:
     # the NMPC tick's command goes out before the solve (Scheme.nmpc_after_command): the caller
     # calls after_command() once the tick's commands are sent
     nmpc_after_command: bool = True
-    # with nmpc_after_command: after_command() hands the solve to the scheme's worker thread and
-    # returns at once; the next tick waits for it before its control law (same commands as
-    # solving in after_command, deterministic; the estimator and the I/O overlap the solve)
-    nmpc_background: bool = True
     nmpc_kwargs: dict = field(default_factory=dict)
 
 
@@ -220,7 +216,7 @@ class CompanionCore:
 
     def _check_new_plan(self, t_s: float) -> None:
         """Report a new NMPC plan that is a fallback (however it was solved: in the tick, after
-        the command or in the background)."""
+        the command)."""
         n = self.scheme.n_nmpc_solves
         if n == self._solves_seen:
             return
@@ -235,9 +231,9 @@ class CompanionCore:
     # -- the tick ---------------------------------------------------------------------------------
     def after_command(self) -> None:
         """Once the tick's commands are out: the NMPC solve the tick deferred (every 5th tick in
-        flight; see ``CoreOptions.nmpc_after_command`` / ``nmpc_background``). A fallback plan is
+        flight; see ``CoreOptions.nmpc_after_command``). A fallback plan is
         reported (its event goes out with the next tick's)."""
-        if self.scheme.finish_tick(background=self.options.nmpc_background):
+        if self.scheme.finish_tick():
             self._check_new_plan(self._t_last_tick)
 
     def absorb(self, s: FcSample) -> None:

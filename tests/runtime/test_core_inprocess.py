@@ -89,11 +89,8 @@ def states(flight):
     return [s for _, s in flight.states]
 
 
-@pytest.mark.parametrize("background", [False, True], ids=["after-command", "background"])
-def test_nominal_flight_sequence_on_noisy_sensors(setup, background):
-    """background: the NMPC solves on the scheme's worker thread while the loop goes on (here:
-    the plant step), as in the companion; the next tick waits for it."""
-    core, plant = make(setup, "eight", nmpc_background=background)
+def test_nominal_flight_sequence_on_noisy_sensors(setup):
+    core, plant = make(setup, "eight")
     flight = fly_core(core, plant, 16.0, on_tick=Pilot())
     assert states(flight) == [
         State.BOOT,
