@@ -197,7 +197,10 @@ class Companion:
             [
                 Field("t_fc_s", "s"),
                 Field("state", "enum DSAM_COMPANION_STATE"),
-                Field("latency_s", "s"),
+                Field("latency_s", "s, frame arrived -> rotor command written"),
+                Field("queued_s", "s, frame arrived -> the loop read it (busy before)"),
+                Field("core_tick_s", "s, core.tick: estimator, state machine, mission, scheme"),
+                Field("after_command_s", "s, after the command: the deferred NMPC solve"),
                 Field("p_b_est_world_m", "m", (3,)),
                 Field("q_IB_est_wxyz", "", (4,)),
                 Field("eta_est_rad", "rad", (2,)),
@@ -358,7 +361,7 @@ class Companion:
             FcSample(t, s.gyro_body_rad_s, s.specific_force_body_m_s2, s.rotor_speed_rad_s, s.joint_angle_rad)
         )
 
-    def _on_sensor(self, msg, t_recv: float) -> None:
+    def _on_sensor(self, msg, t_recv: float, t_read: float) -> None:
         s = decode_sensor(msg)
         t_us = self.unwrap.unwrap(s.sample_time_us)
         t = t_us * 1e-6
@@ -367,9 +370,11 @@ class Companion:
             self._wait_for_mocap()
         self._poll_mocap(t)
         rotors = s.rotor_speed_rad_s
+        t_tick = time.monotonic()
         out = self.core.tick(
             FcSample(t, s.gyro_body_rad_s, s.specific_force_body_m_s2, rotors, s.joint_angle_rad)
         )
+        t_ticked = time.monotonic()
         # one datagram: rotor and joint commands [, arm/disarm on a state change] [, the
         # lockstep ack: the SITL steps while we solve the NMPC -- it has all it needs]
         with self.fc.batched():
@@ -384,6 +389,7 @@ class Companion:
         latency = t_sent - t_recv
         self.timing.add(latency, self.campaign.failsafe.deadline_s)
         self.core.after_command()  # the deferred NMPC solve, once the commands are out
+        t_after = time.monotonic()
         for ev in out.events:
             self._statustext(ev.text, int(ev.severity))
         self._status(out, latency)
@@ -391,6 +397,9 @@ class Companion:
             t_fc_s=t,
             state=float(STATE_CODE[out.state]),
             latency_s=latency,
+            queued_s=max(t_read - t_recv, 0.0),
+            core_tick_s=t_ticked - t_tick,
+            after_command_s=t_after - t_sent,
             p_b_est_world_m=out.q_est[0:3],
             q_IB_est_wxyz=out.q_est[3:7],
             eta_est_rad=out.q_est[7:9],
@@ -472,7 +481,7 @@ class Companion:
                     mid = m.get_msgId()
                     if mid == dialect.MAVLINK_MSG_ID_DSAM_SENSOR:
                         if self.lockstep or i == newest:
-                            self._on_sensor(m, t_recv)
+                            self._on_sensor(m, t_recv, t_read)
                         else:
                             self._absorb(m)
                     elif mid == dialect.MAVLINK_MSG_ID_NAMED_VALUE_INT:
