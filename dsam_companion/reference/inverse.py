@@ -30,7 +30,9 @@ Rotor-speed references are the G~1^-1 speeds of the reference's own inverse dyna
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy.signal import butter, sosfiltfilt
@@ -87,6 +89,15 @@ def _ry(a):
     return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
 
 
+class TaskReference(NamedTuple):
+    """The end-effector task at one time (:meth:`ReferenceTable.task_at`)."""
+
+    p_e_ref_world_m: np.ndarray  # (3,)
+    n_e_ref_world: np.ndarray  # (3,) unit
+    f_n_ref_n: float
+    contact_indicator: float
+
+
 @dataclass(frozen=True)
 class ReferenceTable:
     """A sampled full-state reference on a uniform grid; ``window`` interpolates it."""
@@ -117,6 +128,20 @@ class ReferenceTable:
         """The reference at t0 + k step for k = 0 ... n_stages-1 (clamped at the end)."""
         ts = t0_s + step_s * np.arange(n_stages)
         return self.at(ts)
+
+    def task_at(self, t_s: float) -> TaskReference:
+        """The end-effector task at one time (what a flight record keeps per tick): the same
+        interpolation as :meth:`at` for four of its fields, without building a whole window."""
+        u = min(max(float(t_s) / self.dt_s, 0.0), len(self.t_s) - 1.000001)
+        i = int(u)
+        w = u - i
+        n = (1.0 - w) * self.n_e_ref_world[i] + w * self.n_e_ref_world[i + 1]
+        return TaskReference(
+            (1.0 - w) * self.p_e_ref_world_m[i] + w * self.p_e_ref_world_m[i + 1],
+            n / math.sqrt(float(n @ n)),
+            (1.0 - w) * float(self.f_n_ref_n[i]) + w * float(self.f_n_ref_n[i + 1]),
+            (1.0 - w) * float(self.contact_indicator[i]) + w * float(self.contact_indicator[i + 1]),
+        )
 
     def at(self, ts) -> ReferenceWindow:
         ts = np.atleast_1d(np.asarray(ts, dtype=float))

@@ -201,7 +201,7 @@ def run_closed_loop(
             rotor_speeds_rad_s=st.rotor_speed_rad_s,
         )
         cmd = scheme.tick(t, ci)
-        ref = reference.at(t)
+        ref = reference.task_at(t)
         p_e, R_IE = model.ee_pose(q)
         rec.append(
             t_s=t,
@@ -210,10 +210,10 @@ def run_closed_loop(
             eta_rad=q[7:9],
             p_e_world_m=p_e,
             n_e_world=R_IE[:, 0],
-            p_e_ref_world_m=ref.p_e_ref_world_m[0],
-            n_e_ref_world=ref.n_e_ref_world[0],
-            f_n_ref_n=ref.f_n_ref_n[0],
-            contact_indicator_ref=ref.contact_indicator[0],
+            p_e_ref_world_m=ref.p_e_ref_world_m,
+            n_e_ref_world=ref.n_e_ref_world,
+            f_n_ref_n=ref.f_n_ref_n,
+            contact_indicator_ref=ref.contact_indicator,
             f_normal_world_n=st.contact.normal_force_world_n,
             f_friction_world_n=st.contact.friction_force_world_n,
             f_disturbance_world_n=st.disturbance_force_world_n,
@@ -223,7 +223,7 @@ def run_closed_loop(
             nmpc_ok=float(cmd.diagnostics.nmpc_ok),
             f_ext_est_world_n=cmd.diagnostics.wrench.force_world_n,
         )
-        err = float(np.linalg.norm(p_e - ref.p_e_ref_world_m[0]))
+        err = float(np.linalg.norm(p_e - ref.p_e_ref_world_m))
         if is_diverged_state(err, q[3:7], q, v, cmd.rotor_speeds_rad_s):
             diverged = True
             break

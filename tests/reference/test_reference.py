@@ -196,3 +196,18 @@ def test_joint_input_reference_reproduces_the_joint_motion(vehicle):
     eta, eta_dot = ref.x_ref[:, 13:15], ref.x_ref[:, 15:17]
     modelled = 100.0 * (ref.u_ref[:, 4:6] - eta) - 20.0 * eta_dot  # 4-13 with the input reference
     np.testing.assert_allclose(modelled, ref.eta_ddot_rad_s2, atol=1e-9)
+
+
+@pytest.mark.parametrize("which", ["eight_reference", "wall_reference"])
+def test_task_at_agrees_with_the_window(which, request):
+    """The per-tick task lookup is the window's interpolation, on and between grid points and
+    past both ends."""
+    ref = request.getfixturevalue(which)
+    ts = np.r_[-0.1, 0.0, ref.t_s[7], np.linspace(0.0, ref.duration_s, 97) + 0.0013, ref.duration_s + 1.0]
+    w = ref.at(ts)
+    for k, t in enumerate(ts):
+        task = ref.task_at(t)
+        np.testing.assert_allclose(task.p_e_ref_world_m, w.p_e_ref_world_m[k], atol=1e-12)
+        np.testing.assert_allclose(task.n_e_ref_world, w.n_e_ref_world[k], atol=1e-12)
+        assert task.f_n_ref_n == pytest.approx(w.f_n_ref_n[k], abs=1e-12)
+        assert task.contact_indicator == pytest.approx(w.contact_indicator[k], abs=1e-12)
