@@ -27,7 +27,11 @@ BENCHES = {
     "link_budget": ["link_budget.py"],
     "runtime": ["bench_runtime.py"],
 }
-QUICK = {"nmpc": ["--calls", "300"], "inner": ["--ticks", "1500"], "plant": ["--duration", "2", "--repeats", "1"]}
+QUICK = {
+    "nmpc": ["--calls", "300"],
+    "inner": ["--ticks", "1500"],
+    "plant": ["--duration", "2", "--repeats", "1"],
+}
 
 
 def main() -> int:

@@ -16,17 +16,23 @@ from dsam_companion.io.log import read_structured_log
 from dsam_companion.runtime.loopback import Operator, _start_pose, isolated_params
 from dsam_companion.runtime.statemachine import State
 
+# Both processes run SCHED_FIFO where the user may (as the service runs the companion; the SITL
+# stands in for the flight controller's own processor), so that the real-time flight does not
+# depend on what the other test workers do on the same cores; without the right they run as usual.
+RT_PRIORITY = 10
+
 
 def test_companion_killed_in_flight_the_flight_controller_lands(tmp_path):
     camp_file, sitl_link, mocap_file, client = isolated_params(tmp_path, "sitl_eight_short")
     x, y, z, yaw = _start_pose(load_campaign(camp_file))
     sitl = subprocess.Popen(
         [sys.executable, "-m", "sitl.cli", "--clock", "realtime", "--link", sitl_link, "--mocap", mocap_file,
-         f"--start={x},{y},{z},{yaw}", "--log-dir", str(tmp_path / "sitl"), "--quiet", "--duration", "60"]
+         f"--start={x},{y},{z},{yaw}", "--log-dir", str(tmp_path / "sitl"), "--quiet", "--duration", "60",
+         "--rt-priority", str(RT_PRIORITY)]
     )  # fmt: skip
     comp = subprocess.Popen(
         [sys.executable, "-m", "dsam_companion.runtime.cli", "fly", "--campaign", camp_file,
-         "--log-dir", str(tmp_path / "comp"), "--max-duration", "60"]
+         "--log-dir", str(tmp_path / "comp"), "--max-duration", "60", "--rt-priority", str(RT_PRIORITY)]
     )  # fmt: skip
     op = Operator(client)
     try:
