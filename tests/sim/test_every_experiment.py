@@ -16,7 +16,7 @@ from dsam_companion.config.experiment import load_experiment
 from dsam_companion.sim.runner import apply_case, case_label, run_experiment, sweep_cases
 
 SHORT_S = 0.2
-METRIC_KEYS = (
+METRIC_KEYS = (  # issue 5: what metrics.json holds at least
     "ee_pos_rmse_m",
     "ee_pos_max_m",
     "ee_att_rmse_rad",

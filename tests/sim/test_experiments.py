@@ -12,6 +12,7 @@ from dsam_companion.config.core import ParameterError, params_dir
 from dsam_companion.config.experiment import load_experiment
 from dsam_companion.sim.cli import main as dsam_sim
 from dsam_companion.sim.runner import apply_case, make_trajectory, run_experiment, sweep_cases
+from tests.sim.test_every_experiment import METRIC_KEYS
 
 FILES = sorted((params_dir() / "experiments").glob("*.toml"))
 
@@ -49,18 +50,7 @@ def test_run_writes_record_metrics_and_figures(tmp_path):
     exp = dataclasses.replace(load_experiment("hover_disturbed"), duration_s=2.0)  # metrics from 1 s on
     res = run_experiment(exp, "nmpc-ff-cindi", out_dir=tmp_path)
     m = json.loads((tmp_path / "metrics.json").read_text())
-    for key in (
-        "ee_pos_rmse_m",
-        "ee_pos_max_m",
-        "ee_att_rmse_rad",
-        "ee_att_max_rad",
-        "force_normal_mean_n",
-        "force_normal_rmse_n",
-        "rotor_saturation_fraction",
-        "diverged",
-        "sim_time_s",
-        "wall_time_s",
-    ):
+    for key in METRIC_KEYS:  # the list
         assert key in m
     assert m["diverged"] is False and m["ee_pos_max_m"] < 0.05
     assert (tmp_path / "record.npz").stat().st_size > 0
