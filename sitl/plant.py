@@ -171,6 +171,11 @@ class Plant:
         self.h = 1.0 / sitl_params.physics.rate_hz
         self._ih = sitl_params.physics.rate_hz
         self.integrator = sitl_params.physics.integrator
+        sv = sitl_params.servos
+        self.pd_model_arm = sv.model == "pd_model"
+        if self.pd_model_arm and self.integrator != "semi_implicit":
+            raise ValueError("servos.model = 'pd_model' needs physics.integrator = 'semi_implicit'")
+        self._pd_kp, self._pd_kd = float(sv.pd_model_kp_per_s2), float(sv.pd_model_kd_per_s)
         self.gyroscopic = sitl_params.physics.rotor_gyroscopic
         self.surfaces = [Surface(s) for s in sitl_params.world.surfaces]
         self.ground = Ground(sitl_params.ground) if sitl_params.ground.enabled else None
@@ -369,12 +374,15 @@ class Plant:
         dyn = self.dyn
         # servo firmware tick (zero-order hold), joint torques at the start of the step
         sv = self.servos
-        if k >= self._servo_next:
-            sv.control(q[7:9])
-            self._servo_next = k + self._servo_every
-        tj1, tj2 = sv.joint_torque(q[7:9], v[6:8])
-        self._tau_joint = (tj1, tj2)
-        sv.advance_torque(h)
+        if self.pd_model_arm:
+            tj1 = tj2 = 0.0  # computed below, once the rest of the generalized force is known
+        else:
+            if k >= self._servo_next:
+                sv.control(q[7:9])
+                self._servo_next = k + self._servo_every
+            tj1, tj2 = sv.joint_torque(q[7:9], v[6:8])
+            self._tau_joint = (tj1, tj2)
+            sv.advance_torque(h)
         if self._has_disturbances:
             F_d, T_d = self.disturbances.sample(t, h)
             self._dist_F = F_d
@@ -411,6 +419,8 @@ class Plant:
         )
         fac = dyn.factor(kin)
         a = dyn.solve(kin, fac, f)
+        if self.pd_model_arm:
+            a = self._pd_model_joints(kin, fac, a, q, v)
         aBx, aBy, aBz = a[0], a[1], a[2]
         # world linear acceleration
         ax = R[0] * aBx + R[1] * aBy + R[2] * aBz
@@ -453,6 +463,24 @@ class Plant:
         self._vdot = vdot
         self._w = w1
         self._k += 1
+
+    def _pd_model_joints(self, kin, fac, a0, q, v) -> list:
+        """servos.model = 'pd_model': the joint torques that make eta_ddot = kp (goal - eta) -
+        kd eta_dot exactly this step (the accelerations are linear in them: a = a0 + M^-1 S tau,
+        S the joint rows), and the accelerations they give."""
+        dyn = self.dyn
+        c1 = dyn.solve(kin, fac, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0))
+        c2 = dyn.solve(kin, fac, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0))
+        g1, g2 = self.servos.goal
+        kp, kd = self._pd_kp, self._pd_kd
+        r1 = kp * (g1 - q[7]) - kd * v[6] - a0[6]
+        r2 = kp * (g2 - q[8]) - kd * v[7] - a0[7]
+        a11, a12, a21, a22 = c1[6], c2[6], c1[7], c2[7]  # the joint block of M^-1 (s.p.d.)
+        det = a11 * a22 - a12 * a21
+        t1 = (a22 * r1 - a12 * r2) / det
+        t2 = (a11 * r2 - a21 * r1) / det
+        self._tau_joint = (t1, t2)
+        return [a0[i] + c1[i] * t1 + c2[i] * t2 for i in range(8)]
 
     def _contact_step(self, kin, fac, vn) -> None:
         """Implicit contact at the end effector: modifies ``vn`` in place."""

@@ -156,6 +156,15 @@ class ServoParams(ParamsBase):
     viscous_friction_nm_s_per_rad: np.ndarray = spec("array", shape=(2,), ge=0.0, unit="N m s/rad")
     joint_stop_stiffness_nm_per_rad: float = spec("float", ge=0.0, unit="N m/rad", doc="beyond joint limits")
     joint_stop_damping_nm_s_per_rad: float = spec("float", ge=0.0, unit="N m s/rad")
+    model: str = spec(
+        "str",
+        choices=("dynamixel", "pd_model"),
+        doc="'dynamixel': the servo above; 'pd_model': an ideal joint that follows the PD arm "
+        "model 4-13 exactly, eta_ddot = kp (goal - eta) - kd eta_dot (computed torque from the plant's "
+        "own dynamics, no limits, friction or encoder): the thesis's simulated arm",
+    )
+    pd_model_kp_per_s2: float = spec("float", gt=0.0, unit="1/s^2", doc="'pd_model': kp of 4-13")
+    pd_model_kd_per_s: float = spec("float", ge=0.0, unit="1/s", doc="'pd_model': kd of 4-13")
 
     @property
     def tick_rad(self) -> float:

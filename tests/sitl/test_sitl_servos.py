@@ -93,3 +93,27 @@ def test_torque_disabled_leaves_the_joint_limp():
     log = fly(plant, st, (0.0, 0.0), 0.3)
     assert np.all(log[:, 5:7] == 0.0)
     assert abs(log[-1, 1]) > 0.1  # the arm falls
+
+
+def test_pd_model_servo_follows_4_13_exactly_while_the_base_moves():
+    """servos.model = 'pd_model' (the thesis's simulated arm): every step's joint acceleration is
+    kp (goal - eta) - kd eta_dot of the step's start, although the base reacts to the arm; the
+    joint angle matches the PD model integrated the same way (symplectic Euler)."""
+    params = sitl(**{"servos.model": "pd_model"})
+    kp, kd = params.servos.pd_model_kp_per_s2, params.servos.pd_model_kd_per_s
+    plant, st = held_plant(params)
+    goal = (0.6, -0.3)
+    h = 1.0 / params.physics.rate_hz
+    x, xd = np.zeros(2), np.zeros(2)
+    base_moved = 0.0
+    for _ in range(round(0.6 / h)):
+        q0, v0 = plant.state.q.copy(), plant.state.v.copy()
+        plant.step(st.command(), goal)
+        s = plant.state
+        np.testing.assert_allclose(s.v_dot[6:8], kp * (np.array(goal) - q0[7:9]) - kd * v0[6:8], atol=1e-9)
+        xdd = kp * (np.array(goal) - x) - kd * xd
+        xd = xd + h * xdd
+        x = x + h * xd
+        base_moved = max(base_moved, float(np.max(np.abs(s.v[3:6]))))
+    np.testing.assert_allclose(plant.state.q[7:9], x, atol=1e-9)
+    assert base_moved > 1e-3  # the arm's reaction turned the base: the joint torque is not trivial
