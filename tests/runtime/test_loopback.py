@@ -201,8 +201,9 @@ def test_a_ground_station_sees_heartbeat_and_status_text(tmp_path):
 
 def test_controller_status_is_sent_and_logged(loopback_run):
     """DSAM_CONTROLLER_STATUS at the campaign's 10 Hz (FC clock) in the companion's tlog: states
-    in flight order, no failsafe cause in a nominal lockstep flight other than late ticks (the
-    wall clock means nothing in lockstep), the estimated EE error of the flight, NMPC solve
+    in flight order, no failsafe cause in a nominal lockstep flight other than the wall-clock
+    ones (late ticks, a link silent for 0.1 s of wall time: in lockstep the wall clock means
+    nothing, and a loaded machine shows both), the estimated EE error of the flight, NMPC solve
     times, a deadline-miss count that only grows."""
     from dsam_companion.io.log import iter_tlog
     from dsam_companion.io.mavlink import dialect
@@ -223,7 +224,9 @@ def test_controller_status_is_sent_and_logged(loopback_run):
     firsts = [states.index(c) for c in order]
     assert firsts == sorted(firsts)
     traj = [m for m in status if m.state == STATE_CODE[State.TRAJECTORY]]
-    assert all(m.failsafe_flags & ~dialect.DSAM_FAILSAFE_FLAGS_DEADLINE_OVERRUN == 0 for m in status)
+    wall_clock = dialect.DSAM_FAILSAFE_FLAGS_DEADLINE_OVERRUN | dialect.DSAM_FAILSAFE_FLAGS_LINK_LOST
+    other = sorted({m.failsafe_flags & ~wall_clock for m in status} - {0})
+    assert not other, f"failsafe flags in a nominal flight: {other}"
     err = np.array([m.ee_pos_err_m for m in traj])
     m_loop = json.loads((out / "metrics.json").read_text())
     assert 0.0 < err.max() < 3 * m_loop["ee_pos_max_m"] + 0.01  # the estimate's view of the same flight

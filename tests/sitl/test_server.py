@@ -272,7 +272,12 @@ def test_sigint_leaves_a_complete_truth_log(tmp_path):
 def test_sigterm_while_waiting_for_the_companion(tmp_path):
     lb = Loopback(tmp_path)
     proc, run_dir = lb.start("term", "--clock", "lockstep")
-    time.sleep(1.5)
+    # SIGTERM once the SITL is up (it writes meta.json just before installing its handlers and
+    # waiting): a fixed sleep raced its start-up on a loaded machine
+    deadline = time.monotonic() + 60.0
+    while not (run_dir / "meta.json").exists() and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    time.sleep(0.5)
     proc.send_signal(signal.SIGTERM)
     assert _wait(proc, 20) == 0, lb.stderr("term")
     s = _summary(run_dir)
