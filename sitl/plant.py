@@ -76,6 +76,7 @@ class ContactState:
     friction_force_world_n: np.ndarray
     p_ee_world_m: np.ndarray
     v_ee_world_mps: np.ndarray
+    n_ee_world: np.ndarray  # (3,) the end effector's x axis (pointing direction) in the world
 
 
 @dataclass(frozen=True)
@@ -158,13 +159,19 @@ class SensorBatch:
 
 
 class Plant:
-    def __init__(self, vehicle: VehicleParams, sitl_params: SitlParams, seed: int = 0):
+    def __init__(
+        self, vehicle: VehicleParams, sitl_params: SitlParams, seed: int = 0, *, sample_sensors: bool = True
+    ):
         if not isinstance(vehicle, VehicleParams):
             raise TypeError("vehicle must be a VehicleParams (dsam_companion.config.vehicle.load_vehicle)")
         if not isinstance(sitl_params, SitlParams):
             raise TypeError("sitl_params must be a SitlParams (dsam_companion.config.sitl.load_sitl)")
         self.nominal_vehicle = vehicle
         self.params = sitl_params
+        # False: no sensor samples (IMU, mocap, encoders, rotor telemetry, the truth rows of
+        # ``sensors``) for a caller that feeds back the true state and never reads them; the
+        # physics is the same (the sensors have their own random streams)
+        self.sample_sensors = bool(sample_sensors)
         self.vehicle = true_vehicle(vehicle, sitl_params.mismatch)
         self.dyn = RigidBodyDynamics(self.vehicle)
         self.rotors = RotorSet(self.vehicle)
@@ -451,7 +458,8 @@ class Plant:
             (vn[6] - v[6]) * ih,
             (vn[7] - v[7]) * ih,
         ]
-        self._sample_sensors(t, vdot, R, kin[6])
+        if self.sample_sensors:
+            self._sample_sensors(t, vdot, R, kin[6])
         # positions: symplectic Euler, quaternion by the exponential map
         q[0] += h * vn[0]
         q[1] += h * vn[1]
@@ -701,7 +709,8 @@ class Plant:
         if contact0 is not None:
             self._contact_n, self._contact_f = tuple(contact0[0]), tuple(contact0[1])
         kin0 = self.dyn.kin(self._q)
-        self._sample_sensors(t, k1v, kin0[0], kin0[6])
+        if self.sample_sensors:
+            self._sample_sensors(t, k1v, kin0[0], kin0[6])
         self._q = qn
         self._v = vn
         self._vdot = list(k1v)
@@ -749,6 +758,8 @@ class Plant:
     def sensors(self, t_s: float | None = None) -> SensorBatch:
         """Samples delivered by ``t_s`` (default: now) and not returned before, plus the ground
         truth recorded since the last call. ``t_s`` must not be in the plant's future."""
+        if not self.sample_sensors:
+            raise RuntimeError("this Plant was built with sample_sensors=False: it has no sensor samples")
         now = self.t_s
         if t_s is None:
             t_s = now
@@ -780,7 +791,8 @@ class Plant:
             return self._state_cache[1]
         q = self._q
         kin = self.dyn.kin(q)
-        R, _, u2, _, _, se, re, _, _, _ = kin
+        R, RBA, u2, _, _, se, re, _, _, _ = kin
+        ax, ay, az = RBA[0], RBA[3], RBA[6]  # E has A's orientation: its x axis in B
         pe = np.array(
             [
                 q[0] + R[0] * re[0] + R[1] * re[1] + R[2] * re[2],
@@ -797,6 +809,13 @@ class Plant:
             friction_force_world_n=np.array(self._contact_f),
             p_ee_world_m=pe,
             v_ee_world_mps=ve,
+            n_ee_world=np.array(
+                [
+                    R[0] * ax + R[1] * ay + R[2] * az,
+                    R[3] * ax + R[4] * ay + R[5] * az,
+                    R[6] * ax + R[7] * ay + R[8] * az,
+                ]
+            ),
         )
         st = PlantState(
             t_s=self.t_s,

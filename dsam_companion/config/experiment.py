@@ -33,7 +33,12 @@ class SchemeOptions(ParamsBase):
     )
     force_in_dynamics: bool = spec("bool", doc="NMPC: reference contact force in the dynamics (4-9)")
     force_in_cost: bool = spec("bool", doc="NMPC: contact-force term in the cost (4-6, 4-28); false = noFF")
-    state_feedback: str = spec("str", choices=("truth", "ekf"), doc="ground truth or the EKF on SITL sensors")
+    state_feedback: str = spec(
+        "str",
+        choices=("truth",),
+        doc="the in-process runner feeds back the plant's true state; the EKF in the loop is the "
+        "companion's (dsam-companion loopback, sim.core_loop.fly_core)",
+    )
     arm_correction: bool = spec("bool", doc="CINDI: the eta1 correction (4-62 as adapted; false = ablation)")
     consistent_nmpc_state: bool = spec("bool", doc="CINDI: NMPC re-solved without the position INDI's tilt")
     joint_command: str = spec(

@@ -4,7 +4,9 @@ process, no transport. Used by the tests and by ``dsam-sim``.
 Per inner tick (500 Hz): read the plant's state -> ControlInput -> ``scheme.tick`` -> plant steps
 one inner period with the commands held -> one record row. State feedback ``truth`` gives the
 controller the plant's true state, and an accelerometer/gyro built from it (specific force
-R_IB^T (a_b - g_I), body rate) without noise; ``ekf`` runs the EKF on the SITL's noisy sensors.
+R_IB^T (a_b - g_I), body rate) without noise -- the only feedback here (the plant samples no
+sensors); the EKF on the SITL's noisy sensors is the companion core's (``sim.core_loop.fly_core``,
+``dsam-companion loopback``).
 """
 
 from __future__ import annotations
@@ -30,7 +32,6 @@ from ..config.sitl import SitlParams, load_sitl
 from ..config.vehicle import VehicleParams, load_vehicle
 from ..control.nmpc import NmpcReference
 from ..control.schemes import ControlInput, Scheme, build_scheme
-from ..model import DSAMModel
 from ..reference import ReferenceTable, build_reference, trajectories
 from .metrics import DIVERGENCE_EE_ERROR_M, compute_metrics, is_diverged_state, jsonable
 from .record import FlightRecord
@@ -163,7 +164,6 @@ def run_closed_loop(
     is off (``deadline_s = inf``) so that results do not depend on the machine's load."""
     from sitl.plant import Plant  # the SITL stands beside the stack
 
-    model = DSAMModel(vehicle)
     provider = ReferenceProvider(reference, controller.nmpc.horizon_steps, controller.nmpc.step_s)
     scheme = build_scheme(
         scheme_name,
@@ -176,7 +176,7 @@ def run_closed_loop(
         **(scheme_kwargs or {}),
         **{"deadline_s": math.inf, **(nmpc_kwargs or {})},
     )
-    plant = Plant(vehicle, sitl, seed=seed)
+    plant = Plant(vehicle, sitl, seed=seed, sample_sensors=False)  # the true state is fed back
     x0 = reference.x_ref[0]
     q0 = np.r_[x0[0:3], x0[6:10], x0[13:15]]
     v0 = np.r_[x0[3:6], x0[10:13], x0[15:17]]
@@ -202,14 +202,14 @@ def run_closed_loop(
         )
         cmd = scheme.tick(t, ci)
         ref = reference.task_at(t)
-        p_e, R_IE = model.ee_pose(q)
+        p_e, n_e = st.contact.p_ee_world_m, st.contact.n_ee_world  # the plant's truth
         rec.append(
             t_s=t,
             p_b_world_m=q[0:3],
             q_IB_wxyz=q[3:7],
             eta_rad=q[7:9],
             p_e_world_m=p_e,
-            n_e_world=R_IE[:, 0],
+            n_e_world=n_e,
             p_e_ref_world_m=ref.p_e_ref_world_m,
             n_e_ref_world=ref.n_e_ref_world,
             f_n_ref_n=ref.f_n_ref_n,

@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 
 from dsam_companion.model import DSAMModel
+from sitl.plant import Plant
 from sitl.rigid_body import RigidBodyDynamics
 
-from .conftest import nominal_vehicle, random_state, random_vehicle
+from .conftest import nominal_vehicle, random_state, random_vehicle, sitl
 
 CASES = [("nominal", None)] + [(f"random{s}", s) for s in (101, 102, 103, 104, 105, 106)]
 
@@ -47,3 +48,20 @@ def test_the_comparison_can_fail():
     b1 = RigidBodyDynamics(vehicle).bias(q, v)
     b2 = np.asarray(DSAMModel(other).bias(q, v)).ravel()
     assert np.max(np.abs(b1 - b2)) > 1e-4 * np.max(np.abs(b1))
+
+
+@pytest.mark.parametrize("name,seed", CASES[:4])
+def test_end_effector_pose_agrees_with_model(name, seed):
+    """The plant's end-effector position and pointing direction (what the runner records as the
+    truth) against the model's ee_pose, at random configurations."""
+    rng = np.random.default_rng(seed if seed is not None else 11)
+    vehicle = nominal_vehicle() if seed is None else random_vehicle(rng)
+    plant = Plant(vehicle, sitl(), seed=0)
+    model = DSAMModel(vehicle)
+    for _ in range(6):
+        q, _ = random_state(rng, speed=0.0)
+        plant.reset(q)
+        st = plant.state
+        p_m, R_m = model.ee_pose(q)
+        np.testing.assert_allclose(st.contact.p_ee_world_m, np.asarray(p_m).ravel(), atol=1e-12)
+        np.testing.assert_allclose(st.contact.n_ee_world, np.asarray(R_m)[:, 0], atol=1e-12)

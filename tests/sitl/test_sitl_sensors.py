@@ -255,3 +255,23 @@ def test_sensor_delay_in_the_plant_shows_older_physics():
         assert np.allclose(
             s.gyro_rad_s_body - params.imu.gyro_bias_initial_rad_s, b.truth.v[k, 3:6], atol=1e-12
         )
+
+
+def test_a_plant_without_sensors_flies_the_same_and_says_so():
+    """sample_sensors=False (the in-process runner's truth feedback): the same physics, and a
+    clear error instead of an empty sensor batch."""
+    params = sitl("hover_disturbance")
+    runs = []
+    for sample in (True, False):
+        plant = Plant(nominal_vehicle(), params, seed=3, sample_sensors=sample)
+        q0 = np.array([0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.3, 0.0])
+        plant.reset(q0)
+        w = plant.hover_rotor_speeds(q0)
+        for _ in range(400):
+            plant.step(w * 1.01, (0.5, -0.2), 0.002)
+        runs.append((plant.state.q.copy(), plant.state.v.copy()))
+        if not sample:
+            with pytest.raises(RuntimeError, match="sample_sensors=False"):
+                plant.sensors()
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
