@@ -551,7 +551,7 @@ class Scheme:
         self._solve_nmpc(t_s, inp, k)
         return True
 
-    def _prepare_solve(self, t_s: float, inp: ControlInput) -> tuple[np.ndarray, Any]:
+    def _solve_nmpc(self, t_s: float, inp: ControlInput, tick: int | None = None) -> None:
         x0 = self.nmpc_initial_state(inp)
         ref = self.reference(t_s)
         if not (dataclasses.is_dataclass(ref) and hasattr(ref, "F_hat")):
@@ -572,14 +572,9 @@ class Scheme:
             ref = dataclasses.replace(ref, F_hat=F_hat, F_dist=F_dist, M_dist=M_dist)
         else:
             ref = dataclasses.replace(ref, F_hat=F_hat)
-        return x0, ref
-
-    def _solve_nmpc(self, t_s: float, inp: ControlInput, tick: int | None = None) -> None:
-        x0, ref = self._prepare_solve(t_s, inp)
-        self._adopt(self.nmpc.solve(x0, ref), x0, self.n_ticks if tick is None else tick)
-
-    def _adopt(self, sol: Any, x0: np.ndarray, tick: int) -> None:
+        sol = self.nmpc.solve(x0, ref)
         self.n_nmpc_solves += 1
+        tick = self.n_ticks if tick is None else tick
         if self._plan_usable(sol):
             self._rejected = False
             self._use_plan(sol, tick)
