@@ -54,45 +54,43 @@ def main() -> int:
     ):
         if k in m:
             print(f"  {k:30s} {m[k]}")
-    _breakdown(out / "companion")
+    _breakdown(out)
     return code
 
 
-def _breakdown(log_dir: Path) -> None:
+def _breakdown(out: Path) -> None:
     """Where a flying tick's time goes (the companion's tick log), by tick kind."""
     import numpy as np
 
+    from dsam_companion.config.campaign import load_campaign
     from dsam_companion.io.log import read_structured_log
-    from dsam_companion.io.mavlink import dialect
+    from dsam_companion.runtime.companion import STATE_CODE
+    from dsam_companion.runtime.statemachine import FLYING
 
     try:
-        tick = read_structured_log(log_dir)["tick"]
+        tick = read_structured_log(out / "companion")["tick"]
+        deadline_s = load_campaign(out / "params" / "campaign.toml").failsafe.deadline_s
     except (OSError, KeyError, ValueError) as exc:
         print(f"  (no tick log: {exc})")
         return
-    flying = np.isin(
-        tick["state"],
-        [
-            dialect.DSAM_COMPANION_STATE_TAKEOFF,
-            dialect.DSAM_COMPANION_STATE_HOVER,
-            dialect.DSAM_COMPANION_STATE_TRAJECTORY,
-            dialect.DSAM_COMPANION_STATE_LAND,
-        ],
-    )
-    nmpc = tick["after_command_s"] > 2e-4  # the ticks whose NMPC solve ran after the command
+    flying = np.isin(tick["state"], [STATE_CODE[s] for s in FLYING])
+    nmpc = tick["nmpc_solved"] > 0.5
     after = np.r_[False, nmpc[:-1]]
     kinds = (
         ("NMPC ticks", flying & nmpc),
         ("the tick after", flying & after),
         ("other ticks", flying & ~nmpc & ~after),
     )
-    print("  in flight, ms (median / p99):       queued   core.tick   after cmd    latency   > 2 ms")
+    print(
+        "  in flight, ms (median / p99):       queued   core.tick   after cmd    latency   "
+        f"> {deadline_s * 1e3:g} ms"
+    )
     for name, sel in kinds:
         if not sel.any():
             continue
         cols = [tick[c][sel] * 1e3 for c in ("queued_s", "core_tick_s", "after_command_s", "latency_s")]
         cells = "  ".join(f"{np.median(c):5.2f}/{np.percentile(c, 99):5.2f}" for c in cols)
-        miss = float(np.mean(tick["latency_s"][sel] > 2e-3))
+        miss = float(np.mean(tick["latency_s"][sel] > deadline_s))
         print(f"  {name:16s} n={int(sel.sum()):5d}  {cells}   {100 * miss:5.1f} %")
 
 
