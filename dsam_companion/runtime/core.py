@@ -215,8 +215,7 @@ class CompanionCore:
         return w, eta
 
     def _check_new_plan(self, t_s: float) -> None:
-        """Report a new NMPC plan that is a fallback (however it was solved: in the tick, after
-        the command)."""
+        """Report a new NMPC plan that is a fallback (solved in the tick or after the command)."""
         n = self.scheme.n_nmpc_solves
         if n == self._solves_seen:
             return
@@ -231,8 +230,8 @@ class CompanionCore:
     # -- the tick ---------------------------------------------------------------------------------
     def after_command(self) -> None:
         """Once the tick's commands are out: the NMPC solve the tick deferred (every 5th tick in
-        flight; see ``CoreOptions.nmpc_after_command``). A fallback plan is
-        reported (its event goes out with the next tick's)."""
+        flight; see ``CoreOptions.nmpc_after_command``). A fallback plan is reported (its event
+        goes out with the next tick's)."""
         if self.scheme.finish_tick():
             self._check_new_plan(self._t_last_tick)
 
