@@ -85,6 +85,21 @@ class TelemetryParams(ParamsBase):
 
 
 @dataclass(frozen=True)
+class ScheduleParams(ParamsBase):
+    _section: ClassVar[str] = "schedule"
+    nmpc_plan_delay_ticks: int = spec(
+        "int",
+        ge=1,
+        le=5,
+        doc=(
+            "inner ticks from an NMPC tick to the first tick flying its plan; 1: the solve runs "
+            "after the tick's command and blocks the loop; 2..5: the compiled step runs on a "
+            "worker thread beside the ticks and x0 is predicted to the plan's start"
+        ),
+    )
+
+
+@dataclass(frozen=True)
 class CampaignParams(ParamsBase):
     name: str = spec("str")
     description: str = spec("str")
@@ -101,6 +116,7 @@ class CampaignParams(ParamsBase):
     failsafe: FailsafeParams = section()
     clock: ClockParams = section()
     telemetry: TelemetryParams = section()
+    schedule: ScheduleParams = section()
 
     def check(self) -> None:
         if self.mission.climb_speed_mps <= 0:

@@ -114,6 +114,16 @@ class FilterParams(ParamsBase):
     )
     f_outer_cutoff: Frequency = spec("frequency", doc="position INDI filter (linear acceleration)")
     f_allo_cutoff: Frequency = spec("frequency", doc="allocation rotor-speed filter")
+    rotor_speed_delay_ticks: int = spec(
+        "int",
+        ge=0,
+        le=10,
+        doc=(
+            "inner ticks the measured rotor speeds are held back before every filter, so that the "
+            "rotor torque they give lines up in time with the angular acceleration differenced "
+            "from the gyro (INDI synchronisation)"
+        ),
+    )
 
 
 @dataclass(frozen=True)

@@ -120,6 +120,8 @@ controller should not silently fly on a garbage reference.
 from __future__ import annotations
 
 import math
+import os
+import threading
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -648,6 +650,87 @@ def _hpipm_options(user: dict | None) -> dict:
 # ---------------------------------------------------------------------------------------------
 # the controller
 # ---------------------------------------------------------------------------------------------
+@dataclass
+class _Step:
+    """One step's checked inputs and warm start (``NmpcFF._begin``)."""
+
+    t0: float  # time.perf_counter() at the start
+    x0: np.ndarray
+    P: np.ndarray
+    F_hat: np.ndarray
+    Xg: np.ndarray
+    Ug: np.ndarray
+    shift_s: float
+    step_size: float
+
+
+class _Worker:
+    """The thread that runs an :class:`NmpcFF`'s compiled step for :meth:`NmpcFF.start`. It only
+    calls the ctypes function (which releases the GIL), so it never competes with the caller's
+    Python. A daemon thread: a process that exits mid-step does not wait for it. It always runs
+    under the normal time-sharing policy (SCHED_OTHER), even when it was started from a
+    real-time control thread: the control thread must preempt it, never wait for it."""
+
+    def __init__(self, fn):
+        self._fn = fn
+        self._go = threading.Semaphore(0)
+        self._done = threading.Event()
+        self._done.set()
+        self.result: tuple[int, float, float] = (-1, math.nan, math.nan)  # rc, call start, call end
+        self._thread = threading.Thread(target=self._loop, name="nmpc-rti", daemon=True)
+        self._thread.start()
+
+    def submit(self) -> None:
+        self._done.clear()
+        self._go.release()
+
+    def wait(self, timeout_s: float | None) -> bool:
+        return self._done.wait(timeout_s)
+
+    def _loop(self) -> None:
+        fn, perf = self._fn, time.perf_counter
+        policy = getattr(os, "sched_getscheduler", None)
+        if policy is not None and policy(0) != os.SCHED_OTHER:  # pid 0: this thread (Linux)
+            try:
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            except OSError:
+                pass
+        while True:
+            self._go.acquire()
+            t = perf()
+            try:
+                rc = fn()
+            except BaseException:  # noqa: BLE001 -- ctypes raises nothing here; never leave a waiter hanging
+                rc = -1
+            self.result = (rc, t, perf())
+            self._done.set()
+
+
+class NmpcJob:
+    """A step started by :meth:`NmpcFF.start`."""
+
+    def __init__(self, solver: NmpcFF | None, step: _Step | None, solution: NmpcSolution | None = None):
+        self._solver = solver
+        self.step = step
+        self._solution = solution
+
+    @classmethod
+    def finished(cls, solution: NmpcSolution) -> NmpcJob:
+        return cls(None, None, solution)
+
+    def done(self) -> bool:
+        """Whether ``result()`` would return without waiting."""
+        return self._solution is not None or self._solver._worker.wait(0.0)
+
+    def result(self, timeout_s: float | None = None) -> NmpcSolution | None:
+        """The step's solution (or fallback, as :meth:`NmpcFF.solve` returns it), waiting up to
+        ``timeout_s`` (None: as long as it takes); None if it is still running then. Taking it
+        again returns the same solution."""
+        if self._solution is None:
+            self._solution = self._solver._collect(self, timeout_s)
+        return self._solution
+
+
 class NmpcFF:
     """The NMPC-FF controller (see module doc). ``solve(x0, ref)`` runs one RTI step.
 
@@ -739,6 +822,8 @@ class NmpcFF:
                     stacklevel=2,
                 )
         self.codegen = self._compiled is not None
+        self._worker: _Worker | None = None  # started by the first start()
+        self._job: NmpcJob | None = None
         if self.codegen:
             self._rti = self._compiled.function
             f = self._rti
@@ -891,7 +976,12 @@ class NmpcFF:
         return time.perf_counter() - t
 
     def reset(self):
-        """Forget the warm start and the failure history."""
+        """Forget the warm start and the failure history (a job in flight is waited for and
+        dropped)."""
+        job = getattr(self, "_job", None)
+        if job is not None:
+            self._worker.wait(None)
+            self._job = None
         self._w_dist = np.zeros(6)  # [F_dist; M_dist] of the current solve
         self._Xg = None  # (N, 17): warm start x_1..x_N (last valid iterate)
         self._Ug = None  # (N, 6)
@@ -970,35 +1060,45 @@ class NmpcFF:
                 return X, Ug
         return np.tile(x0, (self.N, 1)), Ug
 
+    def _load(self, x0, Xg, Ug, P, F_hat, step_size) -> None:
+        """Write one step's inputs into the compiled function's buffers."""
+        b_in = self._buf_in
+        b_in[0][:] = x0
+        b_in[1][:] = Xg.reshape(-1)  # (N, 17) C order == CasADi's column-major 17 x N
+        b_in[2][:] = Ug.reshape(-1)
+        b_in[3][:] = P.reshape(-1)
+        b_in[4][:] = F_hat
+        b_in[5][:] = self.theta
+        b_in[5][36] = step_size
+        b_in[6][:] = self._w_dist
+
+    def _outputs(self, rc: int):
+        """(X (N,17), U (N,6), cost, max_gap, status, iters) of the compiled call that returned
+        ``rc``; X is None if the compiled function itself reported an error."""
+        if rc != 0:
+            return None, None, float("nan"), float("nan"), -1, -1
+        b_out = self._buf_out
+        status, iters = self._compiled.qp_info()[0:2]
+        return (
+            b_out[0].reshape(self.N, NX).copy(),
+            b_out[1].reshape(self.N, NU).copy(),
+            float(b_out[2][0]),
+            float(b_out[3][0]),
+            status,
+            iters,
+        )
+
     def _call(self, x0, Xg, Ug, P, F_hat, step_size=1.0):
-        wd = self._w_dist
         """One RTI step from the guess (Xg: x_1..x_N, Ug: u_0..u_{N-1}).
         Returns (X (N,17), U (N,6), cost, max_gap, status, iters); X is None if the compiled
         function itself reported an error."""
         if self.codegen:
-            b_in, b_out = self._buf_in, self._buf_out
-            b_in[0][:] = x0
-            b_in[1][:] = Xg.reshape(-1)  # (N, 17) C order == CasADi's column-major 17 x N
-            b_in[2][:] = Ug.reshape(-1)
-            b_in[3][:] = P.reshape(-1)
-            b_in[4][:] = F_hat
-            b_in[5][:] = self.theta
-            b_in[5][36] = step_size
-            b_in[6][:] = wd
+            self._load(x0, Xg, Ug, P, F_hat, step_size)
             t = time.perf_counter()
             rc = self._run()
             self.last_compiled_call_s = time.perf_counter() - t
-            if rc != 0:
-                return None, None, float("nan"), float("nan"), -1, -1
-            status, iters = self._compiled.qp_info()[0:2]
-            return (
-                b_out[0].reshape(self.N, NX).copy(),
-                b_out[1].reshape(self.N, NU).copy(),
-                float(b_out[2][0]),
-                float(b_out[3][0]),
-                status,
-                iters,
-            )
+            return self._outputs(rc)
+        wd = self._w_dist
         h, g, a, b, lbx, ubx, cost, gap = self._qp_build(x0, Xg.T, Ug.T, P.T, F_hat, self.theta, wd)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -1008,22 +1108,8 @@ class NmpcFF:
         X, U = self._update(Xg.T, Ug.T, sol["x"], step_size)
         return np.asarray(X).T.copy(), np.asarray(U).T.copy(), float(cost), float(gap), status, iters
 
-    def solve(
-        self,
-        x0,
-        ref: NmpcReference,
-        *,
-        iterations: int = 1,
-        shift_s: float | None = None,
-        step_size: float = 1.0,
-    ) -> NmpcSolution:
-        """One RTI step from the measured state ``x0`` (17,) for the reference ``ref``.
-
-        ``iterations`` > 1 runs that many SQP iterations at this x0 (tests, initialisation);
-        ``shift_s`` is how far the previous solution is advanced for the warm start (default:
-        ``self.shift_s``, one NMPC period); ``step_size`` in (0, 1] damps the SQP step (1: the
-        plain Gauss–Newton RTI; see the module doc on local convergence). Never raises for numerical trouble (see the module
-        doc for the fallbacks); raises ValueError for malformed inputs."""
+    def _begin(self, x0, ref: NmpcReference, shift_s, step_size) -> _Step:
+        """Validate one step's inputs and form its warm start."""
         t0 = time.perf_counter()
         x0 = self._check_x0(x0)
         P = ref.stage_matrix(self.N)
@@ -1046,18 +1132,84 @@ class NmpcFF:
         else:  # the last valid iterate, advanced by the time since it was computed
             Xg, Ug = self._shift(self._Xg, self._Ug, self._x0_prev, (self._pending_s + shift) / self.step_s)
             self._align_quaternions(x0, Xg)
-        status, iters, cost, gap, finite = -1, -1, float("nan"), float("nan"), False
-        X = U = None
+        return _Step(t0, x0, P, F_hat, Xg, Ug, shift, float(step_size))
+
+    def solve(
+        self,
+        x0,
+        ref: NmpcReference,
+        *,
+        iterations: int = 1,
+        shift_s: float | None = None,
+        step_size: float = 1.0,
+    ) -> NmpcSolution:
+        """One RTI step from the measured state ``x0`` (17,) for the reference ``ref``.
+
+        ``iterations`` > 1 runs that many SQP iterations at this x0 (tests, initialisation);
+        ``shift_s`` is how far the previous solution is advanced for the warm start (default:
+        ``self.shift_s``, one NMPC period); ``step_size`` in (0, 1] damps the SQP step (1: the
+        plain Gauss–Newton RTI; see the module doc on local convergence). Never raises for numerical trouble (see the module
+        doc for the fallbacks); raises ValueError for malformed inputs."""
+        st = self._begin(x0, ref, shift_s, step_size)
+        Xg, Ug = st.Xg, st.Ug
+        out = None
         for _ in range(max(1, int(iterations))):
-            X, U, cost, gap, status, iters = self._call(x0, Xg, Ug, P, F_hat, step_size)
+            out = self._call(st.x0, Xg, Ug, st.P, st.F_hat, step_size)
+            X, U, cost, _, status, _ = out
             finite = X is not None and bool(
                 np.all(np.isfinite(X)) and np.all(np.isfinite(U)) and np.isfinite(cost)
             )
             if status != 0 or not finite:
                 break
             Xg, Ug = X, U
+        t = time.perf_counter()
+        sol = self._conclude(st, out, t - st.t0)
+        sol.solve_time_s += time.perf_counter() - t  # the whole call
+        return sol
+
+    def start(self, x0, ref: NmpcReference, *, shift_s: float | None = None) -> NmpcJob:
+        """:meth:`solve` (one RTI iteration) in the background: the inputs are checked and the
+        warm start formed now, in the caller's thread; the compiled step runs on the solver's
+        worker thread (ctypes releases the GIL, so the caller's thread keeps running Python
+        meanwhile); :meth:`NmpcJob.result` waits for it and concludes the step exactly as
+        ``solve`` does. One job at a time: take its result before the next ``start``,
+        ``solve`` or ``reset``. Without the compiled solver the step runs here and now."""
+        if self._job is not None:
+            raise RuntimeError("NmpcFF.start: the previous job's result() was not taken")
+        if not self.codegen:
+            return NmpcJob.finished(self.solve(x0, ref, shift_s=shift_s))
+        st = self._begin(x0, ref, shift_s, 1.0)
+        self._load(st.x0, st.Xg, st.Ug, st.P, st.F_hat, 1.0)
+        if self._worker is None:
+            self._worker = _Worker(self._run)
+        self._job = job = NmpcJob(self, st)
+        self._worker.submit()
+        return job
+
+    def _collect(self, job: NmpcJob, timeout_s: float | None) -> NmpcSolution | None:
+        if not self._worker.wait(timeout_s):
+            return None
+        rc, t_call0, t_call1 = self._worker.result
+        self._job = None
+        self.last_compiled_call_s = t_call1 - t_call0
+        st = job.step
+        # the step's own time: from its start to the compiled call's end, plus the conclusion
+        # (not the time the caller let the finished job wait)
+        t = time.perf_counter()
+        sol = self._conclude(st, self._outputs(rc), t_call1 - st.t0)
+        sol.solve_time_s += time.perf_counter() - t
+        return sol
+
+    def _conclude(self, st: _Step, out, elapsed_s: float) -> NmpcSolution:
+        """The solution (or fallback) of a step whose last call returned ``out`` after
+        ``elapsed_s`` of work; updates the warm start and the failure history."""
+        X, U, cost, gap, status, iters = out
+        finite = X is not None and bool(
+            np.all(np.isfinite(X)) and np.all(np.isfinite(U)) and np.isfinite(cost)
+        )
+        x0, shift = st.x0, st.shift_s
         qp_ok = status == 0 and finite
-        late = (time.perf_counter() - t0) > self.deadline_s
+        late = elapsed_s > self.deadline_s
         if qp_ok:  # a valid iterate, even if late, is the next warm start
             self._Xg, self._Ug, self._x0_prev = X, U, x0
             self._pending_s = 0.0
@@ -1073,16 +1225,16 @@ class NmpcFF:
                 status=status,
                 status_str=STATUS_NAMES.get(status, f"hpipm_{status}"),
                 ok=True,
-                solve_time_s=time.perf_counter() - t0,
+                solve_time_s=elapsed_s,
                 iterations=iters,
                 cost=cost,
                 max_gap=gap,
             )
             self._last_good = sol
             return sol
-        return self._fallback(x0, shift, qp_ok, status, iters, cost, gap, t0)
+        return self._fallback(x0, shift, qp_ok, status, iters, cost, gap, elapsed_s)
 
-    def _fallback(self, x0, shift, qp_ok, status, iters, cost, gap, t0) -> NmpcSolution:
+    def _fallback(self, x0, shift, qp_ok, status, iters, cost, gap, elapsed_s) -> NmpcSolution:
         if qp_ok:
             reason = "late"
         elif status == 0:
@@ -1106,7 +1258,7 @@ class NmpcFF:
                 status=status,
                 status_str=reason,
                 ok=False,
-                solve_time_s=time.perf_counter() - t0,
+                solve_time_s=elapsed_s,
                 iterations=iters,
                 fallback_used="shifted",
                 cost=cost,
@@ -1123,7 +1275,7 @@ class NmpcFF:
             status=status,
             status_str=reason,
             ok=False,
-            solve_time_s=time.perf_counter() - t0,
+            solve_time_s=elapsed_s,
             iterations=iters,
             fallback_used="hover",
             cost=cost,

@@ -103,16 +103,27 @@ its result is used in that same tick (no latency is modelled). With ``nmpc_after
 returns its command from the plan in use and the solve, from that tick's state, runs in
 :meth:`Scheme.finish_tick`, which the caller invokes once the command is out; the new plan is
 flown from the next tick on, indexed from the tick whose state it started from (one inner
-period, 2 ms, later than in-tick). Never later: measured (SITL hover, CINDI), a plan flown 3
-inner ticks late doubles the EE error and 5 ticks late makes it 20x, so a solve is never left
-running beside the ticks. (A worker thread was measured too: the solver's Python side then
-contends for the GIL with the tick and both got slower.) A caller that never calls
+period, 2 ms, later than in-tick). With ``nmpc_plan_delay_ticks`` = d > 1 (the companion: 2)
+``finish_tick`` only starts the step (:meth:`NmpcFF.start`: inputs and warm start here, the
+compiled step on the solver's worker thread, which holds no GIL while it runs) and the plan is
+taken at the start of tick k + d, waiting for it if need be (deterministic: lockstep flights
+repeat exactly). So that such a plan is flown as a delay-1 plan would be, its x0 is the state of
+tick k predicted d - 1 ticks ahead (:meth:`Scheme._predict_state`), its reference is read at that
+time and its age counts from tick k + d - 1. Plain late plans are harmful: measured in process
+(0.6 m eight, no rotor-speed synchronisation delay), a plan flown 2 ticks after its solve's tick
+raised the CINDI / INDI EE RMSE from 0.34 / 0.67 to 3.4 / 4.0 cm, with the prediction 0.45 / 0.79;
+with the sim tuning's 2-tick synchronisation delay (below) and the prediction 0.34 / 0.73.
+A caller that never calls
 ``finish_tick`` gets the solve at the start of the next tick (same plan, same inputs). The very
 first solve after ``reset`` always runs in the tick (there is no plan yet). Between solves the plan is held: the virtual inputs are the plan's first-interval
 accelerations (x_1 - x_0) / step_s, the attitude reference q_b^r and w^r are the plan's second
 state (4-3-3), and the NMPC input u0 is held. The wrench estimate is refreshed on NMPC ticks.
 
 Signals and filters (one :class:`~dsam_companion.estimation.lowpass.FilterBank` at the inner rate):
+
+Every rotor-speed measurement is first held back ``filters.rotor_speed_delay_ticks`` ticks (INDI
+synchronisation: the rotor torque must not be newer than the angular acceleration differenced from
+the gyro it is compared with; reasons and measurements in ``params/controller/sim.toml``).
 
 * group ``att`` (f_att): rotor speeds -> tau_b,f (4-42); base acceleration (world) -> v_dot_f;
   d/dt gyro -> w_dot_f; d/dt eta_dot -> eta_ddot_f.
@@ -143,6 +154,7 @@ by ``solve`` propagates (a bug, not a solver failure).
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 from collections.abc import Callable
@@ -160,6 +172,7 @@ from .allocation import AllocationResult, NewtonAllocator
 from .indi import (
     NX,
     X_ETA,
+    X_ETA_DOT,
     X_Q,
     X_W,
     MassMatrix,
@@ -324,6 +337,7 @@ class Scheme:
         servo_time_constant_s: float = 0.05,
         servo_lead_s: float = 0.0,
         nmpc_after_command: bool = False,
+        nmpc_plan_delay_ticks: int = 1,
         disturbance_model: bool | None = None,
     ):
         if name not in SCHEME_NAMES:
@@ -358,6 +372,14 @@ class Scheme:
             )
         self.servo_lead_s = float(servo_lead_s)
         self.nmpc_after_command = bool(nmpc_after_command)
+        n_nmpc = controller.rates.inner_ticks_per_nmpc
+        if not (isinstance(nmpc_plan_delay_ticks, int) and 1 <= nmpc_plan_delay_ticks <= n_nmpc):
+            raise ValueError(
+                f"nmpc_plan_delay_ticks must be an integer in [1, {n_nmpc}], got {nmpc_plan_delay_ticks!r}"
+            )
+        if nmpc_plan_delay_ticks > 1 and not self.nmpc_after_command:
+            raise ValueError("nmpc_plan_delay_ticks > 1 needs nmpc_after_command=True")
+        self.nmpc_plan_delay_ticks = nmpc_plan_delay_ticks
         if disturbance_model is None:
             disturbance_model = name in controller.nmpc.disturbance_model_schemes
         self.disturbance_model = bool(disturbance_model)
@@ -440,6 +462,11 @@ class Scheme:
         self._free_flight = 1.0
         self._dist_wrench = np.zeros(6)  # [F_dist (world, N); M_dist (B, N m)] of the last solve
         self._pending = None  # (t_s, ControlInput, R_IB, filter outputs, M, tick) of a deferred solve
+        self._w_hist = collections.deque(maxlen=self.controller.filters.rotor_speed_delay_ticks + 1)
+        job = getattr(self, "_job", None)
+        if job is not None:  # a background solve in flight: let it end, drop its plan
+            job[0]()
+        self._job = None  # (result(), tick, x0) of a solve whose plan is not flown yet
 
     @property
     def wrench(self) -> WrenchEstimate:
@@ -542,7 +569,8 @@ class Scheme:
 
     def finish_tick(self) -> bool:
         """Run the NMPC solve deferred by the last tick (``nmpc_after_command``); returns whether
-        there was one. Its plan is used from the next tick on."""
+        there was one. Its plan is flown from ``nmpc_plan_delay_ticks`` ticks after that tick
+        (with a delay > 1 the solve is only started here and runs in the background)."""
         pending, self._pending = self._pending, None
         if pending is None:
             return False
@@ -551,8 +579,43 @@ class Scheme:
         self._solve_nmpc(t_s, inp, k)
         return True
 
+    def _adopt_job(self) -> None:
+        """Fly the background solve's plan (waiting for it if it is still running)."""
+        result, tick, x0 = self._job
+        self._job = None
+        self._adopt(result(), tick, x0)
+
+    def _predict_state(self, x: np.ndarray, dt_s: float) -> np.ndarray:
+        """x (17,) advanced by ``dt_s`` with the accelerations the inner loops are making the
+        vehicle follow: the plan's angular acceleration where an attitude INDI tracks it (both
+        INDI schemes), its base acceleration where the position INDI tracks it (CINDI); every
+        other rate held (the servo-driven joints, NMPC-FF's base). Attitude on SO(3). Measured,
+        in-process, plans flown two ticks after their solve's tick: predicting with the plan's
+        joint acceleration (a position servo does not follow the PD model) or with NMPC-FF-INDI's
+        base acceleration (no loop tracks it) made the EE error worse than holding those rates."""
+        h = 0.5 * dt_s * dt_s
+        vi = self._vi
+        out = x.copy()
+        out[0:3] += dt_s * x[3:6]
+        out[X_ETA] += dt_s * x[X_ETA_DOT]
+        if self.name == "nmpc-ff-cindi":
+            out[0:3] += h * vi.v_dot_world
+            out[3:6] += dt_s * vi.v_dot_world
+        if self.name == "nmpc-ff":
+            out[X_Q] = quat_mul(x[X_Q], quat_from_rotvec(dt_s * x[X_W]))
+        else:
+            out[X_Q] = quat_mul(x[X_Q], quat_from_rotvec(dt_s * x[X_W] + h * vi.omega_dot_body))
+            out[X_W] += dt_s * vi.omega_dot_body
+        return out
+
     def _solve_nmpc(self, t_s: float, inp: ControlInput, tick: int | None = None) -> None:
         x0 = self.nmpc_initial_state(inp)
+        lead = self.nmpc_plan_delay_ticks - 1 if tick is not None else 0
+        if lead:  # a plan first flown at tick + delay starts one tick before that (as with delay 1)
+            dt = lead / self.inner_rate_hz
+            x0 = self._predict_state(x0, dt)
+            t_s += dt
+            tick += lead
         ref = self.reference(t_s)
         if not (dataclasses.is_dataclass(ref) and hasattr(ref, "F_hat")):
             raise TypeError(
@@ -572,9 +635,18 @@ class Scheme:
             ref = dataclasses.replace(ref, F_hat=F_hat, F_dist=F_dist, M_dist=M_dist)
         else:
             ref = dataclasses.replace(ref, F_hat=F_hat)
-        sol = self.nmpc.solve(x0, ref)
+        if lead:  # deferred: flown from tick + 1 (= the solve's tick + delay)
+            start = getattr(self.nmpc, "start", None)
+            if callable(start):  # in the background (NmpcFF.start)
+                self._job = (start(x0, ref).result, tick, x0)
+            else:
+                sol = self.nmpc.solve(x0, ref)
+                self._job = (lambda: sol, tick, x0)
+            return
+        self._adopt(self.nmpc.solve(x0, ref), self.n_ticks if tick is None else tick, x0)
+
+    def _adopt(self, sol: Any, tick: int, x0: np.ndarray) -> None:
         self.n_nmpc_solves += 1
-        tick = self.n_ticks if tick is None else tick
         if self._plan_usable(sol):
             self._rejected = False
             self._use_plan(sol, tick)
@@ -629,10 +701,14 @@ class Scheme:
             raise TypeError(f"tick needs a ControlInput, got {type(inp).__name__}")
         if self._pending is not None:  # the caller did not call finish_tick after the last tick
             self.finish_tick()
+        if self._job is not None and self.n_ticks > self._job[1]:
+            self._adopt_job()
         q, v = inp.q, inp.v
         R = quat_to_rot(q[3:7])
         f = inp.specific_force_body_mps2
-        w_meas = inp.rotor_speeds_rad_s
+        w_hist = self._w_hist  # rotor speeds held back by filters.rotor_speed_delay_ticks
+        w_hist.append(inp.rotor_speeds_rad_s)
+        w_meas = w_hist[0]
         thrust_z = float(self._G1t_thrust @ (w_meas * w_meas))
         y = self.filters.update(
             omega_p=w_meas,
@@ -775,6 +851,7 @@ def build_scheme(
     servo_time_constant_s: float = 0.05,
     servo_lead_s: float = SERVO_LEAD_S,
     nmpc_after_command: bool = False,
+    nmpc_plan_delay_ticks: int = 1,
     disturbance_model: bool | None = None,
     nmpc: NmpcSolver | None = None,
     **nmpc_kwargs,
@@ -798,5 +875,6 @@ def build_scheme(
         servo_time_constant_s=servo_time_constant_s,
         servo_lead_s=servo_lead_s,
         nmpc_after_command=nmpc_after_command,
+        nmpc_plan_delay_ticks=nmpc_plan_delay_ticks,
         disturbance_model=disturbance_model,
     )

@@ -113,6 +113,7 @@ def build_core(campaign: CampaignParams) -> CompanionCore:
         timeouts=FailsafeTimeouts(
             fs.mocap_timeout_s, fs.hold_timeout_s, fs.imu_timeout_s, fs.joints_timeout_s
         ),
+        nmpc_plan_delay_ticks=campaign.schedule.nmpc_plan_delay_ticks,
     )
     return CompanionCore(vehicle, controller, estimation, table, options)
 

@@ -97,6 +97,9 @@ class CoreOptions:
     # the NMPC tick's command goes out before the solve (Scheme.nmpc_after_command): the caller
     # calls after_command() once the tick's commands are sent
     nmpc_after_command: bool = True
+    # the tick (after the NMPC tick) whose command is the first from the new plan; > 1: the
+    # compiled step runs on the solver's worker thread meanwhile (Scheme.nmpc_plan_delay_ticks)
+    nmpc_plan_delay_ticks: int = 1
     nmpc_kwargs: dict = field(default_factory=dict)
 
 
@@ -131,6 +134,7 @@ class CompanionCore:
             self.mission,
             coupling=opt.coupling,
             nmpc_after_command=opt.nmpc_after_command,
+            nmpc_plan_delay_ticks=opt.nmpc_plan_delay_ticks,
             **opt.nmpc_kwargs,
         )
         self._mocap: list = []

@@ -46,10 +46,16 @@ def fly_core(
     on_tick: Callable[[float, TickOutput], list[tuple[float, Command]] | None] | None = None,
     dt_s: float = 0.002,
     mocap_filter: Callable[[object], bool] | None = None,
+    command_delay_ticks: int = 0,
 ) -> CoreFlight:
     """Fly for ``duration_s``; ``script`` holds operator commands (time, command);
     ``on_tick(t, out)`` may return more commands to issue at the next tick;
-    ``mocap_filter(sample) -> bool`` drops poses (simulated link loss) when it returns False."""
+    ``mocap_filter(sample) -> bool`` drops poses (simulated link loss) when it returns False;
+    ``command_delay_ticks`` > 0: the plant gets each command that many inner periods late (as a
+    real-time link delivers it: the flight controller applies a command at its next step)."""
+    if not (isinstance(command_delay_ticks, int) and command_delay_ticks >= 0):
+        raise ValueError(f"command_delay_ticks must be an integer >= 0, got {command_delay_ticks!r}")
+    in_transit: list[tuple[np.ndarray, np.ndarray]] = []
     pending = sorted(script, key=lambda c: c[0])
     flight = CoreFlight(FlightRecord())
     gyro = np.zeros(3)
@@ -109,6 +115,12 @@ def fly_core(
             nmpc_ok=float(out.nmpc_ok),
             f_ext_est_world_n=out.f_ext_world_n,
         )
+        if command_delay_ticks:
+            in_transit.append((rotor_cmd, joint_cmd))
+            if len(in_transit) <= command_delay_ticks:  # nothing has arrived yet: the FC holds
+                rotor_cmd, joint_cmd = np.zeros(4), st.q[7:9]
+            else:
+                rotor_cmd, joint_cmd = in_transit.pop(0)
         plant.step(rotor_cmd, joint_cmd, dt_s=dt_s)
     return flight
 

@@ -606,6 +606,46 @@ def test_late_solves_return_the_shifted_plan_then_hover_then_recover(fresh):
     assert fresh.solve(x0, ref).fallback_used == "shifted"  # the failure count was reset
 
 
+def test_background_step_equals_solve(vehicle, controller, fresh):
+    """start() + result() (the compiled step on the worker thread) gives exactly what solve() gives,
+    step after warm-started step, and keeps the same warm start."""
+    other = NmpcFF(vehicle, controller, deadline_s=RELAXED_DEADLINE_S)
+    x0, ref = offset_problem(fresh)
+    for i in range(4):
+        x = x0.copy()
+        x[0] += 0.01 * i
+        a = fresh.solve(x, ref)
+        job = other.start(x, ref)
+        b = job.result()
+        assert job.done() and job.result() is b  # taking it again: the same solution
+        assert a.ok and b.ok and a.status == b.status and a.iterations == b.iterations
+        np.testing.assert_array_equal(a.x_traj, b.x_traj)
+        np.testing.assert_array_equal(a.u_traj, b.u_traj)
+        assert b.solve_time_s > 0.0 and other.last_compiled_call_s > 0.0
+
+
+def test_background_step_rules(vehicle, controller):
+    nm = NmpcFF(vehicle, controller, deadline_s=RELAXED_DEADLINE_S)
+    x0, ref = offset_problem(nm)
+    job = nm.start(x0, ref)
+    with pytest.raises(RuntimeError, match="result"):
+        nm.start(x0, ref)  # one job at a time
+    assert job.result().ok
+    nm.start(x0, ref)
+    nm.reset()  # waits for the job in flight and drops it: the next step starts afresh
+    assert nm.start(x0, ref).result().ok
+    nm.deadline_s = 0.0  # a late background step takes the same fallback as a late solve
+    late = nm.start(x0, ref).result()
+    assert not late.ok and late.status_str == "late" and late.fallback_used == "shifted"
+
+
+def test_background_step_without_the_compiler_runs_in_place(nmpc_interp):
+    nmpc_interp.reset()
+    x0, ref = offset_problem(nmpc_interp)
+    job = nmpc_interp.start(x0, ref)
+    assert job.done() and job.result().ok
+
+
 @pytest.mark.parametrize("which", ["compiled", "interpreted"])
 def test_numerical_failure_is_survived_and_never_poisons_the_warm_start(which, nmpc, nmpc_interp):
     nm = nmpc if which == "compiled" else nmpc_interp

@@ -416,6 +416,95 @@ def test_nmpc_after_command_defers_the_solve_past_the_tick(name, vehicle, contro
     assert scheme.finish_tick() is False  # nothing pending
 
 
+@pytest.mark.parametrize("name", SCHEME_NAMES)
+def test_plan_delay_flies_the_plan_later_from_a_predicted_state(name, vehicle, controller, w_hover):
+    """nmpc_plan_delay_ticks = 2: the solve deferred from NMPC tick 5 is flown from tick 7 (ticks 5
+    and 6 answer from the first plan). Its x0 is tick 5's state predicted one tick ahead with the
+    accelerations the inner loops track (CINDI: the plan's base and angular acceleration; INDI:
+    angular only; NMPC-FF: none; joints at constant rate), its reference is read one tick later,
+    and its age counts from tick 6 (as a delay-1 plan's from its solve tick)."""
+    inp = hover_input(vehicle, w_hover)
+    acc = np.r_[0.0, 0.0, 1.0, 0.0, 2.0, 0.0, 5.0, 0.0]  # the first plan: climb, pitch up, arm
+    nmpc = StandInNmpc(np.r_[w_hover, ETA], acc=acc)
+    nmpc.script = {1: {"u0": np.r_[w_hover * 1.02, ETA]}}
+    ref_times = []
+
+    def reference(t):
+        ref_times.append(t)
+        return Ref(x_ref=np.zeros(17))
+
+    scheme = Scheme(
+        name, vehicle, controller, nmpc, reference, nmpc_after_command=True, nmpc_plan_delay_ticks=2
+    )
+    cmds = []
+    for i in range(9):
+        cmds.append(scheme.tick(i * 0.002, inp))
+        scheme.finish_tick()
+    assert len(nmpc.calls) == 2
+    assert [c.diagnostics.plan_age_ticks for c in cmds] == [0, 1, 2, 3, 4, 5, 6, 1, 2]
+    assert ref_times == [0.0, pytest.approx(0.012)]  # tick 5 (10 ms) + one tick
+    x_meas = inp.nmpc_state()
+    x_pred = nmpc.calls[1][0]
+    dt = 0.002
+    exp = x_meas.copy()
+    if name == "nmpc-ff-cindi":
+        exp[2] += 0.5 * dt * dt * 1.0
+        exp[5] += dt * 1.0
+    if name != "nmpc-ff":
+        exp[11] += dt * 2.0  # body y rate
+        half = 0.5 * (0.5 * dt * dt * 2.0)
+        exp[6:10] = [math.cos(half), 0.0, math.sin(half), 0.0]
+    np.testing.assert_allclose(
+        x_pred[[0, 1, 2, 3, 4, 5, 10, 11, 12, 13, 14, 15, 16]],
+        exp[[0, 1, 2, 3, 4, 5, 10, 11, 12, 13, 14, 15, 16]],
+        atol=1e-12,
+    )
+    if name != "nmpc-ff-cindi":  # (CINDI's x0 also has its disturbance tilt taken out)
+        np.testing.assert_allclose(x_pred[6:10], exp[6:10], atol=1e-12)
+    if name == "nmpc-ff":
+        np.testing.assert_allclose(cmds[6].rotor_speeds_rad_s, w_hover)
+        np.testing.assert_allclose(cmds[7].rotor_speeds_rad_s, w_hover * 1.02)
+
+
+def test_plan_delay_is_validated(vehicle, controller, w_hover):
+    nmpc = StandInNmpc(np.r_[w_hover, ETA])
+    ref = lambda t: Ref(x_ref=np.zeros(17))  # noqa: E731
+    for bad in (0, 6, 1.5):
+        with pytest.raises(ValueError, match="nmpc_plan_delay_ticks"):
+            Scheme(
+                "nmpc-ff", vehicle, controller, nmpc, ref, nmpc_after_command=True, nmpc_plan_delay_ticks=bad
+            )
+    with pytest.raises(ValueError, match="needs nmpc_after_command"):
+        Scheme("nmpc-ff", vehicle, controller, nmpc, ref, nmpc_plan_delay_ticks=2)
+
+
+def test_rotor_speeds_are_held_back_by_the_synchronisation_delay(vehicle, controller, w_hover):
+    """filters.rotor_speed_delay_ticks = n: a step in the measured rotor speeds reaches the
+    filters (rotor torque, thrust, wrench estimate) n ticks later; the gyro is not delayed."""
+    assert controller.filters.rotor_speed_delay_ticks >= 1  # the sim tuning synchronises (sim.toml)
+    for n in (0, 1, 2):
+        f = dataclasses.replace(controller.filters, rotor_speed_delay_ticks=n)
+        c = dataclasses.replace(controller, filters=f)
+        scheme = Scheme(
+            "nmpc-ff-cindi", vehicle, c, StandInNmpc(np.r_[w_hover, ETA]), lambda t: Ref(x_ref=np.zeros(17))
+        )
+        seen, update = [], scheme.filters.update
+
+        def spy(_update=update, _seen=seen, **signals):
+            _seen.append((signals["omega_p"].copy(), signals["gyro"].copy()))
+            return _update(**signals)
+
+        scheme.filters.update = spy
+        for i in range(8):
+            w = w_hover * (1.1 if i >= 3 else 1.0)
+            g = np.full(3, 0.01 * i)
+            inp = dataclasses.replace(hover_input(vehicle, w_hover, gyro=g), rotor_speeds_rad_s=w)
+            scheme.tick(i * 0.002, inp)
+        first_fast = next(i for i, (w, _) in enumerate(seen) if w[0] > w_hover[0] * 1.05)
+        assert first_fast == 3 + n
+        np.testing.assert_allclose([g[0] for _, g in seen], 0.01 * np.arange(8))
+
+
 # ------------------------------------------------------------------------------------------------
 # the offset-free disturbance model (nmpc.disturbance_model_schemes)
 # ------------------------------------------------------------------------------------------------

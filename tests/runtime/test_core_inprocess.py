@@ -117,6 +117,32 @@ def test_nominal_flight_sequence_on_noisy_sensors(setup):
     assert core.dropped_commands == 0
 
 
+def eight_error(flight) -> np.ndarray:
+    rec = flight.record.arrays()
+    t = rec["t_s"]
+    e = np.linalg.norm(rec["p_e_world_m"] - rec["p_e_ref_world_m"], axis=1)
+    t_traj = next(tt for tt, s in flight.states if s is State.TRAJECTORY)
+    return e[(t > t_traj) & (t < t_traj + 5.0)]
+
+
+@pytest.mark.parametrize("scheme", ["nmpc-ff-indi", "nmpc-ff-cindi"])
+def test_eight_with_the_real_time_delays(setup, scheme):
+    """As the companion flies in real time: the plan flown two ticks after its solve's tick (the
+    step runs on the worker thread beside the next tick; x0 predicted) and each command reaching
+    the plant one inner period late. The EE RMSE stays within 2 cm on the 0.4 m eight, as
+    without either delay. (Before the rotor-speed synchronisation delay, the INDI schemes lost
+    the eight with a one-tick command delay alone: RMSE 5.6 cm, 27 % of ticks saturated.)"""
+    errors = {}
+    for delays in ((1, 0), (2, 1)):
+        core, plant = make(setup, "eight", scheme=scheme, nmpc_plan_delay_ticks=delays[0])
+        flight = fly_core(core, plant, 12.0, on_tick=Pilot(land=False), command_delay_ticks=delays[1])
+        e = eight_error(flight)
+        errors[delays] = float(np.sqrt(np.mean(e**2)))
+        assert e.max() < 0.05, (delays, e.max())
+    assert errors[(2, 1)] < 0.02, errors
+    assert errors[(2, 1)] < 2.0 * errors[(1, 0)] + 0.005, errors
+
+
 def test_mocap_loss_holds_on_the_imu_and_recovers(setup):
     core, plant = make(setup)
     lost = (3.6, 4.4)  # 0.8 s of no mocap while hovering
