@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import signal
 import sys
 import time
@@ -133,6 +132,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="SCHED_FIFO priority of the emulator's loop (0: off); it stands in for the flight "
         "controller's own processor, so a benchmark may keep other load off it",
     )
+    ap.add_argument(
+        "--cpus",
+        type=_cpu_set,
+        default=None,
+        help="comma-separated CPUs the emulator's loop runs on (e.g. '0'; default: any)",
+    )
     ap.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
     return ap
 
@@ -162,6 +167,16 @@ def start_state(plant, start, joints):
     return q, w, True
 
 
+def _cpu_set(text: str) -> set[int]:
+    try:
+        cpus = {int(c) for c in text.split(",")}
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated CPU numbers, got {text!r}") from None
+    if not cpus or min(cpus) < 0:
+        raise argparse.ArgumentTypeError(f"expected CPU numbers >= 0, got {text!r}")
+    return cpus
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
 
@@ -189,6 +204,7 @@ def main(argv: list[str] | None = None) -> int:
     from dsam_companion.io.log import FlightLog
     from dsam_companion.io.mavlink import MavlinkLink
     from dsam_companion.io.mocap import MocapPublisher
+    from dsam_companion.sched import set_thread_policy
 
     from .autopilot import FlightController
     from .plant import Plant
@@ -268,11 +284,8 @@ def main(argv: list[str] | None = None) -> int:
         f"{args.clock}, link {where}, mocap {mocap_params.key_expr}, "
         f"{'in the air (armed)' if in_air else 'on the ground'} at {np.round(q0[0:3], 3).tolist()}, log {run_dir}"
     )
-    if args.rt_priority > 0:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.rt_priority))
-        except (PermissionError, OSError) as exc:
-            say(f"no real-time priority ({exc}); running SCHED_OTHER")
+    for problem in set_thread_policy(args.rt_priority, args.cpus):
+        say(problem)
     summary = None
     try:
         summary = server.run()

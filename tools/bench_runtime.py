@@ -2,6 +2,7 @@
 -> rotor command written) median / p99, deadline misses at 500 Hz.
 
     .venv/bin/python tools/bench_runtime.py [--campaign sitl_eight_short] [--out /tmp/bench_runtime]
+                                            [--rt-priority 50] [--pin]
 
 Runs the loopback flight with the SITL in real-time mode (two processes on this machine, the
 SITL taking one core), all endpoints on free ports, and prints the companion's timing summary
@@ -29,6 +30,11 @@ def main() -> int:
         default=0,
         help="SCHED_FIFO priority of the companion's control loop and the SITL's emulator (0: off)",
     )
+    ap.add_argument(
+        "--pin",
+        action="store_true",
+        help="the companion's control thread alone on the last CPU, the SITL and the NMPC worker on the others",
+    )
     args = ap.parse_args()
     from dsam_companion.runtime.loopback import run_loopback
 
@@ -39,10 +45,12 @@ def main() -> int:
         clock="realtime",
         isolated=True,
         rt_priority=args.rt_priority,
+        pin=args.pin,
     )
     m = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").exists() else {}
     prio = f"SCHED_FIFO {args.rt_priority}" if args.rt_priority > 0 else "SCHED_OTHER"
-    print(f"\nbench_runtime (real time, {prio}, load average {os.getloadavg()[0]:.2f}):")
+    pinned = ", pinned" if args.pin else ""
+    print(f"\nbench_runtime (real time, {prio}{pinned}, load average {os.getloadavg()[0]:.2f}):")
     for k in (
         "tick_ticks",
         "tick_latency_median_ms",

@@ -120,7 +120,6 @@ controller should not silently fly on a garbage reference.
 from __future__ import annotations
 
 import math
-import os
 import threading
 import time
 import warnings
@@ -134,6 +133,7 @@ from ..config.vehicle import VehicleParams
 from ..model import DSAMModel
 from ..model.contact import contact_indicator, ee_force_generalized, force_in_cost, penetration_depth
 from ..model.so3 import quat_conj, quat_mul, quat_rate_matrix, quat_to_rot
+from ..sched import time_sharing_thread
 from . import codegen as _codegen
 
 NX = 17
@@ -669,10 +669,12 @@ class _Worker:
     calls the ctypes function (which releases the GIL), so it never competes with the caller's
     Python. A daemon thread: a process that exits mid-step does not wait for it. It always runs
     under the normal time-sharing policy (SCHED_OTHER), even when it was started from a
-    real-time control thread: the control thread must preempt it, never wait for it."""
+    real-time control thread: the control thread must preempt it, never wait for it; on
+    ``cpus`` if given (the companion keeps it off its control thread's CPU)."""
 
-    def __init__(self, fn):
+    def __init__(self, fn, cpus=None):
         self._fn = fn
+        self.cpus = cpus
         self._go = threading.Semaphore(0)
         self._done = threading.Event()
         self._done.set()
@@ -689,12 +691,7 @@ class _Worker:
 
     def _loop(self) -> None:
         fn, perf = self._fn, time.perf_counter
-        policy = getattr(os, "sched_getscheduler", None)
-        if policy is not None and policy(0) != os.SCHED_OTHER:  # pid 0: this thread (Linux)
-            try:
-                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-            except OSError:
-                pass
+        time_sharing_thread(self.cpus)
         while True:
             self._go.acquire()
             t = perf()
@@ -742,7 +739,8 @@ class NmpcFF:
     ``max_shifted_fallbacks`` consecutive failures answered by the shifted plan before hover;
     ``shift_s`` warm-start advance per call (default one NMPC period); ``initial_guess`` "hold"
     or "rollout"; ``hpipm_options`` overrides of the HPIPM options (changes the compiled code);
-    ``cache_dir`` for the compiled library; ``model`` an existing DSAMModel of ``vehicle``.
+    ``cache_dir`` for the compiled library; ``model`` an existing DSAMModel of ``vehicle``;
+    ``worker_cpus`` the CPUs of :meth:`start`'s worker thread (None: wherever its creator may run).
 
     Not thread-safe: one instance per thread (the compiled library's QP status is a static).
     """
@@ -763,6 +761,7 @@ class NmpcFF:
         hpipm_options: dict | None = None,
         cache_dir=None,
         model: DSAMModel | None = None,
+        worker_cpus=None,
     ):
         if substeps < 1:
             raise ValueError("substeps must be >= 1")
@@ -823,6 +822,7 @@ class NmpcFF:
                 )
         self.codegen = self._compiled is not None
         self._worker: _Worker | None = None  # started by the first start()
+        self.worker_cpus = None if worker_cpus is None else set(worker_cpus)
         self._job: NmpcJob | None = None
         if self.codegen:
             self._rti = self._compiled.function
@@ -884,6 +884,11 @@ class NmpcFF:
         self.reset()
 
     # -- public helpers ---------------------------------------------------------------------------
+    @property
+    def worker_native_id(self) -> int | None:
+        """The OS thread id of :meth:`start`'s worker thread (None before the first start)."""
+        return None if self._worker is None else self._worker._thread.native_id
+
     @property
     def library_path(self):
         """Path of the compiled shared library (None in interpreted mode)."""
@@ -1181,7 +1186,7 @@ class NmpcFF:
         st = self._begin(x0, ref, shift_s, 1.0)
         self._load(st.x0, st.Xg, st.Ug, st.P, st.F_hat, 1.0)
         if self._worker is None:
-            self._worker = _Worker(self._run)
+            self._worker = _Worker(self._run, self.worker_cpus)
         self._job = job = NmpcJob(self, st)
         self._worker.submit()
         return job

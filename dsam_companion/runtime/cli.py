@@ -77,7 +77,9 @@ def cmd_fly(args) -> int:
     from .companion import Companion
 
     campaign = load_campaign(args.campaign)
-    comp = Companion(campaign, args.log_dir, lockstep_mode=args.lockstep, rt_priority=args.rt_priority)
+    comp = Companion(
+        campaign, args.log_dir, lockstep_mode=args.lockstep, rt_priority=args.rt_priority, cpu=args.cpu
+    )
     code = comp.run(
         max_duration_s=args.max_duration,
         exit_when_disarmed=not args.stay,
@@ -128,6 +130,7 @@ def cmd_loopback(args) -> int:
         sitl_params=args.sitl,
         isolated=args.free_ports,
         rt_priority=args.rt_priority,
+        pin=args.pin,
     )
 
 
@@ -142,6 +145,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lockstep", action="store_true", help="the SITL's lockstep protocol (deterministic)")
     p.add_argument(
         "--rt-priority", type=int, default=0, help="SCHED_FIFO priority of the control loop (0: off)"
+    )
+    p.add_argument(
+        "--cpu",
+        type=int,
+        default=None,
+        help="pin the control thread to this CPU (the NMPC worker thread then runs on the others)",
     )
     p.add_argument("--max-duration", type=float, default=float("inf"), help="wall-clock limit, s")
     p.add_argument(
@@ -170,6 +179,11 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=0,
         help="SCHED_FIFO priority of the companion's control loop and the SITL's emulator (0: off)",
+    )
+    lb.add_argument(
+        "--pin",
+        action="store_true",
+        help="the companion's control thread alone on the last CPU; the SITL and the NMPC worker on the others",
     )
     return parser
 

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import gc
 import math
-import os
 import select
 import signal
 import sys
@@ -56,6 +55,7 @@ from ..io.mavlink import (
 )
 from ..io.mocap import MocapSubscriber
 from ..reference import build_reference, trajectories
+from ..sched import other_cpus, set_thread_policy
 from .core import CompanionCore, CoreOptions, FcSample
 from .notify import Notifier
 from .statemachine import Command, FailsafeTimeouts, Severity, State
@@ -86,7 +86,7 @@ MAV_CMD_TO_COMMAND = {
 }
 
 
-def build_core(campaign: CampaignParams) -> CompanionCore:
+def build_core(campaign: CampaignParams, nmpc_kwargs: dict | None = None) -> CompanionCore:
     vehicle = load_vehicle(campaign.vehicle)
     controller = load_controller(campaign.controller)
     estimation = load_estimation(campaign.estimation)
@@ -114,6 +114,7 @@ def build_core(campaign: CampaignParams) -> CompanionCore:
             fs.mocap_timeout_s, fs.hold_timeout_s, fs.imu_timeout_s, fs.joints_timeout_s
         ),
         nmpc_plan_delay_ticks=campaign.schedule.nmpc_plan_delay_ticks,
+        nmpc_kwargs=dict(nmpc_kwargs or {}),
     )
     return CompanionCore(vehicle, controller, estimation, table, options)
 
@@ -167,14 +168,17 @@ class Companion:
         *,
         lockstep_mode: bool = False,
         rt_priority: int = 0,
+        cpu: int | None = None,
         notifier: Notifier | None = None,
     ):
         self.campaign = campaign
         self.lockstep = lockstep_mode
         self.rt_priority = rt_priority
+        self.cpu = cpu
         self.notifier = notifier or Notifier()
         self.log = FlightLog(Path(log_dir))
-        self.core = build_core(campaign)
+        # pinned: the control thread alone on its CPU, the NMPC's worker thread on the others
+        self.core = build_core(campaign, {"worker_cpus": other_cpus({cpu})} if cpu is not None else None)
         if lockstep_mode:
             # simulated time: the NMPC's wall-clock deadline means nothing (and would make the
             # run depend on the machine's load); in real time it stays one NMPC period
@@ -436,11 +440,8 @@ class Companion:
         gc.collect()
         gc.freeze()
         sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
-        if self.rt_priority > 0:
-            try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.rt_priority))
-            except (PermissionError, OSError) as exc:
-                self._statustext(f"no real-time priority ({exc}); running SCHED_OTHER", Severity.WARNING)
+        for problem in set_thread_policy(self.rt_priority, None if self.cpu is None else {self.cpu}):
+            self._statustext(problem, Severity.WARNING)
         for sig in (signal.SIGINT, signal.SIGTERM):
             try:
                 signal.signal(sig, self.request_stop)

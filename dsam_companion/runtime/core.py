@@ -1,10 +1,11 @@
 """The companion's transport-free core: ``tick(sample) -> TickOutput``.
 
-One call per flight-controller sensor frame (500 Hz): IMU into the EKF, buffered mocap poses
-into the EKF at their capture times, joint angles through an alpha-beta tracker (the encoders
+One call per flight-controller sensor frame (500 Hz): IMU into the EKF, joint angles through an alpha-beta tracker (the encoders
 run slower than the frame rate), the state machine (health, failsafes, operator commands), the
 mission reference for the current phase, and the control scheme (NMPC every 5th tick inside the
-scheme). It knows nothing of sockets: the runtime process and the tests feed it the same way.
+scheme). Once the commands are out the caller calls ``after_command``: the buffered mocap poses
+go into the EKF at their capture times and the deferred NMPC step runs or starts. It knows
+nothing of sockets: the runtime process and the tests feed it the same way.
 
 Commands are returned only in states that command the motors (armed on the ground: idle speed;
 flying: the scheme). A command with any non-finite number is never returned: it is replaced by
@@ -138,6 +139,7 @@ class CompanionCore:
             **opt.nmpc_kwargs,
         )
         self._mocap: list = []
+        self._after_done = False  # after_command() ran since the last tick
         self._t_imu: float = -math.inf
         self._t_mocap: float = -math.inf
         self._t_joint: float = -math.inf
@@ -158,7 +160,7 @@ class CompanionCore:
     # -- inputs -----------------------------------------------------------------------------------
     def on_mocap(self, reading) -> None:
         """A pose (``t_capture_s`` on the FC clock, ``occluded``, ``p_world_m``, ``q_wxyz``);
-        fused at the next tick."""
+        fused by the next ``after_command`` (or the next tick, for a caller that never calls it)."""
         self._mocap.append(reading)
 
     def command(self, t_s: float, cmd: Command) -> tuple[bool, str]:
@@ -233,11 +235,23 @@ class CompanionCore:
 
     # -- the tick ---------------------------------------------------------------------------------
     def after_command(self) -> None:
-        """Once the tick's commands are out: the NMPC solve the tick deferred (every 5th tick in
-        flight; see ``CoreOptions.nmpc_after_command``). A fallback plan is reported (its event
-        goes out with the next tick's)."""
+        """Once the tick's commands are out: the mocap poses buffered so far go into the EKF (a
+        pose is 10 ms or more old when it arrives; fusing it one tick later costs nothing and keeps
+        the update, ~0.1-0.2 ms, out of the command's latency) and the NMPC solve the tick deferred
+        (every 5th tick in flight; see ``CoreOptions.nmpc_after_command``) is run or started. A
+        fallback plan is reported (its event goes out with the next tick's)."""
+        self._after_done = True
+        self._fuse_mocap()
         if self.scheme.finish_tick():
             self._check_new_plan(self._t_last_tick)
+
+    def _fuse_mocap(self) -> None:
+        for m in self._mocap:
+            if not m.occluded:
+                res = self.ekf.update_mocap(m.t_capture_s, m.p_world_m, m.q_wxyz)
+                if res.value in ("accepted", "initialized", "reanchored", "pending"):
+                    self._t_mocap = max(self._t_mocap, m.t_capture_s)
+        self._mocap.clear()
 
     def absorb(self, s: FcSample) -> None:
         """A frame that arrived too late to be ticked on (a newer one is waiting): its IMU sample
@@ -256,12 +270,9 @@ class CompanionCore:
         self._t_last_tick = t
         if self.ekf.predict(t, s.gyro_body_rad_s, s.specific_force_body_mps2):
             self._t_imu = t
-        for m in self._mocap:
-            if not m.occluded:
-                res = self.ekf.update_mocap(m.t_capture_s, m.p_world_m, m.q_wxyz)
-                if res.value in ("accepted", "initialized", "reanchored", "pending"):
-                    self._t_mocap = max(self._t_mocap, m.t_capture_s)
-        self._mocap.clear()
+        if not self._after_done:  # the caller does not call after_command: fuse mocap here
+            self._fuse_mocap()
+        self._after_done = False
         if np.all(np.isfinite(s.joint_angle_rad)):
             self.joints.update(t, np.asarray(s.joint_angle_rad, dtype=float))
             self._t_joint = t

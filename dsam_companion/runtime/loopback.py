@@ -154,12 +154,15 @@ def run_loopback(
     sitl_params: str = "ground",
     isolated: bool = False,
     rt_priority: int = 0,
+    pin: bool = False,
 ) -> int:
     """Fly the campaign in loopback (see the module doc). ``isolated``: every endpoint on a free
     port (parameter overlays in ``out_dir/params``) instead of the parameter files' ports.
     ``rt_priority`` > 0: the companion's control loop and the SITL's emulator loop run SCHED_FIFO
     at that priority (as the service runs the companion; the SITL stands in for the flight
-    controller's own processor)."""
+    controller's own processor). ``pin``: the companion's control thread alone on the highest
+    CPU this process may use, the SITL and the companion's NMPC worker on the others (needs two
+    or more CPUs; ignored otherwise)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     sitl_link, mocap_params, client = "sitl_udp", None, "gcs_client"
@@ -171,14 +174,21 @@ def run_loopback(
     x, y, z, yaw = _start_pose(camp)
     py = sys.executable
     env = dict(os.environ)
+    cpu_args, sitl_cpu_args = [], []
+    if pin:
+        cpus = sorted(os.sched_getaffinity(0))
+        if len(cpus) >= 2:
+            cpu_args = ["--cpu", str(cpus[-1])]
+            sitl_cpu_args = ["--cpus", ",".join(str(c) for c in cpus[:-1])]
     sitl_cmd = [
         py, "-m", "sitl.cli", "--clock", clock, "--sitl", sitl_params, "--vehicle", camp.vehicle,
         f"--start={x},{y},{z},{yaw}", "--log-dir", str(out / "sitl"), "--quiet",
-        "--link", sitl_link, "--mocap", mocap_params, "--rt-priority", str(rt_priority),
+        "--link", sitl_link, "--mocap", mocap_params, "--rt-priority", str(rt_priority), *sitl_cpu_args,
     ]  # fmt: skip
     comp_cmd = [
         py, "-m", "dsam_companion.runtime.cli", "fly", "--campaign", campaign,
         "--log-dir", str(out / "companion"), "--idle-exit", "20", "--rt-priority", str(rt_priority),
+        *cpu_args,
     ] + (["--lockstep"] if clock == "lockstep" else [])  # fmt: skip
     print(f"loopback: SITL ({clock}) and companion ({camp.scheme}) on 127.0.0.1; logs in {out}", flush=True)
     sitl = subprocess.Popen(sitl_cmd, env=env)

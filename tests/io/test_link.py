@@ -490,12 +490,14 @@ def test_udp_arrival_time_counts_the_time_a_datagram_waited_in_the_socket() -> N
         assert rx.rx_time_monotonic_s is None and rx.read() == b""
         t_send = time.monotonic()
         tx.write(b"first")
+        t_sent = time.monotonic()  # (the test may be preempted anywhere: bracket the write)
         tx.write(b"second")
         time.sleep(0.05)  # the receiver is busy elsewhere
         t_read = time.monotonic()
         assert rx.read() == b"firstsecond"
-        # the first datagram's arrival, not the read
-        assert t_send - 1e-3 <= rx.rx_time_monotonic_s <= t_send + 0.02 < t_read
+        # the first datagram's arrival, not the read (>= 50 ms later)
+        assert t_send - 1e-3 <= rx.rx_time_monotonic_s <= t_sent + 1e-3
+        assert t_read - t_sent >= 0.05
         assert rx.kernel_rx_timestamps  # Linux: the kernel's SO_TIMESTAMPNS
     finally:
         rx.close()

@@ -1,0 +1,73 @@
+"""Thread scheduling (dsam_companion.sched): a policy or CPU set applies to the calling thread
+only, and the NMPC's worker thread runs time-shared on its own CPUs whatever its creator runs."""
+
+from __future__ import annotations
+
+import os
+import threading
+import warnings
+
+import pytest
+
+from dsam_companion.config import ParameterWarning, load_controller, load_vehicle
+from dsam_companion.control.nmpc import NmpcFF, NmpcReference
+from dsam_companion.sched import other_cpus, set_thread_policy
+
+CPUS = sorted(os.sched_getaffinity(0))
+
+
+def in_thread(fn):
+    out = {}
+
+    def run():
+        out["value"] = fn()
+
+    t = threading.Thread(target=run)
+    t.start()
+    t.join()
+    return out["value"]
+
+
+def test_pinning_applies_to_the_calling_thread_only():
+    before = os.sched_getaffinity(0)
+    problems, seen = in_thread(lambda: (set_thread_policy(0, {CPUS[-1]}), os.sched_getaffinity(0)))
+    assert problems == [] and seen == {CPUS[-1]}
+    assert os.sched_getaffinity(0) == before  # the main thread is where it was
+
+
+def test_real_time_priority_is_applied_or_reported():
+    def ask():
+        problems = set_thread_policy(10)
+        return problems, os.sched_getscheduler(0)
+
+    problems, policy = in_thread(ask)
+    if problems:  # not permitted here: said so, and the thread runs on as before
+        assert "no real-time priority" in problems[0] and policy == os.SCHED_OTHER
+    else:
+        assert policy == os.SCHED_FIFO
+
+
+def test_other_cpus():
+    if len(CPUS) == 1:
+        assert other_cpus({CPUS[0]}) is None
+    else:
+        assert other_cpus({CPUS[-1]}) == set(CPUS[:-1])
+
+
+def test_nmpc_worker_runs_time_shared_on_its_cpus():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ParameterWarning)
+        vehicle = load_vehicle("sim_nominal")
+    nmpc = NmpcFF(vehicle, load_controller("sim"), deadline_s=5.0, worker_cpus={CPUS[0]})
+    if not nmpc.codegen:
+        pytest.fail("the compiled solver is needed for the worker thread")
+    x = nmpc.hover_state()
+
+    def start_from_a_pinned_real_time_thread():
+        set_thread_policy(10, {CPUS[-1]})  # (priority: where permitted)
+        return nmpc.start(x, NmpcReference.stationary(nmpc, x)).result()
+
+    assert in_thread(start_from_a_pinned_real_time_thread).ok
+    tid = nmpc.worker_native_id
+    assert os.sched_getaffinity(tid) == {CPUS[0]}
+    assert os.sched_getscheduler(tid) == os.SCHED_OTHER
