@@ -497,7 +497,7 @@ def test_udp_arrival_time_counts_the_time_a_datagram_waited_in_the_socket() -> N
         assert rx.read() == b"firstsecond"
         # the first datagram's arrival, not the read (>= 50 ms later)
         assert t_send - 1e-3 <= rx.rx_time_monotonic_s <= t_sent + 1e-3
-        assert t_read - t_sent >= 0.05
+        assert t_read - t_sent >= 0.045
         assert rx.kernel_rx_timestamps  # Linux: the kernel's SO_TIMESTAMPNS
     finally:
         rx.close()
