@@ -255,7 +255,14 @@ class CompanionCore:
 
     def absorb(self, s: FcSample) -> None:
         """A frame that arrived too late to be ticked on (a newer one is waiting): its IMU sample
-        still goes into the estimator, its joints into the tracker; no control, no command."""
+        still goes into the estimator, its joints into the tracker; no control, no command.
+
+        The scheme does not see it: its filters and tick clock skip the frame. Measured in process
+        (0.6 m eight, commands one tick late, 20 % of the frames skipped at random), putting
+        skipped frames through the scheme's filters made CINDI worse, 1.0 -> 3.8 cm EE RMSE: a
+        skipped frame holds the last command one period longer, i.e. adds actuation delay, and
+        the rotor-speed history counted in ticks (``filters.rotor_speed_delay_ticks``) then
+        lengthens with it; on the frame clock it does not."""
         t = float(s.t_s)
         if self.ekf.predict(t, s.gyro_body_rad_s, s.specific_force_body_mps2):
             self._t_imu = t
