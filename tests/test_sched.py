@@ -71,3 +71,15 @@ def test_nmpc_worker_runs_time_shared_on_its_cpus():
     tid = nmpc.worker_native_id
     assert os.sched_getaffinity(tid) == {CPUS[0]}
     assert os.sched_getscheduler(tid) == os.SCHED_OTHER
+
+
+def test_a_cpu_that_is_not_there_is_reported_not_fatal():
+    missing = max(CPUS) + 64
+
+    def ask():
+        before = os.sched_getaffinity(0)
+        return set_thread_policy(0, {missing}), before, os.sched_getaffinity(0)
+
+    problems, before, after = in_thread(ask)
+    assert len(problems) == 1 and f"CPU [{missing}]" in problems[0]
+    assert after == before
