@@ -2,7 +2,11 @@
 -> rotor command written) median / p99, deadline misses at 500 Hz.
 
     .venv/bin/python tools/bench_runtime.py [--campaign sitl_eight_short] [--out /tmp/bench_runtime]
-                                            [--rt-priority 50] [--pin]
+                                            [--rt-priority 50] [--pin [--compare-unpinned]]
+                                            [--repeats N]
+
+This machine's speed varies between runs (README, Numbers): compare settings with --repeats and
+--compare-unpinned, which fly them alternately, back to back, and print the medians.
 
 Runs the loopback flight with the SITL in real-time mode (two processes on this machine, the
 SITL taking one core), all endpoints on free ports, and prints the companion's timing summary
@@ -16,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import tempfile
 from pathlib import Path
 
@@ -35,35 +40,68 @@ def main() -> int:
         action="store_true",
         help="the companion's control thread alone on the last CPU, the SITL and the NMPC worker on the others",
     )
+    ap.add_argument(
+        "--repeats",
+        type=int,
+        default=1,
+        help="flights in a row (alternating with --pin --compare-unpinned); the figures of each and their median",
+    )
+    ap.add_argument(
+        "--compare-unpinned",
+        action="store_true",
+        help="with --pin: alternate pinned and unpinned flights, back to back",
+    )
     args = ap.parse_args()
     from dsam_companion.runtime.loopback import run_loopback
 
-    out = Path(args.out or tempfile.mkdtemp(prefix="bench_runtime_"))
-    code = run_loopback(
-        out_dir=str(out),
-        campaign=args.campaign,
-        clock="realtime",
-        isolated=True,
-        rt_priority=args.rt_priority,
-        pin=args.pin,
-    )
-    m = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").exists() else {}
+    base = Path(args.out or tempfile.mkdtemp(prefix="bench_runtime_"))
+    variants = [args.pin, False] if (args.pin and args.compare_unpinned) else [args.pin]
     prio = f"SCHED_FIFO {args.rt_priority}" if args.rt_priority > 0 else "SCHED_OTHER"
-    pinned = ", pinned" if args.pin else ""
-    print(f"\nbench_runtime (real time, {prio}{pinned}, load average {os.getloadavg()[0]:.2f}):")
-    for k in (
-        "tick_ticks",
-        "tick_latency_median_ms",
-        "tick_latency_p99_ms",
-        "tick_latency_max_ms",
-        "tick_deadline_miss_fraction",
-        "tick_skipped_frames",
-        "ee_pos_rmse_m",
-    ):
-        if k in m:
-            print(f"  {k:30s} {m[k]}")
-    _breakdown(out)
+    runs: dict[bool, list[dict]] = {v: [] for v in variants}
+    code = 0
+    for r in range(max(1, args.repeats)):
+        for pin in variants:
+            out = (
+                base / f"run{r}{'_pinned' if pin else ''}" if args.repeats > 1 or len(variants) > 1 else base
+            )
+            code |= run_loopback(
+                out_dir=str(out),
+                campaign=args.campaign,
+                clock="realtime",
+                isolated=True,
+                rt_priority=args.rt_priority,
+                pin=pin,
+            )
+            m = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").exists() else {}
+            runs[pin].append(m)
+            pinned = ", pinned" if pin else ""
+            print(f"\nbench_runtime (real time, {prio}{pinned}, load average {os.getloadavg()[0]:.2f}):")
+            for k in KEYS:
+                if k in m:
+                    print(f"  {k:30s} {m[k]}")
+            _breakdown(out)
+    if args.repeats > 1 or len(variants) > 1:
+        print("\nmedian over the runs (each run's figures above):")
+        for pin, ms in runs.items():
+            label = "pinned  " if pin else "unpinned"
+            cells = []
+            for k in KEYS[1:]:
+                vals = [m[k] for m in ms if isinstance(m.get(k), (int, float))]
+                if vals:
+                    cells.append(f"{k.replace('tick_', '')} {statistics.median(vals):.4g}")
+            print(f"  {label} n={len(ms)}: " + ", ".join(cells))
     return code
+
+
+KEYS = (
+    "tick_ticks",
+    "tick_latency_median_ms",
+    "tick_latency_p99_ms",
+    "tick_latency_max_ms",
+    "tick_deadline_miss_fraction",
+    "tick_skipped_frames",
+    "ee_pos_rmse_m",
+)
 
 
 def _breakdown(out: Path) -> None:
