@@ -466,6 +466,36 @@ def test_plan_delay_flies_the_plan_later_from_a_predicted_state(name, vehicle, c
         np.testing.assert_allclose(cmds[7].rotor_speeds_rad_s, w_hover * 1.02)
 
 
+@pytest.mark.parametrize("delay", [1, 2])
+def test_skipped_frames_keep_the_nmpc_on_the_frame_clock(delay, vehicle, controller, w_hover):
+    """Frames 5, 6 and 12 are never ticked (the caller was late): the NMPC still solves once per
+    NMPC period of the frame clock (frames 0, 7, 10, 15), and plan ages count frames."""
+    inp = hover_input(vehicle, w_hover)
+    nmpc = StandInNmpc(np.r_[w_hover, ETA])
+    scheme = Scheme(
+        "nmpc-ff-cindi",
+        vehicle,
+        controller,
+        nmpc,
+        lambda t: Ref(x_ref=np.zeros(17)),
+        nmpc_after_command=True,
+        nmpc_plan_delay_ticks=delay,
+    )
+    frames = [f for f in range(17) if f not in (5, 6, 12)]
+    solved, ages = [], {}
+    for f in frames:
+        cmd = scheme.tick(f * 0.002, inp)
+        scheme.finish_tick()
+        if cmd.diagnostics.nmpc_solved:
+            solved.append(f)
+        ages[f] = cmd.diagnostics.plan_age_ticks
+    assert solved == [0, 7, 10, 15]
+    assert len(nmpc.calls) == 4
+    first_flown = 7 + delay  # the plan solved at frame 7 ...
+    assert ages[first_flown] == 1  # ... is one frame old when first flown (x0 predicted for delay > 1)
+    assert ages[9] == 9 - 7 - (delay - 1)
+
+
 def test_plan_delay_is_validated(vehicle, controller, w_hover):
     nmpc = StandInNmpc(np.r_[w_hover, ETA])
     ref = lambda t: Ref(x_ref=np.zeros(17))  # noqa: E731
