@@ -113,8 +113,10 @@ flown from the next tick on, indexed from the tick whose state it started from (
 period, 2 ms, later than in-tick). With ``nmpc_plan_delay_ticks`` = d > 1 (the companion: 2)
 ``finish_tick`` only starts the step (:meth:`NmpcFF.start`: inputs and warm start here, the
 compiled step on the solver's worker thread, which holds no GIL while it runs) and the plan is
-taken at the start of tick k + d, waiting for it if need be (deterministic: lockstep flights
-repeat exactly). So that such a plan is flown as a delay-1 plan would be, its x0 is the state of
+taken at the start of tick k + d, waiting for it if need be (``nmpc_wait_for_plan``, default:
+deterministic, lockstep flights repeat exactly). With ``nmpc_wait_for_plan=False`` (the
+companion in real time) a step that has not finished by then is taken at the first tick that
+finds it done, the old plan flying meanwhile; only the next solve waits for it. So that such a plan is flown as a delay-1 plan would be, its x0 is the state of
 tick k predicted d - 1 ticks ahead (:meth:`Scheme._predict_state`), its reference is read at that
 time and its age counts from tick k + d - 1. Plain late plans are harmful: measured in process
 (0.6 m eight, no rotor-speed synchronisation delay), a plan flown 2 ticks after its solve's tick
@@ -345,6 +347,7 @@ class Scheme:
         servo_lead_s: float = 0.0,
         nmpc_after_command: bool = False,
         nmpc_plan_delay_ticks: int = 1,
+        nmpc_wait_for_plan: bool = True,
         disturbance_model: bool | None = None,
     ):
         if name not in SCHEME_NAMES:
@@ -387,6 +390,7 @@ class Scheme:
         if nmpc_plan_delay_ticks > 1 and not self.nmpc_after_command:
             raise ValueError("nmpc_plan_delay_ticks > 1 needs nmpc_after_command=True")
         self.nmpc_plan_delay_ticks = nmpc_plan_delay_ticks
+        self.nmpc_wait_for_plan = bool(nmpc_wait_for_plan)
         if disturbance_model is None:
             disturbance_model = name in controller.nmpc.disturbance_model_schemes
         self.disturbance_model = bool(disturbance_model)
@@ -475,7 +479,7 @@ class Scheme:
         job = getattr(self, "_job", None)
         if job is not None:  # a background solve in flight: let it end, drop its plan
             job[0]()
-        self._job = None  # (result(), tick, x0) of a solve whose plan is not flown yet
+        self._job = None  # (result(), done(), tick, x0) of a solve whose plan is not flown yet
 
     @property
     def wrench(self) -> WrenchEstimate:
@@ -590,7 +594,7 @@ class Scheme:
 
     def _adopt_job(self) -> None:
         """Fly the background solve's plan (waiting for it if it is still running)."""
-        result, tick, x0 = self._job
+        result, _, tick, x0 = self._job
         self._job = None
         self._adopt(result(), tick, x0)
 
@@ -649,10 +653,11 @@ class Scheme:
                 self._adopt_job()
             start = getattr(self.nmpc, "start", None)
             if callable(start):  # in the background (NmpcFF.start)
-                self._job = (start(x0, ref).result, tick, x0)
+                job = start(x0, ref)
+                self._job = (job.result, job.done, tick, x0)
             else:
                 sol = self.nmpc.solve(x0, ref)
-                self._job = (lambda: sol, tick, x0)
+                self._job = (lambda: sol, lambda: True, tick, x0)
             return
         self._adopt(self.nmpc.solve(x0, ref), self._last_solve_k if tick is None else tick, x0)
 
@@ -715,7 +720,8 @@ class Scheme:
         if self._t0_s is None:
             self._t0_s = t_s
         k = int(round((t_s - self._t0_s) * self.inner_rate_hz))  # the frame clock
-        if self._job is not None and k > self._job[1]:
+        job = self._job
+        if job is not None and k > job[2] and (self.nmpc_wait_for_plan or job[1]()):
             self._adopt_job()
         q, v = inp.q, inp.v
         R = quat_to_rot(q[3:7])
@@ -868,6 +874,7 @@ def build_scheme(
     servo_lead_s: float = SERVO_LEAD_S,
     nmpc_after_command: bool = False,
     nmpc_plan_delay_ticks: int = 1,
+    nmpc_wait_for_plan: bool = True,
     disturbance_model: bool | None = None,
     nmpc: NmpcSolver | None = None,
     **nmpc_kwargs,
@@ -892,5 +899,6 @@ def build_scheme(
         servo_lead_s=servo_lead_s,
         nmpc_after_command=nmpc_after_command,
         nmpc_plan_delay_ticks=nmpc_plan_delay_ticks,
+        nmpc_wait_for_plan=nmpc_wait_for_plan,
         disturbance_model=disturbance_model,
     )

@@ -86,7 +86,9 @@ MAV_CMD_TO_COMMAND = {
 }
 
 
-def build_core(campaign: CampaignParams, nmpc_kwargs: dict | None = None) -> CompanionCore:
+def build_core(
+    campaign: CampaignParams, nmpc_kwargs: dict | None = None, *, wait_for_plan: bool = True
+) -> CompanionCore:
     vehicle = load_vehicle(campaign.vehicle)
     controller = load_controller(campaign.controller)
     estimation = load_estimation(campaign.estimation)
@@ -114,6 +116,7 @@ def build_core(campaign: CampaignParams, nmpc_kwargs: dict | None = None) -> Com
             fs.mocap_timeout_s, fs.hold_timeout_s, fs.imu_timeout_s, fs.joints_timeout_s
         ),
         nmpc_plan_delay_ticks=campaign.schedule.nmpc_plan_delay_ticks,
+        nmpc_wait_for_plan=wait_for_plan,
         nmpc_kwargs=dict(nmpc_kwargs or {}),
     )
     return CompanionCore(vehicle, controller, estimation, table, options)
@@ -178,7 +181,12 @@ class Companion:
         self.notifier = notifier or Notifier()
         self.log = FlightLog(Path(log_dir))
         # pinned: the control thread alone on its CPU, the NMPC's worker thread on the others
-        self.core = build_core(campaign, {"worker_cpus": other_cpus({cpu})} if cpu is not None else None)
+        # in real time the tick never waits for the NMPC's worker (lockstep: deterministic)
+        self.core = build_core(
+            campaign,
+            {"worker_cpus": other_cpus({cpu})} if cpu is not None else None,
+            wait_for_plan=lockstep_mode,
+        )
         if lockstep_mode:
             # simulated time: the NMPC's wall-clock deadline means nothing (and would make the
             # run depend on the machine's load); in real time it stays one NMPC period

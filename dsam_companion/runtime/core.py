@@ -101,6 +101,9 @@ class CoreOptions:
     # the tick (after the NMPC tick) whose command is the first from the new plan; > 1: the
     # compiled step runs on the solver's worker thread meanwhile (Scheme.nmpc_plan_delay_ticks)
     nmpc_plan_delay_ticks: int = 1
+    # False (the companion in real time): a background step not done when its plan is due is
+    # taken when it is, the tick never waits for it (Scheme.nmpc_wait_for_plan)
+    nmpc_wait_for_plan: bool = True
     nmpc_kwargs: dict = field(default_factory=dict)
 
 
@@ -136,6 +139,7 @@ class CompanionCore:
             coupling=opt.coupling,
             nmpc_after_command=opt.nmpc_after_command,
             nmpc_plan_delay_ticks=opt.nmpc_plan_delay_ticks,
+            nmpc_wait_for_plan=opt.nmpc_wait_for_plan,
             **opt.nmpc_kwargs,
         )
         self._mocap: list = []

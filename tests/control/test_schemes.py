@@ -496,6 +496,63 @@ def test_skipped_frames_keep_the_nmpc_on_the_frame_clock(delay, vehicle, control
     assert ages[9] == 9 - 7 - (delay - 1)
 
 
+class SlowJobNmpc(StandInNmpc):
+    """start() returns a job that is done only when the test says so."""
+
+    def __init__(self, *a, **k):
+        super().__init__(*a, **k)
+        self.finished = True
+
+    def start(self, x0, ref):
+        plan = self.solve(x0, ref)
+        nmpc = self
+
+        class Job:
+            def done(self):
+                return nmpc.finished
+
+            def result(self):
+                nmpc.waited = not nmpc.finished
+                return plan
+
+        self.finished = False
+        return Job()
+
+
+@pytest.mark.parametrize("wait", [True, False])
+def test_a_late_background_step_is_waited_for_or_flown_when_done(wait, vehicle, controller, w_hover):
+    """nmpc_wait_for_plan: the step started after frame 5 is due at frame 7. Waiting (lockstep),
+    frame 7 takes it whatever; not waiting (real time), frames 7 and 8 fly the old plan and
+    frame 9, which finds it done, takes it."""
+    inp = hover_input(vehicle, w_hover)
+    nmpc = SlowJobNmpc(np.r_[w_hover, ETA])
+    nmpc.waited = False
+    nmpc.script = {1: {"u0": np.r_[w_hover * 1.02, ETA]}}
+    scheme = Scheme(
+        "nmpc-ff",
+        vehicle,
+        controller,
+        nmpc,
+        lambda t: Ref(x_ref=np.zeros(17)),
+        nmpc_after_command=True,
+        nmpc_plan_delay_ticks=2,
+        nmpc_wait_for_plan=wait,
+    )
+    rotors = {}
+    for f in range(10):
+        if f == 9:
+            nmpc.finished = True
+        rotors[f] = scheme.tick(f * 0.002, inp).rotor_speeds_rad_s
+        scheme.finish_tick()
+    new = w_hover * 1.02
+    if wait:
+        assert nmpc.waited and np.allclose(rotors[7], new)
+    else:
+        assert not nmpc.waited
+        assert np.allclose(rotors[7], w_hover) and np.allclose(rotors[8], w_hover)
+        assert np.allclose(rotors[9], new)
+
+
 def test_plan_delay_is_validated(vehicle, controller, w_hover):
     nmpc = StandInNmpc(np.r_[w_hover, ETA])
     ref = lambda t: Ref(x_ref=np.zeros(17))  # noqa: E731
