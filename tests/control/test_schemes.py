@@ -466,21 +466,20 @@ def test_plan_delay_flies_the_plan_later_from_a_predicted_state(name, vehicle, c
         np.testing.assert_allclose(cmds[7].rotor_speeds_rad_s, w_hover * 1.02)
 
 
+def deferred_scheme(name, vehicle, controller, nmpc, **options):
+    """A scheme whose NMPC solves after the command (as the companion's), on a still reference."""
+    return Scheme(
+        name, vehicle, controller, nmpc, lambda t: Ref(x_ref=np.zeros(17)), nmpc_after_command=True, **options
+    )
+
+
 @pytest.mark.parametrize("delay", [1, 2])
 def test_skipped_frames_keep_the_nmpc_on_the_frame_clock(delay, vehicle, controller, w_hover):
     """Frames 5, 6 and 12 are never ticked (the caller was late): the NMPC still solves once per
     NMPC period of the frame clock (frames 0, 7, 10, 15), and plan ages count frames."""
     inp = hover_input(vehicle, w_hover)
     nmpc = StandInNmpc(np.r_[w_hover, ETA])
-    scheme = Scheme(
-        "nmpc-ff-cindi",
-        vehicle,
-        controller,
-        nmpc,
-        lambda t: Ref(x_ref=np.zeros(17)),
-        nmpc_after_command=True,
-        nmpc_plan_delay_ticks=delay,
-    )
+    scheme = deferred_scheme("nmpc-ff-cindi", vehicle, controller, nmpc, nmpc_plan_delay_ticks=delay)
     frames = [f for f in range(17) if f not in (5, 6, 12)]
     solved, ages = [], {}
     for f in frames:
@@ -528,15 +527,8 @@ def test_a_late_background_step_is_waited_for_or_flown_when_done(wait, vehicle, 
     nmpc = SlowJobNmpc(np.r_[w_hover, ETA])
     nmpc.waited = False
     nmpc.script = {1: {"u0": np.r_[w_hover * 1.02, ETA]}}
-    scheme = Scheme(
-        "nmpc-ff",
-        vehicle,
-        controller,
-        nmpc,
-        lambda t: Ref(x_ref=np.zeros(17)),
-        nmpc_after_command=True,
-        nmpc_plan_delay_ticks=2,
-        nmpc_wait_for_plan=wait,
+    scheme = deferred_scheme(
+        "nmpc-ff", vehicle, controller, nmpc, nmpc_plan_delay_ticks=2, nmpc_wait_for_plan=wait
     )
     rotors = {}
     for f in range(10):
