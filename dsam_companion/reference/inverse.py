@@ -30,6 +30,7 @@ Rotor-speed references are the G~1^-1 speeds of the reference's own inverse dyna
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -143,34 +144,50 @@ class ReferenceTable:
             (1.0 - w) * float(self.contact_indicator[i]) + w * float(self.contact_indicator[i + 1]),
         )
 
+    @functools.cached_property
+    def _packed(self) -> tuple[np.ndarray, dict[str, slice]]:
+        """Every per-sample field side by side in one (K, 48) matrix, so that a window is one
+        interpolation instead of twelve (the NMPC tick's reference costs less in the loop)."""
+        cols, slices, c = [], {}, 0
+        for name in _TABLE_FIELDS:
+            a = getattr(self, name)
+            a = a[:, None] if a.ndim == 1 else a
+            slices[name] = slice(c, c + a.shape[1])
+            c += a.shape[1]
+            cols.append(a)
+        return np.ascontiguousarray(np.hstack(cols)), slices
+
     def at(self, ts) -> ReferenceWindow:
         ts = np.atleast_1d(np.asarray(ts, dtype=float))
         u = np.clip(ts / self.dt_s, 0.0, len(self.t_s) - 1.000001)
         i = np.floor(u).astype(int)
         w = (u - i)[:, None]
-
-        def lerp(a):
-            return (1 - w) * a[i] + w * a[i + 1]
-
-        x = lerp(self.x_ref)
+        packed, sl = self._packed
+        rows = (1 - w) * packed[i] + w * packed[i + 1]  # the same lerp, all fields at once
+        f = {name: rows[:, s] for name, s in sl.items()}
+        x = f["x_ref"]
         x[:, 6:10] /= np.linalg.norm(x[:, 6:10], axis=1, keepdims=True)
-        n = lerp(self.n_e_ref_world)
+        n = f["n_e_ref_world"]
         n /= np.linalg.norm(n, axis=1, keepdims=True)
-        return ReferenceWindow(
-            t_s=ts,
-            x_ref=x,
-            a_b_world_mps2=lerp(self.a_b_world_mps2),
-            omega_dot_b_body_rad_s2=lerp(self.omega_dot_b_body_rad_s2),
-            eta_ddot_rad_s2=lerp(self.eta_ddot_rad_s2),
-            u_ref=lerp(self.u_ref),
-            p_e_ref_world_m=lerp(self.p_e_ref_world_m),
-            n_e_ref_world=n,
-            f_ref_world_n=lerp(self.f_ref_world_n),
-            f_n_ref_n=lerp(self.f_n_ref_n[:, None])[:, 0],
-            contact_indicator=lerp(self.contact_indicator[:, None])[:, 0],
-            p_c_world_m=lerp(self.p_c_world_m),
-            e_n_world=lerp(self.e_n_world),
-        )
+        f["f_n_ref_n"] = f["f_n_ref_n"][:, 0]
+        f["contact_indicator"] = f["contact_indicator"][:, 0]
+        return ReferenceWindow(t_s=ts, **f)
+
+
+_TABLE_FIELDS = (
+    "x_ref",
+    "a_b_world_mps2",
+    "omega_dot_b_body_rad_s2",
+    "eta_ddot_rad_s2",
+    "u_ref",
+    "p_e_ref_world_m",
+    "n_e_ref_world",
+    "f_ref_world_n",
+    "f_n_ref_n",
+    "contact_indicator",
+    "p_c_world_m",
+    "e_n_world",
+)
 
 
 @dataclass(frozen=True)

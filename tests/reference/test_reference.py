@@ -211,3 +211,29 @@ def test_task_at_agrees_with_the_window(which, request):
         np.testing.assert_allclose(task.n_e_ref_world, w.n_e_ref_world[k], atol=1e-12)
         assert task.f_n_ref_n == pytest.approx(w.f_n_ref_n[k], abs=1e-12)
         assert task.contact_indicator == pytest.approx(w.contact_indicator[k], abs=1e-12)
+
+
+@pytest.mark.parametrize("which", ["eight_reference", "wall_reference"])
+def test_window_is_the_linear_interpolation_of_every_field(which, request):
+    """at() (one interpolation of all fields packed together) against each field interpolated on
+    its own with numpy's interp, clamped at both ends; quaternions and n_e renormalised."""
+    ref = request.getfixturevalue(which)
+    ts = np.r_[-0.1, 0.0, ref.t_s[7], np.linspace(0.0, ref.duration_s, 61) + 0.0017, ref.duration_s + 1.0]
+    w = ref.at(ts)
+    # (held 1e-6 of a sample before the last one, as the table clamps)
+    t_clamped = np.clip(ts, ref.t_s[0], (len(ref.t_s) - 1.000001) * ref.dt_s)
+    for name in (
+        "x_ref", "a_b_world_mps2", "omega_dot_b_body_rad_s2", "eta_ddot_rad_s2", "u_ref", "p_e_ref_world_m",
+        "n_e_ref_world", "f_ref_world_n", "f_n_ref_n", "contact_indicator", "p_c_world_m", "e_n_world",
+    ):  # fmt: skip
+        table = getattr(ref, name)
+        cols = table[:, None] if table.ndim == 1 else table
+        expect = np.stack([np.interp(t_clamped, ref.t_s, cols[:, j]) for j in range(cols.shape[1])], axis=1)
+        if name == "x_ref":
+            expect[:, 6:10] /= np.linalg.norm(expect[:, 6:10], axis=1, keepdims=True)
+        if name == "n_e_ref_world":
+            expect /= np.linalg.norm(expect, axis=1, keepdims=True)
+        got = getattr(w, name)
+        got = got[:, None] if got.ndim == 1 else got
+        assert got.shape == expect.shape, name
+        np.testing.assert_allclose(got, expect, atol=1e-9, err_msg=name)
