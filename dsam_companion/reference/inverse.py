@@ -30,6 +30,7 @@ Rotor-speed references are the G~1^-1 speeds of the reference's own inverse dyna
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from dataclasses import dataclass
@@ -132,24 +133,27 @@ class ReferenceTable:
 
     def task_at(self, t_s: float) -> TaskReference:
         """The end-effector task at one time (what a flight record keeps per tick): the same
-        interpolation as :meth:`at` for four of its fields, without building a whole window."""
+        interpolation as :meth:`at`, without building a whole window."""
         u = min(max(float(t_s) / self.dt_s, 0.0), len(self.t_s) - 1.000001)
         i = int(u)
         w = u - i
-        n = (1.0 - w) * self.n_e_ref_world[i] + w * self.n_e_ref_world[i + 1]
+        packed, sl = self._packed
+        row = (1.0 - w) * packed[i] + w * packed[i + 1]
+        n = row[sl["n_e_ref_world"]]
         return TaskReference(
-            (1.0 - w) * self.p_e_ref_world_m[i] + w * self.p_e_ref_world_m[i + 1],
+            row[sl["p_e_ref_world_m"]],
             n / math.sqrt(float(n @ n)),
-            (1.0 - w) * float(self.f_n_ref_n[i]) + w * float(self.f_n_ref_n[i + 1]),
-            (1.0 - w) * float(self.contact_indicator[i]) + w * float(self.contact_indicator[i + 1]),
+            float(row[sl["f_n_ref_n"]][0]),
+            float(row[sl["contact_indicator"]][0]),
         )
 
     @functools.cached_property
     def _packed(self) -> tuple[np.ndarray, dict[str, slice]]:
-        """Every per-sample field side by side in one (K, 48) matrix, so that a window is one
-        interpolation instead of twelve (the NMPC tick's reference costs less in the loop)."""
+        """Every per-sample field (all but ``t_s``) side by side in one (K, 48) matrix, so that a
+        window is one interpolation instead of twelve (the NMPC tick's reference costs less in the
+        loop), and a single time one row."""
         cols, slices, c = [], {}, 0
-        for name in _TABLE_FIELDS:
+        for name in (f.name for f in dataclasses.fields(self) if f.name != "t_s"):
             a = getattr(self, name)
             a = a[:, None] if a.ndim == 1 else a
             slices[name] = slice(c, c + a.shape[1])
@@ -172,22 +176,6 @@ class ReferenceTable:
         f["f_n_ref_n"] = f["f_n_ref_n"][:, 0]
         f["contact_indicator"] = f["contact_indicator"][:, 0]
         return ReferenceWindow(t_s=ts, **f)
-
-
-_TABLE_FIELDS = (
-    "x_ref",
-    "a_b_world_mps2",
-    "omega_dot_b_body_rad_s2",
-    "eta_ddot_rad_s2",
-    "u_ref",
-    "p_e_ref_world_m",
-    "n_e_ref_world",
-    "f_ref_world_n",
-    "f_n_ref_n",
-    "contact_indicator",
-    "p_c_world_m",
-    "e_n_world",
-)
 
 
 @dataclass(frozen=True)
