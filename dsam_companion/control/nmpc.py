@@ -650,6 +650,21 @@ def _hpipm_options(user: dict | None) -> dict:
 # ---------------------------------------------------------------------------------------------
 # the controller
 # ---------------------------------------------------------------------------------------------
+def _finite(X: np.ndarray, U: np.ndarray, cost: float) -> bool:
+    return bool(np.all(np.isfinite(X)) and np.all(np.isfinite(U)) and np.isfinite(cost))
+
+
+def _usable(out) -> bool:
+    """Whether a call's ``(X, U, cost, max_gap, status, iters)`` is an iterate to go on from."""
+    X, U, cost, _, status, _ = out
+    return status == 0 and X is not None and _finite(X, U, cost)
+
+
+def _wrench6(f_dist_world, m_dist_body) -> np.ndarray:
+    """[F_dist (world, N); M_dist (body, N m)] as the OCP's w_dist input."""
+    return np.r_[np.asarray(f_dist_world, float).reshape(3), np.asarray(m_dist_body, float).reshape(3)]
+
+
 @dataclass
 class _Step:
     """One step's checked inputs and warm start (``NmpcFF._begin``)."""
@@ -931,7 +946,7 @@ class NmpcFF:
         """f_d of the OCP (RK4 over step_s, quaternion renormalised) with a given end-effector force
         and disturbance wrench on the base."""
         th = self.theta
-        wd = np.r_[np.asarray(f_dist_world, float).reshape(3), np.asarray(m_dist_body, float).reshape(3)]
+        wd = _wrench6(f_dist_world, m_dist_body)
         return np.asarray(
             self._ocp.f_disc(
                 np.asarray(x, float), np.asarray(u, float), np.asarray(f_ee_world, float), th[32], th[33], wd
@@ -942,7 +957,7 @@ class NmpcFF:
         self, x, u, f_ee_world=(0.0, 0.0, 0.0), f_dist_world=(0.0, 0.0, 0.0), m_dist_body=(0.0, 0.0, 0.0)
     ) -> np.ndarray:
         th = self.theta
-        wd = np.r_[np.asarray(f_dist_world, float).reshape(3), np.asarray(m_dist_body, float).reshape(3)]
+        wd = _wrench6(f_dist_world, m_dist_body)
         return np.asarray(
             self._ocp.f_cont(
                 np.asarray(x, float), np.asarray(u, float), np.asarray(f_ee_world, float), th[32], th[33], wd
@@ -1160,17 +1175,10 @@ class NmpcFF:
         out = None
         for _ in range(max(1, int(iterations))):
             out = self._call(st.x0, Xg, Ug, st.P, st.F_hat, step_size)
-            X, U, cost, _, status, _ = out
-            finite = X is not None and bool(
-                np.all(np.isfinite(X)) and np.all(np.isfinite(U)) and np.isfinite(cost)
-            )
-            if status != 0 or not finite:
+            if not _usable(out):
                 break
-            Xg, Ug = X, U
-        t = time.perf_counter()
-        sol = self._conclude(st, out, t - st.t0)
-        sol.solve_time_s += time.perf_counter() - t  # the whole call
-        return sol
+            Xg, Ug = out[0], out[1]
+        return self._conclude(st, out, time.perf_counter() - st.t0)
 
     def start(self, x0, ref: NmpcReference, *, shift_s: float | None = None) -> NmpcJob:
         """:meth:`solve` (one RTI iteration) in the background: the inputs are checked and the
@@ -1200,18 +1208,20 @@ class NmpcFF:
         st = job.step
         # the step's own time: from its start to the compiled call's end, plus the conclusion
         # (not the time the caller let the finished job wait)
-        t = time.perf_counter()
-        sol = self._conclude(st, self._outputs(rc), t_call1 - st.t0)
-        sol.solve_time_s += time.perf_counter() - t
-        return sol
+        return self._conclude(st, self._outputs(rc), t_call1 - st.t0)
 
     def _conclude(self, st: _Step, out, elapsed_s: float) -> NmpcSolution:
         """The solution (or fallback) of a step whose last call returned ``out`` after
-        ``elapsed_s`` of work; updates the warm start and the failure history."""
+        ``elapsed_s`` of work; updates the warm start and the failure history. The solution's
+        ``solve_time_s`` is ``elapsed_s`` plus this conclusion."""
+        t = time.perf_counter()
+        sol = self._conclude_step(st, out, elapsed_s)
+        sol.solve_time_s += time.perf_counter() - t
+        return sol
+
+    def _conclude_step(self, st: _Step, out, elapsed_s: float) -> NmpcSolution:
         X, U, cost, gap, status, iters = out
-        finite = X is not None and bool(
-            np.all(np.isfinite(X)) and np.all(np.isfinite(U)) and np.isfinite(cost)
-        )
+        finite = X is not None and _finite(X, U, cost)
         x0, shift = st.x0, st.shift_s
         qp_ok = status == 0 and finite
         late = elapsed_s > self.deadline_s
