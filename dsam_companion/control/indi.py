@@ -36,7 +36,7 @@ import numpy as np
 
 from ..config.vehicle import VehicleParams
 from ..model import dynamics as dyn
-from ..model.kinematics import NQ
+from ..model.kinematics import NQ, kinematics
 
 # Row layout of an NMPC state (4-11): [p_b, v_b, q_b (wxyz), omega_b, eta, eta_dot].
 X_P = slice(0, 3)
@@ -48,33 +48,57 @@ X_ETA_DOT = slice(15, 17)
 NX = 17
 
 
-class MassMatrix:
-    """M(q) (8x8) of the model as numpy, about 1-2 us per call.
+class _Buffered:
+    """A CasADi function of q (NQ,) with one dense output, evaluated through the zero-copy
+    ``Function.buffer()`` interface: about 1-2 us per call (an ordinary ``Function`` call costs
+    20-30 us of marshalling, too much for the 500 Hz loop)."""
 
-    Built from :func:`dsam_companion.model.dynamics.mass_matrix`, the expression the model and the
-    NMPC use, and evaluated through CasADi's zero-copy ``Function.buffer()`` interface (an ordinary
-    ``Function`` call costs 20-30 us of marshalling, too much for the 500 Hz loop).
-    """
-
-    def __init__(self, vehicle: VehicleParams):
-        q = ca.SX.sym("q", NQ)
-        self.function = ca.Function("indi_mass_matrix", [q], [dyn.mass_matrix(q, vehicle)], {"cse": True})
-        if not self.function.sparsity_out(0).is_dense():
-            raise RuntimeError("mass matrix expression is not dense")
-        self.total_mass_kg = vehicle.total_mass_kg
+    def __init__(self, function: ca.Function):
+        if not function.sparsity_out(0).is_dense():
+            raise RuntimeError(f"{function.name()}: output expression is not dense")
+        self.function = function
         self._q = np.zeros(NQ)
-        self._out = np.zeros(64)
-        self._buf, self._eval = self.function.buffer()
+        self._out = np.zeros(function.nnz_out(0))
+        self._buf, self._eval = function.buffer()
         self._buf.set_arg(0, memoryview(self._q))
         self._buf.set_res(0, memoryview(self._out))
 
-    def __call__(self, q: np.ndarray) -> np.ndarray:
+    def _evaluate(self, q: np.ndarray) -> np.ndarray:
         q = np.asarray(q, dtype=float)
         if q.shape != (NQ,):
             raise ValueError(f"q must have shape ({NQ},), got {q.shape}")
         self._q[:] = q
         self._eval()
-        return self._out.reshape(8, 8, order="F").copy()
+        return self._out
+
+
+class MassMatrix(_Buffered):
+    """M(q) (8x8) of the model as numpy, about 1-2 us per call.
+
+    Built from :func:`dsam_companion.model.dynamics.mass_matrix`, the expression the model and the
+    NMPC use.
+    """
+
+    def __init__(self, vehicle: VehicleParams):
+        q = ca.SX.sym("q", NQ)
+        super().__init__(ca.Function("indi_mass_matrix", [q], [dyn.mass_matrix(q, vehicle)], {"cse": True}))
+        self.total_mass_kg = vehicle.total_mass_kg
+
+    def __call__(self, q: np.ndarray) -> np.ndarray:
+        return self._evaluate(q).reshape(8, 8, order="F").copy()
+
+
+class EndEffectorOffsetBody(_Buffered):
+    """p_be (3,): base CoG -> end effector in the body frame (m) of the model's kinematics, as
+    numpy; it depends on the joint angles only."""
+
+    def __init__(self, vehicle: VehicleParams):
+        q = ca.SX.sym("q", NQ)
+        p_be = kinematics(q, vehicle).p_be_body
+        super().__init__(ca.Function("indi_ee_offset_body", [q], [p_be], {"cse": True}))
+
+    def __call__(self, q: np.ndarray) -> np.ndarray:
+        return self._evaluate(q).copy()
 
 
 @dataclass(frozen=True)

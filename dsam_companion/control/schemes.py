@@ -184,6 +184,7 @@ from .indi import (
     X_ETA_DOT,
     X_Q,
     X_W,
+    EndEffectorOffsetBody,
     MassMatrix,
     VirtualInputs,
     arm_pd_acceleration,
@@ -412,13 +413,12 @@ class Scheme:
         self._G1t_thrust = np.ascontiguousarray(maps.G1_tilde[3])
         self.total_mass_kg = vehicle.total_mass_kg
         self._g_world = np.array([0.0, 0.0, -vehicle.gravity_mps2])
-        self._p_br = np.asarray(vehicle.arm.p_br_body_m, dtype=float)
-        self._p_re = np.asarray(vehicle.arm.p_re_arm_m, dtype=float)
         self._joint_min = np.asarray(vehicle.arm.joint_min_rad, dtype=float)
         self._joint_max = np.asarray(vehicle.arm.joint_max_rad, dtype=float)
         self._speed_min = vehicle.rotors.speed_min_rad_s
         self._speed_max = vehicle.rotors.speed_max_rad_s
         self.mass = MassMatrix(vehicle)
+        self._p_be_body = EndEffectorOffsetBody(vehicle)  # base CoG -> EE, body (m)
         self.allocator = NewtonAllocator.from_params(vehicle, controller.allocation)
         self.tilt = TiltPrioritizedAttitude(controller.attitude)
         fp = controller.filters
@@ -568,13 +568,8 @@ class Scheme:
         F_known = self._F_known
         M_known = np.zeros(3)
         if g > 0.0 and F_known.any():  # the moment about the base of the force the NMPC already has
-            q = inp.q
-            R = quat_to_rot(q[3:7])
-            e1, e2 = float(q[7]), float(q[8])
-            c1, s1, c2, s2 = math.cos(e1), math.sin(e1), math.cos(e2), math.sin(e2)
-            R_BA = np.array([[c1, s1 * s2, s1 * c2], [0.0, c2, -s2], [-s1, c1 * s2, c1 * c2]])  # R_y R_x
-            p_e_body = self._p_br + R_BA @ self._p_re
-            M_known = np.cross(p_e_body, R.T @ F_known)
+            R = quat_to_rot(inp.q[3:7])
+            M_known = np.cross(self._p_be_body(inp.q), R.T @ F_known)
         F_dist = g * (self._wrench.force_world_n - F_known)
         M_dist = g * (self._wrench.moment_body_nm - M_known)
         self._dist_wrench = np.concatenate((F_dist, M_dist))

@@ -16,6 +16,7 @@ from dsam_companion.control.indi import (
     X_ETA_DOT,
     X_V,
     X_W,
+    EndEffectorOffsetBody,
     MassMatrix,
     arm_pd_acceleration,
     attitude_indi_decoupled,
@@ -81,6 +82,20 @@ def test_mass_matrix_evaluator_equals_the_model(model):
         np.testing.assert_allclose(mm(q), model.mass_matrix(q), rtol=1e-13, atol=1e-15)
     with pytest.raises(ValueError, match=r"shape \(9,\)"):
         mm(np.zeros(8))
+
+
+def test_end_effector_offset_evaluator_equals_the_models_ee_pose(model):
+    """p_b + R_IB p_be (the evaluator) is the model's end-effector position (its own function)."""
+    off = EndEffectorOffsetBody(model.vehicle)
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        q, _ = _random_state(rng)
+        p_e, _ = model.ee_pose(q)
+        np.testing.assert_allclose(
+            q[0:3] + quat_to_rot_np(q[3:7]) @ off(q), np.asarray(p_e).ravel(), atol=1e-12
+        )
+    with pytest.raises(ValueError, match=r"shape \(9,\)"):
+        off(np.zeros(8))
 
 
 def test_virtual_inputs_are_the_first_interval_accelerations():
