@@ -14,8 +14,8 @@ printed order would mix rotor and wrench indices. w_f,allo are the measured roto
 the f_allo low-pass; K_m = diag(motor time constants).
 
 Start: w_0 = sqrt(max(G~1^-1 mu, 0)). Stop when |w_k+1 - w_k|_2 < tolerance (4-70, 1e-3 rad/s)
-within ``max_iterations`` (10) steps; otherwise (or if a step is not finite) fall back to
-w = sqrt(max(G~1^-1 mu, 0)) (the thesis's fallback).
+within ``max_iterations`` (10) steps; otherwise (or if a step is not finite, or the Jacobian is
+singular) fall back to w = sqrt(max(G~1^-1 mu, 0)) (the thesis's fallback).
 
 Saturation policy (documented; the thesis does not define one):
 
@@ -29,6 +29,12 @@ Saturation policy (documented; the thesis does not define one):
 The result reports the speeds, iterations, convergence, whether the fallback was used, the
 saturation flags, the yaw scale and the residual F(w) of the returned speeds against the ORIGINAL
 mu (what the rotors are predicted to deliver minus what was asked).
+
+Implementation: the whole allocation (yaw scale, every Newton step, fallback, clipping) is one
+CasADi expression, :meth:`NewtonAllocator.expression`. The ``max_iterations`` steps are unrolled; a
+step after convergence (or after a non-finite one) leaves w unchanged, so the result is the loop's.
+:meth:`NewtonAllocator.allocate` evaluates it compiled (:class:`~.codegen.FastFunction`); the
+scheme's inner step (:mod:`.inner`) embeds the same expression.
 """
 
 from __future__ import annotations
@@ -36,12 +42,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
-from scipy.linalg.lapack import dgesv
 
 from ..config.controller import AllocationParams
 from ..config.vehicle import VehicleParams
 from ..model.rotors import rotor_maps
+from .codegen import FastFunction
+
+SATURATION_TOLERANCE_RAD_S = 1e-9  # a speed this far outside a bound counts as saturated
 
 
 @dataclass(frozen=True)
@@ -57,6 +66,75 @@ class AllocationResult:
     @property
     def any_saturated(self) -> bool:
         return bool(self.saturated.any())
+
+
+@dataclass(frozen=True)
+class AllocationExpression:
+    """The allocation as CasADi expressions of (mu, w_f): every field of :class:`AllocationResult`
+    (booleans as 0/1); ``packed`` stacks them in the order of :meth:`NewtonAllocator.unpack`."""
+
+    rotor_speeds_rad_s: ca.SX
+    iterations: ca.SX
+    converged: ca.SX
+    saturated: ca.SX
+    yaw_scale: ca.SX
+    residual: ca.SX
+
+    @property
+    def packed(self) -> ca.SX:
+        return ca.vertcat(
+            self.rotor_speeds_rad_s,
+            self.iterations,
+            self.converged,
+            self.saturated,
+            self.yaw_scale,
+            self.residual,
+        )
+
+
+PACKED_SIZE = 4 + 1 + 1 + 4 + 1 + 4
+
+
+def solve_pivoted(A: ca.SX, b: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """x = A^-1 b for a small dense symbolic A by Gaussian elimination with partial pivoting (what
+    LAPACK's dgesv does), and a flag that is 1 where a pivot is exactly zero (dgesv's info > 0:
+    the step is not taken). CasADi's own symbolic ``solve`` does not pivot and loses accuracy
+    (or returns NaN) on Jacobians that pivoting solves."""
+    n = A.shape[0]
+    rows = [[A[i, j] for j in range(n)] + [b[i]] for i in range(n)]
+    singular = ca.SX(0.0)
+    for k in range(n):
+        for i in range(k + 1, n):  # bring the largest |a_ik| (i >= k) to row k
+            swap = ca.fabs(rows[i][k]) > ca.fabs(rows[k][k])
+            rk, ri = rows[k], rows[i]
+            rows[k] = [ca.if_else(swap, x, y) for x, y in zip(ri, rk, strict=True)]
+            rows[i] = [ca.if_else(swap, y, x) for x, y in zip(ri, rk, strict=True)]
+        pivot = rows[k][k]
+        singular = ca.logic_or(singular, pivot == 0.0)
+        for i in range(k + 1, n):
+            f = rows[i][k] / pivot
+            rows[i] = [rows[i][j] - f * rows[k][j] if j > k else ca.SX(0.0) for j in range(n + 1)]
+    x = [None] * n
+    for k in reversed(range(n)):
+        acc = rows[k][n]
+        for j in range(k + 1, n):
+            acc = acc - rows[k][j] * x[j]
+        x[k] = acc / rows[k][k]
+    return ca.vertcat(*x), singular
+
+
+def _all(conds) -> ca.SX:
+    out = conds[0]
+    for c in conds[1:]:
+        out = ca.logic_and(out, c)
+    return out
+
+
+def _any(conds) -> ca.SX:
+    out = conds[0]
+    for c in conds[1:]:
+        out = ca.logic_or(out, c)
+    return out
 
 
 class NewtonAllocator:
@@ -93,10 +171,18 @@ class NewtonAllocator:
         self.P = G2 / tc  # G~2 K_m^-1 (column i scaled by 1 / k_m,i)
         self.speed_min = float(speed_min_rad_s)
         self.speed_max = float(speed_max_rad_s)
-        self._w2_lo = self.speed_min**2
-        self._w2_hi = self.speed_max**2
         self.tolerance = float(tolerance_rad_s)
         self.max_iterations = int(max_iterations)
+        mu = ca.SX.sym("mu", 4)
+        w_f = ca.SX.sym("omega_f_allo", 4)
+        self.function = ca.Function(
+            "newton_allocation",
+            [mu, w_f],
+            [self.expression(mu, w_f).packed],
+            ["mu", "omega_f_allo"],
+            ["packed"],
+        )
+        self._fast = FastFunction(self.function)
 
     @classmethod
     def from_params(cls, vehicle: VehicleParams, params: AllocationParams) -> NewtonAllocator:
@@ -118,26 +204,71 @@ class NewtonAllocator:
         w = np.asarray(omega_rad_s, dtype=float)
         return self.G1 @ (w * w) + self.P @ (w - np.asarray(omega_f_allo_rad_s, dtype=float))
 
-    def _yaw_scale(self, mu: np.ndarray) -> tuple[float, np.ndarray]:
-        """Largest s in [0, 1] keeping the static solution of the yaw-scaled mu inside the bounds."""
-        w2 = self.G1_inv @ mu
-        lo, hi = self._w2_lo, self._w2_hi
-        w2l = w2.tolist()
-        if lo <= min(w2l) and max(w2l) <= hi:
-            return 1.0, w2
-        c = self.G1_inv[:, 2] * mu[2]
+    def _yaw_scale(self, mu: ca.SX) -> tuple[ca.SX, ca.SX]:
+        """Largest s in [0, 1] keeping the static solution of the yaw-scaled mu inside the bounds,
+        and that static solution (w^2)."""
+        lo, hi = self.speed_min**2, self.speed_max**2
+        w2 = ca.mtimes(ca.DM(self.G1_inv), mu)
+        c = ca.DM(self.G1_inv[:, 2]) * mu[2]
         a = w2 - c  # static solution without yaw torque
-        al = a.tolist()
-        if min(al) < lo or max(al) > hi:
-            return 0.0, a
-        s = 1.0
-        for ai, ci in zip(al, c.tolist(), strict=True):
-            if ci > 0.0:
-                s = min(s, (hi - ai) / ci)
-            elif ci < 0.0:
-                s = min(s, (lo - ai) / ci)
-        s = max(0.0, s)
-        return s, a + s * c
+        inside = _all([ca.logic_and(lo <= w2[i], w2[i] <= hi) for i in range(4)])
+        a_outside = _any([ca.logic_or(a[i] < lo, a[i] > hi) for i in range(4)])
+        s = ca.SX(1.0)
+        for i in range(4):
+            s_i = ca.if_else(c[i] > 0.0, (hi - a[i]) / c[i], ca.if_else(c[i] < 0.0, (lo - a[i]) / c[i], 1.0))
+            s = ca.fmin(s, s_i)
+        s = ca.if_else(inside, 1.0, ca.if_else(a_outside, 0.0, ca.fmax(0.0, s)))
+        return s, ca.if_else(inside, w2, a + s * c)
+
+    def expression(self, mu: ca.SX, omega_f_allo: ca.SX) -> AllocationExpression:
+        """The allocation of ``mu`` (4,) given the f_allo-filtered speeds (4,), as CasADi
+        expressions (module doc)."""
+        G1, P = ca.DM(self.G1), ca.DM(self.P)
+        lo, hi = self.speed_min, self.speed_max
+        s, w2_static = self._yaw_scale(mu)
+        mu_a = ca.vertcat(mu[0], mu[1], s * mu[2], mu[3])
+        w_init = ca.sqrt(ca.fmax(w2_static, 0.0))
+        c = ca.mtimes(P, omega_f_allo) + mu_a  # F(w) = G~1 w^2 + P w - c
+        tol2 = self.tolerance * self.tolerance
+        w = w_init
+        active = ca.SX(1.0)  # still iterating
+        converged = ca.SX(0.0)
+        iterations = ca.SX(0.0)
+        for _ in range(self.max_iterations):
+            F = ca.mtimes(G1, w * w) + ca.mtimes(P, w) - c
+            J = G1 * ca.repmat(2.0 * w.T, 4, 1) + P  # 2 G~1 diag(w) + G~2 K_m^-1
+            step, singular = solve_pivoted(J, F)
+            active = ca.logic_and(active, ca.logic_not(singular))  # dgesv's info > 0: stop here
+            n2 = ca.dot(step, step)
+            finite = n2 < math.inf  # False for inf and NaN
+            small = ca.logic_and(finite, n2 < tol2)
+            w = ca.if_else(active, w - step, w)
+            iterations = iterations + active
+            converged = ca.logic_or(converged, ca.logic_and(active, small))
+            active = ca.logic_and(active, ca.logic_and(finite, ca.logic_not(small)))
+        # signed root: a negative w^2 (clipped to 0 above) counts as a saturation at the lower bound
+        w_check = ca.if_else(converged, w, ca.sign(w2_static) * ca.sqrt(ca.fabs(w2_static)))
+        w = ca.if_else(converged, w, w_init)
+        w_out = ca.fmin(ca.fmax(w, lo), hi)
+        tol = SATURATION_TOLERANCE_RAD_S
+        saturated = ca.vertcat(*[ca.logic_or(w_check[i] < lo - tol, w_check[i] > hi + tol) for i in range(4)])
+        residual = ca.mtimes(G1, w_out * w_out) + ca.mtimes(P, w_out - omega_f_allo) - mu
+        return AllocationExpression(w_out, iterations, converged, saturated, s, residual)
+
+    @staticmethod
+    def unpack(packed: np.ndarray) -> AllocationResult:
+        """An :class:`AllocationResult` of the values of :attr:`AllocationExpression.packed`."""
+        p = packed
+        converged = bool(p[5] > 0.5)
+        return AllocationResult(
+            rotor_speeds_rad_s=p[0:4].copy(),
+            iterations=int(round(p[4])),
+            converged=converged,
+            used_fallback=not converged,
+            saturated=p[6:10] > 0.5,
+            yaw_scale=float(p[10]),
+            residual=p[11:15].copy(),
+        )
 
     def allocate(self, mu: np.ndarray, omega_f_allo_rad_s: np.ndarray) -> AllocationResult:
         mu_in = np.asarray(mu, dtype=float)
@@ -146,49 +277,8 @@ class NewtonAllocator:
             raise ValueError(f"mu and omega_f_allo must have shape (4,), got {mu_in.shape} and {w_f.shape}")
         if not math.isfinite(float(mu_in @ mu_in) + float(w_f @ w_f)):
             raise ValueError(f"allocation inputs must be finite, got mu={mu_in}, omega_f={w_f}")
-        s, w2_static = self._yaw_scale(mu_in)
-        mu_a = mu_in if s == 1.0 else np.array([mu_in[0], mu_in[1], s * mu_in[2], mu_in[3]])
-        w_init = np.sqrt(np.maximum(w2_static, 0.0))
-        G1, P, tol2 = self.G1, self.P, self.tolerance * self.tolerance
-        c = P @ w_f + mu_a  # F(w) = G~1 w^2 + P w - c
-        w = w_init
-        converged = False
-        it = 0
-        while it < self.max_iterations:
-            F = G1 @ (w * w) + P @ w - c
-            J = G1 * (2.0 * w) + P  # 2 G~1 diag(w) + G~2 K_m^-1
-            step, info = dgesv(J, F)[2:4]  # LAPACK directly: ~1 us, np.linalg.solve ~5 us for 4x4
-            if info != 0:  # singular Jacobian (e.g. rotors at 0 rad/s)
-                break
-            it += 1
-            w = w - step
-            n2 = float(step @ step)
-            if not math.isfinite(n2):
-                break
-            if n2 < tol2:
-                converged = True
-                break
-        if converged:
-            w_check = w
-        else:
-            w = w_init
-            # signed root: a negative w^2 (clipped to 0 above) counts as a saturation at the lower bound
-            w_check = np.sign(w2_static) * np.sqrt(np.abs(w2_static))
-        wl = w_check.tolist()
-        lo, hi = self.speed_min, self.speed_max
-        if min(wl) >= lo and max(wl) <= hi:
-            w_out = w
-            saturated = np.zeros(4, dtype=bool)
-        else:
-            w_out = np.minimum(np.maximum(w, lo), hi)
-            saturated = (w_check < lo - 1e-9) | (w_check > hi + 1e-9)
-        residual = G1 @ (w_out * w_out) + P @ (w_out - w_f) - mu_in
-        return AllocationResult(
-            rotor_speeds_rad_s=w_out,
-            iterations=it,
-            converged=converged,
-            used_fallback=not converged,
-            saturated=saturated,
-            yaw_scale=s,
-            residual=residual,
-        )
+        fast = self._fast
+        fast.inputs[0][:] = mu_in
+        fast.inputs[1][:] = w_f
+        fast()
+        return self.unpack(fast.outputs[0])

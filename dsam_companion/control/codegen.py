@@ -242,3 +242,50 @@ def compile_cached(
     except RuntimeError as exc:  # pragma: no cover - a corrupt cache entry
         raise CodegenError(f"cannot load {so_path}: {exc}") from exc
     return CompiledFunction(function=ext, path=so_path, has_qp_info=has_qp)
+
+
+class FastFunction:
+    """A CasADi function of dense float inputs evaluated on fixed numpy buffers, for hot loops:
+
+        fast = FastFunction(fn)
+        fast.inputs[0][:] = x      # write the inputs in place
+        fast()                     # evaluate
+        y = fast.outputs[0]        # read the outputs (overwritten by the next call)
+
+    With gcc (``compiled=True``, the default) the function is compiled once into the cache
+    (:func:`compile_cached`) and called through ctypes: about 1-3 us for a few thousand
+    operations. Without a compiler it runs in CasADi's virtual machine through the zero-copy
+    ``Function.buffer()`` interface, the same numbers at roughly ten times the cost. ``compiled``
+    tells which one is in use. Inputs and outputs are flat column-major nonzeros (a dense n x m
+    CasADi matrix is a C-ordered (m, n) array)."""
+
+    def __init__(self, function: ca.Function, *, compiled: bool = True):
+        for kind, n, sp in (
+            ("input", function.n_in(), function.sparsity_in),
+            ("output", function.n_out(), function.sparsity_out),
+        ):
+            for i in range(n):
+                if not sp(i).is_dense():
+                    raise ValueError(f"{function.name()}: {kind} {i} is not dense")
+        self.function = function
+        self.inputs = [np.zeros(function.nnz_in(i)) for i in range(function.n_in())]
+        self.outputs = [np.zeros(function.nnz_out(i)) for i in range(function.n_out())]
+        self.compiled = bool(compiled and have_compiler())
+        if self.compiled:
+            call = compile_cached(function).bind(self.inputs, self.outputs)
+
+            def evaluate() -> None:
+                if call() != 0:
+                    raise CodegenError(f"{function.name()}: the compiled function failed")
+
+            self._call = evaluate
+        else:
+            buf, self._call = function.buffer()
+            for i, a in enumerate(self.inputs):
+                buf.set_arg(i, memoryview(a))
+            for i, a in enumerate(self.outputs):
+                buf.set_res(i, memoryview(a))
+            self._buf = buf
+
+    def __call__(self) -> None:
+        self._call()

@@ -187,20 +187,14 @@ from .indi import (
     EndEffectorOffsetBody,
     MassMatrix,
     VirtualInputs,
-    arm_pd_acceleration,
-    attitude_indi_decoupled,
-    attitude_indi_whole_body,
-    position_indi_decoupled,
-    position_indi_whole_body,
     virtual_inputs_from_plan,
 )
+from .inner import InnerStep
 from .tilt import (
     TiltPrioritizedAttitude,
-    eta1_correction,
     quat_from_rotvec,
     quat_mul,
     quat_to_rot,
-    tilt_offset_body,
 )
 
 SCHEME_NAMES = ("nmpc-ff", "nmpc-ff-indi", "nmpc-ff-cindi")
@@ -453,6 +447,8 @@ class Scheme:
         self._s_out_wd = fb.rate_slice("outer", "gyro")
         self._s_out_ed = fb.rate_slice("outer", "eta_dot")
         self._s_allo_w = fb.value_slice("allo", "omega_p")
+        self.inner = InnerStep(self)  # filters, laws and allocation, compiled (every tick)
+        self._in_slices = self.inner.inp.slices
         self.reset()
 
     # -- state -----------------------------------------------------------------------------------
@@ -463,7 +459,7 @@ class Scheme:
         self._last_solve_k = None
         self.n_nmpc_solves = 0
         self._last_t_s = -math.inf
-        self.filters.initialised = False
+        self.inner.reset()
         self.plan = None
         self._plan_tick = 0
         self._vi = VirtualInputs(np.zeros(3), np.zeros(3), np.zeros(2))
@@ -676,6 +672,15 @@ class Scheme:
         self._w_ref = x[1, X_W].copy()
         w2 = self._u0[0:4] * self._u0[0:4]
         self._thrust_plan = float(self._G1t_thrust @ w2)
+        a, sl = self.inner.inputs, self._in_slices  # the plan's part of the inner step's inputs
+        vi = self._vi
+        a[sl["v_dot_mpc"]] = vi.v_dot_world
+        a[sl["omega_dot_mpc"]] = vi.omega_dot_body
+        a[sl["eta_ddot_mpc"]] = vi.eta_ddot
+        a[sl["q_ref"]] = self._q_ref
+        a[sl["omega_ref"]] = self._w_ref
+        a[sl["u0"]] = self._u0
+        a[sl["thrust_plan"]] = self._thrust_plan
 
     def _servo_goal(self, plan, u0: np.ndarray, k: int) -> np.ndarray:
         """The position goal for the joint servos. ``pd_reference``: the NMPC's input eta_r, the
@@ -700,6 +705,27 @@ class Scheme:
         out = np.minimum(np.maximum(eta_r, self._joint_min), self._joint_max)
         return out, out != eta_r
 
+    def _inner_step(self, inp: ControlInput, w_meas: np.ndarray, k: int, *, commit: bool = True) -> dict:
+        """The compiled numeric step (:mod:`.inner`) on this tick's inputs and the plan in use;
+        ``commit=False`` leaves the filters where they are. Returns the outputs by name."""
+        st = self.inner
+        a, sl = st.inputs, self._in_slices
+        a[sl["q"]] = inp.q
+        a[sl["v"]] = inp.v
+        a[sl["specific_force"]] = inp.specific_force_body_mps2
+        a[sl["gyro"]] = inp.gyro_body_rad_s
+        a[sl["omega_p"]] = w_meas
+        if self.plan is not None:
+            a[sl["eta_servo"]] = self._servo_goal(self.plan, self._u0, k)
+        a[sl["dist_tilt"]] = self._dist_tilt
+        a[sl["arm_shift"]] = self._arm_shift
+        a[sl["free_flight"]] = self._free_flight
+        a[sl["F_known"]] = self._F_known
+        o = st.out.split(st(commit=commit))
+        o["R"] = o["R"].reshape(3, 3, order="F")
+        o["M"] = o["M"].reshape(8, 8, order="F")
+        return o
+
     # -- the tick --------------------------------------------------------------------------------
     def tick(self, t_s: float, inp: ControlInput) -> Command:
         """One inner-loop period: filters, (every n-th tick) NMPC, inner laws, allocation."""
@@ -718,114 +744,41 @@ class Scheme:
         job = self._job
         if job is not None and k > job[2] and (self.nmpc_wait_for_plan or job[1]()):
             self._adopt_job()
-        q, v = inp.q, inp.v
-        R = quat_to_rot(q[3:7])
-        f = inp.specific_force_body_mps2
         w_hist = self._w_hist  # rotor speeds held back by filters.rotor_speed_delay_ticks
         w_hist.append(inp.rotor_speeds_rad_s)
-        w_meas = w_hist[0]
-        thrust_z = float(self._G1t_thrust @ (w_meas * w_meas))
-        y = self.filters.update(
-            omega_p=w_meas,
-            acc_world=R @ f + self._g_world,
-            gyro=inp.gyro_body_rad_s,
-            eta_dot=v[6:8],
-            thrust_world=R[:, 2] * thrust_z,
-            specific_force=f,
-        )
         n = self.ticks_per_nmpc
         solve_now = self._last_solve_k is None or k // n > self._last_solve_k // n
+        defer = solve_now and self.nmpc_after_command and self.plan is not None
         if solve_now:
             self._last_solve_k = k
-        M = self.mass(q)
-        if solve_now:
-            if self.nmpc_after_command and self.plan is not None:
-                self._pending = (t_s, inp, R, y, M, k)  # solved by finish_tick, flown from k + 1
-            else:
-                self._update_wrench(t_s, R, y, M)
+            if not defer:  # the solve in the tick: the wrench from this tick's filter outputs
+                o = self._inner_step(inp, w_hist[0], k, commit=False)
+                self._update_wrench(t_s, o["R"], o["filtered"], o["M"])
                 self._solve_nmpc(t_s, inp)
         plan = self.plan
-        u0 = self._u0
+        o = self._inner_step(inp, w_hist[0], k)
+        if defer:
+            self._pending = (
+                t_s,
+                inp,
+                o["R"],
+                o["filtered"],
+                o["M"],
+                k,
+            )  # solved by finish_tick, flown from k + 1
         vi = self._vi
-        eta_servo = self._servo_goal(plan, u0, k)
-
         alloc = None
-        tau_cmd = None
-        thrust_cmd = None
-        wdot_cmd = None
-        T_cmd = None
-        q_d = None
-        if self.name == "nmpc-ff":
-            rotors = np.minimum(np.maximum(u0[0:4], self._speed_min), self._speed_max)
-            rotor_sat = rotors != u0[0:4]
-            eta_r = eta_servo
-        else:
-            if self.name == "nmpc-ff-indi":
-                wdot_cmd = vi.omega_dot_body
-                eta_r = eta_servo
-                thrust_cmd = self._thrust_plan
-            else:  # nmpc-ff-cindi
-                if self.whole_body:
-                    T_cmd = position_indi_whole_body(
-                        M,
-                        y[self._s_out_T],
-                        vi.v_dot_world,
-                        vi.omega_dot_body,
-                        vi.eta_ddot,
-                        y[self._s_out_a],
-                        y[self._s_out_wd],
-                        y[self._s_out_ed],
-                    )
-                else:
-                    T_cmd = position_indi_decoupled(
-                        M[0:3, 0:3], y[self._s_out_T], vi.v_dot_world, y[self._s_out_a]
-                    )
-                tc = self.tilt.command(
-                    q[3:7], inp.gyro_body_rad_s, T_cmd, self._q_ref, self._w_ref, vi.omega_dot_body
-                )
-                wdot_cmd = tc.omega_dot_cmd_body
-                q_d = tc.q_d
-                if self.consistent_nmpc_state:
-                    acc_f = np.concatenate((y[self._s_out_a], y[self._s_out_wd], y[self._s_out_ed]))
-                    F_ext = M[0:3] @ acc_f - self._g_world * self.total_mass_kg - y[self._s_out_T]
-                    F_unk = self._free_flight * (F_ext - self._F_known)
-                    d = tilt_offset_body(T_cmd + F_unk, T_cmd, R)
-                    self._dist_tilt = self._dist_tilt + self._dist_alpha * (d - self._dist_tilt)
-                if not self.arm_correction:
-                    eta_r = eta_servo
-                elif self._position_arm_correction:  # turn the arm back by the tilt the NMPC does not see
-                    eta_r = np.array(eta_servo, dtype=float)
-                    eta_r[0] -= self._dist_tilt[1]
-                    self._arm_shift += self._servo_alpha * (self._dist_tilt[1] - self._arm_shift)
-                else:  # the NMPC sees the measured state: 4-62 as printed (see the module doc)
-                    eta_r = eta1_correction(eta_servo, wdot_cmd, vi.omega_dot_body, self.kp_arm)
-                thrust_cmd = float(T_cmd @ R[:, 2])
-            w_att = y[self._s_att_w]
-            tau_f = self._G1t_tau @ (w_att * w_att)
-            if self.whole_body:
-                # 4-37 on the NMPC's joint reference eta_r (its PD set point u0[4:6], 4-12) moved by
-                # the correction applied to the servo goal; with a position goal the goal itself is
-                # not a PD set point (it leads the joint by the plan's motion, not by eta_ddot/kp)
-                eta_pd = u0[4:6] + (np.asarray(eta_r) - eta_servo)
-                eta_dd_cmd = arm_pd_acceleration(eta_pd, q[7:9], v[6:8], self.kp_arm, self.kd_arm)
-                res = attitude_indi_whole_body(
-                    M,
-                    tau_f,
-                    wdot_cmd,
-                    eta_dd_cmd,
-                    vi.v_dot_world,
-                    y[self._s_att_wd],
-                    y[self._s_att_ed],
-                    y[self._s_att_a],
-                )
-            else:
-                res = attitude_indi_decoupled(M[3:6, 3:6], tau_f, wdot_cmd, y[self._s_att_wd])
-            tau_cmd = res.torque_body_nm
-            mu = np.array([tau_cmd[0], tau_cmd[1], tau_cmd[2], thrust_cmd])
-            alloc = self.allocator.allocate(mu, y[self._s_allo_w])
-            rotors = alloc.rotor_speeds_rad_s
-            rotor_sat = alloc.saturated
-        joints, joint_sat = self._joints(np.asarray(eta_r, dtype=float))
+        tau_cmd = thrust_cmd = wdot_cmd = T_cmd = q_d = None
+        if self.name != "nmpc-ff":
+            alloc = self.allocator.unpack(o["allocation"])
+            tau_cmd, thrust_cmd, wdot_cmd = o["torque_cmd"], float(o["thrust_cmd"][0]), o["omega_dot_cmd"]
+            if self.name == "nmpc-ff-cindi":
+                T_cmd, q_d = o["T_cmd"], o["q_d"]
+        if self.consistent_nmpc_state:
+            self._dist_tilt = o["dist_tilt"]
+            self._arm_shift = float(o["arm_shift"][0])
+        rotors, rotor_sat = o["rotors"], o["rotor_saturated"] > 0.5
+        joints, joint_sat = o["joints"], o["joint_saturated"] > 0.5
 
         diag = Diagnostics(
             tick=k,

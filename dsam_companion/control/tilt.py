@@ -37,6 +37,13 @@ Arm correction (4-62, erratum 9: k_p,arm of the NMPC's arm model)::
 
 so that the PD arm model's joint-1 acceleration cancels the extra body pitch acceleration the tilt
 layer asks (the arm's pitch in the world keeps the NMPC's).
+
+The laws are written once as CasADi expressions (``*_expr`` and
+:meth:`TiltPrioritizedAttitude.expression`, valid for SX symbols): the scheme's compiled inner
+step (:mod:`.inner`) embeds them, and the numeric functions here (``desired_attitude``,
+``attitude_error``, ``TiltPrioritizedAttitude.command``, ``tilt_offset_body``) evaluate the same
+expressions (for tests and analysis; they are not on the hot path). Degenerate cases are
+``if_else`` selections whose other branches stay finite.
 """
 
 from __future__ import annotations
@@ -44,9 +51,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
 
 from ..config.controller import AttitudeParams
+from ..model import so3
+from ..model.so3 import rot_to_quat_np as rot_to_quat  # noqa: F401 - part of this module's API
+
+_TINY = 1e-300  # a divisor floor for branches that are not taken
 
 
 # ------------------------------------------------------------------------------------------------
@@ -82,61 +94,111 @@ def quat_to_rot(q) -> np.ndarray:
     )
 
 
-def _rot_to_quat9(m00, m01, m02, m10, m11, m12, m20, m21, m22) -> tuple[float, float, float, float]:
-    tr = m00 + m11 + m22
-    if tr > 0.0:
-        s = 2.0 * math.sqrt(1.0 + tr)
-        q = (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
-    elif m00 > m11 and m00 > m22:
-        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
-        q = ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
-    elif m11 > m22:
-        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
-        q = ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
-    else:
-        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
-        q = ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
-    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    if q[0] < 0.0:
-        n = -n
-    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+def quat_from_rotvec(phi) -> np.ndarray:
+    """[w, x, y, z] of the rotation vector phi (rad)."""
+    px, py, pz = float(phi[0]), float(phi[1]), float(phi[2])
+    a = math.sqrt(px * px + py * py + pz * pz)
+    if a < 1e-12:
+        return np.array([1.0, 0.5 * px, 0.5 * py, 0.5 * pz]) / math.sqrt(1.0 + 0.25 * a * a)
+    s = math.sin(0.5 * a) / a
+    return np.array([math.cos(0.5 * a), px * s, py * s, pz * s])
 
 
-def rot_to_quat(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion [w, x, y, z] (w >= 0) of a rotation matrix (Shepperd's method)."""
-    return np.array(_rot_to_quat9(*(float(c) for c in np.asarray(R, dtype=float).reshape(9))))
+# ------------------------------------------------------------------------------------------------
+# The laws as CasADi expressions
+# ------------------------------------------------------------------------------------------------
+def _norm(v):
+    return ca.sqrt(ca.dot(v, v))
 
 
-def _desired_attitude_tuple(T, q_ref, min_thrust_n: float) -> tuple[float, float, float, float]:
-    tx, ty, tz = float(T[0]), float(T[1]), float(T[2])
-    nT = math.sqrt(tx * tx + ty * ty + tz * tz)
-    w, x, y, z = float(q_ref[0]), float(q_ref[1]), float(q_ref[2]), float(q_ref[3])
-    nq = math.sqrt(w * w + x * x + y * y + z * z)
-    w, x, y, z = w / nq, x / nq, y / nq, z / nq
-    if not nT >= min_thrust_n:
-        return (w, x, y, z)
-    zx, zy, zz = tx / nT, ty / nT, tz / nT  # z_d (4-59)
-    # x_c^r = R(q_r) e1 (4-58)
-    cx, cy, cz = 1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)
-    yx, yy, yz = zy * cz - zz * cy, zz * cx - zx * cz, zx * cy - zy * cx  # z_d x x_c (4-59)
-    ny = math.sqrt(yx * yx + yy * yy + yz * yz)
-    if ny < 1e-9:  # thrust along the predicted yaw axis: complete the frame with the NMPC's y axis
-        bx, by, bz = 2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)  # R(q_r) e2
-        xx, xy, xz = by * zz - bz * zy, bz * zx - bx * zz, bx * zy - by * zx
-        nx = math.sqrt(xx * xx + xy * xy + xz * xz)
-        xx, xy, xz = xx / nx, xy / nx, xz / nx
-        yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx
-    else:
-        yx, yy, yz = yx / ny, yy / ny, yz / ny
-    xx, xy, xz = yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx  # y_d x z_d (4-60)
-    return _rot_to_quat9(xx, yx, zx, xy, yy, zy, xz, yz, zz)  # R_d = [x_d y_d z_d]
+def desired_attitude_expr(T_cmd_world, q_ref_wxyz, min_thrust_n: float = 1e-6):
+    """q_d (4-57 ... 4-60) of the commanded thrust (world) and the NMPC's q_b^r."""
+    nT = _norm(T_cmd_world)
+    q_r = q_ref_wxyz / _norm(q_ref_wxyz)
+    R_r = so3.quat_to_rot(q_r)
+    z = T_cmd_world / ca.fmax(nT, _TINY)  # z_d (4-59)
+    y = ca.cross(z, R_r[:, 0])  # z_d x x_c^r (4-59), x_c^r = R(q_r) e1 (4-58)
+    ny = _norm(y)
+    # thrust along the predicted yaw axis: complete the frame with the NMPC's y axis
+    x_alt = ca.cross(R_r[:, 1], z)
+    x_alt = x_alt / ca.fmax(_norm(x_alt), _TINY)
+    y = ca.if_else(ny < 1e-9, ca.cross(z, x_alt), y / ca.fmax(ny, _TINY))
+    x = ca.cross(y, z)  # y_d x z_d (4-60)
+    q_d = so3.rot_to_quat(ca.horzcat(x, y, z))  # R_d = [x_d y_d z_d]
+    return ca.if_else(nT >= min_thrust_n, q_d, q_r)
+
+
+def attitude_error_expr(q_wxyz, q_d_wxyz):
+    """(q_e, e_red (3), e_yaw (3)) of eqs. 25-27 with the body-frame q_e = q^-1 (x) q_d."""
+    qe = so3.quat_mul(so3.quat_conj(q_wxyz), q_d_wxyz)
+    rx, ry, yz = _errors_expr(qe)
+    return qe, ca.vertcat(rx, ry, 0.0), ca.vertcat(0.0, 0.0, yz)
+
+
+def _errors_expr(qe):
+    """(e_red,x, e_red,y, e_yaw,z) of eqs. 26, 27."""
+    w, x, y, z = qe[0], qe[1], qe[2], qe[3]
+    n = ca.sqrt(w * w + z * z)
+    flip = n < 1e-12  # a 180 deg tilt about the horizontal axis [x, y, 0]: 26 is 0/0, take that axis
+    d = ca.fmax(n, _TINY)
+    return (
+        ca.if_else(flip, x, (w * x - y * z) / d),
+        ca.if_else(flip, y, (w * y + x * z) / d),
+        ca.if_else(flip, 0.0, z / d),
+    )
+
+
+def tilt_offset_body_expr(thrust_plan_world, thrust_cmd_world, R_plan):
+    """The rotation vector (B_plan, rad) of :func:`tilt_offset_body`."""
+    na, nb = _norm(thrust_plan_world), _norm(thrust_cmd_world)
+    a = thrust_plan_world / ca.fmax(na, _TINY)
+    b = thrust_cmd_world / ca.fmax(nb, _TINY)
+    c = ca.cross(a, b)  # sin(angle) axis
+    s = _norm(c)
+    k = ca.atan2(s, ca.dot(a, b)) / ca.fmax(s, _TINY)
+    zero = ca.logic_or(ca.logic_or(na < 1e-9, nb < 1e-9), s < 1e-12)
+    return ca.if_else(zero, ca.DM.zeros(3), ca.mtimes(R_plan.T, c * k))
+
+
+def eta1_correction(eta_r_mpc, omega_dot_cmd_body, omega_dot_mpc_body, kp_arm_per_s2: float):
+    """Eq. 4-62: the NMPC joint references with joint 1 corrected for the tilt layer's extra pitch
+    acceleration; joint 2 unchanged (numpy in, numpy out; CasADi in, CasADi out)."""
+    if not kp_arm_per_s2 > 0.0:
+        raise ValueError(f"kp_arm_per_s2 must be > 0, got {kp_arm_per_s2}")
+    d = (omega_dot_cmd_body[1] - omega_dot_mpc_body[1]) / kp_arm_per_s2
+    if isinstance(eta_r_mpc, (ca.SX, ca.MX)):
+        return ca.vertcat(eta_r_mpc[0] - d, eta_r_mpc[1])
+    out = np.array(eta_r_mpc, dtype=float)
+    out[0] -= float(d)
+    return out
+
+
+# ------------------------------------------------------------------------------------------------
+# Numeric API (evaluates the expressions above)
+# ------------------------------------------------------------------------------------------------
+def _num(x) -> np.ndarray:
+    return np.asarray(ca.DM(x), dtype=float).ravel()
+
+
+def _function(name: str, build, *shapes) -> ca.Function:
+    f = _FUNCTIONS.get(name)
+    if f is None:
+        args = [ca.SX.sym(f"a{i}", *shp) for i, shp in enumerate(shapes)]
+        f = _FUNCTIONS[name] = ca.Function(name, args, list(build(*args)))
+    return f
+
+
+_FUNCTIONS: dict[str, ca.Function] = {}
 
 
 def desired_attitude(
     T_cmd_world: np.ndarray, q_ref_wxyz: np.ndarray, min_thrust_n: float = 1e-6
 ) -> np.ndarray:
     """q_d (4,) from the commanded thrust (world) and the NMPC's predicted attitude q_b^r (4-57 ... 4-60)."""
-    return np.array(_desired_attitude_tuple(T_cmd_world, q_ref_wxyz, min_thrust_n))
+    f = _function(
+        "tilt_desired_attitude", lambda T, q, m: [desired_attitude_expr(T, q, m)], (3, 1), (4, 1), (1, 1)
+    )
+    return _num(f(np.asarray(T_cmd_world, float), np.asarray(q_ref_wxyz, float), float(min_thrust_n)))
 
 
 @dataclass(frozen=True)
@@ -146,34 +208,35 @@ class AttitudeError:
     yaw: np.ndarray  # (3,) eq. 27 (before the sgn of 4-61)
 
 
-def _qe_tuple(q, qd) -> tuple[float, float, float, float]:
-    """q^-1 (x) q_d in plain floats."""
-    aw, ax, ay, az = float(q[0]), -float(q[1]), -float(q[2]), -float(q[3])
-    bw, bx, by, bz = float(qd[0]), float(qd[1]), float(qd[2]), float(qd[3])
-    return (
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    )
-
-
-def _errors(w, x, y, z) -> tuple[float, float, float]:
-    """(e_red,x, e_red,y, e_yaw,z) of eqs. 26, 27."""
-    n = math.sqrt(w * w + z * z)
-    if n < 1e-12:  # a 180 deg tilt about the horizontal axis [x, y, 0]: 26 is 0/0 there, take that axis
-        return x, y, 0.0
-    return (w * x - y * z) / n, (w * y + x * z) / n, z / n
-
-
 def attitude_error(q_wxyz: np.ndarray, q_d_wxyz: np.ndarray) -> AttitudeError:
     """Reduced-attitude (tilt) and yaw errors of eqs. 25-27 with the body-frame q_e = q^-1 (x) q_d."""
-    return attitude_error_from_qe(np.array(_qe_tuple(q_wxyz, q_d_wxyz)))
+    f = _function("tilt_attitude_error", attitude_error_expr, (4, 1), (4, 1))
+    qe, red, yaw = (_num(o) for o in f(np.asarray(q_wxyz, float), np.asarray(q_d_wxyz, float)))
+    return AttitudeError(qe, red, yaw)
 
 
 def attitude_error_from_qe(qe: np.ndarray) -> AttitudeError:
-    rx, ry, yz = _errors(float(qe[0]), float(qe[1]), float(qe[2]), float(qe[3]))
+    f = _function("tilt_errors", lambda q: [ca.vertcat(*_errors_expr(q))], (4, 1))
+    rx, ry, yz = _num(f(np.asarray(qe, float)))
     return AttitudeError(np.asarray(qe, dtype=float), np.array([rx, ry, 0.0]), np.array([0.0, 0.0, yz]))
+
+
+def tilt_offset_body(thrust_plan_world, thrust_cmd_world, R_plan: np.ndarray) -> np.ndarray:
+    """The tilt the position INDI adds on top of the NMPC's plan, as a rotation vector in the
+    plan's body frame (rad, no yaw part): the smallest rotation turning the direction of the plan's
+    own rotor force ``thrust_plan_world`` onto the direction of ``T_cmd``, expressed in B_plan
+    (phi_B = R_plan^T phi_world, so that R_cmd = R_plan exp([phi_B]x)). Zero when either force is
+    (near) zero."""
+    f = _function(
+        "tilt_offset_body", lambda a, b, R: [tilt_offset_body_expr(a, b, R)], (3, 1), (3, 1), (3, 3)
+    )
+    return _num(
+        f(
+            np.asarray(thrust_plan_world, float),
+            np.asarray(thrust_cmd_world, float),
+            np.asarray(R_plan, float),
+        )
+    )
 
 
 @dataclass(frozen=True)
@@ -192,7 +255,19 @@ class TiltPrioritizedAttitude:
         self.K_rate = np.asarray(params.K_rate, dtype=float).copy()
         self.use_mpc_feedforward = bool(params.use_mpc_feedforward)
         self.min_thrust_n = float(min_thrust_n)
-        self._has_rate = bool(np.any(self.K_rate != 0.0))
+        self._function: ca.Function | None = None
+
+    def expression(self, q_wxyz, omega_body, T_cmd_world, q_ref_wxyz, omega_ref_body, omega_dot_mpc_body):
+        """(w_dot_cmd (3), q_d (4), q_e (4), e_red (3), e_yaw (3)) of 4-61 as CasADi expressions."""
+        q_d = desired_attitude_expr(T_cmd_world, q_ref_wxyz, self.min_thrust_n)
+        qe, red, yaw = attitude_error_expr(q_wxyz, q_d)
+        k_yaw = ca.if_else(qe[0] >= 0.0, self.k_q_yaw, -self.k_q_yaw)
+        cmd = ca.vertcat(self.k_q_red * red[0], self.k_q_red * red[1], k_yaw * yaw[2])
+        if np.any(self.K_rate != 0.0):
+            cmd = cmd + ca.DM(self.K_rate) * (omega_ref_body - omega_body)
+        if self.use_mpc_feedforward:
+            cmd = cmd + omega_dot_mpc_body
+        return cmd, q_d, qe, red, yaw
 
     def command(
         self,
@@ -203,63 +278,11 @@ class TiltPrioritizedAttitude:
         omega_ref_body: np.ndarray,
         omega_dot_mpc_body: np.ndarray,
     ) -> TiltCommand:
-        qd = _desired_attitude_tuple(T_cmd_world, q_ref_wxyz, self.min_thrust_n)
-        qe = _qe_tuple(q_wxyz, qd)
-        rx, ry, yz = _errors(*qe)
-        ky = self.k_q_yaw if qe[0] >= 0.0 else -self.k_q_yaw
-        kr = self.k_q_red
-        cmd = np.array([kr * rx, kr * ry, ky * yz])
-        if self._has_rate:
-            cmd += self.K_rate * (np.asarray(omega_ref_body) - np.asarray(omega_body))
-        if self.use_mpc_feedforward:
-            cmd += np.asarray(omega_dot_mpc_body)
-        err = AttitudeError(np.array(qe), np.array([rx, ry, 0.0]), np.array([0.0, 0.0, yz]))
-        return TiltCommand(cmd, np.array(qd), err)
-
-
-def eta1_correction(
-    eta_r_mpc: np.ndarray,
-    omega_dot_cmd_body: np.ndarray,
-    omega_dot_mpc_body: np.ndarray,
-    kp_arm_per_s2: float,
-) -> np.ndarray:
-    """Eq. 4-62: the NMPC joint references with joint 1 corrected for the tilt layer's extra pitch
-    acceleration; joint 2 unchanged."""
-    if not kp_arm_per_s2 > 0.0:
-        raise ValueError(f"kp_arm_per_s2 must be > 0, got {kp_arm_per_s2}")
-    out = np.array(eta_r_mpc, dtype=float)
-    out[0] -= (float(omega_dot_cmd_body[1]) - float(omega_dot_mpc_body[1])) / kp_arm_per_s2
-    return out
-
-
-def tilt_offset_body(thrust_plan_world, thrust_cmd_world, R_plan: np.ndarray) -> np.ndarray:
-    """The tilt the position INDI adds on top of the NMPC's plan, as a rotation vector in the
-    plan's body frame (rad, no yaw part): the smallest rotation turning the direction of the plan's
-    own rotor force ``thrust_plan_world`` onto the direction of ``T_cmd``, expressed in B_plan
-    (phi_B = R_plan^T phi_world, so that R_cmd = R_plan exp([phi_B]x)). Zero when either force is
-    (near) zero."""
-    ax, ay, az = float(thrust_plan_world[0]), float(thrust_plan_world[1]), float(thrust_plan_world[2])
-    bx, by, bz = float(thrust_cmd_world[0]), float(thrust_cmd_world[1]), float(thrust_cmd_world[2])
-    na = math.sqrt(ax * ax + ay * ay + az * az)
-    nb = math.sqrt(bx * bx + by * by + bz * bz)
-    if na < 1e-9 or nb < 1e-9:
-        return np.zeros(3)
-    ax, ay, az, bx, by, bz = ax / na, ay / na, az / na, bx / nb, by / nb, bz / nb
-    cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx  # a x b = sin(angle) axis
-    s = math.sqrt(cx * cx + cy * cy + cz * cz)
-    c = ax * bx + ay * by + az * bz
-    if s < 1e-12:
-        return np.zeros(3)
-    k = math.atan2(s, c) / s
-    phi_w = np.array([cx * k, cy * k, cz * k])
-    return np.asarray(R_plan).T @ phi_w
-
-
-def quat_from_rotvec(phi) -> np.ndarray:
-    """[w, x, y, z] of the rotation vector phi (rad)."""
-    px, py, pz = float(phi[0]), float(phi[1]), float(phi[2])
-    a = math.sqrt(px * px + py * py + pz * pz)
-    if a < 1e-12:
-        return np.array([1.0, 0.5 * px, 0.5 * py, 0.5 * pz]) / math.sqrt(1.0 + 0.25 * a * a)
-    s = math.sin(0.5 * a) / a
-    return np.array([math.cos(0.5 * a), px * s, py * s, pz * s])
+        if self._function is None:
+            args = [
+                ca.SX.sym(n, k) for n, k in (("q", 4), ("w", 3), ("T", 3), ("q_r", 4), ("w_r", 3), ("wd", 3))
+            ]
+            self._function = ca.Function("tilt_command", args, list(self.expression(*args)))
+        ins = (q_wxyz, omega_body, T_cmd_world, q_ref_wxyz, omega_ref_body, omega_dot_mpc_body)
+        cmd, q_d, qe, red, yaw = (_num(o) for o in self._function(*(np.asarray(a, float) for a in ins)))
+        return TiltCommand(cmd, q_d, AttitudeError(qe, red, yaw))

@@ -27,6 +27,10 @@ Two objects:
   pre-stages are linear-phase, so a value channel fed with dx/dt and a rate channel fed with x
   give the same output (up to O((w T)^2)); the tests check that. Groups without rate signals get
   no pre-stage (the plain filter, identical to ``scipy.signal.sosfilt``).
+
+  ``FilterBank.step_expression`` is the same step as CasADi expressions of an explicit state
+  (the scheme's compiled inner step carries the bank's state through it); both run the one
+  recurrence written in ``FilterBank._advance``.
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
+import casadi as ca
 import numpy as np
 import scipy.signal
 
@@ -216,6 +221,7 @@ class FilterBank:
         self._c_now = np.array(c_now)
         self._c_prev = np.array(c_prev)
         self._is_rate = self._c_prev < 0.0
+        self._value_mask = np.where(self._is_rate, 0.0, 1.0)
         C = np.array(coeffs)
         self._b0, self._b1, self._b2 = C[:, 0].copy(), C[:, 1].copy(), C[:, 2].copy()
         self._a1, self._a2 = C[:, 4].copy(), C[:, 5].copy()
@@ -268,13 +274,33 @@ class FilterBank:
                     raise ValueError(f"signal {sig!r} must have shape ({n},), got {np.shape(signals[sig])}")
         return raw[self._gather]
 
+    def _coefficients(self, symbolic: bool):
+        names = ("_c_now", "_c_prev", "_b0", "_b1", "_b2", "_a1", "_a2", "_value_mask")
+        arrays = [getattr(self, n) for n in names]
+        return [ca.DM(a) for a in arrays] if symbolic else arrays
+
+    @staticmethod
+    def _steady(x, c):
+        """(z1, z2, output) of every channel at rest at the inputs x (rate channels at 0)."""
+        _, _, _, b1, b2, a1, a2, value = c
+        x0 = value * x
+        z2 = (b2 - a2) * x0
+        return (b1 - a1) * x0 + z2, z2, x0
+
+    @staticmethod
+    def _advance(x, prev, z1, z2, c):
+        """One step of every channel: (y, z1, z2) from the gathered inputs x, the previous ones and
+        the state (numpy arrays or CasADi expressions alike)."""
+        c_now, c_prev, b0, b1, b2, a1, a2, _ = c
+        u = c_now * x + c_prev * prev
+        y = b0 * u + z1
+        return y, b1 * u - a1 * y + z2, b2 * u - a2 * y
+
     def reset(self, **signals) -> None:
         """Start every channel steady at the given signal values (rate channels at 0)."""
         x = self._load(signals)
         self._prev[:] = x
-        x0 = np.where(self._is_rate, 0.0, x)
-        self._z2 = (self._b2 - self._a2) * x0
-        self._z1 = (self._b1 - self._a1) * x0 + self._z2
+        self._z1, self._z2, x0 = self._steady(x, self._coefficients(False))
         self.output = x0.copy()
         self.initialised = True
 
@@ -282,16 +308,45 @@ class FilterBank:
         """Advance one sample; returns :attr:`output` (the flat vector of every filtered channel)."""
         x = self._load(signals)
         if not self.initialised:
-            self._prev[:] = x
-            x0 = np.where(self._is_rate, 0.0, x)
-            self._z2 = (self._b2 - self._a2) * x0
-            self._z1 = (self._b1 - self._a1) * x0 + self._z2
-            self.initialised = True
-        u = self._c_now * x + self._c_prev * self._prev
+            self.reset(**signals)
+        y, self._z1, self._z2 = self._advance(x, self._prev, self._z1, self._z2, self._coefficients(False))
         self._prev = x
-        y = self._b0 * u + self._z1
-        self._z1 = self._b1 * u - self._a1 * y + self._z2
-        self._z2 = self._b2 * u - self._a2 * y
         self.output = y
         self.n_updates += 1
         return y
+
+    @property
+    def n_state(self) -> int:
+        """Size of the state vector of :meth:`step_expression`: [previous inputs; z1; z2]."""
+        return 3 * self.n_channels
+
+    def step_expression(self, signals: Mapping[str, ca.SX], state: ca.SX, initialised: ca.SX):
+        """:meth:`update` as CasADi expressions: (output (n_channels), new state (n_state)) of the
+        signals (each a column of its channel count), the state [previous inputs; z1; z2] and a
+        flag that is 0 on the first step (the bank then starts steady at these signals, as
+        :meth:`update` does)."""
+        missing = [n for n in self.input_names if n not in signals]
+        if missing or len(signals) != len(self.input_names):
+            raise ValueError(f"step_expression needs exactly the signals {list(self.input_names)}")
+        raw = ca.vertcat(*[signals[n] for n in self.input_names])
+        x = raw[[int(i) for i in self._gather]]
+        n = self.n_channels
+        c = self._coefficients(True)
+        z1_0, z2_0, _ = self._steady(x, c)
+        prev = ca.if_else(initialised, state[0:n], x)
+        z1 = ca.if_else(initialised, state[n : 2 * n], z1_0)
+        z2 = ca.if_else(initialised, state[2 * n : 3 * n], z2_0)
+        y, z1, z2 = self._advance(x, prev, z1, z2, c)
+        return y, ca.vertcat(x, z1, z2)
+
+    def state_vector(self) -> np.ndarray:
+        """The bank's state as :meth:`step_expression` takes it."""
+        return np.concatenate((self._prev, self._z1, self._z2))
+
+    def set_state_vector(self, state: np.ndarray, output: np.ndarray) -> None:
+        """Take the state (and the output) that :meth:`step_expression` returned."""
+        n = self.n_channels
+        self._prev, self._z1, self._z2 = state[0:n].copy(), state[n : 2 * n].copy(), state[2 * n :].copy()
+        self.output = output
+        self.initialised = True
+        self.n_updates += 1

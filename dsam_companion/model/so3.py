@@ -61,6 +61,32 @@ def quat_conj(q):
     return ca.vertcat(q[0], -q[1], -q[2], -q[3])
 
 
+def rot_to_quat(R):
+    """Unit quaternion [w, x, y, z] (w >= 0) of a rotation matrix (Shepperd's method: the
+    branch of the largest of trace and diagonal, so the square root is of a number >= 1)."""
+    m00, m01, m02 = R[0, 0], R[0, 1], R[0, 2]
+    m10, m11, m12 = R[1, 0], R[1, 1], R[1, 2]
+    m20, m21, m22 = R[2, 0], R[2, 1], R[2, 2]
+    tr = m00 + m11 + m22
+    # each branch's root argument clamped at 1 (its value where that branch is taken): the other
+    # branches stay finite, so no NaN can leak through if_else
+    s0 = 2 * ca.sqrt(ca.fmax(1 + tr, 1.0))
+    s1 = 2 * ca.sqrt(ca.fmax(1 + m00 - m11 - m22, 1.0))
+    s2 = 2 * ca.sqrt(ca.fmax(1 + m11 - m00 - m22, 1.0))
+    s3 = 2 * ca.sqrt(ca.fmax(1 + m22 - m00 - m11, 1.0))
+    q0 = ca.vertcat(0.25 * s0, (m21 - m12) / s0, (m02 - m20) / s0, (m10 - m01) / s0)
+    q1 = ca.vertcat((m21 - m12) / s1, 0.25 * s1, (m01 + m10) / s1, (m02 + m20) / s1)
+    q2 = ca.vertcat((m02 - m20) / s2, (m01 + m10) / s2, 0.25 * s2, (m12 + m21) / s2)
+    q3 = ca.vertcat((m10 - m01) / s3, (m02 + m20) / s3, (m12 + m21) / s3, 0.25 * s3)
+    q = ca.if_else(
+        tr > 0,
+        q0,
+        ca.if_else(ca.logic_and(m00 > m11, m00 > m22), q1, ca.if_else(m11 > m22, q2, q3)),
+    )
+    n = ca.sqrt(ca.dot(q, q))
+    return q / ca.if_else(q[0] < 0, -n, n)
+
+
 def quat_rate_matrix(q):
     """Lambda(q) (4x3) of eq. 2-3: q_dot = 1/2 Lambda(q) omega_body, i.e. q (x) [0, omega] / 2."""
     w, x, y, z = q[0], q[1], q[2], q[3]
@@ -82,3 +108,23 @@ def quat_to_rot_np(q: np.ndarray) -> np.ndarray:
             [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
         ]
     )
+
+
+_ROT_TO_QUAT: list[ca.Function] = []
+
+
+def rot_to_quat_np(R: np.ndarray) -> np.ndarray:
+    """:func:`rot_to_quat` of one rotation matrix (3, 3) -> (4,), or of a stack (K, 3, 3) -> (K, 4),
+    as numpy (the same expression, evaluated by CasADi)."""
+    R = np.asarray(R, dtype=float)
+    if R.shape[-2:] != (3, 3) or R.ndim not in (2, 3):
+        raise ValueError(f"rot_to_quat_np needs a (3, 3) or (K, 3, 3) array, got shape {R.shape}")
+    if not _ROT_TO_QUAT:
+        m = ca.SX.sym("R", 3, 3)
+        _ROT_TO_QUAT.append(ca.Function("rot_to_quat", [m], [rot_to_quat(m)]))
+    f = _ROT_TO_QUAT[0]
+    if R.ndim == 2:
+        return np.asarray(f(R)).ravel()
+    if R.shape[0] == 0:
+        return np.zeros((0, 4))
+    return np.asarray(f.map(R.shape[0])(np.hstack(list(R)))).T

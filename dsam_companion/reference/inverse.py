@@ -42,28 +42,10 @@ from scipy.signal import butter, sosfiltfilt
 from ..config.vehicle import VehicleParams
 from ..model import DSAMModel
 from ..model.contact import contact_indicator
+from ..model.so3 import rot_to_quat_np as rot_to_quat
 from .trajectories import Trajectory
 
 NX = 17  # [p_b, v_b, q_b (wxyz), omega_b, eta, eta_dot]
-
-
-def rot_to_quat(R: np.ndarray) -> np.ndarray:
-    """[w, x, y, z] of a rotation matrix (Shepperd's method), w >= 0."""
-    tr = np.trace(R)
-    if tr > 0:
-        s = 2.0 * np.sqrt(tr + 1.0)
-        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s])
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
-        q = np.array([(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s])
-    elif R[1, 1] > R[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
-        q = np.array([(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s])
-    else:
-        s = 2.0 * np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
-        q = np.array([(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s])
-    q /= np.linalg.norm(q)
-    return q if q[0] >= 0 else -q
 
 
 def attitude_from_thrust(thrust_dir_world: np.ndarray, psi_rad: float) -> np.ndarray:
@@ -280,7 +262,7 @@ def build_reference(
     eta = np.c_[eta1, np.zeros(K)]
     eta_dot = np.gradient(eta, dt_s, axis=0)
     eta_ddot = np.gradient(eta_dot, dt_s, axis=0)
-    quat = np.array([rot_to_quat(Rk) for Rk in R])
+    quat = rot_to_quat(R)
     for k in range(1, K):  # continuous sign
         if quat[k] @ quat[k - 1] < 0:
             quat[k] = -quat[k]

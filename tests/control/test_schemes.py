@@ -567,18 +567,13 @@ def test_rotor_speeds_are_held_back_by_the_synchronisation_delay(vehicle, contro
         scheme = Scheme(
             "nmpc-ff-cindi", vehicle, c, StandInNmpc(np.r_[w_hover, ETA]), lambda t: Ref(x_ref=np.zeros(17))
         )
-        seen, update = [], scheme.filters.update
-
-        def spy(_update=update, _seen=seen, **signals):
-            _seen.append((signals["omega_p"].copy(), signals["gyro"].copy()))
-            return _update(**signals)
-
-        scheme.filters.update = spy
+        seen, step = [], scheme.inner  # what the compiled step's filters were fed, per tick
         for i in range(8):
             w = w_hover * (1.1 if i >= 3 else 1.0)
             g = np.full(3, 0.01 * i)
             inp = dataclasses.replace(hover_input(vehicle, w_hover, gyro=g), rotor_speeds_rad_s=w)
             scheme.tick(i * 0.002, inp)
+            seen.append((step.inputs[step.inp["omega_p"]].copy(), step.inputs[step.inp["gyro"]].copy()))
         first_fast = next(i for i, (w, _) in enumerate(seen) if w[0] > w_hover[0] * 1.05)
         assert first_fast == 3 + n
         np.testing.assert_allclose([g[0] for _, g in seen], 0.01 * np.arange(8))

@@ -1,0 +1,255 @@
+"""The numeric part of a scheme's 500 Hz tick as one compiled CasADi function.
+
+Per tick :meth:`Scheme.tick <dsam_companion.control.schemes.Scheme.tick>` keeps the bookkeeping
+(frame clock, NMPC cadence, plans, the rotor-speed history, the servo goal along the plan) in
+Python and hands everything numeric to :class:`InnerStep`: the rotation of the accelerometer and
+the thrust vector into the world, the filter bank's step, the mass matrix, the position INDI
+(4-50 / 4-54), the tilt-prioritised attitude (4-57 ... 4-61), the disturbance tilt and the arm
+correction, the attitude INDI (4-41 / 4-48), the Newton allocation (4-63 ... 4-70) and the
+clipping to the rotor and joint limits. The expression is built from the laws' own functions
+(:mod:`.indi`, :mod:`.tilt`, :meth:`.allocation.NewtonAllocator.expression`,
+:meth:`~dsam_companion.estimation.lowpass.FilterBank.step_expression`,
+:func:`dsam_companion.model.dynamics.mass_matrix`): nothing is written twice. Options of the
+scheme (name, coupling, arm correction, consistent NMPC state, gains) are constants of the
+expression; the scheme builds one step for its configuration.
+
+Why: the same laws as a sequence of small numpy calls cost about 0.3 ms per tick on the target
+class of machine, most of it Python's per-call overhead; compiled (:class:`~.codegen.FastFunction`)
+the step is a few microseconds plus the writing of its inputs and the reading of its outputs.
+
+Inputs and outputs are one flat vector each, laid out by :class:`Layout` (named slices).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from ..model import dynamics as dyn
+from ..model import so3
+from .codegen import FastFunction
+from .indi import (
+    arm_pd_acceleration,
+    attitude_indi_decoupled,
+    attitude_indi_whole_body,
+    position_indi_decoupled,
+    position_indi_whole_body,
+)
+from .tilt import eta1_correction, tilt_offset_body_expr
+
+
+class Layout:
+    """Named slices of a flat vector, in the order they were added."""
+
+    def __init__(self, fields: list[tuple[str, int]]):
+        self.slices: dict[str, slice] = {}
+        off = 0
+        for name, n in fields:
+            self.slices[name] = slice(off, off + n)
+            off += n
+        self.size = off
+
+    def __getitem__(self, name: str) -> slice:
+        return self.slices[name]
+
+    def split(self, v) -> dict:
+        return {name: v[s] for name, s in self.slices.items()}
+
+
+def _clip(x, lo, hi):
+    return ca.fmin(ca.fmax(x, ca.DM(lo)), ca.DM(hi))
+
+
+def _ne(a, b):
+    return ca.vertcat(*[a[i] != b[i] for i in range(a.shape[0])])
+
+
+class InnerStep:
+    """The compiled inner step of one :class:`~dsam_companion.control.schemes.Scheme` (module doc).
+
+    ``inputs`` / ``outputs`` are the flat buffers (layouts ``inp`` / ``out``); the filter bank's
+    state lives in ``inputs`` (slice ``filter_state``, flag ``filters_initialised``) and is
+    carried over by :meth:`__call__`."""
+
+    def __init__(self, scheme, *, compiled: bool = True):
+        fb = scheme.filters
+        self.inp = Layout(
+            [
+                ("q", 9),
+                ("v", 8),
+                ("specific_force", 3),
+                ("gyro", 3),
+                ("omega_p", 4),  # measured rotor speeds, held back (filters.rotor_speed_delay_ticks)
+                ("filter_state", fb.n_state),
+                ("filters_initialised", 1),
+                ("v_dot_mpc", 3),
+                ("omega_dot_mpc", 3),
+                ("eta_ddot_mpc", 2),
+                ("q_ref", 4),
+                ("omega_ref", 3),
+                ("u0", 6),
+                ("thrust_plan", 1),
+                ("eta_servo", 2),
+                ("dist_tilt", 3),
+                ("arm_shift", 1),
+                ("free_flight", 1),
+                ("F_known", 3),
+            ]
+        )
+        self.out = Layout(
+            [
+                ("rotors", 4),
+                ("joints", 2),
+                ("rotor_saturated", 4),
+                ("joint_saturated", 2),
+                ("filter_state", fb.n_state),
+                ("filtered", fb.n_channels),
+                ("M", 64),
+                ("R", 9),
+                ("T_cmd", 3),
+                ("q_d", 4),
+                ("omega_dot_cmd", 3),
+                ("torque_cmd", 3),
+                ("thrust_cmd", 1),
+                ("dist_tilt", 3),
+                ("arm_shift", 1),
+                ("allocation", 15),
+            ]
+        )
+        a = ca.SX.sym("inner_in", self.inp.size)
+        outputs = self._expression(scheme, self.inp.split(a))
+        b = ca.vertcat(*[outputs[name] for name in self.out.slices])
+        if b.shape[0] != self.out.size:
+            raise RuntimeError("inner step: output layout mismatch")
+        name = f"inner_step_{scheme.name.replace('-', '_')}_{scheme.coupling.replace('-', '_')}"
+        self.function = ca.Function(name, [a], [b], {"cse": True})
+        self._fast = FastFunction(self.function, compiled=compiled)
+        self.compiled = self._fast.compiled
+        self.inputs = self._fast.inputs[0]
+        self.outputs = self._fast.outputs[0]
+        self._state_in = self.inp["filter_state"]
+        self._state_out = self.out["filter_state"]
+        self._init = self.inp["filters_initialised"].start
+
+    def reset(self) -> None:
+        """Restart the filters (the next step starts them steady at its inputs)."""
+        self.inputs[self._init] = 0.0
+
+    def __call__(self, *, commit: bool = True) -> np.ndarray:
+        """Evaluate on :attr:`inputs`; returns a copy of the outputs. ``commit``: the filters
+        advance (their new state becomes the next step's input)."""
+        self._fast()
+        out = self.outputs.copy()
+        if commit:
+            self.inputs[self._state_in] = out[self._state_out]
+            self.inputs[self._init] = 1.0
+        return out
+
+    # -- the expression --------------------------------------------------------------------------
+    @staticmethod
+    def _expression(s, i: dict) -> dict:
+        fb = s.filters
+        q, v, f, gyro, w_meas = i["q"], i["v"], i["specific_force"], i["gyro"], i["omega_p"]
+        R = so3.quat_to_rot(q[3:7])
+        g_world = ca.DM(s._g_world)
+        G1t_tau, G1t_thrust = ca.DM(s._G1t_tau), ca.DM(s._G1t_thrust).T
+        thrust_z = ca.mtimes(G1t_thrust, w_meas * w_meas)
+        y, filter_state = fb.step_expression(
+            {
+                "omega_p": w_meas,
+                "acc_world": ca.mtimes(R, f) + g_world,
+                "gyro": gyro,
+                "eta_dot": v[6:8],
+                "thrust_world": R[:, 2] * thrust_z,
+                "specific_force": f,
+            },
+            i["filter_state"],
+            i["filters_initialised"],
+        )
+
+        def filt(group: str, sig: str, rate: bool = False):
+            sl = fb.rate_slice(group, sig) if rate else fb.value_slice(group, sig)
+            return y[sl.start : sl.stop]
+
+        M = dyn.mass_matrix(q, s.vehicle)
+        v_dot, w_dot, eta_dd = i["v_dot_mpc"], i["omega_dot_mpc"], i["eta_ddot_mpc"]
+        u0, eta_servo = i["u0"], i["eta_servo"]
+        dist_tilt, arm_shift = i["dist_tilt"], i["arm_shift"]
+        nan3 = ca.DM.nan(3)
+        T_cmd, q_d, wdot_cmd, tau_cmd, thrust_cmd = nan3, ca.DM.nan(4), nan3, nan3, ca.DM.nan(1)
+        alloc_packed = ca.DM.nan(15)
+        if s.name == "nmpc-ff":
+            rotors = _clip(u0[0:4], s._speed_min, s._speed_max)
+            rotor_sat = _ne(rotors, u0[0:4])
+            eta_r = eta_servo
+        else:
+            if s.name == "nmpc-ff-indi":
+                wdot_cmd = w_dot
+                eta_r = eta_servo
+                thrust_cmd = i["thrust_plan"]
+            else:  # nmpc-ff-cindi
+                T_f, a_f = filt("outer", "thrust_world"), filt("outer", "acc_world")
+                wd_f, ed_f = filt("outer", "gyro", True), filt("outer", "eta_dot", True)
+                if s.whole_body:
+                    T_cmd = position_indi_whole_body(M, T_f, v_dot, w_dot, eta_dd, a_f, wd_f, ed_f)
+                else:
+                    T_cmd = position_indi_decoupled(M[0:3, 0:3], T_f, v_dot, a_f)
+                wdot_cmd, q_d, _, _, _ = s.tilt.expression(
+                    q[3:7], gyro, T_cmd, i["q_ref"], i["omega_ref"], w_dot
+                )
+                if s.consistent_nmpc_state:
+                    acc_f = ca.vertcat(a_f, wd_f, ed_f)
+                    F_ext = ca.mtimes(M[0:3, :], acc_f) - g_world * s.total_mass_kg - T_f
+                    F_unk = i["free_flight"] * (F_ext - i["F_known"])
+                    d = tilt_offset_body_expr(T_cmd + F_unk, T_cmd, R)
+                    dist_tilt = dist_tilt + s._dist_alpha * (d - dist_tilt)
+                if not s.arm_correction:
+                    eta_r = eta_servo
+                elif s._position_arm_correction:  # turn the arm back by the tilt the NMPC does not see
+                    eta_r = ca.vertcat(eta_servo[0] - dist_tilt[1], eta_servo[1])
+                    arm_shift = arm_shift + s._servo_alpha * (dist_tilt[1] - arm_shift)
+                else:  # the NMPC sees the measured state: 4-62 as printed
+                    eta_r = eta1_correction(eta_servo, wdot_cmd, w_dot, s.kp_arm)
+                thrust_cmd = ca.dot(T_cmd, R[:, 2])
+            w_att = filt("att", "omega_p")
+            tau_f = ca.mtimes(G1t_tau, w_att * w_att)
+            if s.whole_body:
+                # 4-37 on the NMPC's PD set point u0[4:6] moved by the correction applied to the
+                # servo goal (Scheme's module doc)
+                eta_pd = u0[4:6] + (eta_r - eta_servo)
+                eta_dd_cmd = arm_pd_acceleration(eta_pd, q[7:9], v[6:8], s.kp_arm, s.kd_arm)
+                res = attitude_indi_whole_body(
+                    M,
+                    tau_f,
+                    wdot_cmd,
+                    eta_dd_cmd,
+                    v_dot,
+                    filt("att", "gyro", True),
+                    filt("att", "eta_dot", True),
+                    filt("att", "acc_world"),
+                )
+            else:
+                res = attitude_indi_decoupled(M[3:6, 3:6], tau_f, wdot_cmd, filt("att", "gyro", True))
+            tau_cmd = res.torque_body_nm
+            alloc = s.allocator.expression(ca.vertcat(tau_cmd, thrust_cmd), filt("allo", "omega_p"))
+            rotors, rotor_sat = alloc.rotor_speeds_rad_s, alloc.saturated
+            alloc_packed = alloc.packed
+        joints = _clip(eta_r, s._joint_min, s._joint_max)
+        return {
+            "rotors": rotors,
+            "joints": joints,
+            "rotor_saturated": rotor_sat,
+            "joint_saturated": _ne(joints, eta_r),
+            "filter_state": filter_state,
+            "filtered": y,
+            "M": ca.reshape(M, 64, 1),
+            "R": ca.reshape(R, 9, 1),
+            "T_cmd": T_cmd,
+            "q_d": q_d,
+            "omega_dot_cmd": wdot_cmd,
+            "torque_cmd": tau_cmd,
+            "thrust_cmd": thrust_cmd,
+            "dist_tilt": dist_tilt,
+            "arm_shift": arm_shift,
+            "allocation": alloc_packed,
+        }
