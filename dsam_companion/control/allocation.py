@@ -53,7 +53,7 @@ from .codegen import FastFunction
 SATURATION_TOLERANCE_RAD_S = 1e-9  # a speed this far outside a bound counts as saturated
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class AllocationResult:
     rotor_speeds_rad_s: np.ndarray  # (4,) within [speed_min, speed_max]
     iterations: int  # Newton steps taken

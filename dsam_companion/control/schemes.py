@@ -232,13 +232,15 @@ its own estimate 4-4 on a copy; the provider's object is not changed)."""
 # Interface types
 # ------------------------------------------------------------------------------------------------
 def _vec(name: str, x, n: int) -> np.ndarray:
+    if type(x) is np.ndarray and x.dtype == np.float64 and x.shape == (n,):
+        return x  # the common case, without a conversion
     a = np.asarray(x, dtype=float)
     if a.shape != (n,):
         raise ValueError(f"ControlInput.{name} must have shape ({n},), got {a.shape}")
     return a
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class ControlInput:
     """One inner-loop sample of what the controller knows (see the module doc for frames)."""
 
@@ -249,11 +251,11 @@ class ControlInput:
     rotor_speeds_rad_s: np.ndarray  # (4,) measured
 
     def __post_init__(self):
-        q = _vec("q", self.q, 9)
-        v = _vec("v", self.v, 8)
-        f = _vec("specific_force_body_mps2", self.specific_force_body_mps2, 3)
-        g = _vec("gyro_body_rad_s", self.gyro_body_rad_s, 3)
-        w = _vec("rotor_speeds_rad_s", self.rotor_speeds_rad_s, 4)
+        self.q = q = _vec("q", self.q, 9)
+        self.v = v = _vec("v", self.v, 8)
+        self.specific_force_body_mps2 = f = _vec("specific_force_body_mps2", self.specific_force_body_mps2, 3)
+        self.gyro_body_rad_s = g = _vec("gyro_body_rad_s", self.gyro_body_rad_s, 3)
+        self.rotor_speeds_rad_s = w = _vec("rotor_speeds_rad_s", self.rotor_speeds_rad_s, 4)
         if not np.isfinite(np.concatenate((q, v, f, g, w))).all():
             for name, a in (("q", q), ("v", v), ("specific_force_body_mps2", f), ("gyro_body_rad_s", g)):
                 if not np.isfinite(a).all():
@@ -263,11 +265,6 @@ class ControlInput:
         nq = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         if abs(nq - 1.0) > 1e-3:
             raise ValueError(f"ControlInput.q[3:7] must be a unit quaternion (|q| = {nq:.6f})")
-        object.__setattr__(self, "q", q)
-        object.__setattr__(self, "v", v)
-        object.__setattr__(self, "specific_force_body_mps2", f)
-        object.__setattr__(self, "gyro_body_rad_s", g)
-        object.__setattr__(self, "rotor_speeds_rad_s", w)
 
     def nmpc_state(self) -> np.ndarray:
         """x0 of the NMPC (4-11): [p_b, v_b, q_b, omega_b, eta, eta_dot] (17,)."""
@@ -275,7 +272,7 @@ class ControlInput:
         return np.concatenate([q[0:3], v[0:3], q[3:7], v[3:6], q[7:9], v[6:8]])
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Diagnostics:
     tick: int  # inner tick index (0, 1, ...)
     nmpc_solved: bool  # the NMPC was solved in this tick
@@ -299,7 +296,7 @@ class Diagnostics:
     nmpc_disturbance_wrench: np.ndarray | None = None  # (6,) [F_dist world N; M_dist B N m] in the NMPC
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Command:
     t_s: float
     rotor_speeds_rad_s: np.ndarray  # (4,)

@@ -66,11 +66,13 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import NamedTuple
 
+import casadi as ca
 import numpy as np
 from filterpy.kalman import KalmanFilter
 from scipy.linalg.lapack import dpotrf, dpotrs
 
 from ..config.estimation import EstimationParams
+from ..control.codegen import FastFunction
 from .quaternion import quat_conj, quat_exp, quat_log, quat_mul
 
 # Index slices of the nominal state (16) and the error state (15).
@@ -110,33 +112,68 @@ def _step(
     [gyro(3), specific force(3)], raw) into ``x_out``, and write the error-state transition
     matrix into ``Phi`` (which must hold the identity and zeros outside the written blocks).
 
-    Written out in float arithmetic: for 3-vectors this is several times faster than numpy.
     Phi is the Jacobian of this map except that the right Jacobian of SO(3) is taken to first
-    order, J_r(phi) ~ I - [phi]x / 2 (|phi| = |omega| dt is a few mrad).
+    order, J_r(phi) ~ I - [phi]x / 2 (|phi| = |omega| dt is a few mrad). The arithmetic is
+    :func:`_step_terms` in Python floats (for 3-vectors several times faster than numpy); the
+    filter's per-sample prediction runs the same terms compiled (:func:`prediction_function`).
     """
-    px, py, pz, vx, vy, vz, qw, qx, qy, qz, bgx, bgy, bgz, bax, bay, baz = x.tolist()
-    w0x, w0y, w0z, f0x, f0y, f0z = u0.tolist()
-    w1x, w1y, w1z, f1x, f1y, f1z = u1.tolist()
-    gx, gy, gz = g_world.tolist()
+    xo, phi = _step_terms(x.tolist(), u0.tolist(), u1.tolist(), dt, g_world.tolist(), _FLOAT_OPS)
+    x_out[:] = xo
+    Phi.put(_PHI_IDX, phi)
+
+
+class _FloatOps:
+    """The two non-polynomial operations of :func:`_step_terms` in Python floats."""
+
+    sqrt = staticmethod(math.sqrt)
+
+    @staticmethod
+    def half_angle(a2):
+        """(sin(a/2)/a, cos(a/2)) of a = sqrt(a2), by its series below 1e-12."""
+        if a2 < 1e-12:
+            return 0.5 - a2 / 48.0, 1.0 - a2 / 8.0
+        an = math.sqrt(a2)
+        return math.sin(0.5 * an) / an, math.cos(0.5 * an)
+
+
+class _CasadiOps:
+    """The same operations as CasADi expressions (the series branch chosen by ``if_else``)."""
+
+    sqrt = staticmethod(ca.sqrt)
+
+    @staticmethod
+    def half_angle(a2):
+        an = ca.sqrt(ca.fmax(a2, 1e-12))
+        small = a2 < 1e-12
+        return (
+            ca.if_else(small, 0.5 - a2 / 48.0, ca.sin(0.5 * an) / an),
+            ca.if_else(small, 1.0 - a2 / 8.0, ca.cos(0.5 * an)),
+        )
+
+
+_FLOAT_OPS = _FloatOps()
+
+
+def _step_terms(x, u0, u1, dt, g_world, ops) -> tuple[tuple, tuple]:
+    """(x_out (16 values), the Phi entries at ``_PHI_IDX`` (75 values)) of :func:`_step`, for
+    sequences of numbers or of CasADi scalars (``ops``: :class:`_FloatOps` / :class:`_CasadiOps`)."""
+    px, py, pz, vx, vy, vz, qw, qx, qy, qz, bgx, bgy, bgz, bax, bay, baz = x
+    w0x, w0y, w0z, f0x, f0y, f0z = u0
+    w1x, w1y, w1z, f1x, f1y, f1z = u1
+    gx, gy, gz = g_world
     # Mean bias-corrected rate and the rotation over dt.
     ox = (0.5 * (w0x + w1x) - bgx) * dt
     oy = (0.5 * (w0y + w1y) - bgy) * dt
     oz = (0.5 * (w0z + w1z) - bgz) * dt
     a2 = ox * ox + oy * oy + oz * oz
-    if a2 < 1e-12:
-        s = 0.5 - a2 / 48.0
-        c = 1.0 - a2 / 8.0
-    else:
-        an = math.sqrt(a2)
-        s = math.sin(0.5 * an) / an
-        c = math.cos(0.5 * an)
+    s, c = ops.half_angle(a2)
     dw, dx_, dy, dz = c, s * ox, s * oy, s * oz
     # q1 = q0 ⊗ dq, renormalised.
     rw = qw * dw - qx * dx_ - qy * dy - qz * dz
     rx = qw * dx_ + qx * dw + qy * dz - qz * dy
     ry = qw * dy - qx * dz + qy * dw + qz * dx_
     rz = qw * dz + qx * dy - qy * dx_ + qz * dw
-    n = 1.0 / math.sqrt(rw * rw + rx * rx + ry * ry + rz * rz)
+    n = 1.0 / ops.sqrt(rw * rw + rx * rx + ry * ry + rz * rz)
     rw *= n
     rx *= n
     ry *= n
@@ -161,7 +198,7 @@ def _step(
     dt2 = dt * dt
     a0x, a0y, a0z = s0x + gx, s0y + gy, s0z + gz
     a1x, a1y, a1z = s1x + gx, s1y + gy, s1z + gz
-    x_out[:] = (
+    x_out = (
         px + vx * dt + dt2 * (a0x / 3.0 + a1x / 6.0),
         py + vy * dt + dt2 * (a0y / 3.0 + a1y / 6.0),
         pz + vz * dt + dt2 * (a0z / 3.0 + a1z / 6.0),
@@ -213,9 +250,7 @@ def _step(
     c3 = dt2 / 3.0
     # dR^T from dq.
     e00, e01, e02, e10, e11, e12, e20, e21, e22 = _rot(dw, dx_, dy, dz)
-    Phi.put(
-        _PHI_IDX,
-        (
+    phi = (
             # Phi[dp, dth] = [pp]x R0
             ppy * a20 - ppz * a10, ppy * a21 - ppz * a11, ppy * a22 - ppz * a12,
             ppz * a00 - ppx * a20, ppz * a01 - ppx * a21, ppz * a02 - ppx * a22,
@@ -242,8 +277,8 @@ def _step(
             -dt, -hz * dt, hy * dt, hz * dt, -dt, -hx * dt, -hy * dt, hx * dt, -dt,
             # Phi[dp, dv] = dt I
             dt, dt, dt,
-        ),
     )  # fmt: skip
+    return x_out, phi
 
 
 def _rot(w: float, x: float, y: float, z: float) -> tuple[float, ...]:
@@ -407,7 +442,7 @@ class EkfCounters:
     repropagated_steps: int = 0
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class EkfOutput:
     """The estimate for the controller at ``t_s`` (the newest IMU sample time).
 
@@ -431,6 +466,30 @@ class EkfOutput:
     converged: bool
     healthy: bool
     t_last_mocap_s: float
+
+
+def prediction_function(g_world: np.ndarray, Q1: np.ndarray, Q2: np.ndarray, Q3: np.ndarray) -> ca.Function:
+    """One prediction as a CasADi function: (x (16), u0 (6), u1 (6), dt, P (225)) -> (x (16),
+    Phi (225), Phi P Phi^T + Qd(dt) (225)), Qd(dt) = dt Q1 + dt^2 Q2 + dt^3 Q3. The state is
+    :func:`_step_terms`; matrices are flat in row-major order (numpy's C order)."""
+    x, u0, u1 = ca.SX.sym("x", 16), ca.SX.sym("u0", 6), ca.SX.sym("u1", 6)
+    dt, p = ca.SX.sym("dt"), ca.SX.sym("P", 225)
+    xo, phi = _step_terms(
+        ca.vertsplit(x), ca.vertsplit(u0), ca.vertsplit(u1), dt, [float(v) for v in g_world], _CasadiOps
+    )
+    Phi = ca.SX(ca.DM.eye(15))  # identity, structurally zero elsewhere
+    for k, v in zip(_PHI_IDX.tolist(), phi, strict=True):
+        Phi[k // 15, k % 15] = v
+    P = ca.reshape(p, 15, 15).T  # row-major flat -> matrix
+    Qd = dt * ca.DM(Q1) + dt * dt * ca.DM(Q2) + dt * dt * dt * ca.DM(Q3)
+    P_out = ca.mtimes(ca.mtimes(Phi, P), Phi.T) + Qd
+
+    def flat(A):
+        return ca.reshape(ca.densify(A).T, 225, 1)
+
+    return ca.Function(
+        "ekf_prediction", [x, u0, u1, dt, p], [ca.vertcat(*xo), flat(Phi), flat(P_out)], {"cse": True}
+    )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -474,6 +533,8 @@ class ErrorStateEkf:
             self._Q3[k, k] = sa2 / 3.0
         # The three have no entry in common, so [dt, dt^2, dt^3] @ Q123 is exactly the sum above.
         self._Q123 = np.stack([self._Q1.ravel(), self._Q2.ravel(), self._Q3.ravel()])
+        # the per-sample prediction (state, transition matrix, covariance) compiled
+        self._predict_fast = FastFunction(prediction_function(self._g, self._Q1, self._Q2, self._Q3))
         # Two cached Qd(dt): the regular IMU period stays cached while the odd partial steps to
         # capture times use the other entry (most recently used first). Entries [dt, Qd, Qd flat].
         self._qcache = []
@@ -595,12 +656,19 @@ class ErrorStateEkf:
         ui[:] = u
         self._rcorr[i] = self._corr_id
         if self.initialized:
-            dt = t - self._t
+            f = self._predict_fast  # _step and _cov_step in one compiled call
+            a = f.inputs
+            a[0][:] = self._x
+            a[1][:] = self._u
+            a[2][:] = ui
+            a[3][0] = t - self._t
+            a[4][:] = self._P.reshape(225)
+            f()
             x = self._rxv[i]
-            Phi = self._rPhiv[i]
-            _step(self._x, self._u, ui, dt, self._g, x, Phi)
+            x[:] = f.outputs[0]
+            self._rPhiv[i].reshape(225)[:] = f.outputs[1]
             P = self._rPv[i]
-            self._cov_step(self._P, Phi, dt, P)
+            P.reshape(225)[:] = f.outputs[2]
             self._x = x
             self._P = self.kf.P = P
             self._t = t

@@ -116,11 +116,7 @@ class ReferenceTable:
     def task_at(self, t_s: float) -> TaskReference:
         """The end-effector task at one time (what a flight record keeps per tick): the same
         interpolation as :meth:`at`, without building a whole window."""
-        u = min(max(float(t_s) / self.dt_s, 0.0), len(self.t_s) - 1.000001)
-        i = int(u)
-        w = u - i
-        packed, sl = self._packed
-        row = (1.0 - w) * packed[i] + w * packed[i + 1]
+        row, sl = self._row(t_s)
         n = row[sl["n_e_ref_world"]]
         return TaskReference(
             row[sl["p_e_ref_world_m"]],
@@ -128,6 +124,19 @@ class ReferenceTable:
             float(row[sl["f_n_ref_n"]][0]),
             float(row[sl["contact_indicator"]][0]),
         )
+
+    def base_position_at(self, t_s: float) -> np.ndarray:
+        """The reference base position (world, m) at one time: the interpolation of :meth:`at`."""
+        row, sl = self._row(t_s)
+        return row[sl["x_ref"]][0:3]
+
+    def _row(self, t_s: float) -> tuple[np.ndarray, dict[str, slice]]:
+        """One row of the packed table, linearly interpolated at t (clamped to the table)."""
+        u = min(max(float(t_s) / self.dt_s, 0.0), len(self.t_s) - 1.000001)
+        i = int(u)
+        w = u - i
+        packed, sl = self._packed
+        return (1.0 - w) * packed[i] + w * packed[i + 1], sl
 
     @functools.cached_property
     def _packed(self) -> tuple[np.ndarray, dict[str, slice]]:

@@ -30,7 +30,13 @@ from .mission import Mission, Phase
 from .statemachine import Command, Event, FailsafeTimeouts, Health, Severity, State, StateMachine
 
 
-@dataclass(frozen=True)
+def _finite(a) -> bool:
+    """Every number of ``a`` is finite (a sum is finite only then, short of overflow; ~5x
+    cheaper than np.all(np.isfinite(a)) for a few numbers)."""
+    return math.isfinite(float(np.add.reduce(np.asarray(a, dtype=float), axis=None)))
+
+
+@dataclass(slots=True)
 class FcSample:
     """One flight-controller sensor frame in SI units, time on the FC clock (s)."""
 
@@ -41,7 +47,7 @@ class FcSample:
     joint_angle_rad: np.ndarray
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class TickOutput:
     t_s: float
     state: State
@@ -270,7 +276,7 @@ class CompanionCore:
         t = float(s.t_s)
         if self.ekf.predict(t, s.gyro_body_rad_s, s.specific_force_body_mps2):
             self._t_imu = t
-        if np.all(np.isfinite(s.joint_angle_rad)):
+        if _finite(s.joint_angle_rad):
             self.joints.update(t, np.asarray(s.joint_angle_rad, dtype=float))
             self._t_joint = t
         self.skipped_frames += 1
@@ -284,10 +290,10 @@ class CompanionCore:
         if not self._after_done:  # the caller does not call after_command: fuse mocap here
             self._fuse_mocap()
         self._after_done = False
-        if np.all(np.isfinite(s.joint_angle_rad)):
+        if _finite(s.joint_angle_rad):
             self.joints.update(t, np.asarray(s.joint_angle_rad, dtype=float))
             self._t_joint = t
-        if np.all(np.isfinite(s.rotor_speed_rad_s)):
+        if _finite(s.rotor_speed_rad_s):
             self._last_rotors = np.asarray(s.rotor_speed_rad_s, dtype=float)
 
         out = self.ekf.output() if self.ekf.initialized else None
@@ -347,7 +353,7 @@ class CompanionCore:
             nmpc_ok, nmpc_solved = bool(d.nmpc_ok), bool(d.nmpc_solved)
             f_ext = d.wrench.force_world_n
             self._check_new_plan(t)
-        if rotor_cmd is not None and not (np.all(np.isfinite(rotor_cmd)) and np.all(np.isfinite(joint_cmd))):
+        if rotor_cmd is not None and not (_finite(rotor_cmd) and _finite(joint_cmd)):
             self.dropped_commands += 1
             self.sm.report(t, Severity.ERROR, "non-finite command replaced by the hover command")
             rotor_cmd, joint_cmd = self._safe_command(q)

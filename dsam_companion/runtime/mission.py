@@ -177,7 +177,7 @@ class Mission:
     def base_reference_now(self, t_s: float) -> np.ndarray:
         """The reference base position at t (world, m): cheap, for failsafes and logs."""
         if self.phase is Phase.TRAJECTORY:
-            return self._table_row(t_s - self.t_phase_s, self.table.x_ref)[0:3]
+            return self.table.base_position_at(t_s - self.t_phase_s)
         p = self._x_hold[0:3].copy()
         if self.phase in (Phase.TAKEOFF, Phase.LAND):
             p[2] = self._z_from + (self._z_to - self._z_from) * min_jerk(
@@ -189,9 +189,8 @@ class Mission:
         """The reference end-effector position and direction at t (for logs and metrics),
         without building a horizon window."""
         if self.phase is Phase.TRAJECTORY:
-            tl = t_s - self.t_phase_s
-            n = self._table_row(tl, self.table.n_e_ref_world)
-            return self._table_row(tl, self.table.p_e_ref_world_m), n / np.linalg.norm(n)
+            task = self.table.task_at(t_s - self.t_phase_s)
+            return task.p_e_ref_world_m, task.n_e_ref_world
         key = id(self._x_hold), float(self._x_hold[2])
         if getattr(self, "_ee_cache_key", None) != key:
             q = np.r_[self._x_hold[0:3], self._x_hold[6:10], self._x_hold[13:15]]
@@ -200,10 +199,3 @@ class Mission:
             self._ee_cache_key = key
         offset, n_e = self._ee_cache
         return self.base_reference_now(t_s) + offset, n_e
-
-    def _table_row(self, t_local_s: float, arr: np.ndarray) -> np.ndarray:
-        tab = self.table
-        u = min(max(t_local_s / tab.dt_s, 0.0), len(tab.t_s) - 1.000001)
-        i = int(u)
-        w = u - i
-        return (1.0 - w) * arr[i] + w * arr[i + 1]

@@ -68,7 +68,7 @@ class Event:
     text: str
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Health:
     """Ages of the latest samples (s; inf when never received) and estimator flags."""
 
