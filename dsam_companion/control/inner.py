@@ -5,8 +5,9 @@ Per tick :meth:`Scheme.tick <dsam_companion.control.schemes.Scheme.tick>` keeps 
 Python and hands everything numeric to :class:`InnerStep`: the rotation of the accelerometer and
 the thrust vector into the world, the filter bank's step, the mass matrix, the position INDI
 (4-50 / 4-54), the tilt-prioritised attitude (4-57 ... 4-61), the disturbance tilt and the arm
-correction, the attitude INDI (4-41 / 4-48), the Newton allocation (4-63 ... 4-70) and the
-clipping to the rotor and joint limits. The expression is built from the laws' own functions
+correction, the attitude INDI (4-41 / 4-48), the Newton allocation (4-63 ... 4-70), the
+clipping to the rotor and joint limits, and the external wrench estimate (4-4 / 4-5, read on NMPC
+ticks). The expression is built from the laws' own functions
 (:mod:`.indi`, :mod:`.tilt`, :meth:`.allocation.NewtonAllocator.expression`,
 :meth:`~dsam_companion.estimation.lowpass.FilterBank.step_expression`,
 :func:`dsam_companion.model.dynamics.mass_matrix`): nothing is written twice. Options of the
@@ -25,6 +26,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from ..estimation.wrench import external_force_world, external_moment_body
 from ..model import dynamics as dyn
 from ..model import so3
 from .codegen import FastFunction
@@ -104,8 +106,6 @@ class InnerStep:
                 ("joint_saturated", 2),
                 ("filter_state", fb.n_state),
                 ("filtered", fb.n_channels),
-                ("M", 64),
-                ("R", 9),
                 ("T_cmd", 3),
                 ("q_d", 4),
                 ("omega_dot_cmd", 3),
@@ -114,6 +114,7 @@ class InnerStep:
                 ("dist_tilt", 3),
                 ("arm_shift", 1),
                 ("allocation", 15),
+                ("wrench", 6),  # 4-4 / 4-5: [F_ext world N; M_ext body N m]
             ]
         )
         a = ca.SX.sym("inner_in", self.inp.size)
@@ -242,8 +243,6 @@ class InnerStep:
             "joint_saturated": _ne(joints, eta_r),
             "filter_state": filter_state,
             "filtered": y,
-            "M": ca.reshape(M, 64, 1),
-            "R": ca.reshape(R, 9, 1),
             "T_cmd": T_cmd,
             "q_d": q_d,
             "omega_dot_cmd": wdot_cmd,
@@ -252,4 +251,23 @@ class InnerStep:
             "dist_tilt": dist_tilt,
             "arm_shift": arm_shift,
             "allocation": alloc_packed,
+            "wrench": ca.vertcat(*InnerStep._wrench(s, R, M, filt)),
         }
+
+    @staticmethod
+    def _wrench(s, R, M, filt):
+        """The external wrench estimate 4-4 / 4-5 from the outer-layer filter outputs (see
+        :mod:`dsam_companion.estimation.wrench`, including the arm's static moment)."""
+        w_f = filt("outer", "omega_p")
+        w2 = w_f * w_f
+        f_f = filt("outer", "specific_force")
+        force = external_force_world(R, s.total_mass_kg, f_f, ca.mtimes(ca.DM(s.G1[3:6]), w2))
+        arm_coupling = ca.mtimes(M[3:6, 0:3], ca.mtimes(R, f_f))  # M12^T R_IB f
+        moment = external_moment_body(
+            M[3:6, 3:6],
+            filt("outer", "gyro", True),
+            filt("outer", "gyro"),
+            ca.mtimes(ca.DM(s._G1t_tau), w2),
+            arm_coupling,
+        )
+        return force, moment

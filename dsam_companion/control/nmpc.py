@@ -158,6 +158,17 @@ _P_SLICES = {
     "p_c": slice(32, 35),
     "e_n": slice(35, 38),
 }
+# the NmpcReference arrays and the ReferenceWindow fields they are taken from
+WINDOW_FIELDS = {
+    "x_ref": "x_ref",
+    "u_ref": "u_ref",
+    "p_E_ref": "p_e_ref_world_m",
+    "n_E_ref": "n_e_ref_world",
+    "F_ref": "f_ref_world_n",
+    "p_c": "p_c_world_m",
+    "e_n": "e_n_world",
+}
+_UNIT_COLUMNS = (slice(6, 10), slice(26, 29), slice(35, 38))  # quaternion, EE direction, normal
 # residual layout of a stage: (name, size); the terminal stage drops e_u and e_eta_ddot
 _RESIDUALS = (
     ("Q_p_B", 3),
@@ -214,18 +225,24 @@ class NmpcReference:
     F_dist: np.ndarray = field(default_factory=lambda: np.zeros(3))
     M_dist: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
+    # the stage matrix this reference was built from (:meth:`from_stage_matrix`), or None
+    _stage: np.ndarray | None = field(default=None, repr=False, compare=False)
+
     @classmethod
     def from_window(cls, w) -> NmpcReference:
         """From a :class:`~dsam_companion.reference.ReferenceWindow` (stage-first arrays)."""
-        return cls(
-            x_ref=w.x_ref,
-            u_ref=w.u_ref,
-            p_E_ref=w.p_e_ref_world_m,
-            n_E_ref=w.n_e_ref_world,
-            F_ref=w.f_ref_world_n,
-            p_c=w.p_c_world_m,
-            e_n=w.e_n_world,
-        )
+        return cls(**{name: getattr(w, src) for name, src in WINDOW_FIELDS.items()})
+
+    @classmethod
+    def from_stage_matrix(cls, P: np.ndarray) -> NmpcReference:
+        """The reference whose arrays are the columns of a stage matrix (N+1, 38) already in
+        the layout :meth:`stage_matrix` produces (finite, unit quaternions and normals): its
+        ``stage_matrix`` is then a copy of ``P``, not a re-validation (as long as every array
+        is still that view of ``P``; one replaced by another array is packed and checked)."""
+        P = np.ascontiguousarray(P, dtype=float)
+        if P.ndim != 2 or P.shape[1] != NP:
+            raise ValueError(f"a stage matrix has shape (N+1, {NP}), got {P.shape}")
+        return cls(**{name: P[:, sl] for name, sl in _P_SLICES.items()}, _stage=P)
 
     @classmethod
     def stationary(
@@ -271,6 +288,12 @@ class NmpcReference:
         """Validate and pack into the (N+1, 38) parameter matrix of the compiled step (into
         ``out`` if given); quaternions and normals within 1e-3 of unit length are normalised."""
         rows = N + 1
+        S = self._stage
+        if S is not None and S.shape[0] == rows and all(getattr(self, n).base is S for n in _P_SLICES):
+            if out is None:
+                return S.copy()
+            out[:] = S
+            return out
         P = np.empty((rows, NP)) if out is None else out
         for name, sl in _P_SLICES.items():
             a = getattr(self, name)
@@ -677,6 +700,32 @@ class _Step:
     Ug: np.ndarray
     shift_s: float
     step_size: float
+
+
+class StageTable:
+    """A :class:`~dsam_companion.reference.ReferenceTable` packed once in the NMPC's
+    stage-parameter layout: ``window(t0_s, n, step_s)`` is ``NmpcReference.from_window(
+    table.window(t0_s, n, step_s))`` as one interpolation of the packed rows (the table's own
+    lerp, :meth:`ReferenceTable.interpolate`) with the quaternions and unit vectors
+    renormalised, and a reference whose stage matrix needs no re-validation
+    (:meth:`NmpcReference.from_stage_matrix`). The table is checked finite once, here."""
+
+    def __init__(self, table):
+        self.table = table
+        K = len(table.t_s)
+        P = np.empty((K, NP))
+        for name, src in WINDOW_FIELDS.items():
+            P[:, _P_SLICES[name]] = getattr(table, src)
+        if not np.isfinite(P).all():
+            raise ValueError("the reference table has non-finite values")
+        self._P = P
+
+    def window(self, t0_s: float, n_stages: int, step_s: float) -> NmpcReference:
+        P = self.table.interpolate(self._P, t0_s + step_s * np.arange(n_stages))
+        for sl in _UNIT_COLUMNS:
+            v = P[:, sl]
+            v /= np.sqrt(np.einsum("ij,ij->i", v, v))[:, None]
+        return NmpcReference.from_stage_matrix(P)
 
 
 class _Worker:

@@ -175,7 +175,7 @@ import numpy as np
 from ..config.controller import ControllerParams
 from ..config.vehicle import VehicleParams
 from ..estimation.lowpass import FilterBank, FilterGroup
-from ..estimation.wrench import WrenchEstimate, external_force_world, external_moment_body
+from ..estimation.wrench import WrenchEstimate
 from ..model.rotors import rotor_maps
 from .allocation import AllocationResult, NewtonAllocator
 from .indi import (
@@ -467,7 +467,7 @@ class Scheme:
         self._F_known = np.zeros(3)
         self._free_flight = 1.0
         self._dist_wrench = np.zeros(6)  # [F_dist (world, N); M_dist (B, N m)] of the last solve
-        self._pending = None  # (t_s, ControlInput, R_IB, filter outputs, M, tick) of a deferred solve
+        self._pending = None  # (t_s, ControlInput, wrench estimate, tick) of a deferred solve
         self._w_hist = collections.deque(maxlen=self.controller.filters.rotor_speed_delay_ticks + 1)
         job = getattr(self, "_job", None)
         if job is not None:  # a background solve in flight: let it end, drop its plan
@@ -506,16 +506,9 @@ class Scheme:
             and bool(np.isfinite(x).all())
         )
 
-    def _update_wrench(self, t_s: float, R_IB: np.ndarray, y: np.ndarray, M: np.ndarray) -> None:
-        w_f = y[self._s_out_w]
-        w2 = w_f * w_f
-        f_f = y[self._s_out_f]
-        force = external_force_world(R_IB, self.total_mass_kg, f_f, self.G1[3:6] @ w2)
-        arm_coupling = M[3:6, 0:3] @ (R_IB @ f_f)  # M12^T R_IB f: arm's static moment (see wrench.py)
-        moment = external_moment_body(
-            M[3:6, 3:6], y[self._s_out_wd], y[self._s_out_g], self._G1t_tau @ w2, arm_coupling
-        )
-        self._wrench = WrenchEstimate(t_s, force, moment)
+    def _update_wrench(self, t_s: float, wrench: np.ndarray) -> None:
+        """Take the inner step's wrench estimate 4-4 / 4-5 ([F_ext world; M_ext body])."""
+        self._wrench = WrenchEstimate(t_s, wrench[0:3].copy(), wrench[3:6].copy())
 
     def nmpc_initial_state(self, inp: ControlInput) -> np.ndarray:
         """x0 given to the NMPC: the measured state; for ``nmpc-ff-cindi`` with
@@ -575,8 +568,8 @@ class Scheme:
         pending, self._pending = self._pending, None
         if pending is None:
             return False
-        t_s, inp, R, y, M, k = pending
-        self._update_wrench(t_s, R, y, M)
+        t_s, inp, wrench, k = pending
+        self._update_wrench(t_s, wrench)
         self._solve_nmpc(t_s, inp, k)
         return True
 
@@ -718,10 +711,7 @@ class Scheme:
         a[sl["arm_shift"]] = self._arm_shift
         a[sl["free_flight"]] = self._free_flight
         a[sl["F_known"]] = self._F_known
-        o = st.out.split(st(commit=commit))
-        o["R"] = o["R"].reshape(3, 3, order="F")
-        o["M"] = o["M"].reshape(8, 8, order="F")
-        return o
+        return st.out.split(st(commit=commit))
 
     # -- the tick --------------------------------------------------------------------------------
     def tick(self, t_s: float, inp: ControlInput) -> Command:
@@ -750,19 +740,12 @@ class Scheme:
             self._last_solve_k = k
             if not defer:  # the solve in the tick: the wrench from this tick's filter outputs
                 o = self._inner_step(inp, w_hist[0], k, commit=False)
-                self._update_wrench(t_s, o["R"], o["filtered"], o["M"])
+                self._update_wrench(t_s, o["wrench"])
                 self._solve_nmpc(t_s, inp)
         plan = self.plan
         o = self._inner_step(inp, w_hist[0], k)
         if defer:
-            self._pending = (
-                t_s,
-                inp,
-                o["R"],
-                o["filtered"],
-                o["M"],
-                k,
-            )  # solved by finish_tick, flown from k + 1
+            self._pending = (t_s, inp, o["wrench"], k)  # solved by finish_tick, flown from k + 1
         vi = self._vi
         alloc = None
         tau_cmd = thrust_cmd = wdot_cmd = T_cmd = q_d = None

@@ -22,12 +22,16 @@ in a level hover with the arm out, the rotors hold the arm's weight and 4-5 repo
 with gravity folded in: M12^T v_dot_b + g_2(q) = M12^T R_IB f, because M12^T = m_a [p_ba]x R_IB^T
 and g_2 = -m_a [p_ba]x R_IB^T g_I) to remove it. The thesis uses neither in its controllers; the
 schemes compute and log it.
+
+The functions take numpy arrays or CasADi symbols (the scheme's compiled inner step evaluates
+them every tick).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
 
 
@@ -44,7 +48,7 @@ def external_force_world(
     rotor_force_body_f: np.ndarray,
 ) -> np.ndarray:
     """Eq. 4-4: F_ext (world, N) = R_IB (m_total f_f - F_b,f); f_f is the filtered specific force."""
-    return R_IB @ (total_mass_kg * np.asarray(specific_force_body_f) - np.asarray(rotor_force_body_f))
+    return R_IB @ (total_mass_kg * _arr(specific_force_body_f) - _arr(rotor_force_body_f))
 
 
 def external_moment_body(
@@ -55,13 +59,21 @@ def external_moment_body(
     arm_coupling_body: np.ndarray | None = None,
 ) -> np.ndarray:
     """Eq. 4-5: M_ext (B, N m) = I w_dot_f + w_f x (I w_f) - tau_b,f (+ ``arm_coupling_body``)."""
-    w = np.asarray(omega_body_f, dtype=float)
+    w = _arr(omega_body_f)
     h = I_total_body @ w
-    gyro = np.array([w[1] * h[2] - w[2] * h[1], w[2] * h[0] - w[0] * h[2], w[0] * h[1] - w[1] * h[0]])
-    m = I_total_body @ np.asarray(omega_dot_body_f) + gyro - np.asarray(torque_body_f)
+    if isinstance(w, (ca.SX, ca.MX)):
+        gyro = ca.cross(w, h)
+    else:
+        gyro = np.array([w[1] * h[2] - w[2] * h[1], w[2] * h[0] - w[0] * h[2], w[0] * h[1] - w[1] * h[0]])
+    m = I_total_body @ _arr(omega_dot_body_f) + gyro - _arr(torque_body_f)
     if arm_coupling_body is not None:
-        m = m + np.asarray(arm_coupling_body)
+        m = m + _arr(arm_coupling_body)
     return m
+
+
+def _arr(x):
+    """numpy for numeric input, unchanged for a CasADi symbol."""
+    return x if isinstance(x, (ca.SX, ca.MX)) else np.asarray(x, dtype=float)
 
 
 @dataclass(frozen=True)

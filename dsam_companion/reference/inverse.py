@@ -152,13 +152,20 @@ class ReferenceTable:
             cols.append(a)
         return np.ascontiguousarray(np.hstack(cols)), slices
 
-    def at(self, ts) -> ReferenceWindow:
+    def interpolate(self, rows: np.ndarray, ts) -> np.ndarray:
+        """Rows (K, m) given at this table's sample times, linearly interpolated at the times
+        ``ts`` (clamped to the table) -> (len(ts), m): the lerp of :meth:`at`, for any matrix
+        aligned with the samples (the NMPC's stage table packs its own)."""
         ts = np.atleast_1d(np.asarray(ts, dtype=float))
         u = np.clip(ts / self.dt_s, 0.0, len(self.t_s) - 1.000001)
         i = np.floor(u).astype(int)
         w = (u - i)[:, None]
+        return (1 - w) * rows[i] + w * rows[i + 1]
+
+    def at(self, ts) -> ReferenceWindow:
+        ts = np.atleast_1d(np.asarray(ts, dtype=float))
         packed, sl = self._packed
-        rows = (1 - w) * packed[i] + w * packed[i + 1]  # the same lerp, all fields at once
+        rows = self.interpolate(packed, ts)  # the same lerp, all fields at once
         f = {name: rows[:, s] for name, s in sl.items()}
         x = f["x_ref"]
         x[:, 6:10] /= np.linalg.norm(x[:, 6:10], axis=1, keepdims=True)

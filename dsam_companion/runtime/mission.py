@@ -13,7 +13,7 @@ import enum
 
 import numpy as np
 
-from ..control.nmpc import NmpcReference
+from ..control.nmpc import NmpcReference, StageTable
 from ..model import DSAMModel
 from ..reference import ReferenceTable, min_jerk
 
@@ -44,6 +44,7 @@ class Mission:
     ):
         self.model = model
         self.table = trajectory
+        self._stages = StageTable(trajectory)  # the NMPC windows of the trajectory phase
         self.n = horizon_steps + 1
         self.step_s = step_s
         self.start_x = trajectory.x_ref[0].copy()
@@ -62,6 +63,8 @@ class Mission:
         self._z_to = self._x_hold[2]
         self._move_s = 1.0
         self._hover_u: dict[tuple[float, float], np.ndarray] = {}
+        self._ee_offset_key: tuple | None = None
+        self._ee_offset_value: tuple[np.ndarray, np.ndarray] | None = None
         self.phase_was_trajectory = False
 
     # -- states ---------------------------------------------------------------------------------
@@ -158,9 +161,9 @@ class Mission:
     def _stationary_like(self, x: np.ndarray) -> NmpcReference:
         u = self._hover_input(x[0, 13:15])
         # attitude and joints are constant along these windows: the EE translates with the base
-        p0, R0 = self.model.ee_pose(np.r_[x[0, 0:3], x[0, 6:10], x[0, 13:15]])
-        p_e = p0 + (x[:, 0:3] - x[0, 0:3])
-        n_e = np.repeat(R0[:, 0][None, :], self.n, axis=0)
+        offset, n0 = self._ee_offset(x[0])
+        p_e = x[:, 0:3] + offset
+        n_e = np.repeat(n0[None, :], self.n, axis=0)
         return NmpcReference(
             x_ref=x,
             u_ref=np.repeat(u[None, :], self.n, axis=0),
@@ -172,7 +175,7 @@ class Mission:
         )
 
     def _from_table(self, t_local_s: float) -> NmpcReference:
-        return NmpcReference.from_window(self.table.window(t_local_s, self.n, self.step_s))
+        return self._stages.window(t_local_s, self.n, self.step_s)
 
     def base_reference_now(self, t_s: float) -> np.ndarray:
         """The reference base position at t (world, m): cheap, for failsafes and logs."""
@@ -191,11 +194,16 @@ class Mission:
         if self.phase is Phase.TRAJECTORY:
             task = self.table.task_at(t_s - self.t_phase_s)
             return task.p_e_ref_world_m, task.n_e_ref_world
-        key = id(self._x_hold), float(self._x_hold[2])
-        if getattr(self, "_ee_cache_key", None) != key:
-            q = np.r_[self._x_hold[0:3], self._x_hold[6:10], self._x_hold[13:15]]
-            p0, R0 = self.model.ee_pose(q)
-            self._ee_cache = (p0 - self._x_hold[0:3], R0[:, 0])
-            self._ee_cache_key = key
-        offset, n_e = self._ee_cache
+        offset, n_e = self._ee_offset(self._x_hold)
         return self.base_reference_now(t_s) + offset, n_e
+
+    def _ee_offset(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(p_E - p_b (world, m), the EE direction n_E) of a state (17,): they depend on its
+        attitude and joint angles only (cached for the last ones: hover and the vertical phases
+        hold both)."""
+        key = tuple(x[6:10].tolist() + x[13:15].tolist())
+        if self._ee_offset_key != key:
+            p0, R0 = self.model.ee_pose(np.r_[x[0:3], x[6:10], x[13:15]])
+            self._ee_offset_value = (p0 - x[0:3], R0[:, 0].copy())
+            self._ee_offset_key = key
+        return self._ee_offset_value

@@ -30,7 +30,7 @@ from ..config.core import ParameterError, ParameterWarning
 from ..config.experiment import ExperimentParams
 from ..config.sitl import SitlParams, load_sitl
 from ..config.vehicle import VehicleParams, load_vehicle
-from ..control.nmpc import NmpcReference
+from ..control.nmpc import NmpcReference, StageTable
 from ..control.schemes import ControlInput, Scheme, build_scheme
 from ..reference import ReferenceTable, build_reference, trajectories
 from .metrics import DIVERGENCE_EE_ERROR_M, compute_metrics, is_diverged_state, jsonable
@@ -114,11 +114,12 @@ class ReferenceProvider:
 
     def __init__(self, table: ReferenceTable, horizon_steps: int, step_s: float):
         self.table = table
+        self._stages = StageTable(table)
         self.n = horizon_steps + 1
         self.step_s = step_s
 
     def __call__(self, t_s: float) -> NmpcReference:
-        return NmpcReference.from_window(self.table.window(t_s, self.n, self.step_s))
+        return self._stages.window(t_s, self.n, self.step_s)
 
 
 class Progress:
