@@ -561,6 +561,11 @@ class Scheme:
         self._dist_wrench = np.concatenate((F_dist, M_dist))
         return F_dist, M_dist
 
+    @property
+    def has_deferred_solve(self) -> bool:
+        """The last tick deferred its NMPC solve to :meth:`finish_tick`."""
+        return self._pending is not None
+
     def finish_tick(self) -> bool:
         """Run the NMPC solve deferred by the last tick (``nmpc_after_command``); returns whether
         there was one. Its plan is flown from ``nmpc_plan_delay_ticks`` ticks after that tick

@@ -245,15 +245,21 @@ class CompanionCore:
 
     # -- the tick ---------------------------------------------------------------------------------
     def after_command(self) -> None:
-        """Once the tick's commands are out: the mocap poses buffered so far go into the EKF (a
-        pose is 10 ms or more old when it arrives; fusing it one tick later costs nothing and keeps
-        the update, ~0.1-0.2 ms, out of the command's latency) and the NMPC solve the tick deferred
-        (every 5th tick in flight; see ``CoreOptions.nmpc_after_command``) is run or started. A
-        fallback plan is reported (its event goes out with the next tick's)."""
+        """Once the tick's commands are out: the NMPC solve the tick deferred (every 5th tick in
+        flight; see ``CoreOptions.nmpc_after_command``) is run or started, or else the mocap poses
+        buffered so far go into the EKF (a pose is 10 ms or more old when it arrives; fusing it
+        one or two ticks later costs nothing and keeps the update, ~0.1-0.2 ms, out of the
+        command's latency). A fallback plan is reported (its event goes out with the next
+        tick's)."""
         self._after_done = True
-        self._fuse_mocap()
-        if self.scheme.finish_tick():
+        if self.scheme.has_deferred_solve:
+            # an NMPC tick: its solve starts now and the poses wait one tick (a pose and a solve
+            # on the same tick made that tick's after-command work, and the next frame's wait,
+            # the longest of the loop)
+            self.scheme.finish_tick()
             self._check_new_plan(self._t_last_tick)
+        else:
+            self._fuse_mocap()
 
     def _fuse_mocap(self) -> None:
         for m in self._mocap:
