@@ -33,7 +33,7 @@ mu (what the rotors are predicted to deliver minus what was asked).
 Implementation: the whole allocation (yaw scale, every Newton step, fallback, clipping) is one
 CasADi expression, :meth:`NewtonAllocator.expression`. The ``max_iterations`` steps are unrolled; a
 step after convergence (or after a non-finite one) leaves w unchanged, so the result is the loop's.
-:meth:`NewtonAllocator.allocate` evaluates it compiled (:class:`~.codegen.FastFunction`); the
+:meth:`NewtonAllocator.allocate` evaluates it compiled (:class:`~dsam_companion.codegen.FastFunction`); the
 scheme's inner step (:mod:`.inner`) embeds the same expression.
 """
 
@@ -45,10 +45,10 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from ..codegen import FastFunction
 from ..config.controller import AllocationParams
 from ..config.vehicle import VehicleParams
 from ..model.rotors import rotor_maps
-from .codegen import FastFunction
 
 SATURATION_TOLERANCE_RAD_S = 1e-9  # a speed this far outside a bound counts as saturated
 

@@ -15,7 +15,7 @@ scheme (name, coupling, arm correction, consistent NMPC state, gains) are consta
 expression; the scheme builds one step for its configuration.
 
 Why: the same laws as a sequence of small numpy calls cost about 0.3 ms per tick on the target
-class of machine, most of it Python's per-call overhead; compiled (:class:`~.codegen.FastFunction`)
+class of machine, most of it Python's per-call overhead; compiled (:class:`~dsam_companion.codegen.FastFunction`)
 the step is a few microseconds plus the writing of its inputs and the reading of its outputs.
 
 Inputs and outputs are one flat vector each, laid out by :class:`Layout` (named slices).
@@ -26,10 +26,10 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from ..codegen import FastFunction
 from ..estimation.wrench import external_force_world, external_moment_body
 from ..model import dynamics as dyn
 from ..model import so3
-from .codegen import FastFunction
 from .indi import (
     arm_pd_acceleration,
     attitude_indi_decoupled,

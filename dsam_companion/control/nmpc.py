@@ -90,7 +90,7 @@ nx = [0, 17, ..., 17], nu = [6, ..., 6, 0] that HPIPM's Riccati recursion exploi
 speed_max. The whole step — linearisation (RK4 with its exact Jacobian by sensitivity
 propagation, residual Jacobians, Gauss–Newton Hessians), QP assembly, HPIPM and the update — is
 one CasADi function. With ``codegen=True`` (default) it is generated as C, compiled with
-``gcc -O1`` and cached (:mod:`.codegen`), and called through ctypes on preallocated buffers;
+``gcc -O1`` and cached (:mod:`dsam_companion.codegen`), and called through ctypes on preallocated buffers;
 ``codegen=False`` evaluates the same pieces in CasADi's virtual machine (~4 ms per step, no
 compiler needed; results agree to rounding). Weights, contact constants, the arm model gains
 and the ablation switches are runtime parameters of the compiled function: one library serves
@@ -128,13 +128,13 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from .. import codegen as _codegen
 from ..config.controller import ControllerParams
 from ..config.vehicle import VehicleParams
 from ..model import DSAMModel
 from ..model.contact import contact_indicator, ee_force_generalized, force_in_cost, penetration_depth
 from ..model.so3 import quat_conj, quat_mul, quat_rate_matrix, quat_to_rot
 from ..sched import time_sharing_thread
-from . import codegen as _codegen
 
 NX = 17
 NU = 6
@@ -940,7 +940,7 @@ class NmpcFF:
 
     def _warm_up(self):
         """A throw-away step at hover. CasADi 3.8.2's generated HPIPM code left option fields
-        uninitialised, so early calls could fail at random; :mod:`.codegen` patches the cause,
+        uninitialised, so early calls could fail at random; :mod:`dsam_companion.codegen` patches the cause,
         and this call stays as cheap insurance (it also loads every page of the library)."""
         x = self.hover_state()
         ref = NmpcReference.stationary(self, x)

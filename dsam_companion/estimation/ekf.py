@@ -71,8 +71,8 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 from scipy.linalg.lapack import dpotrf, dpotrs
 
+from ..codegen import FastFunction
 from ..config.estimation import EstimationParams
-from ..control.codegen import FastFunction
 from .quaternion import quat_conj, quat_exp, quat_log, quat_mul
 
 # Index slices of the nominal state (16) and the error state (15).

@@ -810,7 +810,7 @@ def test_set_tuning_equals_building_with_that_tuning(vehicle, controller):
 def test_compiled_library_is_cached_by_source_hash(tmp_path):
     import casadi as ca
 
-    from dsam_companion.control import codegen
+    from dsam_companion import codegen
 
     x = ca.SX.sym("x", 3)
     f1 = ca.Function("dsam_test_fn", [x], [ca.sin(x) * 2.0])
@@ -839,7 +839,7 @@ def test_generated_hpipm_reports_its_status_instead_of_failing(tmp_path):
     and the right answer, a NaN in the data gives a non-zero status and still returns."""
     import casadi as ca
 
-    from dsam_companion.control import codegen
+    from dsam_companion import codegen
 
     # x1 = x0 + u0 with x0 eliminated (nx = [0, 1]); min u0^2 + (x1 - 1)^2, x1 - u0 = b
     H = ca.DM([[2.0, 0.0], [0.0, 2.0]])
@@ -864,14 +864,14 @@ def test_generated_hpipm_reports_its_status_instead_of_failing(tmp_path):
 
 
 def test_unexpected_generated_code_is_refused():
-    from dsam_companion.control import codegen
+    from dsam_companion import codegen
 
     with pytest.raises(codegen.CodegenError, match="unexpected shape"):
         codegen.patch_hpipm_status("int main(void) { casadi_hpipm_solve(&d, arg, res, iw, w); }", "x")
 
 
 def test_auto_mode_without_a_compiler_falls_back_to_the_interpreted_solver(vehicle, controller, monkeypatch):
-    from dsam_companion.control import codegen
+    from dsam_companion import codegen
 
     monkeypatch.setattr(codegen, "have_compiler", lambda: False)
     with pytest.warns(RuntimeWarning, match="gcc not found"):

@@ -483,11 +483,12 @@ def test_serial_transport_on_a_pty() -> None:
 # ---------------------------------------------------------------------------------------------
 # What the control loop relies on: arrival time, one datagram per tick, housekeeping held back
 # ---------------------------------------------------------------------------------------------
-def test_udp_arrival_time_counts_the_time_a_datagram_waited_in_the_socket() -> None:
+def _arrival_time_case() -> tuple[bool, str]:
     rx = UdpTransport(("127.0.0.1", 0), None)
     tx = UdpTransport(("127.0.0.1", 0), rx.local_address)
     try:
         assert rx.rx_time_monotonic_s is None and rx.read() == b""
+        assert rx.kernel_rx_timestamps  # Linux: the kernel's SO_TIMESTAMPNS
         t_send = time.monotonic()
         tx.write(b"first")
         t_sent = time.monotonic()  # (the test may be preempted anywhere: bracket the write)
@@ -495,13 +496,24 @@ def test_udp_arrival_time_counts_the_time_a_datagram_waited_in_the_socket() -> N
         time.sleep(0.05)  # the receiver is busy elsewhere
         t_read = time.monotonic()
         assert rx.read() == b"firstsecond"
-        # the first datagram's arrival, not the read (>= 50 ms later)
-        assert t_send - 1e-3 <= rx.rx_time_monotonic_s <= t_sent + 1e-3
         assert t_read - t_sent >= 0.045
-        assert rx.kernel_rx_timestamps  # Linux: the kernel's SO_TIMESTAMPNS
+        t_rx = rx.rx_time_monotonic_s
+        # the first datagram's arrival, not the read (>= 50 ms later)
+        return (
+            t_send - 1e-3 <= t_rx <= t_sent + 1e-3,
+            f"arrival {t_rx:.6f}, sent in [{t_send:.6f}, {t_sent:.6f}]",
+        )
     finally:
         rx.close()
         tx.close()
+
+
+def test_udp_arrival_time_counts_the_time_a_datagram_waited_in_the_socket() -> None:
+    """Three tries: on a loaded VM the kernel's stamp has been seen late once in a full test run
+    (the stamp at the read, i.e. as if no time was spent queued); a transport that ignored the
+    stamp fails all three."""
+    results = [_arrival_time_case() for _ in range(3)]
+    assert any(ok for ok, _ in results), [why for _, why in results]
 
 
 class _CountingTransport:
