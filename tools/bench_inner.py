@@ -9,7 +9,8 @@ accelerations), so the figures are the scheme's own cost. Reported per scheme/co
   budgets (median <= 150 us);
 * ``nmpc-tick``: ticks on which the (stand-in) NMPC is called, i.e. the scheme's overhead around a
   solve (wrench estimate, reference copy, plan checks), the solve itself excluded;
-* the parts: filter bank update, mass matrix, Newton allocation, ControlInput construction.
+* the parts: the compiled inner step (filters, mass matrix, INDI, tilt, allocation: one call)
+  with and without its output copy, the allocation's numeric API, ControlInput construction.
 
 Sensor inputs are hover values with white noise (rotor speeds +-20 rad/s, accelerometer
 +-0.3 m/s^2, gyro +-0.05 rad/s), so the allocation iterates as it would in flight.
@@ -126,30 +127,28 @@ def main(argv=None) -> int:
 
     # the parts
     scheme = Scheme("nmpc-ff-cindi", vehicle, controller, nmpc, lambda t_s: _Ref(np.zeros(3)))
-    fb, mm, al = scheme.filters, scheme.mass, scheme.allocator
-    t_f, t_m, t_a = [], [], []
+    step, al = scheme.inner, scheme.allocator
+    scheme.tick(0.0, inputs[0])  # a plan in the step's inputs
+    t_s, t_c, t_a = [], [], []
     for i in range(n):
-        sig = dict(
-            omega_p=W[i],
-            acc_world=F[i],
-            gyro=G[i],
-            eta_dot=np.zeros(2),
-            thrust_world=F[i],
-            specific_force=F[i],
-        )
         t = time.perf_counter()
-        fb.update(**sig)
-        t_f.append(time.perf_counter() - t)
+        step(commit=False)
+        t_s.append(time.perf_counter() - t)
         t = time.perf_counter()
-        mm(q0)
-        t_m.append(time.perf_counter() - t)
+        step._fast()
+        t_c.append(time.perf_counter() - t)
         mu = model.rotors.G1_tilde @ (W[i] ** 2)
         t = time.perf_counter()
         al.allocate(mu, w_h)
         t_a.append(time.perf_counter() - t)
-    print(f"  {'part: FilterBank.update':28s} {_stats(t_f)}")
-    print(f"  {'part: MassMatrix(q)':28s} {_stats(t_m)}")
-    print(f"  {'part: NewtonAllocator':28s} {_stats(t_a)}")
+    kind = "compiled" if step.compiled else "CasADi VM"
+    print(
+        f"  {'part: InnerStep() call':28s} {_stats(t_s)}   ({kind}, {step.function.n_instructions()} operations)"
+    )
+    print(f"  {'part: its function alone':28s} {_stats(t_c)}")
+    print(
+        f"  {'part: NewtonAllocator API':28s} {_stats(t_a)}   (allocate(): the same expression, numeric API)"
+    )
     return 0
 
 

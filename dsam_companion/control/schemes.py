@@ -185,7 +185,6 @@ from .indi import (
     X_Q,
     X_W,
     EndEffectorOffsetBody,
-    MassMatrix,
     VirtualInputs,
     virtual_inputs_from_plan,
 )
@@ -408,7 +407,6 @@ class Scheme:
         self._joint_max = np.asarray(vehicle.arm.joint_max_rad, dtype=float)
         self._speed_min = vehicle.rotors.speed_min_rad_s
         self._speed_max = vehicle.rotors.speed_max_rad_s
-        self.mass = MassMatrix(vehicle)
         self._p_be_body = EndEffectorOffsetBody(vehicle)  # base CoG -> EE, body (m)
         self.allocator = NewtonAllocator.from_params(vehicle, controller.allocation)
         self.tilt = TiltPrioritizedAttitude(controller.attitude)
@@ -431,19 +429,6 @@ class Scheme:
                 FilterGroup("allo", fp.f_allo_cutoff, values={"omega_p": 4}),
             ],
         )
-        fb = self.filters
-        self._s_att_w = fb.value_slice("att", "omega_p")
-        self._s_att_a = fb.value_slice("att", "acc_world")
-        self._s_att_wd = fb.rate_slice("att", "gyro")
-        self._s_att_ed = fb.rate_slice("att", "eta_dot")
-        self._s_out_T = fb.value_slice("outer", "thrust_world")
-        self._s_out_a = fb.value_slice("outer", "acc_world")
-        self._s_out_f = fb.value_slice("outer", "specific_force")
-        self._s_out_w = fb.value_slice("outer", "omega_p")
-        self._s_out_g = fb.value_slice("outer", "gyro")
-        self._s_out_wd = fb.rate_slice("outer", "gyro")
-        self._s_out_ed = fb.rate_slice("outer", "eta_dot")
-        self._s_allo_w = fb.value_slice("allo", "omega_p")
         self.inner = InnerStep(self)  # filters, laws and allocation, compiled (every tick)
         self._in_slices = self.inner.inp.slices
         self.reset()
@@ -695,10 +680,6 @@ class Scheme:
         i = min(int(a), len(x) - 2)
         a = min(a - i, 1.0)
         return (1.0 - a) * x[i, X_ETA] + a * x[i + 1, X_ETA]
-
-    def _joints(self, eta_r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        out = np.minimum(np.maximum(eta_r, self._joint_min), self._joint_max)
-        return out, out != eta_r
 
     def _inner_step(self, inp: ControlInput, w_meas: np.ndarray, k: int, *, commit: bool = True) -> dict:
         """The compiled numeric step (:mod:`.inner`) on this tick's inputs and the plan in use;
