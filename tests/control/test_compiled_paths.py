@@ -13,9 +13,7 @@ import pytest
 from filterpy.kalman import KalmanFilter
 
 from dsam_companion.codegen import FastFunction
-from dsam_companion.config.controller import load_controller
 from dsam_companion.config.estimation import load_estimation
-from dsam_companion.config.vehicle import load_vehicle
 from dsam_companion.control.allocation import NewtonAllocator
 from dsam_companion.control.inner import InnerStep
 from dsam_companion.control.nmpc import NmpcReference, StageTable
@@ -28,16 +26,6 @@ from dsam_companion.reference import build_reference, eight
 from .test_schemes import ETA, hover_input, make
 
 pytestmark = pytest.mark.filterwarnings("ignore::dsam_companion.config.core.ParameterWarning")
-
-
-@pytest.fixture(scope="module")
-def vehicle():
-    return load_vehicle("sim_nominal")
-
-
-@pytest.fixture(scope="module")
-def controller():
-    return load_controller("sim")
 
 
 @pytest.fixture(scope="module")

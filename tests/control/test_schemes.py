@@ -13,9 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from dsam_companion.config.controller import load_controller
 from dsam_companion.config.core import ParameterError, vary
-from dsam_companion.config.vehicle import load_vehicle
 from dsam_companion.control.indi import X_ETA_DOT, X_V, X_W
 from dsam_companion.control.schemes import COUPLINGS, SCHEME_NAMES, Command, ControlInput, Scheme
 from dsam_companion.control.tilt import eta1_correction
@@ -78,16 +76,6 @@ class StandInNmpc:
         if over is not None:
             plan = dataclasses.replace(plan, **over)
         return plan
-
-
-@pytest.fixture(scope="module")
-def vehicle():
-    return load_vehicle("sim_nominal")
-
-
-@pytest.fixture(scope="module")
-def controller():
-    return load_controller("sim")
 
 
 @pytest.fixture(scope="module")
