@@ -9,6 +9,7 @@ calls are missing and every request is reported as not applied.
 from __future__ import annotations
 
 import os
+import threading
 from collections.abc import Iterable
 
 
@@ -31,12 +32,21 @@ def set_thread_policy(rt_priority: int = 0, cpus: Iterable[int] | None = None) -
     return problems
 
 
+HELPER_NICE = -10
+"""The nice value of a helper thread started from a real-time thread (the NMPC's worker of the
+companion's SCHED_FIFO control thread): still time-shared, so the control thread always preempts
+it, but with a larger share than ordinary processes (the log flusher, a ground-station tool, a
+second test worker): it is part of the control loop, whose plans go stale if it is starved."""
+
+
 def time_sharing_thread(cpus: Iterable[int] | None = None) -> None:
     """Put the calling thread under SCHED_OTHER (whatever policy it inherited) and, if given, on
-    ``cpus``; silently best effort (a helper thread, never the control path)."""
+    ``cpus``; silently best effort (a helper thread, never the control path). A thread that
+    inherited a real-time policy gets nice ``HELPER_NICE`` (where the process may raise it)."""
     try:
         if os.sched_getscheduler(0) != os.SCHED_OTHER:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), HELPER_NICE)  # this thread
     except (AttributeError, OSError):
         pass
     if cpus is not None:

@@ -11,7 +11,7 @@ import pytest
 
 from dsam_companion.config import ParameterWarning, load_controller, load_vehicle
 from dsam_companion.control.nmpc import NmpcFF, NmpcReference
-from dsam_companion.sched import other_cpus, set_thread_policy
+from dsam_companion.sched import HELPER_NICE, other_cpus, set_thread_policy
 
 CPUS = sorted(os.sched_getaffinity(0))
 
@@ -64,13 +64,16 @@ def test_nmpc_worker_runs_time_shared_on_its_cpus():
     x = nmpc.hover_state()
 
     def start_from_a_pinned_real_time_thread():
-        set_thread_policy(10, {CPUS[-1]})  # (priority: where permitted)
-        return nmpc.start(x, NmpcReference.stationary(nmpc, x)).result()
+        problems = set_thread_policy(10, {CPUS[-1]})  # (priority: where permitted)
+        return nmpc.start(x, NmpcReference.stationary(nmpc, x)).result(), problems
 
-    assert in_thread(start_from_a_pinned_real_time_thread).ok
+    sol, problems = in_thread(start_from_a_pinned_real_time_thread)
+    assert sol.ok
     tid = nmpc.worker_native_id
     assert os.sched_getaffinity(tid) == {CPUS[0]}
     assert os.sched_getscheduler(tid) == os.SCHED_OTHER
+    if not problems:  # it inherited SCHED_FIFO: time-shared, with the helper's larger share
+        assert os.getpriority(os.PRIO_PROCESS, tid) == HELPER_NICE
 
 
 def test_a_cpu_that_is_not_there_is_reported_not_fatal():

@@ -57,6 +57,17 @@ def test_companion_killed_in_flight_the_flight_controller_lands(tmp_path):
             except (OSError, KeyError, ValueError):
                 continue
             if np.any(fc_now["failsafe"] > 0) and fc_now["armed"][-1] == 0.0:
+                # disarmed on touchdown; an IMU-only landing may touch down tilted or sliding:
+                # give it up to 5 s to come to rest (seen: 5.5 cm/s half a second after disarm)
+                settle = time.monotonic() + 5.0
+                while time.monotonic() < settle:
+                    time.sleep(0.25)
+                    try:
+                        v_now = read_structured_log(tmp_path / "sitl")["truth"]["v"][-1, 0:3]
+                    except (OSError, KeyError, ValueError):
+                        continue
+                    if np.linalg.norm(v_now) < 0.02:
+                        break
                 time.sleep(0.5)  # a little more of the vehicle at rest in the truth log
                 break
     finally:
