@@ -44,8 +44,19 @@ def test_companion_killed_in_flight_the_flight_controller_lands(tmp_path):
         op.send("arm")
         assert op.wait_for({State.ARMED}, 10, alive) is State.ARMED
         op.send("takeoff")
-        assert op.wait_for({State.HOVER}, 60, alive) is State.HOVER
-        time.sleep(1.0)
+        assert op.wait_for({State.TAKEOFF, State.HOVER}, 30, alive) is not None
+        # kill it once airborne (0.35 m up, climbing or hovering): the test is the FC's
+        # failsafe, not the hover, which a loaded CI machine can spoil (NMPC steps late)
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline and alive():
+            time.sleep(0.25)
+            try:
+                if read_structured_log(tmp_path / "sitl")["truth"]["q"][-1, 2] > 0.35:
+                    break
+            except (OSError, KeyError, ValueError):
+                continue
+        assert alive(), "the companion ended before the kill"
+        time.sleep(0.5)
         comp.send_signal(signal.SIGKILL)  # the link is gone: no goodbye, no log flush
         comp.wait(timeout=10)
         # the FC's failsafe levels, descends at 0.4 m/s and disarms on touchdown: watch its log
@@ -80,7 +91,7 @@ def test_companion_killed_in_flight_the_flight_controller_lands(tmp_path):
     fc, truth = logs["fc"], logs["truth"]
     assert np.any(fc["failsafe"] > 0), "the FC's command-timeout failsafe never engaged"
     z_truth = truth["q"][:, 2]
-    assert z_truth.max() > 0.4  # it was flying
+    assert z_truth.max() > 0.35  # it was flying
     # and the FC put it down: near the floor (gear height 0.08 m level; an IMU-only landing may
     # touch down tilted or sliding) and at rest
     assert z_truth[-1] < 0.15
