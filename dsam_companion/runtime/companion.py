@@ -77,6 +77,50 @@ CODE_STATE = {v: k for k, v in STATE_CODE.items() if k is not State.HOLD}
 
 GIL_SWITCH_INTERVAL_S = 2e-4
 
+
+class LoopCollector:
+    """Python's cyclic garbage collector run by the control loop at the end of an iteration, when
+    the tick's command is out, instead of automatically at whatever allocation crosses a
+    threshold (that can be inside ``core.tick``, before the command). Measured in process, an
+    8 s flight: 269 automatic young collections of ~0.15 ms (up to 1.2 ms), 24 of the middle
+    generation of ~1.5 ms (up to 8 ms) and 3 full ones of 27-55 ms, each landing in whichever tick
+    allocated the object that crossed the threshold.
+
+    Between :meth:`start` and :meth:`stop`: the start-up heap is frozen out of the collector,
+    automatic collection is off, and :meth:`step` collects the young generation once ``gen0`` objects are pending (Python's
+    default threshold), the middle one after ``gen1`` young collections; the oldest generation
+    (what survived two collections since the freeze) only while not flying. :meth:`stop`
+    restores automatic collection."""
+
+    def __init__(self, gen0: int = 700, gen1: int = 10, gen2: int = 10):
+        self.gen0, self.gen1, self.gen2 = gen0, gen1, gen2
+        self.collections = [0, 0, 0]
+        self._was_enabled = True
+
+    def start(self) -> None:
+        gc.collect()
+        gc.freeze()
+        self._was_enabled = gc.isenabled()
+        gc.disable()
+
+    def stop(self) -> None:
+        if self._was_enabled:
+            gc.enable()
+
+    def step(self, flying: bool) -> None:
+        c0, c1, c2 = gc.get_count()
+        if c2 >= self.gen2 and not flying:
+            gen = 2
+        elif c1 >= self.gen1:
+            gen = 1
+        elif c0 >= self.gen0:
+            gen = 0
+        else:
+            return
+        gc.collect(gen)
+        self.collections[gen] += 1
+
+
 # Operator commands as standard MAVLink COMMAND_LONGs (the companion never kills motors in flight)
 MAV_CMD_TO_COMMAND = {
     dialect.MAV_CMD_NAV_TAKEOFF: Command.TAKEOFF,
@@ -441,12 +485,12 @@ class Companion:
         idle_exit_s: float = math.inf,
     ) -> int:
         # Python's real-time hygiene for the control loop: the start-up heap (casadi, numpy, the
-        # model, the reference table) is frozen out of the cyclic garbage collector, so a full
-        # collection during flight scans only what the flight allocated; and another thread
-        # (the Zenoh callback, the log flusher) holding the GIL must hand it over after
+        # model, the reference table) is frozen out of the cyclic garbage collector, which runs
+        # only at the end of a loop iteration (LoopCollector); and another thread (the Zenoh
+        # callback, the log flusher) holding the GIL must hand it over after
         # GIL_SWITCH_INTERVAL_S instead of Python's default 5 ms.
-        gc.collect()
-        gc.freeze()
+        collector = LoopCollector()
+        collector.start()
         sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
         for problem in set_thread_policy(self.rt_priority, None if self.cpu is None else {self.cpu}):
             self._statustext(problem, Severity.WARNING)
@@ -504,9 +548,11 @@ class Companion:
                 if self.gcs is not None:
                     self._handle_gcs(self.gcs.poll())
                 self.notifier.watchdog()
+                collector.step(self.core.sm.flying)
                 if exit_when_disarmed and self._flew and self.core.sm.state is State.DISARMED:
                     break
         finally:
+            collector.stop()
             self.notifier.stopping()
             self.close()
         return code

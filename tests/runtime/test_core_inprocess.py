@@ -285,3 +285,32 @@ def test_sensor_noise_preset_is_what_the_estimator_expects(setup):
     v, c, e, s, _ = setup
     assert e.imu.gyro_noise_density_rad_s_sqrt_hz == s.imu.gyro_noise_density_rad_s_sqrt_hz
     assert e.imu.accel_noise_density_mps2_sqrt_hz == s.imu.accel_noise_density_mps2_sqrt_hz
+
+
+def test_loop_collector_collects_only_when_stepped_and_restores_the_collector():
+    import gc
+
+    from dsam_companion.runtime.companion import LoopCollector
+
+    class Node:
+        def __init__(self):
+            self.me = self  # a reference cycle: only the cyclic collector frees it
+
+    was = gc.isenabled()
+    collector = LoopCollector(gen0=100)
+    collector.start()
+    try:
+        assert not gc.isenabled()
+        for _ in range(500):
+            Node()
+        assert gc.get_count()[0] >= 500  # nothing collected them automatically
+        collector.step(flying=True)
+        assert collector.collections[0] == 1 and gc.get_count()[0] < 100
+        gc.collect(0)  # (nine more young collections make the middle generation due)
+        for _ in range(9):
+            gc.collect(0)
+        collector.step(flying=True)
+        assert collector.collections[1] == 1
+    finally:
+        collector.stop()
+    assert gc.isenabled() == was
