@@ -40,6 +40,7 @@ import re
 import shutil
 import subprocess
 import tempfile
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -206,6 +207,15 @@ def compile_cached(
         raise CodegenError("gcc not found: use the interpreted mode (codegen=False)")
     name = fn.name()
     directory = Path(directory) if directory is not None else cache_dir()
+    try:
+        return _compile_cached(fn, name, directory, link_hpipm)
+    except OSError as exc:  # an unwritable or missing cache: say where, and how to move it
+        raise CodegenError(
+            f"compile cache {directory} is not usable ({exc}); set DSAM_CACHE_DIR to a writable directory"
+        ) from exc
+
+
+def _compile_cached(fn: ca.Function, name: str, directory: Path, link_hpipm: bool) -> CompiledFunction:
     directory.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="dsam_codegen_") as tmp:
         cwd = os.getcwd()
@@ -255,8 +265,8 @@ class FastFunction:
     With gcc (``compiled=True``, the default) the function is compiled once into the cache
     (:func:`compile_cached`) and called through ctypes: about 1-3 us for a few thousand
     operations. Without a compiler it runs in CasADi's virtual machine through the zero-copy
-    ``Function.buffer()`` interface, the same numbers at roughly ten times the cost. ``compiled``
-    tells which one is in use. Inputs and outputs are flat column-major nonzeros (a dense n x m
+    ``Function.buffer()`` interface, the same numbers at roughly ten times the cost (also, with a
+    warning, when the cache cannot be written). ``compiled`` tells which one is in use. Inputs and outputs are flat column-major nonzeros (a dense n x m
     CasADi matrix is a C-ordered (m, n) array)."""
 
     def __init__(self, function: ca.Function, *, compiled: bool = True):
@@ -270,9 +280,18 @@ class FastFunction:
         self.function = function
         self.inputs = [np.zeros(function.nnz_in(i)) for i in range(function.n_in())]
         self.outputs = [np.zeros(function.nnz_out(i)) for i in range(function.n_out())]
-        self.compiled = bool(compiled and have_compiler())
-        if self.compiled:
-            call = compile_cached(function).bind(self.inputs, self.outputs)
+        call = None
+        if compiled and have_compiler():
+            try:
+                call = compile_cached(function).bind(self.inputs, self.outputs)
+            except CodegenError as exc:
+                warnings.warn(
+                    f"{function.name()}: not compiled ({exc}); evaluating it in CasADi's virtual machine",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
+        self.compiled = call is not None
+        if call is not None:
 
             def evaluate() -> None:
                 if call() != 0:

@@ -188,3 +188,23 @@ def test_stage_table_window_equals_the_packed_reference_window(vehicle, controll
     bad[:, 6:10] *= 2.0
     with pytest.raises(ValueError, match="unit length"):
         dataclasses.replace(fast, x_ref=bad).stage_matrix(N)
+
+
+def test_an_unusable_cache_is_one_clear_error_and_fast_function_falls_back(tmp_path, monkeypatch):
+    import casadi as ca
+
+    from dsam_companion.codegen import CodegenError, compile_cached
+
+    blocker = tmp_path / "not_a_directory"
+    blocker.write_text("")
+    x = ca.SX.sym("x")
+    f = ca.Function("unusable_cache_check", [x], [2 * x])
+    with pytest.raises(CodegenError, match="not_a_directory.*DSAM_CACHE_DIR"):
+        compile_cached(f, directory=blocker / "cache")
+    monkeypatch.setenv("DSAM_CACHE_DIR", str(blocker / "cache"))
+    with pytest.warns(RuntimeWarning, match="virtual machine"):
+        fast = FastFunction(f)
+    assert not fast.compiled
+    fast.inputs[0][:] = 3.0
+    fast()
+    assert fast.outputs[0][0] == 6.0

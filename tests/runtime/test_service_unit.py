@@ -48,3 +48,11 @@ def test_execstart_parses_and_raises_the_control_thread_within_the_limit():
     # ... and asks SCHED_FIFO for its control thread alone, within what the unit allows
     assert 0 < args.rt_priority <= int(svc["LimitRTPRIO"][0])
     assert args.cpu == 3  # the control thread on the Pi 5's last core (the worker on the others)
+
+
+def test_unit_gives_the_compile_cache_a_writable_directory():
+    """ProtectHome hides ~/.cache: the unit's CacheDirectory is where DSAM_CACHE_DIR points."""
+    svc = _unit()["Service"]
+    (cache,) = svc["CacheDirectory"]
+    env = dict(e.split("=", 1) for e in svc["Environment"])
+    assert env["DSAM_CACHE_DIR"] == f"/var/cache/{cache}"
