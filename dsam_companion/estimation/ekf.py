@@ -468,27 +468,29 @@ class EkfOutput:
     t_last_mocap_s: float
 
 
-def prediction_function(g_world: np.ndarray, Q1: np.ndarray, Q2: np.ndarray, Q3: np.ndarray) -> ca.Function:
-    """One prediction as a CasADi function: (x (16), u0 (6), u1 (6), dt, P (225)) -> (x (16),
-    Phi (225), Phi P Phi^T + Qd(dt) (225)), Qd(dt) = dt Q1 + dt^2 Q2 + dt^3 Q3. The state is
-    :func:`_step_terms`; matrices are flat in row-major order (numpy's C order)."""
+def prediction_function(g_world: np.ndarray) -> ca.Function:
+    """One prediction as a CasADi function: (x (16), u0 (6), u1 (6), dt, P (225), Qd (225)) ->
+    (x (16), Phi (225), Phi P Phi^T + Qd (225)). The state is :func:`_step_terms`; the process
+    noise Qd(dt) comes in (the filter's own, cached ``_qd``); matrices are flat in row-major
+    order (numpy's C order)."""
     x, u0, u1 = ca.SX.sym("x", 16), ca.SX.sym("u0", 6), ca.SX.sym("u1", 6)
-    dt, p = ca.SX.sym("dt"), ca.SX.sym("P", 225)
+    dt, p, qd = ca.SX.sym("dt"), ca.SX.sym("P", 225), ca.SX.sym("Qd", 225)
     xo, phi = _step_terms(
         ca.vertsplit(x), ca.vertsplit(u0), ca.vertsplit(u1), dt, [float(v) for v in g_world], _CasadiOps
     )
     Phi = ca.SX(ca.DM.eye(15))  # identity, structurally zero elsewhere
     for k, v in zip(_PHI_IDX.tolist(), phi, strict=True):
         Phi[k // 15, k % 15] = v
-    P = ca.reshape(p, 15, 15).T  # row-major flat -> matrix
-    Qd = dt * ca.DM(Q1) + dt * dt * ca.DM(Q2) + dt * dt * dt * ca.DM(Q3)
-    P_out = ca.mtimes(ca.mtimes(Phi, P), Phi.T) + Qd
+
+    def matrix(flat):  # row-major flat -> matrix
+        return ca.reshape(flat, 15, 15).T
 
     def flat(A):
         return ca.reshape(ca.densify(A).T, 225, 1)
 
+    P_out = ca.mtimes(ca.mtimes(Phi, matrix(p)), Phi.T) + matrix(qd)
     return ca.Function(
-        "ekf_prediction", [x, u0, u1, dt, p], [ca.vertcat(*xo), flat(Phi), flat(P_out)], {"cse": True}
+        "ekf_prediction", [x, u0, u1, dt, p, qd], [ca.vertcat(*xo), flat(Phi), flat(P_out)], {"cse": True}
     )
 
 
@@ -534,7 +536,7 @@ class ErrorStateEkf:
         # The three have no entry in common, so [dt, dt^2, dt^3] @ Q123 is exactly the sum above.
         self._Q123 = np.stack([self._Q1.ravel(), self._Q2.ravel(), self._Q3.ravel()])
         # the per-sample prediction (state, transition matrix, covariance) compiled
-        self._predict_fast = FastFunction(prediction_function(self._g, self._Q1, self._Q2, self._Q3))
+        self._predict_fast = FastFunction(prediction_function(self._g))
         # Two cached Qd(dt): the regular IMU period stays cached while the odd partial steps to
         # capture times use the other entry (most recently used first). Entries [dt, Qd, Qd flat].
         self._qcache = []
@@ -661,8 +663,10 @@ class ErrorStateEkf:
             a[0][:] = self._x
             a[1][:] = self._u
             a[2][:] = ui
-            a[3][0] = t - self._t
+            dt = t - self._t
+            a[3][0] = dt
             a[4][:] = self._P.reshape(225)
+            a[5][:] = self._qd(dt).reshape(225)
             f()
             x = self._rxv[i]
             x[:] = f.outputs[0]

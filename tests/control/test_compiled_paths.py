@@ -144,7 +144,7 @@ def test_allocation_expression_matches_a_numpy_newton_loop(vehicle, controller):
 # ------------------------------------------------------------------------------------------------
 def test_ekf_compiled_prediction_matches_the_float_step_and_filterpy():
     ekf = ErrorStateEkf(load_estimation("default"), 9.81)
-    f = prediction_function(ekf._g, ekf._Q1, ekf._Q2, ekf._Q3)
+    f = prediction_function(ekf._g)
     rng = np.random.default_rng(5)
     for dt in (0.002, 0.0013, 1e-7):  # the rate, a partial step, the small-angle series
         x = np.r_[rng.standard_normal(6), rng.standard_normal(4), 0.01 * rng.standard_normal(6)]
@@ -152,13 +152,14 @@ def test_ekf_compiled_prediction_matches_the_float_step_and_filterpy():
         u0, u1 = rng.standard_normal(6), rng.standard_normal(6)
         A = rng.standard_normal((15, 15))
         P = A @ A.T
-        x_c, Phi_c, P_c = (np.asarray(o).ravel() for o in f(x, u0, u1, dt, P.reshape(-1)))
+        Qd = ekf.process_noise(dt)
+        x_c, Phi_c, P_c = (np.asarray(o).ravel() for o in f(x, u0, u1, dt, P.reshape(-1), Qd.reshape(-1)))
         x_f, Phi_f = np.empty(16), np.eye(15)
         _step(x, u0, u1, dt, ekf._g, x_f, Phi_f)
         np.testing.assert_allclose(x_c, x_f, rtol=1e-13, atol=1e-15)
         np.testing.assert_allclose(Phi_c.reshape(15, 15), Phi_f, rtol=1e-13, atol=1e-15)
         kf = KalmanFilter(dim_x=15, dim_z=6)
-        kf.P, kf.F, kf.Q = P.copy(), Phi_f, ekf.process_noise(dt)
+        kf.P, kf.F, kf.Q = P.copy(), Phi_f, Qd
         kf.predict()
         np.testing.assert_allclose(P_c.reshape(15, 15), kf.P, rtol=1e-12, atol=1e-12)
 
