@@ -40,6 +40,7 @@ import numpy as np
 from ..config.vehicle import VehicleParams
 from ..model import dynamics as dyn
 from ..model.kinematics import NQ, kinematics
+from ..model.operands import operand, vcat
 
 # Row layout of an NMPC state (4-11): [p_b, v_b, q_b (wxyz), omega_b, eta, eta_dot].
 X_P = slice(0, 3)
@@ -118,19 +119,6 @@ class VirtualInputs:
         return np.concatenate([self.v_dot_world, self.omega_dot_body, self.eta_ddot])
 
 
-def _symbolic(*xs) -> bool:
-    return any(isinstance(x, (ca.SX, ca.MX)) for x in xs)
-
-
-def _vcat(*xs):
-    return ca.vertcat(*xs) if _symbolic(*xs) else np.concatenate([np.asarray(x, dtype=float) for x in xs])
-
-
-def _arr(x):
-    """numpy for numeric input, unchanged for a CasADi symbol."""
-    return x if _symbolic(x) else np.asarray(x, dtype=float)
-
-
 def virtual_inputs_from_plan(x_traj: np.ndarray, step_s: float) -> VirtualInputs:
     """(x_1 - x_0) / step_s of the velocity rows of an NMPC state sequence (N+1, 17)."""
     x = np.asarray(x_traj, dtype=float)
@@ -152,8 +140,8 @@ def arm_pd_acceleration(
 ) -> np.ndarray:
     """Eq. 4-37: eta_ddot_cmd = k_p (eta_r - eta) + k_d (eta_dot_r - eta_dot); eta_dot_r = 0 by
     default, which is the NMPC's arm model 4-13."""
-    e_dot = -_arr(eta_dot) if eta_dot_r is None else _arr(eta_dot_r) - _arr(eta_dot)
-    return kp_arm_per_s2 * (_arr(eta_r) - _arr(eta)) + kd_arm_per_s * e_dot
+    e_dot = -operand(eta_dot) if eta_dot_r is None else operand(eta_dot_r) - operand(eta_dot)
+    return kp_arm_per_s2 * (operand(eta_r) - operand(eta)) + kd_arm_per_s * e_dot
 
 
 def filtered_rotor_wrench(G1_tilde: np.ndarray, omega_p_f_rad_s: np.ndarray) -> np.ndarray:
@@ -185,13 +173,13 @@ def attitude_indi_whole_body(
     ``v_dot_cmd`` / ``v_dot_f`` are world-frame base accelerations; ``omega_dot_*`` in B.
     ``joint_torque_f`` defaults to zero (joint torques are neglected, as in the thesis).
     """
-    d_lin = _arr(v_dot_cmd) - _arr(v_dot_f)
-    d_ang = _vcat(_arr(omega_dot_cmd) - _arr(omega_dot_f), _arr(eta_ddot_cmd) - _arr(eta_ddot_f))
+    d_lin = operand(v_dot_cmd) - operand(v_dot_f)
+    d_ang = vcat(operand(omega_dot_cmd) - operand(omega_dot_f), operand(eta_ddot_cmd) - operand(eta_ddot_f))
     delta_lin = M[3:8, 0:3] @ d_lin
     incr = M[3:8, 3:8] @ d_ang + delta_lin
-    tau_eta_f = 0.0 * incr[3:5] if joint_torque_f is None else _arr(joint_torque_f)
+    tau_eta_f = 0.0 * incr[3:5] if joint_torque_f is None else operand(joint_torque_f)
     return AttitudeIndiResult(
-        torque_body_nm=_arr(torque_body_f) + incr[0:3],
+        torque_body_nm=operand(torque_body_f) + incr[0:3],
         joint_torque_nm=tau_eta_f + incr[3:5],
         delta_lin=delta_lin,
     )
@@ -201,7 +189,7 @@ def attitude_indi_decoupled(
     M22: np.ndarray, torque_body_f: np.ndarray, omega_dot_cmd: np.ndarray, omega_dot_f: np.ndarray
 ) -> AttitudeIndiResult:
     """Eq. 4-48: tau_b = tau_b,f + M22 (w_dot_cmd - w_dot_f) (M22 = total inertia in B, 4-47)."""
-    tau = _arr(torque_body_f) + M22 @ (_arr(omega_dot_cmd) - _arr(omega_dot_f))
+    tau = operand(torque_body_f) + M22 @ (operand(omega_dot_cmd) - operand(omega_dot_f))
     return AttitudeIndiResult(torque_body_nm=tau, joint_torque_nm=np.zeros(2), delta_lin=np.zeros(5))
 
 
@@ -216,14 +204,14 @@ def position_indi_whole_body(
     eta_ddot_f: np.ndarray,
 ) -> np.ndarray:
     """Eq. 4-50: T_cmd (world, N) = T_f,outer + M11 dv + M12 dw + M13 d_eta (outer-layer filters)."""
-    d = _vcat(
-        _arr(v_dot_mpc) - _arr(v_dot_f),
-        _arr(omega_dot_mpc) - _arr(omega_dot_f),
-        _arr(eta_ddot_mpc) - _arr(eta_ddot_f),
+    d = vcat(
+        operand(v_dot_mpc) - operand(v_dot_f),
+        operand(omega_dot_mpc) - operand(omega_dot_f),
+        operand(eta_ddot_mpc) - operand(eta_ddot_f),
     )
-    return _arr(thrust_world_f) + M[0:3, :] @ d
+    return operand(thrust_world_f) + M[0:3, :] @ d
 
 
 def position_indi_decoupled(M11: np.ndarray, thrust_world_f: np.ndarray, v_dot_mpc: np.ndarray, v_dot_f):
     """Eq. 4-54: T_cmd (world, N) = T_f,outer + M11 (v_dot_mpc - v_dot_f,outer)."""
-    return _arr(thrust_world_f) + M11 @ (_arr(v_dot_mpc) - _arr(v_dot_f))
+    return operand(thrust_world_f) + M11 @ (operand(v_dot_mpc) - operand(v_dot_f))

@@ -56,6 +56,7 @@ import numpy as np
 
 from ..config.controller import AttitudeParams
 from ..model import so3
+from ..model.operands import is_symbolic
 from ..model.so3 import rot_to_quat_np as rot_to_quat  # noqa: F401 - part of this module's API
 
 _TINY = 1e-300  # a divisor floor for branches that are not taken
@@ -166,7 +167,7 @@ def eta1_correction(eta_r_mpc, omega_dot_cmd_body, omega_dot_mpc_body, kp_arm_pe
     if not kp_arm_per_s2 > 0.0:
         raise ValueError(f"kp_arm_per_s2 must be > 0, got {kp_arm_per_s2}")
     d = (omega_dot_cmd_body[1] - omega_dot_mpc_body[1]) / kp_arm_per_s2
-    if isinstance(eta_r_mpc, (ca.SX, ca.MX)):
+    if is_symbolic(eta_r_mpc):
         return ca.vertcat(eta_r_mpc[0] - d, eta_r_mpc[1])
     out = np.array(eta_r_mpc, dtype=float)
     out[0] -= float(d)

@@ -34,6 +34,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from ..model.operands import is_symbolic, operand
+
 
 def rotor_force_body(G1: np.ndarray, omega_p_f_rad_s: np.ndarray) -> np.ndarray:
     """F_b,f (3,) in B: the force rows of the full rotor map G1 (6x4) at the filtered speeds."""
@@ -48,7 +50,7 @@ def external_force_world(
     rotor_force_body_f: np.ndarray,
 ) -> np.ndarray:
     """Eq. 4-4: F_ext (world, N) = R_IB (m_total f_f - F_b,f); f_f is the filtered specific force."""
-    return R_IB @ (total_mass_kg * _arr(specific_force_body_f) - _arr(rotor_force_body_f))
+    return R_IB @ (total_mass_kg * operand(specific_force_body_f) - operand(rotor_force_body_f))
 
 
 def external_moment_body(
@@ -59,21 +61,16 @@ def external_moment_body(
     arm_coupling_body: np.ndarray | None = None,
 ) -> np.ndarray:
     """Eq. 4-5: M_ext (B, N m) = I w_dot_f + w_f x (I w_f) - tau_b,f (+ ``arm_coupling_body``)."""
-    w = _arr(omega_body_f)
+    w = operand(omega_body_f)
     h = I_total_body @ w
-    if isinstance(w, (ca.SX, ca.MX)):
+    if is_symbolic(w):
         gyro = ca.cross(w, h)
     else:
         gyro = np.array([w[1] * h[2] - w[2] * h[1], w[2] * h[0] - w[0] * h[2], w[0] * h[1] - w[1] * h[0]])
-    m = I_total_body @ _arr(omega_dot_body_f) + gyro - _arr(torque_body_f)
+    m = I_total_body @ operand(omega_dot_body_f) + gyro - operand(torque_body_f)
     if arm_coupling_body is not None:
-        m = m + _arr(arm_coupling_body)
+        m = m + operand(arm_coupling_body)
     return m
-
-
-def _arr(x):
-    """numpy for numeric input, unchanged for a CasADi symbol."""
-    return x if isinstance(x, (ca.SX, ca.MX)) else np.asarray(x, dtype=float)
 
 
 @dataclass(frozen=True)
