@@ -30,6 +30,7 @@ from ..codegen import FastFunction
 from ..estimation.wrench import external_force_world, external_moment_body
 from ..model import dynamics as dyn
 from ..model import so3
+from .allocation import PACKED_SIZE as ALLOCATION_PACKED_SIZE
 from .indi import (
     arm_pd_acceleration,
     attitude_indi_decoupled,
@@ -113,7 +114,7 @@ class InnerStep:
                 ("thrust_cmd", 1),
                 ("dist_tilt", 3),
                 ("arm_shift", 1),
-                ("allocation", 15),
+                ("allocation", ALLOCATION_PACKED_SIZE),
                 ("wrench", 6),  # 4-4 / 4-5: [F_ext world N; M_ext body N m]
             ]
         )
@@ -178,7 +179,7 @@ class InnerStep:
         dist_tilt, arm_shift = i["dist_tilt"], i["arm_shift"]
         nan3 = ca.DM.nan(3)
         T_cmd, q_d, wdot_cmd, tau_cmd, thrust_cmd = nan3, ca.DM.nan(4), nan3, nan3, ca.DM.nan(1)
-        alloc_packed = ca.DM.nan(15)
+        alloc_packed = ca.DM.nan(ALLOCATION_PACKED_SIZE)
         if s.name == "nmpc-ff":
             rotors = _clip(u0[0:4], s._speed_min, s._speed_max)
             rotor_sat = _ne(rotors, u0[0:4])

@@ -168,7 +168,8 @@ WINDOW_FIELDS = {
     "p_c": "p_c_world_m",
     "e_n": "e_n_world",
 }
-_UNIT_COLUMNS = (slice(6, 10), slice(26, 29), slice(35, 38))  # quaternion, EE direction, normal
+_P_QUAT = slice(_P_SLICES["x_ref"].start + 6, _P_SLICES["x_ref"].start + 10)  # q_IB,r in x_ref
+_UNIT_COLUMNS = (_P_QUAT, _P_SLICES["n_E_ref"], _P_SLICES["e_n"])  # renormalised after interpolation
 # residual layout of a stage: (name, size); the terminal stage drops e_u and e_eta_ddot
 _RESIDUALS = (
     ("Q_p_B", 3),
@@ -310,8 +311,8 @@ class NmpcReference:
         # unit vectors: rounding (e.g. interpolated quaternions) is normalised away, anything
         # further than 1e-3 from unit length is a caller bug
         for sl, what in (
-            (slice(35, 38), "e_n: every surface normal"),
-            (slice(6, 10), "x_ref: every quaternion"),
+            (_P_SLICES["e_n"], "e_n: every surface normal"),
+            (_P_QUAT, "x_ref: every quaternion"),
         ):
             v = P[:, sl]
             n2 = np.einsum("ij,ij->i", v, v)

@@ -338,15 +338,3 @@ class FilterBank:
         z2 = ca.if_else(initialised, state[2 * n : 3 * n], z2_0)
         y, z1, z2 = self._advance(x, prev, z1, z2, c)
         return y, ca.vertcat(x, z1, z2)
-
-    def state_vector(self) -> np.ndarray:
-        """The bank's state as :meth:`step_expression` takes it."""
-        return np.concatenate((self._prev, self._z1, self._z2))
-
-    def set_state_vector(self, state: np.ndarray, output: np.ndarray) -> None:
-        """Take the state (and the output) that :meth:`step_expression` returned."""
-        n = self.n_channels
-        self._prev, self._z1, self._z2 = state[0:n].copy(), state[n : 2 * n].copy(), state[2 * n :].copy()
-        self.output = output
-        self.initialised = True
-        self.n_updates += 1
