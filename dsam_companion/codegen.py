@@ -4,6 +4,7 @@
     lib.function(...)                # a casadi.external Function, called like ``fn``
     run = lib.bind(inputs, outputs)  # or: a ctypes fast path on preallocated numpy buffers
     lib.qp_info()                    # (status, iterations, res_stat, res_eq, res_ineq, res_comp)
+    worker = lib.worker(run)         # with worker=True: the call on a POSIX thread of the library
 
 The C source is generated with :meth:`casadi.Function.generate`, patched (see below), hashed
 (SHA-256 of the final source plus the compiler command), and compiled with
@@ -27,6 +28,13 @@ Patches of CasADi 3.8.2's generated HPIPM code (checked to apply exactly once, e
    solver's exit test then depends on garbage and fails on some calls with every residual tiny
    (this is the "first call after loading returns garbage" effect). We call HPIPM's
    ``d_ocp_qp_ipm_arg_set_default`` for the same mode before the generated assignments.
+
+With ``worker=True`` the library also gets a worker thread of its own (:class:`NativeWorker`):
+a POSIX thread, created by the library, that runs the function on bound buffers when told to.
+It runs no Python, so it never takes the GIL: a Python thread that only wraps a ctypes call
+still takes the GIL to wake up and to report, and every such hand-over can stall the thread
+that gave the GIL up (the companion's control thread) until the helper is scheduled on its own,
+busy CPU.
 """
 
 from __future__ import annotations
@@ -48,7 +56,160 @@ import casadi as ca
 import numpy as np
 
 CASADI_DIR = Path(ca.__file__).resolve().parent
-COMPILE_FLAGS = ("-O1", "-fPIC", "-shared")
+COMPILE_FLAGS = ("-O1", "-fPIC", "-shared", "-pthread")
+
+# The worker thread of a compiled function NAME (appended to its generated source). `done` is
+# read without the mutex (an atomic with acquire/release order: the outputs written before it
+# are visible to the reader that sees it set).
+_WORKER_C = r"""
+#include <errno.h>
+#include <pthread.h>
+#include <sched.h>
+#include <stdlib.h>
+#include <sys/syscall.h>
+#include <time.h>
+#include <unistd.h>
+
+typedef struct {
+  pthread_t thread;
+  pthread_mutex_t mutex;
+  pthread_cond_t cond;
+  int pending, quit, started, done;
+  const casadi_real** arg; casadi_real** res; casadi_int* iw; casadi_real* w;
+  int rc; double t0, t1, cpu;
+  long tid;
+} NAME_worker_t;
+
+static double NAME_clock_(clockid_t id) {
+  struct timespec ts;
+  clock_gettime(id, &ts);
+  return (double) ts.tv_sec + 1e-9 * (double) ts.tv_nsec;
+}
+
+static void* NAME_worker_loop_(void* p) {
+  NAME_worker_t* k = (NAME_worker_t*) p;
+  double t0, c0, t1, c1;
+  int rc;
+  pthread_mutex_lock(&k->mutex);
+  k->tid = (long) syscall(SYS_gettid);
+  k->started = 1;
+  pthread_cond_broadcast(&k->cond);
+  for (;;) {
+    while (!k->pending && !k->quit) pthread_cond_wait(&k->cond, &k->mutex);
+    if (k->quit) break;
+    k->pending = 0;
+    pthread_mutex_unlock(&k->mutex);
+    t0 = NAME_clock_(CLOCK_MONOTONIC);
+    c0 = NAME_clock_(CLOCK_THREAD_CPUTIME_ID);
+    rc = NAME(k->arg, k->res, k->iw, k->w, 0);
+    c1 = NAME_clock_(CLOCK_THREAD_CPUTIME_ID);
+    t1 = NAME_clock_(CLOCK_MONOTONIC);
+    pthread_mutex_lock(&k->mutex);
+    k->rc = rc; k->t0 = t0; k->t1 = t1; k->cpu = c1 - c0;
+    __atomic_store_n(&k->done, 1, __ATOMIC_RELEASE);
+    pthread_cond_broadcast(&k->cond);
+  }
+  pthread_mutex_unlock(&k->mutex);
+  return NULL;
+}
+
+/* a worker for these buffers, time-shared (SCHED_OTHER, whatever its creator runs under); NULL on failure */
+CASADI_SYMBOL_EXPORT void* NAME_worker_new(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w) {
+  NAME_worker_t* k = (NAME_worker_t*) calloc(1, sizeof(NAME_worker_t));
+  pthread_attr_t attr;
+  pthread_condattr_t cattr;
+  struct sched_param sp;
+  int err;
+  if (!k) return NULL;
+  k->arg = arg; k->res = res; k->iw = iw; k->w = w; k->done = 1; k->rc = -1;
+  pthread_mutex_init(&k->mutex, NULL);
+  pthread_condattr_init(&cattr);
+  pthread_condattr_setclock(&cattr, CLOCK_MONOTONIC);
+  pthread_cond_init(&k->cond, &cattr);
+  pthread_condattr_destroy(&cattr);
+  pthread_attr_init(&attr);
+  sp.sched_priority = 0;
+  pthread_attr_setinheritsched(&attr, PTHREAD_EXPLICIT_SCHED);
+  pthread_attr_setschedpolicy(&attr, SCHED_OTHER);
+  pthread_attr_setschedparam(&attr, &sp);
+  err = pthread_create(&k->thread, &attr, NAME_worker_loop_, k);
+  pthread_attr_destroy(&attr);
+  if (err) {
+    pthread_cond_destroy(&k->cond);
+    pthread_mutex_destroy(&k->mutex);
+    free(k);
+    return NULL;
+  }
+  pthread_mutex_lock(&k->mutex);
+  while (!k->started) pthread_cond_wait(&k->cond, &k->mutex);
+  pthread_mutex_unlock(&k->mutex);
+  return k;
+}
+
+CASADI_SYMBOL_EXPORT long NAME_worker_tid(void* p) { return ((NAME_worker_t*) p)->tid; }
+
+/* 0: started; -1: the previous call is still running */
+CASADI_SYMBOL_EXPORT int NAME_worker_submit(void* p) {
+  NAME_worker_t* k = (NAME_worker_t*) p;
+  pthread_mutex_lock(&k->mutex);
+  if (!k->done || k->pending) {
+    pthread_mutex_unlock(&k->mutex);
+    return -1;
+  }
+  __atomic_store_n(&k->done, 0, __ATOMIC_RELEASE);
+  k->pending = 1;
+  pthread_cond_broadcast(&k->cond);
+  pthread_mutex_unlock(&k->mutex);
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int NAME_worker_done(void* p) {
+  return __atomic_load_n(&((NAME_worker_t*) p)->done, __ATOMIC_ACQUIRE);
+}
+
+/* wait until done, at most timeout_s (< 0: no limit); 1 if done */
+CASADI_SYMBOL_EXPORT int NAME_worker_wait(void* p, double timeout_s) {
+  NAME_worker_t* k = (NAME_worker_t*) p;
+  struct timespec ts;
+  int done;
+  pthread_mutex_lock(&k->mutex);
+  if (timeout_s < 0) {
+    while (!k->done) pthread_cond_wait(&k->cond, &k->mutex);
+  } else {
+    double until = NAME_clock_(CLOCK_MONOTONIC) + timeout_s;
+    ts.tv_sec = (time_t) until;
+    ts.tv_nsec = (long) ((until - (double) ts.tv_sec) * 1e9);
+    if (ts.tv_nsec >= 1000000000L) { ts.tv_sec += 1; ts.tv_nsec -= 1000000000L; }
+    while (!k->done) {
+      if (pthread_cond_timedwait(&k->cond, &k->mutex, &ts) == ETIMEDOUT) break;
+    }
+  }
+  done = k->done;
+  pthread_mutex_unlock(&k->mutex);
+  return done;
+}
+
+/* out: return code, call start, call end (CLOCK_MONOTONIC, s), the thread's CPU time in the call (s) */
+CASADI_SYMBOL_EXPORT void NAME_worker_result(void* p, double* out) {
+  NAME_worker_t* k = (NAME_worker_t*) p;
+  pthread_mutex_lock(&k->mutex);
+  out[0] = (double) k->rc; out[1] = k->t0; out[2] = k->t1; out[3] = k->cpu;
+  pthread_mutex_unlock(&k->mutex);
+}
+
+/* waits for a call in flight, then ends the thread and frees the worker */
+CASADI_SYMBOL_EXPORT void NAME_worker_free(void* p) {
+  NAME_worker_t* k = (NAME_worker_t*) p;
+  pthread_mutex_lock(&k->mutex);
+  k->quit = 1;
+  pthread_cond_broadcast(&k->cond);
+  pthread_mutex_unlock(&k->mutex);
+  pthread_join(k->thread, NULL);
+  pthread_cond_destroy(&k->cond);
+  pthread_mutex_destroy(&k->mutex);
+  free(k);
+}
+"""
 
 _HPIPM_FAIL = re.compile(r"  if \(d\.return_status!=0\) \{\n    return -?\d+;\n  \}\n")
 _HPIPM_MODE = re.compile(r"  p\.hpipm_options\.mode = (\d+);\n")
@@ -116,6 +277,7 @@ class CompiledFunction:
     function: ca.Function
     path: Path
     has_qp_info: bool
+    has_worker: bool = False
     _lib: ctypes.CDLL | None = None
     _info_buf: ctypes.Array | None = None
     _info_fn: object = None
@@ -174,7 +336,17 @@ class CompiledFunction:
             _ = keep
             return fn(a_p, r_p, iw_p, w_p, 0)
 
+        call.pointers = (a_p, r_p, iw_p, w_p)  # for worker(): the same buffers
+        call.keep = keep
         return call
+
+    def worker(self, call, cpus=None) -> NativeWorker:
+        """A :class:`NativeWorker` running ``call`` (from :meth:`bind`) on its buffers, on
+        ``cpus`` if given. The caller must not run ``call`` itself while the worker's call is
+        in flight (they share the work arrays)."""
+        if not self.has_worker:
+            raise CodegenError(f"{self.path.name} was compiled without a worker (worker=True)")
+        return NativeWorker(self.path, self.function.name(), call, cpus)
 
     def qp_info(self) -> tuple[int, int, float, float, float, float]:
         if not self.has_qp_info:
@@ -200,22 +372,25 @@ def _compile(src_path: Path, so_path: Path, link_hpipm: bool) -> None:
 
 
 def compile_cached(
-    fn: ca.Function, *, link_hpipm: bool = False, directory: Path | None = None
+    fn: ca.Function, *, link_hpipm: bool = False, directory: Path | None = None, worker: bool = False
 ) -> CompiledFunction:
-    """Generate, patch (HPIPM status), compile (once, cached by source hash) and load ``fn``."""
+    """Generate, patch (HPIPM status), compile (once, cached by source hash) and load ``fn``;
+    ``worker``: with a :class:`NativeWorker` of its own (see the module doc)."""
     if not have_compiler():
         raise CodegenError("gcc not found: use the interpreted mode (codegen=False)")
     name = fn.name()
     directory = Path(directory) if directory is not None else cache_dir()
     try:
-        return _compile_cached(fn, name, directory, link_hpipm)
+        return _compile_cached(fn, name, directory, link_hpipm, worker)
     except OSError as exc:  # an unwritable or missing cache: say where, and how to move it
         raise CodegenError(
             f"compile cache {directory} is not usable ({exc}); set DSAM_CACHE_DIR to a writable directory"
         ) from exc
 
 
-def _compile_cached(fn: ca.Function, name: str, directory: Path, link_hpipm: bool) -> CompiledFunction:
+def _compile_cached(
+    fn: ca.Function, name: str, directory: Path, link_hpipm: bool, worker: bool
+) -> CompiledFunction:
     directory.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="dsam_codegen_") as tmp:
         cwd = os.getcwd()
@@ -228,6 +403,8 @@ def _compile_cached(fn: ca.Function, name: str, directory: Path, link_hpipm: boo
     has_qp = "casadi_hpipm_solve" in src
     if has_qp:
         src = patch_hpipm_status(src, name)
+    if worker:
+        src += _WORKER_C.replace("NAME", name)
     key = hashlib.sha256((src + "\n" + " ".join(COMPILE_FLAGS) + str(link_hpipm)).encode()).hexdigest()[:16]
     so_path = directory / f"{name}_{key}.so"
     if not so_path.exists():
@@ -251,7 +428,78 @@ def _compile_cached(fn: ca.Function, name: str, directory: Path, link_hpipm: boo
         ext = ca.external(name, str(so_path))
     except RuntimeError as exc:  # pragma: no cover - a corrupt cache entry
         raise CodegenError(f"cannot load {so_path}: {exc}") from exc
-    return CompiledFunction(function=ext, path=so_path, has_qp_info=has_qp)
+    return CompiledFunction(function=ext, path=so_path, has_qp_info=has_qp, has_worker=worker)
+
+
+class NativeWorker:
+    """A compiled function's call on a POSIX thread created by its own library (see the module
+    doc): ``submit()`` starts it, ``done()`` tells without waiting or locking, ``wait(timeout)``
+    blocks without the GIL, ``result()`` gives (return code, call start, call end, the thread's
+    CPU time in the call), times in s on ``time.perf_counter``'s clock (CLOCK_MONOTONIC).
+
+    The thread runs under SCHED_OTHER whatever its creator runs under; ``cpus`` (if given) are
+    applied to it, and, created by a real-time thread, it gets nice ``sched.HELPER_NICE``
+    (:func:`dsam_companion.sched.time_sharing_thread`). ``close()`` (idempotent, also at garbage
+    collection) waits for a call in flight and ends the thread."""
+
+    def __init__(self, path: Path, name: str, call, cpus=None):
+        from .sched import time_sharing_thread
+
+        lib = ctypes.CDLL(str(path))  # blocking calls: ctypes releases the GIL around them
+        quick = ctypes.PyDLL(str(path))  # calls that never block (microseconds): keep the GIL
+        vp = ctypes.c_void_p
+        self._new = getattr(lib, f"{name}_worker_new")
+        self._new.restype, self._new.argtypes = vp, [vp, vp, vp, vp]
+        self._wait = getattr(lib, f"{name}_worker_wait")
+        self._wait.restype, self._wait.argtypes = ctypes.c_int, [vp, ctypes.c_double]
+        self._free = getattr(lib, f"{name}_worker_free")
+        self._free.restype, self._free.argtypes = None, [vp]
+        self._submit = getattr(quick, f"{name}_worker_submit")
+        self._done = getattr(quick, f"{name}_worker_done")
+        self._result = getattr(quick, f"{name}_worker_result")
+        tid = getattr(quick, f"{name}_worker_tid")
+        for f in (self._submit, self._done):
+            f.restype, f.argtypes = ctypes.c_int, [vp]
+        self._result.restype, self._result.argtypes = None, [vp, vp]
+        tid.restype, tid.argtypes = ctypes.c_long, [vp]
+        self._keep = (call, lib, quick)
+        handle = self._new(*call.pointers)
+        if not handle:
+            raise CodegenError(f"{name}: could not start its worker thread")
+        self._handle = handle
+        self._out = np.zeros(4)
+        self._out_p = self._out.ctypes.data
+        self.native_id = int(tid(handle))
+        time_sharing_thread(cpus, tid=self.native_id)
+
+    def _live(self):
+        if not self._handle:
+            raise RuntimeError("NativeWorker: closed")
+        return self._handle
+
+    def submit(self) -> None:
+        if self._submit(self._live()) != 0:
+            raise RuntimeError("NativeWorker.submit: the previous call is still running")
+
+    def done(self) -> bool:
+        return bool(self._done(self._live()))
+
+    def wait(self, timeout_s: float | None) -> bool:
+        """Whether the call is done, waiting up to ``timeout_s`` (None: as long as it takes)."""
+        return bool(self._wait(self._live(), -1.0 if timeout_s is None else max(float(timeout_s), 0.0)))
+
+    def result(self) -> tuple[int, float, float, float]:
+        self._result(self._live(), self._out_p)
+        o = self._out
+        return int(o[0]), float(o[1]), float(o[2]), float(o[3])
+
+    def close(self) -> None:
+        handle, self._handle = getattr(self, "_handle", None), None
+        if handle:
+            self._free(handle)
+
+    def __del__(self):
+        self.close()
 
 
 class FastFunction:

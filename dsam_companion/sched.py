@@ -9,6 +9,7 @@ calls are missing and every request is reported as not applied.
 from __future__ import annotations
 
 import os
+import sys
 import threading
 from collections.abc import Iterable
 
@@ -32,6 +33,18 @@ def set_thread_policy(rt_priority: int = 0, cpus: Iterable[int] | None = None) -
     return problems
 
 
+GIL_SWITCH_INTERVAL_S = 2e-4
+"""How long a thread holding the GIL keeps it once another thread asks (Python's default: 5 ms).
+A loop paced to 1-2 ms that releases the GIL (a sleep, a socket call, a Zenoh put) must get it
+back within a fraction of its period, whatever another thread (the log flusher) is doing."""
+
+
+def short_gil_switch() -> None:
+    """Process-wide: the GIL is handed over after ``GIL_SWITCH_INTERVAL_S`` (the companion's
+    control loop, the SITL's emulator loop)."""
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
+
+
 HELPER_NICE = -10
 """The nice value of a helper thread started from a real-time thread (the NMPC's worker of the
 companion's SCHED_FIFO control thread): still time-shared, so the control thread always preempts
@@ -39,21 +52,68 @@ it, but with a larger share than ordinary processes (the log flusher, a ground-s
 second test worker): it is part of the control loop, whose plans go stale if it is starved."""
 
 
-def time_sharing_thread(cpus: Iterable[int] | None = None) -> None:
-    """Put the calling thread under SCHED_OTHER (whatever policy it inherited) and, if given, on
-    ``cpus``; silently best effort (a helper thread, never the control path). A thread that
-    inherited a real-time policy gets nice ``HELPER_NICE`` (where the process may raise it)."""
+def time_sharing_thread(cpus: Iterable[int] | None = None, tid: int = 0) -> None:
+    """Put a helper thread under SCHED_OTHER and, if given, on ``cpus``; silently best effort (a
+    helper thread, never the control path). ``tid`` 0: the calling thread, which gets nice
+    ``HELPER_NICE`` if it inherited a real-time policy; else the OS id of a thread the caller
+    created (the compiled NMPC's worker), which gets it if the caller is real-time (where the
+    process may raise it)."""
     try:
-        if os.sched_getscheduler(0) != os.SCHED_OTHER:
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), HELPER_NICE)  # this thread
+        realtime = os.sched_getscheduler(0) != os.SCHED_OTHER  # the caller's (or own) policy
+        if os.sched_getscheduler(tid) != os.SCHED_OTHER:
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        if realtime:
+            os.setpriority(os.PRIO_PROCESS, tid or threading.get_native_id(), HELPER_NICE)  # that thread
     except (AttributeError, OSError):
         pass
     if cpus is not None:
         try:
-            os.sched_setaffinity(0, set(cpus))
+            os.sched_setaffinity(tid, set(cpus))
         except (AttributeError, OSError, ValueError):
             pass
+
+
+def _threads() -> list[int]:
+    try:
+        return [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return []
+
+
+def pin_process(cpus: Iterable[int]) -> list[str]:
+    """Every thread of this process, now and later (a thread inherits its creator's CPU set),
+    only on ``cpus``: the SITL and the loopback driver keep off the companion's control CPU,
+    Zenoh's runtime threads included. Returns what could not be applied."""
+    cpus = set(cpus)
+    problems = []
+    for tid in _threads() or [0]:
+        try:
+            os.sched_setaffinity(tid, cpus)
+        except (AttributeError, OSError, ValueError) as exc:
+            if tid == 0 or tid == threading.get_native_id():
+                problems.append(f"not pinned to CPU {sorted(cpus)} ({exc})")
+    return problems
+
+
+def isolate_thread(cpus: Iterable[int]) -> list[str]:
+    """The calling thread only on ``cpus`` and every other thread of this process off them (on
+    the CPUs the process may use minus ``cpus``): the control thread gets its CPU to itself
+    (no Zenoh runtime thread or log writer evicts its caches between ticks). Threads the others
+    create later inherit their creators' sets; a thread the calling thread creates later
+    inherits ``cpus`` unless it moves itself (the NMPC worker does). Returns what could not be
+    applied."""
+    cpus = set(cpus)
+    rest = other_cpus(cpus)
+    me = threading.get_native_id()
+    problems = set_thread_policy(0, cpus)
+    if rest is not None:
+        for tid in _threads():
+            if tid != me:
+                try:
+                    os.sched_setaffinity(tid, rest)
+                except (AttributeError, OSError, ValueError):
+                    pass  # a thread that ended meanwhile
+    return problems
 
 
 def other_cpus(cpus: Iterable[int]) -> set[int] | None:

@@ -86,3 +86,47 @@ def test_a_cpu_that_is_not_there_is_reported_not_fatal():
     problems, before, after = in_thread(ask)
     assert len(problems) == 1 and f"CPU [{missing}]" in problems[0]
     assert after == before
+
+
+_PROBE = """
+import json, os, sys, threading, time
+from dsam_companion.sched import isolate_thread, pin_process
+cpus = sorted(os.sched_getaffinity(0))
+stop = threading.Event()
+helper = threading.Thread(target=stop.wait, daemon=True)
+helper.start()
+out = {}
+if sys.argv[1] == "isolate":
+    out["problems"] = isolate_thread({cpus[-1]})
+else:
+    out["problems"] = pin_process({cpus[0]})
+out["me"] = sorted(os.sched_getaffinity(0))
+out["helper"] = sorted(os.sched_getaffinity(helper.native_id))
+late = threading.Thread(target=lambda: out.__setitem__("late", sorted(os.sched_getaffinity(0))))
+late.start(); late.join()
+stop.set()
+print(json.dumps(out))
+"""
+
+
+def _probe(mode: str) -> dict:
+    import json
+    import subprocess
+    import sys
+
+    p = subprocess.run([sys.executable, "-c", _PROBE, mode], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def test_isolate_thread_moves_every_other_thread_of_the_process_off_its_cpu():
+    out = _probe("isolate")
+    assert out["problems"] == [] and out["me"] == [CPUS[-1]]
+    if len(CPUS) > 1:  # the helper started before, now on the others
+        assert out["helper"] == CPUS[:-1]
+    assert out["late"] == [CPUS[-1]]  # created by the isolated thread: inherits its CPU (documented)
+
+
+def test_pin_process_applies_to_every_thread_now_and_later():
+    out = _probe("pin")
+    assert out["problems"] == [] and out["me"] == out["helper"] == out["late"] == [CPUS[0]]

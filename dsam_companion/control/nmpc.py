@@ -120,7 +120,6 @@ controller should not silently fly on a garbage reference.
 from __future__ import annotations
 
 import math
-import threading
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -134,7 +133,6 @@ from ..config.vehicle import VehicleParams
 from ..model import DSAMModel
 from ..model.contact import contact_indicator, ee_force_generalized, force_in_cost, penetration_depth
 from ..model.so3 import quat_conj, quat_mul, quat_rate_matrix, quat_to_rot
-from ..sched import time_sharing_thread
 
 NX = 17
 NU = 6
@@ -729,45 +727,6 @@ class StageTable:
         return NmpcReference.from_stage_matrix(P)
 
 
-class _Worker:
-    """The thread that runs an :class:`NmpcFF`'s compiled step for :meth:`NmpcFF.start`. It only
-    calls the ctypes function (which releases the GIL), so it never competes with the caller's
-    Python. A daemon thread: a process that exits mid-step does not wait for it. It always runs
-    under the normal time-sharing policy (SCHED_OTHER), even when it was started from a
-    real-time control thread: the control thread must preempt it, never wait for it; on
-    ``cpus`` if given (the companion keeps it off its control thread's CPU)."""
-
-    def __init__(self, fn, cpus=None):
-        self._fn = fn
-        self.cpus = cpus
-        self._go = threading.Semaphore(0)
-        self._done = threading.Event()
-        self._done.set()
-        self.result: tuple[int, float, float] = (-1, math.nan, math.nan)  # rc, call start, call end
-        self._thread = threading.Thread(target=self._loop, name="nmpc-rti", daemon=True)
-        self._thread.start()
-
-    def submit(self) -> None:
-        self._done.clear()
-        self._go.release()
-
-    def wait(self, timeout_s: float | None) -> bool:
-        return self._done.wait(timeout_s)
-
-    def _loop(self) -> None:
-        fn, perf = self._fn, time.perf_counter
-        time_sharing_thread(self.cpus)
-        while True:
-            self._go.acquire()
-            t = perf()
-            try:
-                rc = fn()
-            except BaseException:  # noqa: BLE001 -- ctypes raises nothing here; never leave a waiter hanging
-                rc = -1
-            self.result = (rc, t, perf())
-            self._done.set()
-
-
 class NmpcJob:
     """A step started by :meth:`NmpcFF.start`."""
 
@@ -782,7 +741,7 @@ class NmpcJob:
 
     def done(self) -> bool:
         """Whether ``result()`` would return without waiting."""
-        return self._solution is not None or self._solver._worker.wait(0.0)
+        return self._solution is not None or self._solver._worker.done()
 
     def result(self, timeout_s: float | None = None) -> NmpcSolution | None:
         """The step's solution (or fallback, as :meth:`NmpcFF.solve` returns it), waiting up to
@@ -872,10 +831,12 @@ class NmpcFF:
             raise ValueError("codegen must be True, False or 'auto'")
         self._compiled = None
         self.last_compiled_call_s = float("nan")  # wall time of the compiled call inside the last step
+        # the worker thread's CPU time in it (start(); below the wall time: the worker waited for a CPU)
+        self.last_compiled_call_cpu_s = float("nan")
         if codegen is not False:
             try:
                 self._compiled = _codegen.compile_cached(
-                    self._rti_function(), link_hpipm=True, directory=cache_dir
+                    self._rti_function(), link_hpipm=True, directory=cache_dir, worker=True
                 )
             except _codegen.CodegenError as exc:
                 if codegen is True:
@@ -886,7 +847,7 @@ class NmpcFF:
                     stacklevel=2,
                 )
         self.codegen = self._compiled is not None
-        self._worker: _Worker | None = None  # started by the first start()
+        self._worker: _codegen.NativeWorker | None = None  # started by the first start()
         self.worker_cpus = None if worker_cpus is None else set(worker_cpus)
         self._job: NmpcJob | None = None
         if self.codegen:
@@ -952,7 +913,7 @@ class NmpcFF:
     @property
     def worker_native_id(self) -> int | None:
         """The OS thread id of :meth:`start`'s worker thread (None before the first start)."""
-        return None if self._worker is None else self._worker._thread.native_id
+        return None if self._worker is None else self._worker.native_id
 
     @property
     def library_path(self):
@@ -1233,8 +1194,8 @@ class NmpcFF:
     def start(self, x0, ref: NmpcReference, *, shift_s: float | None = None) -> NmpcJob:
         """:meth:`solve` (one RTI iteration) in the background: the inputs are checked and the
         warm start formed now, in the caller's thread; the compiled step runs on the solver's
-        worker thread (ctypes releases the GIL, so the caller's thread keeps running Python
-        meanwhile); :meth:`NmpcJob.result` waits for it and concludes the step exactly as
+        worker thread, a POSIX thread of the compiled library that never takes the GIL
+        (:class:`~dsam_companion.codegen.NativeWorker`); :meth:`NmpcJob.result` waits for it and concludes the step exactly as
         ``solve`` does. One job at a time: take its result before the next ``start``,
         ``solve`` or ``reset``. Without the compiled solver the step runs here and now."""
         if self._job is not None:
@@ -1244,7 +1205,7 @@ class NmpcFF:
         st = self._begin(x0, ref, shift_s, 1.0)
         self._load(st.x0, st.Xg, st.Ug, st.P, st.F_hat, 1.0)
         if self._worker is None:
-            self._worker = _Worker(self._run, self.worker_cpus)
+            self._worker = self._compiled.worker(self._run, self.worker_cpus)
         self._job = job = NmpcJob(self, st)
         self._worker.submit()
         return job
@@ -1252,9 +1213,10 @@ class NmpcFF:
     def _collect(self, job: NmpcJob, timeout_s: float | None) -> NmpcSolution | None:
         if not self._worker.wait(timeout_s):
             return None
-        rc, t_call0, t_call1 = self._worker.result
+        rc, t_call0, t_call1, cpu_s = self._worker.result()
         self._job = None
         self.last_compiled_call_s = t_call1 - t_call0
+        self.last_compiled_call_cpu_s = cpu_s
         st = job.step
         # the step's own time: from its start to the compiled call's end, plus the conclusion
         # (not the time the caller let the finished job wait)

@@ -112,7 +112,7 @@ returns its command from the plan in use and the solve, from that tick's state, 
 flown from the next tick on, indexed from the tick whose state it started from (one inner
 period, 2 ms, later than in-tick). With ``nmpc_plan_delay_ticks`` = d > 1 (the companion: 2)
 ``finish_tick`` only starts the step (:meth:`NmpcFF.start`: inputs and warm start here, the
-compiled step on the solver's worker thread, which holds no GIL while it runs) and the plan is
+compiled step on the solver's worker thread, which never takes the GIL) and the plan is
 taken at the start of tick k + d, waiting for it if need be (``nmpc_wait_for_plan``, default:
 deterministic, lockstep flights repeat exactly). With ``nmpc_wait_for_plan=False`` (the
 companion in real time) a step that has not finished by then is taken at the first tick that
