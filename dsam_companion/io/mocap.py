@@ -35,10 +35,19 @@ raised — if its size, magic or version is wrong, or (when not occluded) a fiel
 or the quaternion norm is off by more than ``stream.quat_norm_tolerance``; within the tolerance
 the quaternion is renormalised.
 
-Delivery for the control loop is latest-wins: the Zenoh callback validates the payload and
-stores the newest pose; :meth:`MocapReceiver.latest` returns it with its arrival time. A frame
-number not newer than the newest seen is dropped (counted as out of order) unless it is far
-enough behind to mean the publisher restarted, or the stream is stale.
+Delivery for the control loop is latest-wins: each payload is validated and the newest pose
+stored; :meth:`MocapReceiver.latest` returns it with its arrival time. A frame number not newer
+than the newest seen is dropped (counted as out of order) unless it is far enough behind to
+mean the publisher restarted, or the stream is stale.
+
+:class:`MocapSubscriber` runs no Python on Zenoh's threads: Zenoh queues the samples in a FIFO
+ring channel (``SUBSCRIBER_QUEUE`` poses; when full, the oldest is dropped: latest-wins, and
+Zenoh's own threads never block) and the reading thread (the control loop, at every tick)
+takes them on every read (:meth:`MocapSubscriber.latest`, ``newest_frame_number``,
+``is_stale``). A Python callback would take the GIL on a Zenoh thread
+at every pose; descheduled while holding it (its CPU busy with the SITL, or the hypervisor's
+steal), it stalls the control thread on the other CPU. The arrival time is therefore the time
+the reader took the pose: within one control period (2 ms) of its arrival.
 """
 
 from __future__ import annotations
@@ -275,8 +284,12 @@ class MocapReceiver:
         return last is None or now_s - last > self._stream.stale_timeout_s
 
 
+SUBSCRIBER_QUEUE = 64  # poses Zenoh holds for the reader: 0.5 s of a 120 Hz stream
+
+
 class MocapSubscriber(MocapReceiver):
-    """Subscribes to ``vicon/<subject>/pose`` with the ``[subscriber]`` session of ``params``.
+    """Subscribes to ``vicon/<subject>/pose`` with the ``[subscriber]`` session of ``params``;
+    the poses queued by Zenoh are taken on every read (see the module doc).
 
     Use as a context manager or call :meth:`close`; closing is idempotent.
     """
@@ -286,17 +299,40 @@ class MocapSubscriber(MocapReceiver):
         self.key_expr = params.key_expr
         self._session = zenoh.open(zenoh_config(params.subscriber))
         try:
-            self._sub = self._session.declare_subscriber(self.key_expr, self._on_sample)
+            self._sub = self._session.declare_subscriber(
+                self.key_expr, zenoh.handlers.RingChannel(SUBSCRIBER_QUEUE)
+            )
         except BaseException:
             self._session.close()
             raise
 
-    def _on_sample(self, sample: zenoh.Sample) -> None:
-        try:
-            payload = sample.payload.to_bytes()
-        except Exception:
-            payload = b""
-        self.handle_payload(payload)
+    def poll(self) -> int:
+        """Take every queued sample (validated, counted, latest-wins); how many there were."""
+        n = 0
+        if self._session.is_closed():
+            return n
+        try_recv = self._sub.try_recv
+        while (sample := try_recv()) is not None:
+            n += 1
+            try:
+                payload = sample.payload.to_bytes()
+            except Exception:
+                payload = b""
+            self.handle_payload(payload)
+        return n
+
+    @property
+    def newest_frame_number(self) -> int:
+        self.poll()
+        return super().newest_frame_number
+
+    def latest(self) -> MocapReading | None:
+        self.poll()
+        return super().latest()
+
+    def is_stale(self, now_s: float | None = None) -> bool:
+        self.poll()
+        return super().is_stale(now_s)
 
     def close(self) -> None:
         if not self._session.is_closed():

@@ -401,3 +401,46 @@ def test_has_subscribers_is_false_until_a_subscriber_connects():
         assert not pub.has_subscribers()
         with MocapSubscriber(p):
             assert pub.wait_for_subscriber(10.0)
+
+
+def test_poses_wait_in_zenoh_until_read_and_are_handled_on_the_readers_thread(monkeypatch):
+    """No Python runs on Zenoh's threads: the poses queue until the reader takes them, all at
+    once, on the reader's own thread (and beyond the queue's depth only the newest are kept)."""
+    import threading
+
+    from dsam_companion.io.mocap import SUBSCRIBER_QUEUE, MocapPublisher, MocapSubscriber
+
+    port = _free_port()
+    ep = [f"tcp/127.0.0.1:{port}"]
+    p = vary(PARAMS, **{"publisher.listen_endpoints": ep, "subscriber.connect_endpoints": ep})
+    threads = set()
+    original = MocapSubscriber.handle_payload
+
+    def recording(self, payload, t_arrival_s=None):
+        threads.add(threading.get_ident())
+        return original(self, payload, t_arrival_s)
+
+    monkeypatch.setattr(MocapSubscriber, "handle_payload", recording)
+    q = np.array([1.0, 0.0, 0.0, 0.0])
+    with MocapPublisher(p) as pub, MocapSubscriber(p) as sub:
+        assert pub.wait_for_subscriber(10.0)
+        assert _wait(lambda: (pub.publish(0.0, 0, np.zeros(3), q), sub.latest() is not None)[1])
+        time.sleep(0.3)  # the warm-up's last copies arrive
+        base = sub.latest().frame_number
+        received = sub.counters.received
+        for k in range(1, 11):  # paced: the publisher drops poses that find its queue busy
+            pub.publish(0.01 * k, base + k, np.full(3, float(k)), q)
+            time.sleep(0.003)
+        time.sleep(0.5)  # delivered to the subscriber's queue meanwhile; nothing handled yet
+        assert sub.counters.received == received
+        r = sub.latest()
+        assert r.frame_number == base + 10 and sub.counters.received == received + 10
+        np.testing.assert_array_equal(r.p_world_m, [10.0, 10.0, 10.0])
+        received = sub.counters.received
+        for k in range(11, 11 + 2 * SUBSCRIBER_QUEUE):
+            pub.publish(0.01 * k, base + k, np.zeros(3), q)
+            time.sleep(0.003)
+        time.sleep(0.5)
+        assert sub.latest().frame_number == base + 10 + 2 * SUBSCRIBER_QUEUE
+        assert sub.counters.received - received <= SUBSCRIBER_QUEUE  # the oldest were dropped
+    assert threads == {threading.get_ident()}
