@@ -204,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
     from dsam_companion.io.log import FlightLog
     from dsam_companion.io.mavlink import MavlinkLink
     from dsam_companion.io.mocap import MocapPublisher
-    from dsam_companion.sched import set_thread_policy
+    from dsam_companion.sched import pin_process, set_thread_policy, short_gil_switch
 
     from .autopilot import FlightController
     from .plant import Plant
@@ -284,7 +284,10 @@ def main(argv: list[str] | None = None) -> int:
         f"{args.clock}, link {where}, mocap {mocap_params.key_expr}, "
         f"{'in the air (armed)' if in_air else 'on the ground'} at {np.round(q0[0:3], 3).tolist()}, log {run_dir}"
     )
-    for problem in set_thread_policy(args.rt_priority, args.cpus):
+    short_gil_switch()  # the emulator loop gets the GIL back from the log flusher within 0.2 ms
+    for problem in ([] if args.cpus is None else pin_process(args.cpus)) + set_thread_policy(
+        args.rt_priority
+    ):
         say(problem)
     summary = None
     try:

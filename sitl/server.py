@@ -168,6 +168,7 @@ class RunSummary:
     ack_wait_ms: dict[str, float] = field(default_factory=dict)
     fc: dict[str, int] = field(default_factory=dict)
     link: dict[str, Any] = field(default_factory=dict)
+    cpu_s: float = math.nan  # the process's CPU time over the run, all threads (Zenoh's included)
 
     @property
     def speed(self) -> float:
@@ -177,6 +178,7 @@ class RunSummary:
     def as_dict(self) -> dict[str, Any]:
         d = dict(self.__dict__)
         d["speed"] = self.speed
+        d["cpu_per_frame_ms"] = self.cpu_s / self.frames * 1e3 if self.frames else math.nan
         return d
 
 
@@ -425,6 +427,7 @@ class SitlServer:
 
     def run(self) -> RunSummary:
         self._t_wall0 = time.monotonic()
+        cpu0 = time.process_time()
         reason, message = "duration", ""
         try:
             if self.options.clock == "lockstep":
@@ -459,6 +462,7 @@ class SitlServer:
                 "link_lost_events": st.link_lost_events,
                 "timesync_requests_answered": st.timesync_requests_answered,
             },
+            cpu_s=time.process_time() - cpu0,
         )
 
     def close(self, summary: RunSummary | None = None) -> None:

@@ -64,6 +64,7 @@ def main() -> int:
             out = (
                 base / f"run{r}{'_pinned' if pin else ''}" if args.repeats > 1 or len(variants) > 1 else base
             )
+            stat0 = _cpu_stat()
             code |= run_loopback(
                 out_dir=str(out),
                 campaign=args.campaign,
@@ -73,6 +74,7 @@ def main() -> int:
                 pin=pin,
             )
             m = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").exists() else {}
+            m.update(_machine(stat0, _cpu_stat(), out))
             runs[pin].append(m)
             pinned = ", pinned" if pin else ""
             print(f"\nbench_runtime (real time, {prio}{pinned}, load average {os.getloadavg()[0]:.2f}):")
@@ -101,7 +103,44 @@ KEYS = (
     "tick_deadline_miss_fraction",
     "tick_skipped_frames",
     "ee_pos_rmse_m",
+    "tick_control_cpu_per_frame_ms",
+    "tick_nmpc_call_wall_median_ms",
+    "tick_nmpc_call_wall_p99_ms",
+    "tick_nmpc_call_cpu_median_ms",
+    "sitl_cpu_per_frame_ms",
+    "sitl_frame_lateness_p99_ms",
+    "machine_steal_fraction",
+    "machine_idle_fraction",
 )
+
+
+def _cpu_stat() -> list[int] | None:
+    """The machine's CPU time counters (/proc/stat, all CPUs), None where there are none."""
+    try:
+        with open("/proc/stat") as f:
+            return [int(v) for v in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+
+
+def _machine(before, after, out: Path) -> dict:
+    """What else ran during the flight: the hypervisor's steal and the idle share of all CPUs
+    (this machine is a VM; its speed varies with the host's load), the SITL's CPU per frame and
+    how late its frames went out (a late frame arrives with the next: a miss not of the
+    companion's making)."""
+    m = {}
+    if before is not None and after is not None:
+        d = [b - a for a, b in zip(before, after, strict=True)]
+        total = sum(d[:8]) or 1  # user nice system idle iowait irq softirq steal
+        m["machine_steal_fraction"] = round(d[7] / total, 4) if len(d) > 7 else None
+        m["machine_idle_fraction"] = round(d[3] / total, 4)
+    try:
+        s = json.loads((out / "sitl" / "summary.json").read_text())
+        m["sitl_cpu_per_frame_ms"] = round(s["cpu_per_frame_ms"], 4)
+        m["sitl_frame_lateness_p99_ms"] = round(s["lateness_ms"]["p99"], 4)
+    except (OSError, KeyError, ValueError, TypeError):
+        pass
+    return m
 
 
 def _breakdown(out: Path) -> None:

@@ -30,7 +30,6 @@ import gc
 import math
 import select
 import signal
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -55,7 +54,7 @@ from ..io.mavlink import (
 )
 from ..io.mocap import MocapSubscriber
 from ..reference import build_reference, trajectories
-from ..sched import other_cpus, set_thread_policy
+from ..sched import isolate_thread, other_cpus, set_thread_policy, short_gil_switch
 from .core import CompanionCore, CoreOptions, FcSample
 from .notify import Notifier
 from .statemachine import Command, FailsafeTimeouts, Severity, State
@@ -74,8 +73,6 @@ STATE_CODE = {
     State.FC_FAILSAFE: dialect.DSAM_COMPANION_STATE_FAILSAFE,
 }
 CODE_STATE = {v: k for k, v in STATE_CODE.items() if k is not State.HOLD}
-
-GIL_SWITCH_INTERVAL_S = 2e-4
 
 
 class LoopCollector:
@@ -174,6 +171,10 @@ class TickTiming:
     latencies_s: list[float] = field(default_factory=list)
     misses: int = 0
     skipped: int = 0
+    # in flight: the control thread's CPU time and the frames it handled (ticked or skipped)
+    flight_cpu_s: float = 0.0
+    flight_frames: int = 0
+    nmpc_calls_s: list[tuple[float, float]] = field(default_factory=list)  # wall, CPU per plan
 
     def add(self, dt_s: float, deadline_s: float) -> None:
         self.latencies_s.append(dt_s)
@@ -192,7 +193,23 @@ class TickTiming:
             "deadline_misses": int(self.misses),
             "deadline_miss_fraction": float(self.misses / (a.size + self.skipped)),
             "skipped_frames": int(self.skipped),
+            **self._cpu_summary(),
         }
+
+    def _cpu_summary(self) -> dict[str, float]:
+        """Where the CPU goes: the control thread's CPU time per frame in flight (against the
+        2 ms period), the NMPC's compiled call, wall and CPU (more wall than CPU: its thread
+        waited for a processor)."""
+        out = {}
+        if self.flight_frames:
+            out["control_cpu_per_frame_ms"] = self.flight_cpu_s / self.flight_frames * 1e3
+        calls = np.asarray(self.nmpc_calls_s, dtype=float).reshape(-1, 2)
+        calls = calls[np.isfinite(calls).all(axis=1)]
+        if len(calls):
+            out["nmpc_call_wall_median_ms"] = float(np.median(calls[:, 0]) * 1e3)
+            out["nmpc_call_wall_p99_ms"] = float(np.percentile(calls[:, 0], 99) * 1e3)
+            out["nmpc_call_cpu_median_ms"] = float(np.median(calls[:, 1]) * 1e3)
+        return out
 
 
 def _num(x) -> float:
@@ -241,7 +258,7 @@ class Companion:
         )
         self.mocap = MocapSubscriber(load_mocap(campaign.mocap))
         self.unwrap = SampleTimeUnwrapper()
-        self.timing = TickTiming()
+        self.timing = TickTiming(nmpc_calls_s=self.core.nmpc_calls_s)
         self._last_mocap_frame = -1
         self._announced_mocap = -1
         self.mocap_wait_timeouts = 0
@@ -488,11 +505,12 @@ class Companion:
         # model, the reference table) is frozen out of the cyclic garbage collector, which runs
         # only at the end of a loop iteration (LoopCollector); and another thread (the Zenoh
         # callback, the log flusher) holding the GIL must hand it over after
-        # GIL_SWITCH_INTERVAL_S instead of Python's default 5 ms.
+        # sched.GIL_SWITCH_INTERVAL_S instead of Python's default 5 ms.
         collector = LoopCollector()
         collector.start()
-        sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
-        for problem in set_thread_policy(self.rt_priority, None if self.cpu is None else {self.cpu}):
+        short_gil_switch()
+        problems = [] if self.cpu is None else isolate_thread({self.cpu})
+        for problem in problems + set_thread_policy(self.rt_priority, None):
             self._statustext(problem, Severity.WARNING)
         for sig in (signal.SIGINT, signal.SIGTERM):
             try:
@@ -519,6 +537,7 @@ class Companion:
                 except InterruptedError:
                     continue
                 t_read = time.monotonic()
+                cpu0 = time.thread_time()
                 msgs = self.fc.poll(service=False)  # heartbeat/TIMESYNC after the command
                 # latency counts from the frame's arrival (the kernel's receive timestamp of the
                 # batch's first datagram): time spent queued while we were busy is counted
@@ -548,7 +567,11 @@ class Companion:
                 if self.gcs is not None:
                     self._handle_gcs(self.gcs.poll())
                 self.notifier.watchdog()
-                collector.step(self.core.sm.flying)
+                flying = self.core.sm.flying
+                collector.step(flying)
+                if flying and sensors:
+                    self.timing.flight_cpu_s += time.thread_time() - cpu0
+                    self.timing.flight_frames += len(sensors)
                 if exit_when_disarmed and self._flew and self.core.sm.state is State.DISARMED:
                     break
         finally:

@@ -166,6 +166,7 @@ class CompanionCore:
         self.health: Health | None = None  # of the last tick
         self._solves_seen = 0
         self.last_nmpc_solve_s = math.nan  # the solver's wall time for the newest plan
+        self.nmpc_calls_s: list[tuple[float, float]] = []  # per plan: compiled call wall, CPU (s)
 
     # -- inputs -----------------------------------------------------------------------------------
     def on_mocap(self, reading) -> None:
@@ -238,6 +239,13 @@ class CompanionCore:
         self._solves_seen = n
         plan = self.scheme.plan
         self.last_nmpc_solve_s = float(getattr(plan, "solve_time_s", math.nan))
+        nmpc = self.scheme.nmpc  # its compiled call: wall and CPU time (the worker's, started)
+        self.nmpc_calls_s.append(
+            (
+                getattr(nmpc, "last_compiled_call_s", math.nan),
+                getattr(nmpc, "last_compiled_call_cpu_s", math.nan),
+            )
+        )
         if not bool(getattr(plan, "ok", False)):
             fallback = getattr(plan, "fallback_used", None)
             status = getattr(plan, "status_str", getattr(plan, "status", None))

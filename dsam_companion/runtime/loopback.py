@@ -31,6 +31,7 @@ from ..config.campaign import load_campaign
 from ..config.link import load_link
 from ..io.log import read_structured_log
 from ..io.mavlink import MavlinkLink, dialect
+from ..sched import pin_process
 from .cli import _command_long
 from .companion import CODE_STATE
 from .statemachine import State
@@ -193,6 +194,8 @@ def run_loopback(
     print(f"loopback: SITL ({clock}) and companion ({camp.scheme}) on 127.0.0.1; logs in {out}", flush=True)
     sitl = subprocess.Popen(sitl_cmd, env=env)
     comp = subprocess.Popen(comp_cmd, env=env, stdout=subprocess.PIPE, text=True)
+    if cpu_args:  # this driver (the operator) keeps off the control thread's CPU too, until
+        pin_process(cpus[:-1])  # the flight ends (a caller may fly again: the full set back)
     op = Operator(client)
     t0 = time.monotonic()
     code = 0
@@ -230,6 +233,8 @@ def run_loopback(
         print(f"loopback: {exc}", file=sys.stderr, flush=True)
         code = 1
     finally:
+        if cpu_args:
+            pin_process(cpus)
         op.close()
         try:
             comp_out, _ = comp.communicate(timeout=30)
