@@ -6,10 +6,10 @@
 
 Clock modes
     ``realtime``: the plant is stepped against the wall clock (physics steps of
-    ``1 / physics.rate_hz``, each computed once its end time has passed; sensor frames every
-    ``steps_per_frame`` steps, sent when due); a command acts from the first physics step
-    after its arrival. The process sleeps between steps (no busy waiting); disarmed it wakes
-    only once per frame. A lag behind the wall clock larger than
+    ``1 / physics.rate_hz``, each computed as soon as it begins and its outputs held until its
+    end time; sensor frames every ``steps_per_frame`` steps, sent when due); a command acts
+    from the first physics step that begins after its arrival. The process sleeps between
+    steps (no busy waiting); disarmed it wakes only once per frame. A lag behind the wall clock larger than
     ``flight_controller.realtime_max_lag_s`` (the process was descheduled) is *slipped*:
     simulated time continues from where it is instead of replaying the lag as a burst of
     steps, which would starve the companion of frames and fake a command timeout. Slips are
@@ -220,6 +220,7 @@ class SitlServer:
         self._newest_mocap = 0
         self.slips = 0
         self._lateness: list[float] = []
+        self._t_frame_sent = math.nan  # time.monotonic() when the last sensor frame was written
         self._ack_wait: list[float] = []
         self._fd = link.transport.fileno()
         self._truth = self._fc_ch = self._mocap_ch = None
@@ -245,20 +246,33 @@ class SitlServer:
     # one physics step with its outputs
     # ------------------------------------------------------------------------------------------
     def _step(self) -> StepOutput:
-        out = self.fc.step()
+        return self._emit(self.fc.step())
+
+    def _emit(self, out: StepOutput) -> StepOutput:
+        """A computed step's outputs: FC events, the sensor frame (first, in real time), mocap
+        poses, the logs."""
         if out.events:
             self.fcl.send(out.events)
-        for s in out.mocap:
-            self._publish_mocap(s)
-        if out.truth is not None and len(out.truth) and self._truth is not None:
-            self._write_truth(out.truth)
+        lockstep_mode = self.options.clock == "lockstep"
+        if lockstep_mode:  # published before the frame that announces them
+            for s in out.mocap:
+                self._publish_mocap(s)
         if out.sensor is not None:
-            if self.options.clock == "lockstep" and self._mocap_new:
+            if lockstep_mode and self._mocap_new:
                 self._mocap_new = False
                 announce = lockstep.mocap_announce_message(self.fc.t_us, self._newest_mocap)
                 self._send_together(announce, out.sensor)
             else:
                 self.link.send(out.sensor)
+            self._t_frame_sent = time.monotonic()
+        # the rest once the frame is out: in real time a Zenoh put takes 0.2-1 ms of wall time
+        # (measured in the loopback), which before the send made the frame that late
+        if not lockstep_mode:
+            for s in out.mocap:
+                self._publish_mocap(s)
+        if out.truth is not None and len(out.truth) and self._truth is not None:
+            self._write_truth(out.truth)
+        if out.sensor is not None:
             self.fcl.sync_heartbeat()
             if self._fc_ch is not None:
                 self._write_fc(out)
@@ -391,38 +405,35 @@ class SitlServer:
         return "stopped" if self._stop else "duration"
 
     def _run_realtime(self) -> str:
-        """Wall-clock pacing. Each physics step is computed once its end time has passed, with
-        the commands read before it began; the link is read after every batch of steps, so a
-        command acts from the first physics step after its arrival (causal, at most one step
-        late, like a 1 kHz flight-controller loop). Armed, the loop wakes at every physics step;
-        disarmed (commands are ignored anyway) only once per sensor frame, which saves CPU."""
+        """Wall-clock pacing. Each physics step is computed as soon as it begins (with the
+        commands read by then) and its outputs are held until its end time has come on the wall
+        clock: the sensor frame then goes out at its due time, late only by the wake-up, not by
+        the step's computation. A command therefore acts from the first physics step that begins
+        after its arrival (causal, at most one step late, like a 1 kHz flight-controller loop).
+        Armed, the loop wakes at every physics step; disarmed (commands are ignored anyway) only
+        for the steps that end with a sensor frame, which saves CPU."""
         if self.options.wait_for_companion:
             self._handshake()
         plant, fc = self.plant, self.fc
-        h = plant.h
-        spf = fc.steps_per_frame
         max_lag = fc.p.realtime_max_lag_s
         anchor_wall = self._t_wall0 = time.monotonic()
         anchor_sim = plant.t_s
         lateness = self._lateness
         while not self._stop and not self._done:
-            due = anchor_sim + (time.monotonic() - anchor_wall)
-            n = int((due - plant.t_s) / h + 1e-9)
-            if n * h > max_lag:  # descheduled: slip instead of replaying the lag as a burst
-                anchor_wall += (n - 1) * h
-                n = 1
-                self.slips += 1
-            for _ in range(n):
-                out = self._step()
-                if out.sensor is not None:  # frame sent: how late against its due wall time
-                    lateness.append((time.monotonic() - anchor_wall - (plant.t_s - anchor_sim)) * 1e3)
-                if self._done:
-                    break
             self.fcl.poll()
-            ahead = 1 if fc.armed else spf - fc._k % spf
-            timeout = anchor_wall + (plant.t_s + ahead * h - anchor_sim) - time.monotonic()
-            if timeout > 0:
-                time.sleep(timeout)
+            out = fc.step()
+            t_due = anchor_wall + (plant.t_s - anchor_sim)  # the step's end on the wall clock
+            if out.sensor is not None or fc.armed:
+                wait = t_due - time.monotonic()
+                if wait > 0:
+                    time.sleep(wait)
+                elif -wait > max_lag:  # descheduled: slip instead of replaying the lag as a burst
+                    anchor_wall -= wait
+                    t_due -= wait
+                    self.slips += 1
+            self._emit(out)
+            if out.sensor is not None:  # frame sent: how late against its due wall time
+                lateness.append((self._t_frame_sent - t_due) * 1e3)
         return "stopped" if self._stop else "duration"
 
     def run(self) -> RunSummary:
