@@ -9,6 +9,7 @@ calls are missing and every request is reported as not applied.
 from __future__ import annotations
 
 import os
+import struct
 import sys
 import threading
 from collections.abc import Iterable
@@ -114,6 +115,63 @@ def isolate_thread(cpus: Iterable[int]) -> list[str]:
                 except (AttributeError, OSError, ValueError):
                     pass  # a thread that ended meanwhile
     return problems
+
+
+CPU_LATENCY_DEVICE = "/dev/cpu_dma_latency"
+
+
+class CpuWakeupLatency:
+    """A PM QoS request (Linux ``/dev/cpu_dma_latency``): while it is held, no CPU enters an
+    idle state that takes longer than ``max_us`` to wake from; 0 keeps idle CPUs polling. What
+    cyclictest and tuned's latency-performance profile do for a real-time loop. Closing it (or
+    the process ending, however it ends) withdraws the request.
+
+    Why the companion wants it: a 500 Hz loop sleeps between frames, and every wake-up from a
+    halted CPU waits for the processor to come back (measured on the 2-CPU development VM, whose
+    halted virtual CPUs the host must reschedule: a 1 ms sleep overslept by p99 2.8 ms and up to
+    14 ms, counted as steal time; holding 0, p99 0.19 ms)."""
+
+    def __init__(self, max_us: int):
+        if not (isinstance(max_us, int) and max_us >= 0):
+            raise ValueError(f"the CPU wake-up latency must be an integer >= 0 us, got {max_us!r}")
+        self.max_us = max_us
+        self._fd = os.open(CPU_LATENCY_DEVICE, os.O_WRONLY)
+        try:
+            os.write(self._fd, struct.pack("i", max_us))
+        except OSError:
+            os.close(self._fd)
+            raise
+
+    def close(self) -> None:
+        fd, self._fd = self._fd, None
+        if fd is not None:
+            os.close(fd)
+
+    def __enter__(self) -> CpuWakeupLatency:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def hold_cpu_wakeup_latency(max_us: int | None) -> tuple[CpuWakeupLatency | None, list[str]]:
+    """The request of ``max_us`` (None: none asked) and what could not be applied (not
+    permitted, no such device: reported, not fatal)."""
+    if max_us is None:
+        return None, []
+    try:
+        return CpuWakeupLatency(max_us), []
+    except OSError as exc:
+        return None, [f"CPU wake-up latency not limited to {max_us} us ({CPU_LATENCY_DEVICE}: {exc})"]
+
+
+def current_cpu_wakeup_latency_us() -> int | None:
+    """The limit in force (the strictest request of any process), None where unknown."""
+    try:
+        with open(CPU_LATENCY_DEVICE, "rb") as f:
+            return struct.unpack("i", f.read(4))[0]
+    except (OSError, struct.error):
+        return None
 
 
 def other_cpus(cpus: Iterable[int]) -> set[int] | None:

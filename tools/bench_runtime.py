@@ -3,10 +3,15 @@
 
     .venv/bin/python tools/bench_runtime.py [--campaign sitl_eight_short] [--out /tmp/bench_runtime]
                                             [--rt-priority 50] [--pin [--compare-unpinned]]
+                                            [--cpu-latency-us 0|none [--compare-no-latency-request]]
                                             [--repeats N]
 
 This machine's speed varies between runs (README, Numbers): compare settings with --repeats and
---compare-unpinned, which fly them alternately, back to back, and print the medians.
+--compare-unpinned / --compare-no-latency-request, which fly them alternately, back to back,
+and print the medians. Each run also prints the machine's steal and idle shares over the flight
+(a virtual machine: when the host is busy, its halted CPUs wake late) and the SITL's CPU and
+frame lateness (a frame sent late arrives with the next one: a miss not of the companion's
+making).
 
 Runs the loopback flight with the SITL in real-time mode (two processes on this machine, the
 SITL taking one core), all endpoints on free ports, and prints the companion's timing summary
@@ -41,6 +46,16 @@ def main() -> int:
         help="the companion's control thread alone on the last CPU, the SITL and the NMPC worker on the others",
     )
     ap.add_argument(
+        "--cpu-latency-us",
+        default="0",
+        help="the companion's PM QoS wake-up latency request, us ('none': no request; default 0, as the service runs)",
+    )
+    ap.add_argument(
+        "--compare-no-latency-request",
+        action="store_true",
+        help="alternate flights with the latency request and without it, back to back",
+    )
+    ap.add_argument(
         "--repeats",
         type=int,
         default=1,
@@ -52,18 +67,23 @@ def main() -> int:
         help="with --pin: alternate pinned and unpinned flights, back to back",
     )
     args = ap.parse_args()
+    latency_us = None if args.cpu_latency_us.lower() == "none" else int(args.cpu_latency_us)
     from dsam_companion.runtime.loopback import run_loopback
 
     base = Path(args.out or tempfile.mkdtemp(prefix="bench_runtime_"))
-    variants = [args.pin, False] if (args.pin and args.compare_unpinned) else [args.pin]
+    # (pinned, latency request) of each variant, flown alternately
+    variants = [(args.pin, latency_us)]
+    if args.pin and args.compare_unpinned:
+        variants.append((False, latency_us))
+    if args.compare_no_latency_request and latency_us is not None:
+        variants.append((args.pin, None))
     prio = f"SCHED_FIFO {args.rt_priority}" if args.rt_priority > 0 else "SCHED_OTHER"
-    runs: dict[bool, list[dict]] = {v: [] for v in variants}
+    runs: dict[tuple, list[dict]] = {v: [] for v in variants}
     code = 0
     for r in range(max(1, args.repeats)):
-        for pin in variants:
-            out = (
-                base / f"run{r}{'_pinned' if pin else ''}" if args.repeats > 1 or len(variants) > 1 else base
-            )
+        for pin, lat in variants:
+            name = f"run{r}" + ("_pinned" if pin else "") + ("_nolatency" if lat is None else "")
+            out = base / name if args.repeats > 1 or len(variants) > 1 else base
             stat0 = _cpu_stat()
             code |= run_loopback(
                 out_dir=str(out),
@@ -72,27 +92,33 @@ def main() -> int:
                 isolated=True,
                 rt_priority=args.rt_priority,
                 pin=pin,
+                cpu_latency_us=lat,
             )
             m = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").exists() else {}
             m.update(_machine(stat0, _cpu_stat(), out))
-            runs[pin].append(m)
-            pinned = ", pinned" if pin else ""
-            print(f"\nbench_runtime (real time, {prio}{pinned}, load average {os.getloadavg()[0]:.2f}):")
+            runs[(pin, lat)].append(m)
+            print(
+                f"\nbench_runtime (real time, {prio}, {_label(pin, lat)}, load average {os.getloadavg()[0]:.2f}):"
+            )
             for k in KEYS:
                 if k in m:
                     print(f"  {k:30s} {m[k]}")
             _breakdown(out)
     if args.repeats > 1 or len(variants) > 1:
         print("\nmedian over the runs (each run's figures above):")
-        for pin, ms in runs.items():
-            label = "pinned  " if pin else "unpinned"
+        for (pin, lat), ms in runs.items():
             cells = []
             for k in KEYS[1:]:
                 vals = [m[k] for m in ms if isinstance(m.get(k), (int, float))]
                 if vals:
                     cells.append(f"{k.replace('tick_', '')} {statistics.median(vals):.4g}")
-            print(f"  {label} n={len(ms)}: " + ", ".join(cells))
+            print(f"  {_label(pin, lat)} n={len(ms)}: " + ", ".join(cells))
     return code
+
+
+def _label(pin: bool, latency_us: int | None) -> str:
+    where = "pinned" if pin else "unpinned"
+    return where + (", no CPU latency request" if latency_us is None else f", CPU wake-up <= {latency_us} us")
 
 
 KEYS = (

@@ -78,7 +78,12 @@ def cmd_fly(args) -> int:
 
     campaign = load_campaign(args.campaign)
     comp = Companion(
-        campaign, args.log_dir, lockstep_mode=args.lockstep, rt_priority=args.rt_priority, cpu=args.cpu
+        campaign,
+        args.log_dir,
+        lockstep_mode=args.lockstep,
+        rt_priority=args.rt_priority,
+        cpu=args.cpu,
+        cpu_latency_us=args.cpu_latency_us,
     )
     code = comp.run(
         max_duration_s=args.max_duration,
@@ -131,6 +136,7 @@ def cmd_loopback(args) -> int:
         isolated=args.free_ports,
         rt_priority=args.rt_priority,
         pin=args.pin,
+        cpu_latency_us=args.cpu_latency_us,
     )
 
 
@@ -151,6 +157,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=None,
         help="pin the control thread to this CPU (the NMPC worker thread then runs on the others)",
+    )
+    p.add_argument(
+        "--cpu-latency-us",
+        type=int,
+        default=None,
+        help=CPU_LATENCY_HELP,
     )
     p.add_argument("--max-duration", type=float, default=float("inf"), help="wall-clock limit, s")
     p.add_argument(
@@ -185,7 +197,14 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="the companion's control thread alone on the last CPU; the SITL and the NMPC worker on the others",
     )
+    lb.add_argument("--cpu-latency-us", type=int, default=None, help="the companion's: " + CPU_LATENCY_HELP)
     return parser
+
+
+CPU_LATENCY_HELP = (
+    "while flying, no CPU may sleep deeper than this wake-up latency, us (PM QoS, "
+    "/dev/cpu_dma_latency; 0: idle CPUs poll; default: no request)"
+)
 
 
 def main(argv: list[str] | None = None) -> int:

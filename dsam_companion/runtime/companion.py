@@ -54,7 +54,7 @@ from ..io.mavlink import (
 )
 from ..io.mocap import MocapSubscriber
 from ..reference import build_reference, trajectories
-from ..sched import isolate_thread, other_cpus, set_thread_policy, short_gil_switch
+from ..sched import hold_cpu_wakeup_latency, isolate_thread, other_cpus, set_thread_policy, short_gil_switch
 from .core import CompanionCore, CoreOptions, FcSample
 from .notify import Notifier
 from .statemachine import Command, FailsafeTimeouts, Severity, State
@@ -233,12 +233,16 @@ class Companion:
         lockstep_mode: bool = False,
         rt_priority: int = 0,
         cpu: int | None = None,
+        cpu_latency_us: int | None = None,
         notifier: Notifier | None = None,
     ):
         self.campaign = campaign
         self.lockstep = lockstep_mode
         self.rt_priority = rt_priority
         self.cpu = cpu
+        if cpu_latency_us is not None and cpu_latency_us < 0:
+            raise ValueError(f"cpu_latency_us must be >= 0 (or None), got {cpu_latency_us}")
+        self.cpu_latency_us = cpu_latency_us  # held while run() runs (sched.CpuWakeupLatency)
         self.notifier = notifier or Notifier()
         self.log = FlightLog(Path(log_dir))
         # pinned: the control thread alone on its CPU, the NMPC's worker thread on the others
@@ -510,7 +514,8 @@ class Companion:
         collector.start()
         short_gil_switch()
         problems = [] if self.cpu is None else isolate_thread({self.cpu})
-        for problem in problems + set_thread_policy(self.rt_priority, None):
+        latency, more = hold_cpu_wakeup_latency(self.cpu_latency_us)
+        for problem in problems + more + set_thread_policy(self.rt_priority, None):
             self._statustext(problem, Severity.WARNING)
         for sig in (signal.SIGINT, signal.SIGTERM):
             try:
@@ -576,6 +581,8 @@ class Companion:
                     break
         finally:
             collector.stop()
+            if latency is not None:
+                latency.close()
             self.notifier.stopping()
             self.close()
         return code

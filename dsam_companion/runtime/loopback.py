@@ -156,6 +156,7 @@ def run_loopback(
     isolated: bool = False,
     rt_priority: int = 0,
     pin: bool = False,
+    cpu_latency_us: int | None = None,
 ) -> int:
     """Fly the campaign in loopback (see the module doc). ``isolated``: every endpoint on a free
     port (parameter overlays in ``out_dir/params``) instead of the parameter files' ports.
@@ -163,7 +164,8 @@ def run_loopback(
     at that priority (as the service runs the companion; the SITL stands in for the flight
     controller's own processor). ``pin``: the companion's control thread alone on the highest
     CPU this process may use, the SITL and the companion's NMPC worker on the others (needs two
-    or more CPUs; ignored otherwise)."""
+    or more CPUs; ignored otherwise). ``cpu_latency_us``: the companion's PM QoS request
+    (``fly --cpu-latency-us``; it applies to every CPU, the SITL's too)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     sitl_link, mocap_params, client = "sitl_udp", None, "gcs_client"
@@ -190,7 +192,9 @@ def run_loopback(
         py, "-m", "dsam_companion.runtime.cli", "fly", "--campaign", campaign,
         "--log-dir", str(out / "companion"), "--idle-exit", "20", "--rt-priority", str(rt_priority),
         *cpu_args,
-    ] + (["--lockstep"] if clock == "lockstep" else [])  # fmt: skip
+    ] + (["--lockstep"] if clock == "lockstep" else []) + (
+        [] if cpu_latency_us is None else ["--cpu-latency-us", str(cpu_latency_us)]
+    )  # fmt: skip
     print(f"loopback: SITL ({clock}) and companion ({camp.scheme}) on 127.0.0.1; logs in {out}", flush=True)
     sitl = subprocess.Popen(sitl_cmd, env=env)
     comp = subprocess.Popen(comp_cmd, env=env, stdout=subprocess.PIPE, text=True)
