@@ -130,3 +130,23 @@ def test_isolate_thread_moves_every_other_thread_of_the_process_off_its_cpu():
 def test_pin_process_applies_to_every_thread_now_and_later():
     out = _probe("pin")
     assert out["problems"] == [] and out["me"] == out["helper"] == out["late"] == [CPUS[0]]
+
+
+def test_cpu_wakeup_latency_request_is_held_until_closed_or_reported():
+    from dsam_companion.sched import current_cpu_wakeup_latency_us, hold_cpu_wakeup_latency
+
+    assert hold_cpu_wakeup_latency(None) == (None, [])
+    with pytest.raises(ValueError, match=">= 0"):
+        hold_cpu_wakeup_latency(-1)
+    before = current_cpu_wakeup_latency_us()
+    req, problems = hold_cpu_wakeup_latency(7)
+    if req is None:  # not permitted here (no root, no such device): said so, nothing held
+        assert len(problems) == 1 and "/dev/cpu_dma_latency" in problems[0]
+        return
+    try:
+        assert problems == [] and current_cpu_wakeup_latency_us() <= 7
+    finally:
+        req.close()
+        req.close()  # idempotent
+    after = current_cpu_wakeup_latency_us()
+    assert after == before or (before is not None and before <= 7)  # withdrawn (unless held by another)

@@ -158,12 +158,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="pin the control thread to this CPU (the NMPC worker thread then runs on the others)",
     )
-    p.add_argument(
-        "--cpu-latency-us",
-        type=int,
-        default=None,
-        help=CPU_LATENCY_HELP,
-    )
+    p.add_argument("--cpu-latency-us", type=_microseconds, default=None, help=CPU_LATENCY_HELP)
     p.add_argument("--max-duration", type=float, default=float("inf"), help="wall-clock limit, s")
     p.add_argument(
         "--idle-exit", type=float, default=float("inf"), help="exit when the FC is silent this long, s"
@@ -197,8 +192,20 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="the companion's control thread alone on the last CPU; the SITL and the NMPC worker on the others",
     )
-    lb.add_argument("--cpu-latency-us", type=int, default=None, help="the companion's: " + CPU_LATENCY_HELP)
+    lb.add_argument(
+        "--cpu-latency-us", type=_microseconds, default=None, help="the companion's: " + CPU_LATENCY_HELP
+    )
     return parser
+
+
+def _microseconds(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"an integer number of microseconds >= 0 is needed, got {text!r}")
+    return value
 
 
 CPU_LATENCY_HELP = (

@@ -240,8 +240,6 @@ class Companion:
         self.lockstep = lockstep_mode
         self.rt_priority = rt_priority
         self.cpu = cpu
-        if cpu_latency_us is not None and cpu_latency_us < 0:
-            raise ValueError(f"cpu_latency_us must be >= 0 (or None), got {cpu_latency_us}")
         self.cpu_latency_us = cpu_latency_us  # held while run() runs (sched.CpuWakeupLatency)
         self.notifier = notifier or Notifier()
         self.log = FlightLog(Path(log_dir))

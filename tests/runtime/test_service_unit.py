@@ -48,6 +48,16 @@ def test_execstart_parses_and_raises_the_control_thread_within_the_limit():
     # ... and asks SCHED_FIFO for its control thread alone, within what the unit allows
     assert 0 < args.rt_priority <= int(svc["LimitRTPRIO"][0])
     assert args.cpu == 3  # the control thread on the Pi 5's last core (the worker on the others)
+    # idle CPUs poll while it flies (PM QoS), and the unit lets it open the device
+    assert args.cpu_latency_us == 0 and "/dev/cpu_dma_latency rw" in svc["DeviceAllow"]
+
+
+def test_a_negative_cpu_latency_is_refused_by_the_command_line(capsys):
+    import pytest
+
+    with pytest.raises(SystemExit) as exc:
+        build_parser().parse_args(["fly", "--campaign", "c", "--log-dir", "d", "--cpu-latency-us", "-1"])
+    assert exc.value.code == 2 and "microseconds >= 0" in capsys.readouterr().err
 
 
 def test_unit_gives_the_compile_cache_a_writable_directory():

@@ -383,3 +383,49 @@ def test_codec_reads_what_the_sitl_writes(tmp_path):
     msgs = codec.feed(b"".join(frames))
     assert len(msgs) == len(frames) and codec.stats.frames_dropped == 0
     assert {m.get_type() for m in msgs} >= {"HEARTBEAT", "DSAM_SENSOR", "TIMESYNC"}
+
+
+def test_realtime_sends_each_frame_at_its_due_time_never_before_and_ahead_of_the_mocap(tmp_path):
+    """In real time a physics step is computed when it begins and its outputs held until it
+    ends: no sensor frame leaves before its due wall time (causal), and in a step that also
+    delivers a mocap pose the frame goes out first (a Zenoh put takes up to a millisecond)."""
+    from dsam_companion.io.mavlink import MavlinkLink
+    from sitl.autopilot import FlightController
+    from sitl.server import ServerOptions, SitlServer
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ParameterWarning)
+        veh = load_vehicle("sim_nominal")
+    plant = Plant(veh, load_sitl("ground"))
+    plant.reset(plant.ground_rest_pose())
+    fc = FlightController(plant)
+    lb = Loopback(tmp_path)
+    link = MavlinkLink(load_link(str(lb.sitl_link)))
+    events: list[tuple[str, float, float]] = []  # (what, wall time, simulated time)
+    send = link.send
+
+    def recording_send(msg):
+        if msg.get_msgId() == dialect.MAVLINK_MSG_ID_DSAM_SENSOR:
+            events.append(("frame", time.monotonic(), plant.t_s))
+        return send(msg)
+
+    link.send = recording_send
+
+    class Publisher:
+        def publish_sample(self, s):
+            events.append(("mocap", time.monotonic(), plant.t_s))
+
+    server = SitlServer(plant, fc, link, Publisher(), None, ServerOptions(clock="realtime", duration_s=0.6))
+    try:
+        summary = server.run()
+    finally:
+        link.close()
+    frames = [(w, t) for what, w, t in events if what == "frame"]
+    assert summary.frames == len(frames) == 300
+    t0 = server._t_wall0
+    assert all(w >= t0 + t - 1e-6 for w, t in frames)  # never before the step's end
+    steps_with_both = {t for what, _, t in events if what == "mocap"} & {t for _, t in frames}
+    assert steps_with_both  # the mocap model delivers poses on frame steps too
+    for t in steps_with_both:
+        kinds = [what for what, _, tt in events if tt == t]
+        assert kinds.index("frame") < kinds.index("mocap")
