@@ -171,6 +171,7 @@ class TickTiming:
     latencies_s: list[float] = field(default_factory=list)
     misses: int = 0
     skipped: int = 0
+    frames_before_loop: int = 0  # real time: queued while the process started (not misses)
     # in flight: the control thread's CPU time and the frames it handled (ticked or skipped)
     flight_cpu_s: float = 0.0
     flight_frames: int = 0
@@ -193,6 +194,7 @@ class TickTiming:
             "deadline_misses": int(self.misses),
             "deadline_miss_fraction": float(self.misses / (a.size + self.skipped)),
             "skipped_frames": int(self.skipped),
+            "frames_before_loop": int(self.frames_before_loop),
             **self._cpu_summary(),
         }
 
@@ -428,12 +430,27 @@ class Companion:
         if new in (State.TAKEOFF, State.HOVER, State.TRAJECTORY):
             self._flew = True
 
+    def _drain_backlog(self) -> None:
+        """Real time: the sensor frames the flight controller sent while this process started
+        (loading, compiling) feed the estimator but are not deadline misses: the loop was not
+        running yet. Counted as ``frames_before_loop``. (Lockstep never drains: every frame
+        must be answered.)"""
+        while select.select([self.fc.transport.fileno()], [], [], 0.0)[0]:
+            msgs = self.fc.poll(service=False)
+            if not msgs:
+                break
+            for m in msgs:
+                if m.get_msgId() == dialect.MAVLINK_MSG_ID_DSAM_SENSOR:
+                    self._absorb(m, missed=False)
+                    self.timing.frames_before_loop += 1
+
     # -- the tick ---------------------------------------------------------------------------------
-    def _absorb(self, msg) -> None:
+    def _absorb(self, msg, missed: bool = True) -> None:
         s = decode_sensor(msg)
         t = self.unwrap.unwrap(s.sample_time_us) * 1e-6
-        self.timing.misses += 1  # a frame we could not answer in time
-        self.timing.skipped += 1
+        if missed:
+            self.timing.misses += 1  # a frame we could not answer in time
+            self.timing.skipped += 1
         self.core.absorb(
             FcSample(t, s.gyro_body_rad_s, s.specific_force_body_m_s2, s.rotor_speed_rad_s, s.joint_angle_rad)
         )
@@ -527,6 +544,8 @@ class Companion:
         fds = [self.fc.transport.fileno()] + ([self.gcs.transport.fileno()] if self.gcs else [])
         code = 0
         try:
+            if not self.lockstep:
+                self._drain_backlog()
             while not self._stop:
                 now = time.monotonic()
                 if now - t_start > max_duration_s:
