@@ -1,9 +1,15 @@
-"""Operating-system scheduling of the calling thread (Linux): a real-time policy and a CPU set.
+"""Operating-system scheduling for the real-time loops (Linux): one home for
 
-On Linux ``sched_setscheduler(0, ...)`` and ``sched_setaffinity(0, ...)`` act on the calling
-THREAD, not the whole process, which is what the companion needs: its control thread runs
-SCHED_FIFO pinned to one CPU, the NMPC's worker thread time-shared on the others. Elsewhere the
-calls are missing and every request is reported as not applied.
+- a thread's real-time policy and CPU set (``set_thread_policy``): ``sched_setscheduler(0, ...)``
+  and ``sched_setaffinity(0, ...)`` act on the calling THREAD, not the whole process, which is
+  what the companion needs: its control thread runs SCHED_FIFO pinned to one CPU, the NMPC's
+  worker thread time-shared on the others (``time_sharing_thread``);
+- a CPU to itself (``isolate_thread``: every other thread of the process moved off it) and a
+  whole process on a CPU set (``pin_process``: the SITL, the loopback driver);
+- the GIL hand-over interval of a paced loop (``short_gil_switch``);
+- the CPUs' wake-up latency (``CpuWakeupLatency``: a PM QoS request).
+
+Elsewhere the calls are missing and every request is reported as not applied.
 """
 
 from __future__ import annotations

@@ -209,7 +209,7 @@ class MocapCounters:
 class MocapReceiver:
     """Transport-free receiving side: validation, latest-wins storage, ordering, staleness.
 
-    :meth:`handle_payload` is what the Zenoh callback calls (thread-safe; never raises for any
+    :meth:`handle_payload` takes one payload (thread-safe; never raises for any
     payload). :meth:`latest` and :meth:`is_stale` are for the control loop.
     """
 

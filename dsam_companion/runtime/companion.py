@@ -522,9 +522,9 @@ class Companion:
     ) -> int:
         # Python's real-time hygiene for the control loop: the start-up heap (casadi, numpy, the
         # model, the reference table) is frozen out of the cyclic garbage collector, which runs
-        # only at the end of a loop iteration (LoopCollector); and another thread (the Zenoh
-        # callback, the log flusher) holding the GIL must hand it over after
-        # sched.GIL_SWITCH_INTERVAL_S instead of Python's default 5 ms.
+        # only at the end of a loop iteration (LoopCollector); and another Python thread (the
+        # log flusher; the Zenoh subscriber and the NMPC worker run no Python) holding the GIL
+        # must hand it over after sched.GIL_SWITCH_INTERVAL_S instead of Python's default 5 ms.
         collector = LoopCollector()
         collector.start()
         short_gil_switch()
