@@ -126,6 +126,14 @@ def isolate_thread(cpus: Iterable[int]) -> list[str]:
 CPU_LATENCY_DEVICE = "/dev/cpu_dma_latency"
 
 
+def check_cpu_latency_us(max_us):
+    """``max_us`` if it is a wake-up latency one can ask for (an integer >= 0, in us), else
+    ``ValueError``."""
+    if isinstance(max_us, bool) or not isinstance(max_us, int) or max_us < 0:
+        raise ValueError(f"the CPU wake-up latency must be an integer >= 0 us, got {max_us!r}")
+    return max_us
+
+
 class CpuWakeupLatency:
     """A PM QoS request (Linux ``/dev/cpu_dma_latency``): while it is held, no CPU enters an
     idle state that takes longer than ``max_us`` to wake from; 0 keeps idle CPUs polling. What
@@ -138,9 +146,7 @@ class CpuWakeupLatency:
     14 ms, counted as steal time; holding 0, p99 0.19 ms)."""
 
     def __init__(self, max_us: int):
-        if not (isinstance(max_us, int) and max_us >= 0):
-            raise ValueError(f"the CPU wake-up latency must be an integer >= 0 us, got {max_us!r}")
-        self.max_us = max_us
+        self.max_us = check_cpu_latency_us(max_us)
         self._fd = os.open(CPU_LATENCY_DEVICE, os.O_WRONLY)
         try:
             os.write(self._fd, struct.pack("i", max_us))

@@ -199,13 +199,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _microseconds(text: str) -> int:
+    from ..sched import check_cpu_latency_us
+
     try:
-        value = int(text)
+        return check_cpu_latency_us(int(text))
     except ValueError:
-        value = -1
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"an integer number of microseconds >= 0 is needed, got {text!r}")
-    return value
+        raise argparse.ArgumentTypeError(
+            f"an integer number of microseconds >= 0 is needed, got {text!r}"
+        ) from None
 
 
 CPU_LATENCY_HELP = (

@@ -54,7 +54,14 @@ from ..io.mavlink import (
 )
 from ..io.mocap import MocapSubscriber
 from ..reference import build_reference, trajectories
-from ..sched import hold_cpu_wakeup_latency, isolate_thread, other_cpus, set_thread_policy, short_gil_switch
+from ..sched import (
+    check_cpu_latency_us,
+    hold_cpu_wakeup_latency,
+    isolate_thread,
+    other_cpus,
+    set_thread_policy,
+    short_gil_switch,
+)
 from .core import CompanionCore, CoreOptions, FcSample
 from .notify import Notifier
 from .statemachine import Command, FailsafeTimeouts, Severity, State
@@ -242,7 +249,8 @@ class Companion:
         self.lockstep = lockstep_mode
         self.rt_priority = rt_priority
         self.cpu = cpu
-        self.cpu_latency_us = cpu_latency_us  # held while run() runs (sched.CpuWakeupLatency)
+        # held while run() runs (sched.CpuWakeupLatency); refused here, not mid-start
+        self.cpu_latency_us = None if cpu_latency_us is None else check_cpu_latency_us(cpu_latency_us)
         self.notifier = notifier or Notifier()
         self.log = FlightLog(Path(log_dir))
         # pinned: the control thread alone on its CPU, the NMPC's worker thread on the others

@@ -33,3 +33,12 @@ def test_frames_queued_before_the_loop_starts_are_counted_apart_not_as_misses(tm
     assert t.frames_before_loop == 12
     assert t.misses == 0 and t.skipped == 0 and not t.latencies_s
     assert comp.core.skipped_frames == 12  # each one went into the estimator
+
+
+def test_a_bad_cpu_latency_request_is_refused_before_the_companion_starts(tmp_path):
+    import pytest
+
+    camp_file, _, _, _ = isolated_params(tmp_path, "sitl_eight_short")
+    with pytest.raises(ValueError, match="integer >= 0 us"):
+        Companion(load_campaign(camp_file), tmp_path / "comp", cpu_latency_us=-5)
+    assert not (tmp_path / "comp").exists()  # refused before anything was opened or written
