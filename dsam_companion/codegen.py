@@ -70,6 +70,12 @@ _WORKER_C = r"""
 #include <time.h>
 #include <unistd.h>
 
+#if defined(__linux__)
+#define NAME_WAIT_CLOCK_ CLOCK_MONOTONIC
+#else
+#define NAME_WAIT_CLOCK_ CLOCK_REALTIME /* no pthread_condattr_setclock */
+#endif
+
 typedef struct {
   pthread_t thread;
   pthread_mutex_t mutex;
@@ -91,7 +97,11 @@ static void* NAME_worker_loop_(void* p) {
   double t0, c0, t1, c1;
   int rc;
   pthread_mutex_lock(&k->mutex);
+#if defined(__linux__)
   k->tid = (long) syscall(SYS_gettid);
+#else
+  k->tid = 0; /* no OS thread id to schedule by */
+#endif
   k->started = 1;
   pthread_cond_broadcast(&k->cond);
   for (;;) {
@@ -124,7 +134,9 @@ CASADI_SYMBOL_EXPORT void* NAME_worker_new(const casadi_real** arg, casadi_real*
   k->arg = arg; k->res = res; k->iw = iw; k->w = w; k->done = 1; k->rc = -1;
   pthread_mutex_init(&k->mutex, NULL);
   pthread_condattr_init(&cattr);
+#if defined(__linux__)
   pthread_condattr_setclock(&cattr, CLOCK_MONOTONIC);
+#endif
   pthread_cond_init(&k->cond, &cattr);
   pthread_condattr_destroy(&cattr);
   pthread_attr_init(&attr);
@@ -176,7 +188,7 @@ CASADI_SYMBOL_EXPORT int NAME_worker_wait(void* p, double timeout_s) {
   if (timeout_s < 0) {
     while (!k->done) pthread_cond_wait(&k->cond, &k->mutex);
   } else {
-    double until = NAME_clock_(CLOCK_MONOTONIC) + timeout_s;
+    double until = NAME_clock_(NAME_WAIT_CLOCK_) + timeout_s;
     ts.tv_sec = (time_t) until;
     ts.tv_nsec = (long) ((until - (double) ts.tv_sec) * 1e9);
     if (ts.tv_nsec >= 1000000000L) { ts.tv_sec += 1; ts.tv_nsec -= 1000000000L; }
@@ -469,8 +481,9 @@ class NativeWorker:
         self._handle = handle
         self._out = np.zeros(4)
         self._out_p = self._out.ctypes.data
-        self.native_id = int(tid(handle))
-        time_sharing_thread(cpus, tid=self.native_id)
+        self.native_id = int(tid(handle))  # 0 where the OS has no thread ids (not Linux)
+        if self.native_id > 0:
+            time_sharing_thread(cpus, tid=self.native_id)
 
     def _live(self):
         if not self._handle:
