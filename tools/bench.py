@@ -25,7 +25,7 @@ BENCHES = {
     "wire": ["bench_wire.py"],
     "plant": ["bench_plant.py"],
     "link_budget": ["link_budget.py"],
-    "runtime": ["bench_runtime.py"],
+    "runtime": ["bench_runtime.py", "--pin"],  # as the README's real-time row is measured
 }
 QUICK = {
     "nmpc": ["--calls", "300"],
