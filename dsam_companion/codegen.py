@@ -55,6 +55,8 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from .sched import time_sharing_thread
+
 CASADI_DIR = Path(ca.__file__).resolve().parent
 COMPILE_FLAGS = ("-O1", "-fPIC", "-shared", "-pthread")
 
@@ -349,7 +351,6 @@ class CompiledFunction:
             return fn(a_p, r_p, iw_p, w_p, 0)
 
         call.pointers = (a_p, r_p, iw_p, w_p)  # for worker(): the same buffers
-        call.keep = keep
         return call
 
     def worker(self, call, cpus=None) -> NativeWorker:
@@ -455,8 +456,6 @@ class NativeWorker:
     collection) waits for a call in flight and ends the thread."""
 
     def __init__(self, path: Path, name: str, call, cpus=None):
-        from .sched import time_sharing_thread
-
         lib = ctypes.CDLL(str(path))  # blocking calls: ctypes releases the GIL around them
         quick = ctypes.PyDLL(str(path))  # calls that never block (microseconds): keep the GIL
         vp = ctypes.c_void_p

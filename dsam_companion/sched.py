@@ -87,19 +87,27 @@ def _threads() -> list[int]:
         return []
 
 
+def _pin_threads(cpus: set[int], skip: int | None = None) -> list[str]:
+    """Every thread of this process but ``skip`` onto ``cpus``; what failed for the calling
+    thread (another thread may have ended meanwhile: not a problem)."""
+    me = threading.get_native_id()
+    problems = []
+    for tid in _threads() or [0]:
+        if tid == skip:
+            continue
+        try:
+            os.sched_setaffinity(tid, cpus)
+        except (AttributeError, OSError, ValueError) as exc:
+            if tid in (0, me):
+                problems.append(f"not pinned to CPU {sorted(cpus)} ({exc})")
+    return problems
+
+
 def pin_process(cpus: Iterable[int]) -> list[str]:
     """Every thread of this process, now and later (a thread inherits its creator's CPU set),
     only on ``cpus``: the SITL and the loopback driver keep off the companion's control CPU,
     Zenoh's runtime threads included. Returns what could not be applied."""
-    cpus = set(cpus)
-    problems = []
-    for tid in _threads() or [0]:
-        try:
-            os.sched_setaffinity(tid, cpus)
-        except (AttributeError, OSError, ValueError) as exc:
-            if tid == 0 or tid == threading.get_native_id():
-                problems.append(f"not pinned to CPU {sorted(cpus)} ({exc})")
-    return problems
+    return _pin_threads(set(cpus))
 
 
 def isolate_thread(cpus: Iterable[int]) -> list[str]:
@@ -111,15 +119,9 @@ def isolate_thread(cpus: Iterable[int]) -> list[str]:
     applied."""
     cpus = set(cpus)
     rest = other_cpus(cpus)
-    me = threading.get_native_id()
     problems = set_thread_policy(0, cpus)
     if rest is not None:
-        for tid in _threads():
-            if tid != me:
-                try:
-                    os.sched_setaffinity(tid, rest)
-                except (AttributeError, OSError, ValueError):
-                    pass  # a thread that ended meanwhile
+        _pin_threads(rest, skip=threading.get_native_id())
     return problems
 
 

@@ -9,8 +9,8 @@ Clock modes
     ``1 / physics.rate_hz``, each computed as soon as it begins and its outputs held until its
     end time; sensor frames every ``steps_per_frame`` steps, sent when due); a command acts
     from the first physics step that begins after its arrival. The process sleeps between
-    steps (no busy waiting); disarmed it wakes only once per frame. A lag behind the wall clock larger than
-    ``flight_controller.realtime_max_lag_s`` (the process was descheduled) is *slipped*:
+    steps (no busy waiting); disarmed it wakes only once per frame. A lag behind the wall
+    clock larger than ``flight_controller.realtime_max_lag_s`` (the process was descheduled) is *slipped*:
     simulated time continues from where it is instead of replaying the lag as a burst of
     steps, which would starve the companion of frames and fake a command timeout. Slips are
     counted in the summary. ``wait_for_companion`` holds t = 0 until the lockstep handshake.

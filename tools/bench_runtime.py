@@ -47,7 +47,8 @@ def main() -> int:
     )
     ap.add_argument(
         "--cpu-latency-us",
-        default="0",
+        type=_latency_arg,
+        default=0,
         help="the companion's PM QoS wake-up latency request, us ('none': no request; default 0, as the service runs)",
     )
     ap.add_argument(
@@ -67,7 +68,7 @@ def main() -> int:
         help="with --pin: alternate pinned and unpinned flights, back to back",
     )
     args = ap.parse_args()
-    latency_us = None if args.cpu_latency_us.lower() == "none" else int(args.cpu_latency_us)
+    latency_us = args.cpu_latency_us
     from dsam_companion.runtime.loopback import run_loopback
 
     base = Path(args.out or tempfile.mkdtemp(prefix="bench_runtime_"))
@@ -114,6 +115,12 @@ def main() -> int:
                     cells.append(f"{k.replace('tick_', '')} {statistics.median(vals):.4g}")
             print(f"  {_label(pin, lat)} n={len(ms)}: " + ", ".join(cells))
     return code
+
+
+def _latency_arg(text: str) -> int | None:
+    from dsam_companion.runtime.cli import microseconds_arg
+
+    return None if text.lower() == "none" else microseconds_arg(text)
 
 
 def _label(pin: bool, latency_us: int | None) -> str:

@@ -40,7 +40,7 @@ stored; :meth:`MocapReceiver.latest` returns it with its arrival time. A frame n
 than the newest seen is dropped (counted as out of order) unless it is far enough behind to
 mean the publisher restarted, or the stream is stale.
 
-:class:`MocapSubscriber` runs no Python on Zenoh's threads: Zenoh queues the samples in a FIFO
+:class:`MocapSubscriber` runs no Python on Zenoh's threads: Zenoh queues the samples in a
 ring channel (``SUBSCRIBER_QUEUE`` poses; when full, the oldest is dropped: latest-wins, and
 Zenoh's own threads never block) and the reading thread (the control loop, at every tick)
 takes them on every read (:meth:`MocapSubscriber.latest`, ``newest_frame_number``,

@@ -158,7 +158,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="pin the control thread to this CPU (the NMPC worker thread then runs on the others)",
     )
-    p.add_argument("--cpu-latency-us", type=_microseconds, default=None, help=CPU_LATENCY_HELP)
+    p.add_argument("--cpu-latency-us", type=microseconds_arg, default=None, help=CPU_LATENCY_HELP)
     p.add_argument("--max-duration", type=float, default=float("inf"), help="wall-clock limit, s")
     p.add_argument(
         "--idle-exit", type=float, default=float("inf"), help="exit when the FC is silent this long, s"
@@ -193,12 +193,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="the companion's control thread alone on the last CPU; the SITL and the NMPC worker on the others",
     )
     lb.add_argument(
-        "--cpu-latency-us", type=_microseconds, default=None, help="the companion's: " + CPU_LATENCY_HELP
+        "--cpu-latency-us", type=microseconds_arg, default=None, help="the companion's: " + CPU_LATENCY_HELP
     )
     return parser
 
 
-def _microseconds(text: str) -> int:
+def microseconds_arg(text: str) -> int:
+    """argparse type of a CPU wake-up latency (``--cpu-latency-us``): an integer >= 0."""
     from ..sched import check_cpu_latency_us
 
     try:
