@@ -17,6 +17,12 @@
   Rotor speeds are unsigned 16-bit integers in units of 0.1 rad/s ("decirad/s"): a rotor
   cannot spin backwards, NaN cannot be encoded, and the frames stay small enough for
   500 Hz in both directions over a 921600 baud UART (tools/link_budget.py).
+  Their units attribute "drad/s" is not in mavschema.xsd's SI_Unit list, so
+  mavgen with its strict-units option rejects exactly these two fields: no listed unit is 0.1 rad/s
+  (the list has rad/s, mrad/s, deg/s, ddeg/s, cdeg/s, rpm; the multiplier attribute offers
+  only 1E-2, 2E-3 and 360/255), and re-scaling the wire to a listed unit would either cut
+  the range below the rotors' speeds (uint16 ddeg/s ends at 114 rad/s) or change every
+  value peers send (rpm). The wire stays; mavgen without strict units accepts it.
   Enums may be extended without breaking the wire; any change of a message's name, fields,
   types or order changes its CRC_EXTRA (pinned in tests/io/test_dialect.py).
 -->
@@ -76,6 +82,12 @@
       <entry value="9" name="DSAM_COMPANION_STATE_FAILSAFE">
         <description>A failsafe is in control (see failsafe_flags).</description>
       </entry>
+      <entry value="10" name="DSAM_COMPANION_STATE_CRASHED">
+        <description>Attitude beyond the crash limit in flight: motors stopped, disarmed; never reported as landed.</description>
+      </entry>
+      <entry value="11" name="DSAM_COMPANION_STATE_TOUCHDOWN">
+        <description>On the ground after a landing, rotors ramping down before the disarm.</description>
+      </entry>
     </enum>
     <enum name="DSAM_FAILSAFE_FLAGS" bitmask="true">
       <description>Active failsafe causes (DSAM_CONTROLLER_STATUS.failsafe_flags).</description>
@@ -100,6 +112,18 @@
       <entry value="64" name="DSAM_FAILSAFE_FLAGS_OPERATOR_ABORT">
         <description>Operator abort.</description>
       </entry>
+      <entry value="128" name="DSAM_FAILSAFE_FLAGS_CRASH">
+        <description>Attitude beyond the crash limit in flight: motors stopped.</description>
+      </entry>
+      <entry value="256" name="DSAM_FAILSAFE_FLAGS_FC_CLOCK_RESET">
+        <description>The flight controller's sample clock went backwards or jumped: handled as a link fault.</description>
+      </entry>
+      <entry value="512" name="DSAM_FAILSAFE_FLAGS_TRACKING_ERROR">
+        <description>Base too far from its reference: landing.</description>
+      </entry>
+      <entry value="1024" name="DSAM_FAILSAFE_FLAGS_DEADLINE_SUSTAINED">
+        <description>Control ticks missed their deadline persistently: landing before control is lost.</description>
+      </entry>
     </enum>
   </enums>
   <messages>
@@ -108,7 +132,7 @@
       <field type="uint8_t" name="target_system">System ID of the flight controller.</field>
       <field type="uint8_t" name="target_component">Component ID of the flight controller.</field>
       <field type="uint32_t" name="sample_time_us" units="us">sample_time_us of the DSAM_SENSOR frame this command was computed from (flight controller clock, microseconds since its boot, wraps at 2^32). Identifies the command's control tick; the flight controller uses it to measure latency and the lockstep SITL to match command and step.</field>
-      <field type="uint16_t[4]" name="rotor_speed_cmd_decirad_s" units="drad/s">Commanded rotor speeds, rotors 1..4, in units of 0.1 rad/s (value = round(10 * omega_rad_s)); 0 = stopped.</field>
+      <field type="uint16_t[4]" name="rotor_speed_cmd_decirad_s" units="drad/s">Commanded rotor speeds, rotors 1..4, in units of 0.1 rad/s (value = round(10 * omega_rad_s)); 0 = stopped. The unit "drad/s" (0.1 rad/s) is not in MAVLink's strict unit list, which has no 0.1 rad/s unit; see the note at the top of dsam.xml.</field>
     </message>
     <message id="28401" name="DSAM_JOINT_POSITION_CMD">
       <description>Dynamixel joint position command, companion to flight controller (which forwards it to the servo bus), sent every control tick (500 Hz).</description>
@@ -122,7 +146,7 @@
       <field type="uint32_t" name="sample_time_us" units="us">Sample time of the IMU measurement, flight controller clock, microseconds since its boot; wraps at 2^32 (71.6 min) and is unwrapped by the receiver.</field>
       <field type="float[3]" name="gyro_body_rad_s" units="rad/s">Angular rate of the base in body frame B (FLU), rad/s.</field>
       <field type="float[3]" name="specific_force_body_m_s2" units="m/s/s">Accelerometer specific force (acceleration minus gravity) in body frame B (FLU), m/s^2; about +9.81 on z at rest.</field>
-      <field type="uint16_t[4]" name="rotor_speed_decirad_s" units="drad/s">Measured rotor speeds, rotors 1..4, in units of 0.1 rad/s (omega_rad_s = value / 10).</field>
+      <field type="uint16_t[4]" name="rotor_speed_decirad_s" units="drad/s">Measured rotor speeds, rotors 1..4, in units of 0.1 rad/s (omega_rad_s = value / 10). The unit "drad/s" (0.1 rad/s) is not in MAVLink's strict unit list, which has no 0.1 rad/s unit; see the note at the top of dsam.xml.</field>
       <field type="float[2]" name="joint_angle_rad" units="rad">Measured joint angles [eta1, eta2] in rad.</field>
       <field type="uint8_t" name="status_flags" enum="DSAM_SENSOR_FLAGS" display="bitmask">Status bits (DSAM_SENSOR_FLAGS).</field>
     </message>

@@ -399,8 +399,12 @@ DSAM_COMPANION_STATE_DISARMED = 8
 enums["DSAM_COMPANION_STATE"][8] = EnumEntry("DSAM_COMPANION_STATE_DISARMED", """Landed and disarmed.""")
 DSAM_COMPANION_STATE_FAILSAFE = 9
 enums["DSAM_COMPANION_STATE"][9] = EnumEntry("DSAM_COMPANION_STATE_FAILSAFE", """A failsafe is in control (see failsafe_flags).""")
-DSAM_COMPANION_STATE_ENUM_END = 10
-enums["DSAM_COMPANION_STATE"][10] = EnumEntry("DSAM_COMPANION_STATE_ENUM_END", """""")
+DSAM_COMPANION_STATE_CRASHED = 10
+enums["DSAM_COMPANION_STATE"][10] = EnumEntry("DSAM_COMPANION_STATE_CRASHED", """Attitude beyond the crash limit in flight: motors stopped, disarmed; never reported as landed.""")
+DSAM_COMPANION_STATE_TOUCHDOWN = 11
+enums["DSAM_COMPANION_STATE"][11] = EnumEntry("DSAM_COMPANION_STATE_TOUCHDOWN", """On the ground after a landing, rotors ramping down before the disarm.""")
+DSAM_COMPANION_STATE_ENUM_END = 12
+enums["DSAM_COMPANION_STATE"][12] = EnumEntry("DSAM_COMPANION_STATE_ENUM_END", """""")
 
 # DSAM_FAILSAFE_FLAGS
 enums["DSAM_FAILSAFE_FLAGS"] = Enum()
@@ -419,8 +423,16 @@ DSAM_FAILSAFE_FLAGS_ESTIMATOR_DIVERGED = 32
 enums["DSAM_FAILSAFE_FLAGS"][32] = EnumEntry("DSAM_FAILSAFE_FLAGS_ESTIMATOR_DIVERGED", """State estimator diverged.""")
 DSAM_FAILSAFE_FLAGS_OPERATOR_ABORT = 64
 enums["DSAM_FAILSAFE_FLAGS"][64] = EnumEntry("DSAM_FAILSAFE_FLAGS_OPERATOR_ABORT", """Operator abort.""")
-DSAM_FAILSAFE_FLAGS_ENUM_END = 65
-enums["DSAM_FAILSAFE_FLAGS"][65] = EnumEntry("DSAM_FAILSAFE_FLAGS_ENUM_END", """""")
+DSAM_FAILSAFE_FLAGS_CRASH = 128
+enums["DSAM_FAILSAFE_FLAGS"][128] = EnumEntry("DSAM_FAILSAFE_FLAGS_CRASH", """Attitude beyond the crash limit in flight: motors stopped.""")
+DSAM_FAILSAFE_FLAGS_FC_CLOCK_RESET = 256
+enums["DSAM_FAILSAFE_FLAGS"][256] = EnumEntry("DSAM_FAILSAFE_FLAGS_FC_CLOCK_RESET", """The flight controller's sample clock went backwards or jumped: handled as a link fault.""")
+DSAM_FAILSAFE_FLAGS_TRACKING_ERROR = 512
+enums["DSAM_FAILSAFE_FLAGS"][512] = EnumEntry("DSAM_FAILSAFE_FLAGS_TRACKING_ERROR", """Base too far from its reference: landing.""")
+DSAM_FAILSAFE_FLAGS_DEADLINE_SUSTAINED = 1024
+enums["DSAM_FAILSAFE_FLAGS"][1024] = EnumEntry("DSAM_FAILSAFE_FLAGS_DEADLINE_SUSTAINED", """Control ticks missed their deadline persistently: landing before control is lost.""")
+DSAM_FAILSAFE_FLAGS_ENUM_END = 1025
+enums["DSAM_FAILSAFE_FLAGS"][1025] = EnumEntry("DSAM_FAILSAFE_FLAGS_ENUM_END", """""")
 
 # HL_FAILURE_FLAG
 enums["HL_FAILURE_FLAG"] = Enum()
@@ -17464,7 +17476,7 @@ class MAVLink(object):
         target_system             : System ID of the flight controller. (type:uint8_t)
         target_component          : Component ID of the flight controller. (type:uint8_t)
         sample_time_us            : sample_time_us of the DSAM_SENSOR frame this command was computed from (flight controller clock, microseconds since its boot, wraps at 2^32). Identifies the command's control tick; the flight controller uses it to measure latency and the lockstep SITL to match command and step. [us] (type:uint32_t)
-        rotor_speed_cmd_decirad_s        : Commanded rotor speeds, rotors 1..4, in units of 0.1 rad/s (value = round(10 * omega_rad_s)); 0 = stopped. [drad/s] (type:uint16_t)
+        rotor_speed_cmd_decirad_s        : Commanded rotor speeds, rotors 1..4, in units of 0.1 rad/s (value = round(10 * omega_rad_s)); 0 = stopped. The unit "drad/s" (0.1 rad/s) is not in MAVLink's strict unit list, which has no 0.1 rad/s unit; see the note at the top of dsam.xml. [drad/s] (type:uint16_t)
 
         """
         return MAVLink_dsam_rotor_speed_cmd_message(target_system, target_component, sample_time_us, rotor_speed_cmd_decirad_s)
@@ -17478,7 +17490,7 @@ class MAVLink(object):
         target_system             : System ID of the flight controller. (type:uint8_t)
         target_component          : Component ID of the flight controller. (type:uint8_t)
         sample_time_us            : sample_time_us of the DSAM_SENSOR frame this command was computed from (flight controller clock, microseconds since its boot, wraps at 2^32). Identifies the command's control tick; the flight controller uses it to measure latency and the lockstep SITL to match command and step. [us] (type:uint32_t)
-        rotor_speed_cmd_decirad_s        : Commanded rotor speeds, rotors 1..4, in units of 0.1 rad/s (value = round(10 * omega_rad_s)); 0 = stopped. [drad/s] (type:uint16_t)
+        rotor_speed_cmd_decirad_s        : Commanded rotor speeds, rotors 1..4, in units of 0.1 rad/s (value = round(10 * omega_rad_s)); 0 = stopped. The unit "drad/s" (0.1 rad/s) is not in MAVLink's strict unit list, which has no 0.1 rad/s unit; see the note at the top of dsam.xml. [drad/s] (type:uint16_t)
 
         """
         self.send(self.dsam_rotor_speed_cmd_encode(target_system, target_component, sample_time_us, rotor_speed_cmd_decirad_s), force_mavlink1=force_mavlink1)
@@ -17520,7 +17532,7 @@ class MAVLink(object):
         sample_time_us            : Sample time of the IMU measurement, flight controller clock, microseconds since its boot; wraps at 2^32 (71.6 min) and is unwrapped by the receiver. [us] (type:uint32_t)
         gyro_body_rad_s           : Angular rate of the base in body frame B (FLU), rad/s. [rad/s] (type:float)
         specific_force_body_m_s2        : Accelerometer specific force (acceleration minus gravity) in body frame B (FLU), m/s^2; about +9.81 on z at rest. [m/s/s] (type:float)
-        rotor_speed_decirad_s        : Measured rotor speeds, rotors 1..4, in units of 0.1 rad/s (omega_rad_s = value / 10). [drad/s] (type:uint16_t)
+        rotor_speed_decirad_s        : Measured rotor speeds, rotors 1..4, in units of 0.1 rad/s (omega_rad_s = value / 10). The unit "drad/s" (0.1 rad/s) is not in MAVLink's strict unit list, which has no 0.1 rad/s unit; see the note at the top of dsam.xml. [drad/s] (type:uint16_t)
         joint_angle_rad           : Measured joint angles [eta1, eta2] in rad. [rad] (type:float)
         status_flags              : Status bits (DSAM_SENSOR_FLAGS). (type:uint8_t, values:DSAM_SENSOR_FLAGS)
 
@@ -17536,7 +17548,7 @@ class MAVLink(object):
         sample_time_us            : Sample time of the IMU measurement, flight controller clock, microseconds since its boot; wraps at 2^32 (71.6 min) and is unwrapped by the receiver. [us] (type:uint32_t)
         gyro_body_rad_s           : Angular rate of the base in body frame B (FLU), rad/s. [rad/s] (type:float)
         specific_force_body_m_s2        : Accelerometer specific force (acceleration minus gravity) in body frame B (FLU), m/s^2; about +9.81 on z at rest. [m/s/s] (type:float)
-        rotor_speed_decirad_s        : Measured rotor speeds, rotors 1..4, in units of 0.1 rad/s (omega_rad_s = value / 10). [drad/s] (type:uint16_t)
+        rotor_speed_decirad_s        : Measured rotor speeds, rotors 1..4, in units of 0.1 rad/s (omega_rad_s = value / 10). The unit "drad/s" (0.1 rad/s) is not in MAVLink's strict unit list, which has no 0.1 rad/s unit; see the note at the top of dsam.xml. [drad/s] (type:uint16_t)
         joint_angle_rad           : Measured joint angles [eta1, eta2] in rad. [rad] (type:float)
         status_flags              : Status bits (DSAM_SENSOR_FLAGS). (type:uint8_t, values:DSAM_SENSOR_FLAGS)
 
