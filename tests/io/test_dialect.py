@@ -4,6 +4,7 @@ XML by the MAVLink spec's algorithm, ids are free, and every custom message roun
 from __future__ import annotations
 
 import difflib
+import importlib.util
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -267,3 +268,27 @@ def test_install_dialect_writes_module_and_xml_idempotently(tmp_path: Path) -> N
     (tmp_path / "dsam.py").write_text("# stale\n")
     assert not dialect_pkg.dialect_installed(tmp_path)
     assert [p.name for p in dialect_pkg.install_dialect(tmp_path)] == ["dsam.py"]
+
+
+def test_strict_units_reject_exactly_the_explained_rotor_speed_fields(tmp_path: Path) -> None:
+    """mavgen --strict-units has no 0.1 rad/s unit: only the two drad/s fields fail, they are
+    the documented exceptions, and with a listed unit in their place the file passes strict
+    generation with the same CRC_EXTRAs (the units attribute is not part of the wire)."""
+    violations = dialect_pkg.strict_unit_violations()
+    assert {name for _, name, _ in violations} == dialect_pkg.STRICT_UNIT_EXCEPTIONS
+    assert len(violations) == 2 and all("'drad/s'" in msg for _, _, msg in violations)
+    fields = {f.get("name"): f for m in _xml_messages().values() for f in m.iter("field")}
+    for name in dialect_pkg.STRICT_UNIT_EXCEPTIONS:
+        assert fields[name].get("units") == "drad/s" and "strict unit list" in fields[name].text
+    assert "strict-units" in dialect_pkg.__doc__
+    with pytest.raises(dialect_pkg.DialectGenerationError):
+        dialect_pkg.generate(tmp_path / "strict.py", strict_units=True)
+    relabelled = tmp_path / "relabelled.xml"
+    relabelled.write_text(dialect_pkg.XML_PATH.read_text().replace('units="drad/s"', 'units="rad/s"'))
+    assert dialect_pkg.strict_unit_violations(relabelled) == []
+    out = dialect_pkg.generate(tmp_path / "relabelled.py", relabelled, strict_units=True)
+    spec = importlib.util.spec_from_file_location("dsam_relabelled", out)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    for name, crc in PINNED_CRC_EXTRA.items():
+        assert mod.mavlink_map[PINNED_IDS[name]].crc_extra == crc

@@ -14,6 +14,17 @@ changes them shows up as a regeneration difference.
 pymavlink's tools (``mavlogdump.py --dialect dsam``, ``mavutil.set_dialect("dsam")``) import
 dialects as ``pymavlink.dialects.v20.<name>``; :func:`install_dialect` copies the committed
 module and the XML into that package directory (idempotent, atomic replace).
+
+Units and ``mavgen --strict-units``: the rotor-speed fields (``DSAM_ROTOR_SPEED_CMD
+.rotor_speed_cmd_decirad_s``, ``DSAM_SENSOR.rotor_speed_decirad_s``) carry ``units="drad/s"``
+(0.1 rad/s per count), which is not in the ``SI_Unit`` list of pymavlink's ``mavschema.xsd``.
+No listed unit is 0.1 rad/s: the angular-rate units there are rad/s, mrad/s, deg/s, ddeg/s,
+cdeg/s and rpm, and the ``multiplier`` attribute allows only 1E-2, 2E-3 and 360/255. Moving
+the wire to a listed unit would change every value the peers send and, in a uint16, either
+cut the range below the rotors' speeds (ddeg/s ends at 114 rad/s, mrad/s at 65 rad/s) or
+the resolution (1 rad/s, 1 rpm = 0.105 rad/s). So the wire stays as it is, generation runs
+without strict units (mavgen's default), and :func:`strict_unit_violations` reports exactly
+those two fields (``tests/io/test_dialect.py`` asserts that nothing else fails).
 """
 
 from __future__ import annotations
@@ -33,6 +44,9 @@ GENERATED_PATH = DIALECT_DIR / "generated" / "dsam.py"
 # Message ids of the block reserved by dsam.xml.
 MSG_ID_BLOCK = range(28400, 28410)
 
+# The fields whose units mavgen --strict-units rejects, for the reason in the module doc.
+STRICT_UNIT_EXCEPTIONS = frozenset({"rotor_speed_cmd_decirad_s", "rotor_speed_decirad_s"})
+
 
 class DialectGenerationError(RuntimeError):
     """mavgen refused the XML (validation or parse error); the message carries mavgen's output."""
@@ -50,8 +64,11 @@ def pymavlink_version() -> str:
     return version("pymavlink")
 
 
-def generate(output: str | Path, xml: str | Path = XML_PATH) -> Path:
+def generate(output: str | Path, xml: str | Path = XML_PATH, *, strict_units: bool = False) -> Path:
     """Run pymavlink's mavgen (wire protocol 2.0, Python3) on ``xml`` and write ``output``.
+
+    ``strict_units=True`` is ``mavgen --strict-units``: every ``units`` attribute must be in the
+    schema's list, which the committed dialect does not pass (see the module doc).
 
     The XML is copied into a scratch directory beside pymavlink's installed ``common.xml``,
     ``standard.xml`` and ``minimal.xml`` (its includes), so generation does not depend on the
@@ -69,7 +86,11 @@ def generate(output: str | Path, xml: str | Path = XML_PATH) -> Path:
         shutil.copyfile(xml, xml_copy)
         out_tmp = tmpdir / f"{DIALECT_NAME}.py"
         opts = mavgen.Opts(
-            str(out_tmp), wire_protocol=mavparse.PROTOCOL_2_0, language="Python3", validate=True
+            str(out_tmp),
+            wire_protocol=mavparse.PROTOCOL_2_0,
+            language="Python3",
+            validate=True,
+            strict_units=strict_units,
         )
         log = io.StringIO()
         try:
@@ -84,6 +105,26 @@ def generate(output: str | Path, xml: str | Path = XML_PATH) -> Path:
         output.parent.mkdir(parents=True, exist_ok=True)
         _atomic_copy(out_tmp, output)
     return output
+
+
+def strict_unit_violations(xml: str | Path = XML_PATH) -> list[tuple[int, str, str]]:
+    """Validate ``xml`` against pymavlink's unmodified schema, as ``mavgen --strict-units``
+    does, and return one ``(line, field name, message)`` per violation (empty: it passes).
+
+    Only the XML itself is checked, not its includes (``common.xml`` passes on its own).
+    """
+    from lxml import etree
+    from pymavlink.generator import mavgen
+
+    schema = etree.XMLSchema(etree.parse(mavgen.schemaFile))
+    doc = etree.parse(str(xml))
+    if schema.validate(doc):
+        return []
+    out = []
+    for err in schema.error_log:
+        elem = next((e for e in doc.iter() if e.sourceline == err.line and e.get("name")), None)
+        out.append((err.line, elem.get("name") if elem is not None else "", err.message))
+    return out
 
 
 def regenerate() -> Path:
