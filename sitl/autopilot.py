@@ -35,7 +35,8 @@ In (from the companion or a ground station)
       the rotor limits of the (nominal) vehicle; a command is *fresh* if its echoed
       ``sample_time_us`` is not in the FC's future and at most ``command_timeout_s`` old
       (stale ones are counted and dropped).
-    * DSAM_JOINT_POSITION_CMD: applied only when armed and not in failsafe; non-finite values
+    * DSAM_JOINT_POSITION_CMD: applied only when armed and not in failsafe and fresh (the same
+      age check as the rotor commands; stale ones are counted and dropped); non-finite values
       (the wire's floats can carry NaN/Inf) are dropped and reported; clipped to the joint
       limits; forwarded to the servos as their goal.
     * COMMAND_LONG MAV_CMD_COMPONENT_ARM_DISARM: param1 = 1 arms (rotors stay stopped until
@@ -121,6 +122,7 @@ class FcStats:
     rotor_cmds_clipped: int = 0
     joint_cmds_applied: int = 0
     joint_cmds_ignored: int = 0
+    joint_cmds_stale: int = 0  # as rotor_cmds_stale
     joint_cmds_nonfinite: int = 0
     wrong_target: int = 0
     commands_long: int = 0
@@ -338,6 +340,13 @@ class FlightController:
             return self._on_command_long(msg)
         return []
 
+    def _fresh(self, sample_time_us: int) -> bool:
+        """A command's echoed sample time is not in the FC's future and at most
+        ``command_timeout_s`` old (modulo the uint32 wrap: ages of half the wrap or more are the
+        future)."""
+        age = (self.t_us - int(sample_time_us)) % UINT32_WRAP
+        return age < _HALF_WRAP and age <= self.p.command_timeout_s * 1e6 + 0.5
+
     def _on_rotor_cmd(self, msg) -> list[MAVLink_message]:
         if not self._for_us(msg.target_system, msg.target_component):
             self.stats.wrong_target += 1
@@ -349,8 +358,7 @@ class FlightController:
                 why = "failsafe" if self.failsafe else "disarmed"
                 return [_statustext(f"Rotor commands ignored: {why}", SEV_NOTICE)]
             return []
-        age = (self.t_us - int(msg.sample_time_us)) % UINT32_WRAP
-        if age >= _HALF_WRAP or age > self.p.command_timeout_s * 1e6 + 0.5:
+        if not self._fresh(msg.sample_time_us):
             self.stats.rotor_cmds_stale += 1
             return []
         vals = []
@@ -377,6 +385,9 @@ class FlightController:
             return []
         if not self.armed or self.failsafe:
             self.stats.joint_cmds_ignored += 1
+            return []
+        if not self._fresh(msg.sample_time_us):
+            self.stats.joint_cmds_stale += 1
             return []
         e = [float(x) for x in msg.joint_pos_cmd_rad]
         if not all(math.isfinite(x) for x in e):

@@ -195,6 +195,30 @@ def test_joint_commands_guarded_and_clipped(nominal):
     np.testing.assert_allclose(p.servos.goal, fc.joint_goal_rad, atol=p.servos.tick)
 
 
+def test_stale_joint_commands_are_dropped_like_stale_rotor_commands(nominal):
+    p, fc = make(nominal)
+    r = Runner(fc)
+    r.run(0.2)
+    r.handle(arm_cmd(True))
+    now_us = fc.t_us
+    timeout_us = round(fc.p.command_timeout_s * 1e6)
+    # from the FC's future, just older than the timeout, or from before a wrap: dropped
+    for st in (now_us + 2000, now_us - timeout_us - 1, now_us - (1 << 31)):
+        r.handle(wire(joint_position_cmd(1, 1, st % (1 << 32), [0.4, 0.2])))
+    assert fc.stats.joint_cmds_stale == 3 and fc.stats.joint_cmds_applied == 0
+    assert fc.joint_goal_rad is None
+    goal0 = list(p.servos.goal)
+    fc.step()
+    assert p.servos.goal == goal0
+    # exactly the timeout old, and the present sample time: applied
+    now_us = fc.t_us
+    r.handle(wire(joint_position_cmd(1, 1, now_us - timeout_us, [0.3, 0.1])))
+    np.testing.assert_allclose(fc.joint_goal_rad, [0.3, 0.1], rtol=1e-6)
+    r.handle(wire(joint_position_cmd(1, 1, now_us, [0.2, 0.1])))
+    np.testing.assert_allclose(fc.joint_goal_rad, [0.2, 0.1], rtol=1e-6)
+    assert fc.stats.joint_cmds_applied == 2 and fc.stats.joint_cmds_stale == 3
+
+
 def test_sensor_frames_rate_units_and_flags(nominal):
     p, fc = make(nominal, seed=4)
     r = Runner(fc)
