@@ -1,7 +1,8 @@
 """Flight-campaign parameter set (``params/campaigns/*.toml``): everything the companion process
 needs for one campaign — which vehicle, controller tuning, estimator, links and mocap files, the
-scheme, the mission's trajectory, take-off/landing and failsafe timeouts. The service reads one
-campaign file (``dsam-companion fly --campaign NAME``).
+scheme, the mission's trajectory, take-off/landing, the failsafe limits and the flight logs'
+rate and size limits. The service reads one campaign file (``dsam-companion fly --campaign NAME``).
+Every key is required (no defaults in code): a file that extends another inherits its keys.
 """
 
 from __future__ import annotations
@@ -38,6 +39,16 @@ class MissionParams(ParamsBase):
     max_takeoff_offset_m: float = spec(
         "float", gt=0.0, unit="m", doc="take-off refused farther from the start"
     )
+    landed_max_tilt_deg: float = spec(
+        "float",
+        gt=0.0,
+        le=45.0,
+        unit="deg",
+        doc="touchdown / landed only with the body z axis within this of world z",
+    )
+    spindown_s: float = spec(
+        "float", gt=0.0, le=10.0, unit="s", doc="touchdown: hover -> idle thrust ramp before the disarm"
+    )
 
 
 @dataclass(frozen=True)
@@ -58,6 +69,36 @@ class FailsafeParams(ParamsBase):
     )
     deadline_s: float = spec(
         "float", gt=0.0, le=1.0, unit="s", doc="a tick slower than this counts as a miss"
+    )
+    mocap_max_future_s: float = spec(
+        "float",
+        ge=0.0,
+        le=1.0,
+        unit="s",
+        doc="a pose captured later than its arrival plus this is rejected (a clock or spoofing fault)",
+    )
+    mocap_max_latency_s: float = spec(
+        "float",
+        gt=0.0,
+        le=5.0,
+        unit="s",
+        doc="a pose captured earlier than its arrival minus this is rejected (stale or replayed)",
+    )
+    crash_tilt_deg: float = spec(
+        "float",
+        gt=10.0,
+        le=180.0,
+        unit="deg",
+        doc="body z axis farther than this from world z in flight: crash, motors stopped",
+    )
+    deadline_window_s: float = spec(
+        "float", gt=0.0, le=10.0, unit="s", doc="window of the sustained deadline-miss failsafe"
+    )
+    max_deadline_miss_fraction: float = spec(
+        "float",
+        gt=0.0,
+        le=1.0,
+        doc="more of the window's ticks than this missed in flight: land",
     )
 
 
@@ -100,6 +141,34 @@ class ScheduleParams(ParamsBase):
 
 
 @dataclass(frozen=True)
+class LoggingParams(ParamsBase):
+    _section: ClassVar[str] = "logging"
+    idle_tick_rate_hz: float = spec(
+        "float",
+        gt=0.0,
+        le=1000.0,
+        unit="Hz",
+        doc="the per-tick log's rate while not armed (armed and in flight: every tick)",
+    )
+    max_run_mb: float = spec(
+        "float", ge=0.0, unit="MB", doc="one run's logs stop at this size (0: no limit)"
+    )
+    max_total_mb: float = spec(
+        "float",
+        ge=0.0,
+        unit="MB",
+        doc="retention: the oldest runs under the log root are deleted beyond this total (0: none)",
+    )
+
+    def check(self) -> None:
+        if 0.0 < self.max_total_mb < self.max_run_mb:
+            raise param_error(
+                self.key("max_total_mb"),
+                f"must be >= max_run_mb ({self.max_run_mb:g} MB) or 0 (got {self.max_total_mb:g})",
+            )
+
+
+@dataclass(frozen=True)
 class CampaignParams(ParamsBase):
     name: str = spec("str")
     description: str = spec("str")
@@ -117,10 +186,17 @@ class CampaignParams(ParamsBase):
     clock: ClockParams = section()
     telemetry: TelemetryParams = section()
     schedule: ScheduleParams = section()
+    logging: LoggingParams = section()
 
     def check(self) -> None:
         if self.mission.climb_speed_mps <= 0:
             raise param_error("mission.climb_speed_mps", "must be positive")
+        if self.mission.landed_max_tilt_deg >= self.failsafe.crash_tilt_deg:
+            raise param_error(
+                "mission.landed_max_tilt_deg",
+                f"must be below failsafe.crash_tilt_deg ({self.failsafe.crash_tilt_deg:g} deg), "
+                f"got {self.mission.landed_max_tilt_deg:g}",
+            )
 
 
 def load_campaign(name_or_path: str | Path) -> CampaignParams:
