@@ -110,6 +110,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="lockstep: wall seconds to wait for each LS_ACK (default %(default)s)",
     )
     ap.add_argument(
+        "--lockstep-resend",
+        type=_positive,
+        default=0.25,
+        help="lockstep: wall seconds after which a frame without its LS_ACK is sent again "
+        "(default %(default)s)",
+    )
+    ap.add_argument(
         "--connect-timeout",
         type=_positive,
         default=60.0,
@@ -232,6 +239,7 @@ def main(argv: list[str] | None = None) -> int:
         clock=args.clock,
         duration_s=args.duration,
         lockstep_timeout_s=args.lockstep_timeout,
+        lockstep_resend_s=args.lockstep_resend,
         connect_timeout_s=args.connect_timeout,
         wait_for_companion=args.wait_for_companion,
         require_mocap_subscriber=not args.no_mocap_wait,

@@ -18,6 +18,14 @@ Clock modes
     ``lockstep``: see :mod:`dsam_companion.io.lockstep` for the protocol. Simulated time
     advances one frame period per LS_ACK, and the commands sent before the LS_ACK of frame k
     act from t_k on (no compute latency); deterministic for a deterministic companion.
+    An LS_ACK counts only if it comes from the link's peer (``peer.system_id`` /
+    ``component_id`` of the link file, signed when signing is on) and names the waiting
+    frame's sample time: a spoofed or stale ACK cannot advance the simulation (counted in
+    ``lockstep_acks_foreign`` / ``lockstep_acks_other``). A frame whose ACK has not come
+    within ``lockstep_resend_s`` of wall time (a datagram lost, or a companion that dropped the
+    frame) is sent again, same ``sample_time_us`` and announcement, new MAVLink sequence
+    number, until ``lockstep_timeout_s``; counted in ``lockstep_resends``. The companion
+    answers a re-sent frame it has already ticked with the same ACK without ticking again.
 
 Mocap
     Every mocap sample the plant's mocap model delivers (``t_arrival_s`` reached in simulated
@@ -142,13 +150,14 @@ class ServerOptions:
     connect_timeout_s: float = 60.0  # wall clock, the handshake
     wait_for_companion: bool = False  # realtime: hold t = 0 until the handshake
     require_mocap_subscriber: bool = True  # the handshake waits for a Zenoh subscriber
+    lockstep_resend_s: float = 0.25  # wall clock: re-send a frame whose LS_ACK has not come
 
     def __post_init__(self) -> None:
         if self.clock not in ("realtime", "lockstep"):
             raise ValueError(f"clock must be 'realtime' or 'lockstep', got {self.clock!r}")
         if self.duration_s is not None and not (math.isfinite(self.duration_s) and self.duration_s > 0):
             raise ValueError(f"duration_s must be a positive number of seconds, got {self.duration_s!r}")
-        for name in ("lockstep_timeout_s", "connect_timeout_s"):
+        for name in ("lockstep_timeout_s", "connect_timeout_s", "lockstep_resend_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a positive number of seconds, got {v!r}")
@@ -164,6 +173,9 @@ class RunSummary:
     frames: int
     mocap_published: int
     slips: int = 0
+    lockstep_resends: int = 0  # sensor frames sent again for want of their LS_ACK
+    lockstep_acks_foreign: int = 0  # LS_ACKs from anyone but the link's peer (ignored)
+    lockstep_acks_other: int = 0  # the peer's LS_ACKs for another frame (late duplicates; ignored)
     lateness_ms: dict[str, float] = field(default_factory=dict)
     ack_wait_ms: dict[str, float] = field(default_factory=dict)
     fc: dict[str, int] = field(default_factory=dict)
@@ -222,6 +234,10 @@ class SitlServer:
         self._lateness: list[float] = []
         self._t_frame_sent = math.nan  # time.monotonic() when the last sensor frame was written
         self._ack_wait: list[float] = []
+        self._frame_msgs: tuple = ()  # lockstep: what went out for the waiting frame (to re-send)
+        self.lockstep_resends = 0
+        self.lockstep_acks_foreign = 0
+        self.lockstep_acks_other = 0
         self._fd = link.transport.fileno()
         self._truth = self._fc_ch = self._mocap_ch = None
         if flight_log is not None:
@@ -261,8 +277,10 @@ class SitlServer:
             if lockstep_mode and self._mocap_new:
                 self._mocap_new = False
                 announce = lockstep.mocap_announce_message(self.fc.t_us, self._newest_mocap)
-                self._send_together(announce, out.sensor)
+                self._frame_msgs = (announce, out.sensor)
+                self._send_together(*self._frame_msgs)
             else:
+                self._frame_msgs = (out.sensor,)
                 self.link.send(out.sensor)
             self._t_frame_sent = time.monotonic()
         # the rest once the frame is out: in real time a Zenoh put takes 0.2-1 ms of wall time
@@ -367,11 +385,34 @@ class SitlServer:
     # ------------------------------------------------------------------------------------------
     # clock modes
     # ------------------------------------------------------------------------------------------
+    def _from_peer(self, m) -> bool:
+        """The message comes from the link's peer (component 0 in the link file: any component),
+        signed if the link signs."""
+        p = self.link.params.peer
+        if m.get_srcSystem() != p.system_id or (
+            p.component_id != 0 and m.get_srcComponent() != p.component_id
+        ):
+            return False
+        return bool(getattr(m, "_signed", False)) or not self.link.codec.signing_enabled
+
+    def _resend_frame(self) -> None:
+        """The waiting frame again (and its mocap announcement): same content, new sequence."""
+        if not self._frame_msgs:
+            return
+        self.lockstep_resends += 1
+        if len(self._frame_msgs) > 1:
+            self._send_together(*self._frame_msgs)
+        else:
+            self.link.send(self._frame_msgs[0])
+
     def _wait_ack(self, sample_time_us: int) -> bool:
-        """Process the companion's messages in order until LS_ACK(sample_time_us). False if
-        stopped; raises LockstepTimeout."""
+        """Process the companion's messages in order until the peer's LS_ACK(sample_time_us),
+        re-sending the frame every ``lockstep_resend_s`` without one. False if stopped; raises
+        LockstepTimeout."""
         t0 = time.monotonic()
         deadline = t0 + self.options.lockstep_timeout_s
+        resend_s = self.options.lockstep_resend_s
+        next_resend = t0 + resend_s
         pending = self._pending
         while True:
             while pending:
@@ -379,7 +420,13 @@ class SitlServer:
                 r = lockstep.parse(m)
                 if r is None:
                     self.fcl.handle(m)
-                elif r[0] == "ack" and r[1] == sample_time_us:
+                elif r[0] != "ack":
+                    continue
+                elif not self._from_peer(m):
+                    self.lockstep_acks_foreign += 1
+                elif r[1] != sample_time_us:
+                    self.lockstep_acks_other += 1
+                else:
                     self._ack_wait.append((time.monotonic() - t0) * 1e3)
                     return True
             if self._stop:
@@ -388,10 +435,14 @@ class SitlServer:
             if now >= deadline:
                 raise LockstepTimeout(
                     f"lockstep: no LS_ACK for the sensor frame with sample_time_us={sample_time_us} "
-                    f"(t = {self.plant.t_s:.3f} s) within {self.options.lockstep_timeout_s:g} s; "
-                    "is the companion running in lockstep mode?"
+                    f"(t = {self.plant.t_s:.3f} s) within {self.options.lockstep_timeout_s:g} s "
+                    f"({self.lockstep_resends} re-sends in the run); is the companion running in lockstep mode?"
                 )
-            r, _, _ = select.select([self._fd], [], [], min(deadline - now, 0.2))
+            if now >= next_resend:
+                self._resend_frame()
+                next_resend = now + resend_s
+            wait = min(deadline, next_resend, now + 0.2) - now  # 0.2 s: the stop flag is read
+            r, _, _ = select.select([self._fd], [], [], max(0.0, wait))
             if r:
                 pending.extend(self.link.poll())
 
@@ -461,6 +512,9 @@ class SitlServer:
             frames=self.fc.stats.frames,
             mocap_published=self.mocap_published,
             slips=self.slips,
+            lockstep_resends=self.lockstep_resends,
+            lockstep_acks_foreign=self.lockstep_acks_foreign,
+            lockstep_acks_other=self.lockstep_acks_other,
             lateness_ms=_percentiles(self._lateness),
             ack_wait_ms=_percentiles(self._ack_wait),
             fc=self.fc.stats.as_dict(),
