@@ -150,9 +150,7 @@ class LoggingParams(ParamsBase):
         unit="Hz",
         doc="the per-tick log's rate while not armed (armed and in flight: every tick)",
     )
-    max_run_mb: float = spec(
-        "float", ge=0.0, unit="MB", doc="one run's logs stop at this size (0: no limit)"
-    )
+    max_run_mb: float = spec("float", ge=0.0, unit="MB", doc="one run's logs stop at this size (0: no limit)")
     max_total_mb: float = spec(
         "float",
         ge=0.0,

@@ -8,26 +8,54 @@ go into the EKF at their capture times and the deferred NMPC step runs or starts
 nothing of sockets: the runtime process and the tests feed it the same way.
 
 Commands are returned only in states that command the motors (armed on the ground: idle speed;
-flying: the scheme). A command with any non-finite number is never returned: it is replaced by
-the safe hover command for the current joint angles and reported.
+flying: the scheme; touchdown: the spin-down ramp to idle; crashed: zero, with
+``TickOutput.stop_motors`` asking the runtime to force the FC's disarm). A command with any
+non-finite number is never returned: it is replaced by the safe hover command for the current
+joint angles and reported.
+
+Between frames the runtime calls ``watch(t_s)`` every few milliseconds: the time-driven
+failsafes (FC link / IMU loss, mocap loss, the hold timeout) fire on the clock, not only when a
+frame comes. ``record_deadline`` feeds the sustained deadline-miss failsafe, ``fc_link_fault``
+reports an FC reboot or an unusable link. Mocap poses are aged from their arrival; a pose whose
+capture time is not plausible against its arrival is rejected and counted (``counters``), never
+fused. Every limit comes from the campaign (``CoreOptions.mission`` and ``.failsafe``).
 """
 
 from __future__ import annotations
 
+import collections
+import dataclasses
+import functools
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..config.campaign import FailsafeParams, MissionParams, load_campaign
 from ..config.controller import ControllerParams
 from ..config.estimation import EstimationParams
 from ..config.vehicle import VehicleParams
 from ..control.schemes import ControlInput, Scheme, build_scheme
-from ..estimation.ekf import ErrorStateEkf
+from ..estimation.ekf import ErrorStateEkf, MocapUpdate
 from ..model import DSAMModel
 from ..reference import ReferenceTable, min_jerk
 from .mission import Mission, Phase
-from .statemachine import Command, Event, FailsafeTimeouts, Health, Severity, State, StateMachine
+from .statemachine import (
+    FLYING,
+    Command,
+    Event,
+    FailsafeTimeouts,
+    Health,
+    Severity,
+    State,
+    StateMachine,
+)
+
+DEFAULT_CAMPAIGN = "sitl_eight"  # CoreOptions' defaults: this campaign's mission and failsafe
+_TAKEN = frozenset(
+    {MocapUpdate.ACCEPTED, MocapUpdate.INITIALIZED, MocapUpdate.REANCHORED, MocapUpdate.PENDING}
+)
+NMPC_CALLS_KEPT = 1024  # CompanionCore.nmpc_calls_s: the newest plans' call times
 
 
 def _finite(a) -> bool:
@@ -45,6 +73,7 @@ class FcSample:
     specific_force_body_mps2: np.ndarray
     rotor_speed_rad_s: np.ndarray
     joint_angle_rad: np.ndarray
+    fc_armed: bool | None = None  # the FC's ARMED flag of the frame (None: not known)
 
 
 @dataclass(slots=True)
@@ -62,6 +91,9 @@ class TickOutput:
     nmpc_solved: bool
     f_ext_world_n: np.ndarray
     diagnostics: object = None  # the scheme's Diagnostics of this tick (None outside flight)
+    # CRASHED: the runtime must force the FC's disarm (COMMAND_LONG ARM_DISARM param2 = 21196);
+    # True on every tick in CRASHED, so a refused or lost disarm is asked again
+    stop_motors: bool = False
 
 
 class JointTracker:
@@ -89,18 +121,54 @@ class JointTracker:
         self.eta_dot = self.eta_dot + (self.beta / dt) * r
 
 
+@functools.cache
+def _default_campaign():
+    return load_campaign(DEFAULT_CAMPAIGN)
+
+
+def default_mission() -> MissionParams:
+    """The mission parameters of ``params/campaigns/sitl_eight.toml``."""
+    return _default_campaign().mission
+
+
+def default_failsafe() -> FailsafeParams:
+    """The failsafe parameters of ``params/campaigns/sitl_eight.toml``."""
+    return _default_campaign().failsafe
+
+
+_MISSION_OVERRIDES = (
+    "idle_speed_rad_s",
+    "ground_z_m",
+    "spinup_s",
+    "climb_speed_mps",
+    "land_speed_mps",
+    "landed_height_m",
+    "max_takeoff_offset_m",
+)
+
+
 @dataclass
 class CoreOptions:
+    """How the core flies. ``mission`` and ``failsafe`` are the campaign's sections as loaded
+    (``campaign.mission``, ``campaign.failsafe``): every limit the core uses is read from them,
+    so no field of the campaign can be left behind. Their defaults are the sitl_eight campaign's.
+
+    The flat fields ``idle_speed_rad_s`` ... ``max_takeoff_offset_m`` and ``timeouts`` are
+    optional overrides (None: keep): given, they replace the matching fields of ``mission`` /
+    ``failsafe`` at construction (validated by the parameter rules)."""
+
     scheme: str = "nmpc-ff-cindi"
     coupling: str = "whole-body"
-    idle_speed_rad_s: float = 150.0
-    ground_z_m: float = 0.08  # base CoG height when resting on the landing gear (world z)
-    spinup_s: float = 1.0  # take-off: rotors ramp from idle to hover before the climb
-    climb_speed_mps: float = 0.4  # take-off: peak climb speed of the min-jerk climb
-    land_speed_mps: float = 0.4
-    landed_height_m: float = 0.015
-    max_takeoff_offset_m: float = 0.1
-    timeouts: FailsafeTimeouts = field(default_factory=FailsafeTimeouts)
+    mission: MissionParams = field(default_factory=default_mission)
+    failsafe: FailsafeParams = field(default_factory=default_failsafe)
+    idle_speed_rad_s: float | None = None
+    ground_z_m: float | None = None  # base CoG height when resting on the landing gear (world z)
+    spinup_s: float | None = None  # take-off: rotors ramp from idle to hover before the climb
+    climb_speed_mps: float | None = None  # take-off: peak climb speed of the min-jerk climb
+    land_speed_mps: float | None = None
+    landed_height_m: float | None = None
+    max_takeoff_offset_m: float | None = None
+    timeouts: FailsafeTimeouts | None = None
     # the NMPC tick's command goes out before the solve (Scheme.nmpc_after_command): the caller
     # calls after_command() once the tick's commands are sent
     nmpc_after_command: bool = True
@@ -111,6 +179,58 @@ class CoreOptions:
     # taken when it is, the tick never waits for it (Scheme.nmpc_wait_for_plan)
     nmpc_wait_for_plan: bool = True
     nmpc_kwargs: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        over = {k: getattr(self, k) for k in _MISSION_OVERRIDES if getattr(self, k) is not None}
+        if over:
+            self.mission = dataclasses.replace(self.mission, **over)
+        if self.timeouts is not None:
+            self.failsafe = dataclasses.replace(self.failsafe, **dataclasses.asdict(self.timeouts))
+
+
+class _DeadlineWindow:
+    """Ticks and deadline misses over the last ``window_s``: a ring of 16 time buckets with
+    running sums (O(1) per record). The fraction is 0 until records span the whole window."""
+
+    N = 16
+
+    def __init__(self, window_s: float):
+        self.width = window_s / self.N
+        self.window_s = window_s
+        self.reset()
+
+    def reset(self) -> None:
+        self.ticks = [0] * self.N
+        self.misses = [0] * self.N
+        self.n_ticks = self.n_misses = 0
+        self.bucket: int | None = None
+        self.t_first = math.nan
+
+    def record(self, t_s: float, missed: bool) -> float:
+        b = math.floor(t_s / self.width)
+        if self.bucket is None or b < self.bucket:  # first record, or the clock went back
+            self.reset()
+            self.bucket = b
+            self.t_first = t_s
+        elif b > self.bucket:
+            for k in range(self.bucket + 1, min(b, self.bucket + self.N) + 1):
+                i = k % self.N
+                self.n_ticks -= self.ticks[i]
+                self.n_misses -= self.misses[i]
+                self.ticks[i] = self.misses[i] = 0
+            self.bucket = b
+        i = b % self.N
+        self.ticks[i] += 1
+        self.n_ticks += 1
+        if missed:
+            self.misses[i] += 1
+            self.n_misses += 1
+        return self.fraction(t_s)
+
+    def fraction(self, t_s: float) -> float:
+        if self.bucket is None or not t_s - self.t_first >= self.window_s or self.n_ticks == 0:
+            return 0.0
+        return self.n_misses / self.n_ticks
 
 
 class CompanionCore:
@@ -123,19 +243,21 @@ class CompanionCore:
         options: CoreOptions | None = None,
     ):
         self.options = opt = options or CoreOptions()
+        m, fs = opt.mission, opt.failsafe
         self.vehicle = vehicle
+        self.estimation = estimation
         self.model = DSAMModel(vehicle)
         self.ekf = ErrorStateEkf(estimation, vehicle.gravity_mps2)
         self.joints = JointTracker()
-        self.sm = StateMachine(opt.timeouts)
+        self.sm = StateMachine(fs)
         self.mission = Mission(
             self.model,
             trajectory,
             controller.nmpc.horizon_steps,
             controller.nmpc.step_s,
-            climb_speed_mps=opt.climb_speed_mps,
-            land_speed_mps=opt.land_speed_mps,
-            ground_z_m=opt.ground_z_m,
+            climb_speed_mps=m.climb_speed_mps,
+            land_speed_mps=m.land_speed_mps,
+            ground_z_m=m.ground_z_m,
         )
         self.scheme: Scheme = build_scheme(
             opt.scheme,
@@ -148,31 +270,82 @@ class CompanionCore:
             nmpc_wait_for_plan=opt.nmpc_wait_for_plan,
             **opt.nmpc_kwargs,
         )
-        self._mocap: list = []
-        self._after_done = False  # after_command() ran since the last tick
-        self._t_imu: float = -math.inf
-        self._t_mocap: float = -math.inf
-        self._t_joint: float = -math.inf
-        self._prev_state = self.sm.state
-        self._spinup_until = -math.inf
-        self._spinup_from = 0.0
+        self._cos_crash = math.cos(math.radians(fs.crash_tilt_deg))
+        self._cos_landed = math.cos(math.radians(m.landed_max_tilt_deg))
+        self._deadlines = _DeadlineWindow(fs.deadline_window_s)
         self._w_hover = self.model.hover_rotor_speeds(np.zeros(2))
-        self._last_rotors = np.zeros(4)
+        # counted inputs the core did not use as given (mocap_<MocapUpdate> for every pose the
+        # estimator was offered; rejected frames)
+        self.counters: dict[str, int] = {
+            "mocap_rejected_time": 0,
+            "mocap_rejected_nonfinite": 0,
+            "frames_rejected_time": 0,
+            "fc_link_faults": 0,
+            **{f"mocap_{u.value}": 0 for u in MocapUpdate},
+        }
         self._events_sent = 0
         self.dropped_commands = 0
         self.skipped_frames = 0
         self.ticks = 0
-        self._t_last_tick = -math.inf
-        self.health: Health | None = None  # of the last tick
         self._solves_seen = 0
         self.last_nmpc_solve_s = math.nan  # the solver's wall time for the newest plan
-        self.nmpc_calls_s: list[tuple[float, float]] = []  # per plan: compiled call wall, CPU (s)
+        # per plan: compiled call wall, CPU (s), the newest NMPC_CALLS_KEPT
+        self.nmpc_calls_s: collections.deque[tuple[float, float]] = collections.deque(maxlen=NMPC_CALLS_KEPT)
+        self._restart_inputs()
+        self._prev_state = self.sm.state
+
+    def _restart_inputs(self) -> None:
+        """Forget every input and its time (start, or an FC reboot whose clock restarts)."""
+        self._mocap: list = []  # (reading, arrival time on the FC clock)
+        self._after_done = False  # after_command() ran since the last tick
+        self._t_imu: float = -math.inf
+        self._t_mocap: float = -math.inf  # arrival of the newest pose the estimator took
+        self._t_joint: float = -math.inf
+        self._t_last_tick = -math.inf
+        self._fc_armed: bool | None = None
+        self._spinup_until = -math.inf
+        self._spinup_from = 0.0
+        self._spindown_from = -math.inf
+        self._spindown_w2 = self._w_hover**2
+        self._last_rotors = np.zeros(4)
+        self._last_cmd = np.zeros(4)
+        self._tilt_deg = 0.0
+        self._miss_fraction = 0.0
+        self._deadlines.reset()
+        self.health: Health | None = None  # of the last tick or watch
 
     # -- inputs -----------------------------------------------------------------------------------
-    def on_mocap(self, reading) -> None:
-        """A pose (``t_capture_s`` on the FC clock, ``occluded``, ``p_world_m``, ``q_wxyz``);
-        fused by the next ``after_command`` (or the next tick, for a caller that never calls it)."""
-        self._mocap.append(reading)
+    def on_mocap(self, reading, t_arrival_s: float | None = None) -> None:
+        """A pose (``t_capture_s`` on the FC clock, ``occluded``, ``p_world_m``, ``q_wxyz``) that
+        arrived at ``t_arrival_s`` (FC clock; None: at its capture time, for in-process callers);
+        fused by the next ``after_command`` (or the next tick, for a caller that never calls it).
+
+        Rejected and counted, never fused: a non-finite capture or arrival time or pose
+        (``counters["mocap_rejected_nonfinite"]``); a capture time later than the arrival plus
+        ``failsafe.mocap_max_future_s``, earlier than the arrival minus
+        ``failsafe.mocap_max_latency_s``, or (whatever the arrival) later than the newest frame
+        plus ``mocap_max_future_s + imu_timeout_s`` (``counters["mocap_rejected_time"]``)."""
+        fs = self.options.failsafe
+        try:
+            tc = float(reading.t_capture_s)
+            ta = tc if t_arrival_s is None else float(t_arrival_s)
+            occluded = bool(reading.occluded)
+            ok = math.isfinite(tc) and math.isfinite(ta)
+            if ok and not occluded:
+                ok = _finite(reading.p_world_m) and _finite(reading.q_wxyz)
+        except (AttributeError, TypeError, ValueError):
+            ok = False
+        if not ok:
+            self.counters["mocap_rejected_nonfinite"] += 1
+            return
+        if (
+            tc > ta + fs.mocap_max_future_s
+            or tc < ta - fs.mocap_max_latency_s
+            or tc > self._t_last_tick + fs.mocap_max_future_s + fs.imu_timeout_s
+        ):
+            self.counters["mocap_rejected_time"] += 1
+            return
+        self._mocap.append((reading, ta))
 
     def command(self, t_s: float, cmd: Command) -> tuple[bool, str]:
         """An operator command; refused (with the reason) where the state machine or the
@@ -180,15 +353,96 @@ class CompanionCore:
         if cmd is Command.TAKEOFF and self.ekf.initialized:
             p = self.ekf.output().p_b_world
             d = float(np.hypot(*(p[0:2] - self.mission.start_x[0:2])))
-            if d > self.options.max_takeoff_offset_m:
+            lim = self.options.mission.max_takeoff_offset_m
+            if d > lim:
                 return False, (
                     f"refusing take-off: the vehicle is {d:.2f} m (horizontally) from the trajectory's start; "
-                    f"place it within {self.options.max_takeoff_offset_m:g} m"
+                    f"place it within {lim:g} m"
                 )
         ok, why = self.sm.command(t_s, cmd)
         if ok:
             self._on_state_change(t_s)
         return ok, why
+
+    # -- the clock, faults ------------------------------------------------------------------------
+    def watch(self, t_s: float) -> list[Event]:
+        """Evaluate every failsafe at ``t_s`` (FC clock; the runtime's estimate when no frame
+        came) without a frame: FC link / IMU loss, mocap loss and the hold timeout on the sample
+        ages at ``t_s``; estimator health, tracking error, tilt and the deadline window as of the
+        last tick (they change only with frames). Returns the events recorded since the last
+        tick or watch (not returned again). Never raises."""
+        try:
+            t = float(t_s)
+            if not math.isfinite(t):
+                return []
+            h = self.health
+            health = Health(
+                imu_age_s=t - self._t_imu,
+                mocap_age_s=t - self._t_mocap,
+                joints_age_s=t - self._t_joint,
+                estimator_converged=h.estimator_converged if h is not None else False,
+                estimator_diverged=h.estimator_diverged if h is not None else False,
+                tracking_error_m=h.tracking_error_m if h is not None else 0.0,
+                tilt_deg=self._tilt_deg,
+                deadline_miss_fraction=self._miss_fraction,
+                fc_armed=self._fc_armed,
+            )
+            self.health = health
+            self.sm.update(t, health)
+            self._on_state_change(t)
+            return self._new_events()
+        except Exception as e:  # a failsafe check must never take the runtime down
+            try:
+                self.sm.report(
+                    float(t_s) if isinstance(t_s, (int, float)) else math.nan,
+                    Severity.ERROR,
+                    f"watch failed: {type(e).__name__}: {e}",
+                )
+                return self._new_events()
+            except Exception:
+                return []
+
+    def record_deadline(self, t_s: float, missed: bool) -> None:
+        """One real-time tick at ``t_s`` (FC clock) and whether it missed its deadline (the
+        runtime calls it per tick in real time, never in lockstep). More than
+        ``failsafe.max_deadline_miss_fraction`` of the ticks of the last
+        ``failsafe.deadline_window_s`` missed, in flight: land (one CRITICAL event, with the
+        next tick's or watch's events)."""
+        t = float(t_s)
+        if not math.isfinite(t):
+            return
+        self._miss_fraction = f = self._deadlines.record(t, bool(missed))
+        if f > self.options.failsafe.max_deadline_miss_fraction and self.sm.state in FLYING:
+            h = self.health
+            if h is not None:
+                h.deadline_miss_fraction = f
+                self.sm.update(t, h)
+                self._on_state_change(t)
+
+    def fc_link_fault(self, t_s: float, why: str) -> None:
+        """The FC's sample clock was reset (an FC reboot) or its link is unusable. Armed:
+        FC_FAILSAFE with the reason (the FC's own failsafe flies; the core sends nothing); on
+        the ground: BOOT. Either way the estimator, the joint tracker and every input time start
+        again from the next frames (their times may restart from 0)."""
+        self.counters["fc_link_faults"] += 1
+        t = float(t_s) if isinstance(t_s, (int, float)) and math.isfinite(t_s) else self._t_last_tick
+        self.sm.fc_link_fault(t, str(why))
+        self.ekf = ErrorStateEkf(self.estimation, self.vehicle.gravity_mps2)
+        self.joints = JointTracker()
+        self.scheme.reset()
+        self._restart_inputs()
+        self._prev_state = self.sm.state
+
+    def active_causes(self) -> set[str]:
+        """The failsafe causes in force (for DSAM_CONTROLLER_STATUS.failsafe_flags), names from
+        {"mocap_lost", "estimator_diverged", "tracking_error", "crash", "deadline_sustained",
+        "fc_link"}: the cause of the current failsafe state and every condition that holds."""
+        return self.sm.active_causes(self.health)
+
+    def _new_events(self) -> list[Event]:
+        events = self.sm.events_since(self._events_sent)
+        self._events_sent = self.sm.events_total
+        return events
 
     # -- helpers ----------------------------------------------------------------------------------
     def _estimate(self, out=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -205,15 +459,19 @@ class CompanionCore:
         if new is self._prev_state:
             return
         self._prev_state = new
+        if new is State.TOUCHDOWN:  # the spin-down starts from the last command
+            self._spindown_from = t_s
+            self._spindown_w2 = np.square(self._last_cmd) if _finite(self._last_cmd) else self._w_hover**2
         if not self.ekf.initialized:
             return
         q, v, _, _ = self._estimate()
         x = self._x17(q, v)
         if new is State.TAKEOFF:
             self.scheme.reset()
-            self._spinup_until = t_s + self.options.spinup_s
+            spinup = self.options.mission.spinup_s
+            self._spinup_until = t_s + spinup
             self._spinup_from = t_s
-            self.mission.takeoff(t_s + self.options.spinup_s, x)
+            self.mission.takeoff(t_s + spinup, x)
         elif new is State.HOVER:
             self.mission.hover(t_s, x if self.mission.phase is Phase.HOLD else None)
         elif new is State.TRAJECTORY:
@@ -270,12 +528,32 @@ class CompanionCore:
             self._fuse_mocap()
 
     def _fuse_mocap(self) -> None:
-        for m in self._mocap:
-            if not m.occluded:
-                res = self.ekf.update_mocap(m.t_capture_s, m.p_world_m, m.q_wxyz)
-                if res.value in ("accepted", "initialized", "reanchored", "pending"):
-                    self._t_mocap = max(self._t_mocap, m.t_capture_s)
+        """The buffered poses into the EKF; every result counted. The mocap age is measured from
+        the arrival of the newest pose the estimator took (accepted, initialized, re-anchored,
+        or pending: captured after the newest IMU sample, within the capture-time check)."""
+        c = self.counters
+        for m, ta in self._mocap:
+            if m.occluded:
+                c["mocap_occluded"] += 1
+                continue
+            res = self.ekf.update_mocap(m.t_capture_s, m.p_world_m, m.q_wxyz)
+            c["mocap_" + res.value] += 1
+            if res in _TAKEN and ta > self._t_mocap:
+                self._t_mocap = ta
         self._mocap.clear()
+
+    def _frame_time(self, s: FcSample) -> float | None:
+        """The frame's time, or None (counted) when it is not finite or not after the last
+        tick's: such a frame is not ticked on (the runtime reports a reset FC clock as a link
+        fault)."""
+        try:
+            t = float(s.t_s)
+        except (TypeError, ValueError):
+            t = math.nan
+        if not math.isfinite(t) or t <= self._t_last_tick:
+            self.counters["frames_rejected_time"] += 1
+            return None
+        return t
 
     def absorb(self, s: FcSample) -> None:
         """A frame that arrived too late to be ticked on (a newer one is waiting): its IMU sample
@@ -287,16 +565,45 @@ class CompanionCore:
         skipped frame holds the last command one period longer, i.e. adds actuation delay, and
         the rotor-speed history counted in ticks (``filters.rotor_speed_delay_ticks``) then
         lengthens with it; on the frame clock it does not."""
-        t = float(s.t_s)
+        t = self._frame_time(s)
+        if t is None:
+            return
         if self.ekf.predict(t, s.gyro_body_rad_s, s.specific_force_body_mps2):
             self._t_imu = t
         if _finite(s.joint_angle_rad):
             self.joints.update(t, np.asarray(s.joint_angle_rad, dtype=float))
             self._t_joint = t
+        if s.fc_armed is not None:
+            self._fc_armed = bool(s.fc_armed)
         self.skipped_frames += 1
 
+    def _idle_output(self, t: float) -> TickOutput:
+        """No control this frame (a rejected frame time): nothing to send."""
+        q, v = np.r_[np.zeros(3), 1.0, np.zeros(5)], np.zeros(8)
+        if self.ekf.initialized:
+            q, v, _, _ = self._estimate()
+        p_e_ref, n_e_ref = self.mission.ee_reference_now(t)
+        state = self.sm.state
+        return TickOutput(
+            t_s=t,
+            state=state,
+            rotor_speed_cmd_rad_s=np.zeros(4) if state is State.CRASHED else None,
+            joint_cmd_rad=None,
+            events=self._new_events(),
+            q_est=q,
+            v_est=v,
+            p_e_ref_world_m=p_e_ref,
+            n_e_ref_world=n_e_ref,
+            nmpc_ok=False,
+            nmpc_solved=False,
+            f_ext_world_n=np.zeros(3),
+            stop_motors=state is State.CRASHED,
+        )
+
     def tick(self, s: FcSample) -> TickOutput:
-        t = float(s.t_s)
+        t = self._frame_time(s)
+        if t is None:
+            return self._idle_output(self._t_last_tick)
         self.ticks += 1
         self._t_last_tick = t
         if self.ekf.predict(t, s.gyro_body_rad_s, s.specific_force_body_mps2):
@@ -309,14 +616,24 @@ class CompanionCore:
             self._t_joint = t
         if _finite(s.rotor_speed_rad_s):
             self._last_rotors = np.asarray(s.rotor_speed_rad_s, dtype=float)
+        if s.fc_armed is not None:
+            self._fc_armed = bool(s.fc_armed)
 
         out = self.ekf.output() if self.ekf.initialized else None
+        mi = self.options.mission
         landed = False
         q = v = None
         tracking = 0.0
         if out is not None:
             q, v, f_corr, gyro_corr = self._estimate(out)
-            landed = q[2] <= self.mission.ground_z_m + self.options.landed_height_m and abs(v[2]) < 0.1
+            qx, qy = float(q[4]), float(q[5])
+            cos_tilt = 1.0 - 2.0 * (qx * qx + qy * qy)  # body z . world z
+            self._tilt_deg = math.degrees(math.acos(min(1.0, max(-1.0, cos_tilt))))
+            landed = (
+                q[2] <= self.mission.ground_z_m + mi.landed_height_m
+                and abs(v[2]) < 0.1
+                and cos_tilt >= self._cos_landed
+            )
             if self.sm.flying:
                 tracking = float(np.linalg.norm(q[0:3] - self.mission.base_reference_now(t)))
         health = Health(
@@ -326,6 +643,9 @@ class CompanionCore:
             estimator_converged=bool(out is not None and out.converged),
             estimator_diverged=bool(out is not None and not out.healthy),
             tracking_error_m=tracking,
+            tilt_deg=self._tilt_deg,
+            deadline_miss_fraction=self._miss_fraction,
+            fc_armed=self._fc_armed,
         )
         self.health = health
         self.sm.update(
@@ -334,6 +654,7 @@ class CompanionCore:
             takeoff_done=self.mission.vertical_done(t) and self.mission.phase is Phase.TAKEOFF,
             trajectory_done=self.mission.trajectory_done(t),
             landed=landed and self.mission.vertical_done(t) and self.mission.phase is Phase.LAND,
+            spun_down=t - self._spindown_from >= mi.spindown_s,
         )
         self._on_state_change(t)
 
@@ -345,8 +666,15 @@ class CompanionCore:
         if q is None:
             q, v = np.r_[np.zeros(3), 1.0, np.zeros(5)], np.zeros(8)
         if state is State.ARMED:
-            rotor_cmd = np.full(4, self.options.idle_speed_rad_s)
+            rotor_cmd = np.full(4, mi.idle_speed_rad_s)
             joint_cmd = np.clip(q[7:9], self.vehicle.arm.joint_min_rad, self.vehicle.arm.joint_max_rad)
+        elif state is State.TOUCHDOWN:  # min-jerk in thrust from the last command down to idle
+            a = min_jerk((t - self._spindown_from) / mi.spindown_s)
+            w0 = mi.idle_speed_rad_s
+            rotor_cmd = np.sqrt(np.maximum(self._spindown_w2 + a * (w0 * w0 - self._spindown_w2), 0.0))
+            joint_cmd = np.clip(q[7:9], self.vehicle.arm.joint_min_rad, self.vehicle.arm.joint_max_rad)
+        elif state is State.CRASHED:
+            rotor_cmd = np.zeros(4)
         elif self.sm.flying and out is not None:
             ci = ControlInput(
                 q=q,
@@ -359,27 +687,27 @@ class CompanionCore:
             rotor_cmd, joint_cmd = cmd.rotor_speeds_rad_s, cmd.joint_positions_rad
             if t < self._spinup_until:  # spin-up on the ground: the scheme runs (filters warm) but
                 # the rotors follow a min-jerk ramp in thrust from idle to the hover speeds
-                a = min_jerk((t - self._spinup_from) / self.options.spinup_s)
-                w0 = self.options.idle_speed_rad_s
+                a = min_jerk((t - self._spinup_from) / mi.spinup_s)
+                w0 = mi.idle_speed_rad_s
                 rotor_cmd = np.sqrt(w0 * w0 + a * (self._w_hover**2 - w0 * w0))
                 joint_cmd = np.clip(q[7:9], self.vehicle.arm.joint_min_rad, self.vehicle.arm.joint_max_rad)
             d = diag = cmd.diagnostics
             nmpc_ok, nmpc_solved = bool(d.nmpc_ok), bool(d.nmpc_solved)
             f_ext = d.wrench.force_world_n
             self._check_new_plan(t)
-        if rotor_cmd is not None and not (_finite(rotor_cmd) and _finite(joint_cmd)):
+        if rotor_cmd is not None and not (_finite(rotor_cmd) and (joint_cmd is None or _finite(joint_cmd))):
             self.dropped_commands += 1
             self.sm.report(t, Severity.ERROR, "non-finite command replaced by the hover command")
             rotor_cmd, joint_cmd = self._safe_command(q)
+        if rotor_cmd is not None:
+            self._last_cmd = rotor_cmd
         p_e_ref, n_e_ref = self.mission.ee_reference_now(t)
-        events = self.sm.events[self._events_sent :]
-        self._events_sent = len(self.sm.events)
         return TickOutput(
             t_s=t,
             state=state,
             rotor_speed_cmd_rad_s=rotor_cmd,
             joint_cmd_rad=joint_cmd,
-            events=events,
+            events=self._new_events(),
             q_est=q,
             v_est=v,
             p_e_ref_world_m=p_e_ref,
@@ -388,4 +716,5 @@ class CompanionCore:
             nmpc_solved=nmpc_solved,
             f_ext_world_n=f_ext,
             diagnostics=diag,
+            stop_motors=state is State.CRASHED,
         )

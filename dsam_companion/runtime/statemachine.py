@@ -21,7 +21,9 @@ a severity, reported over STATUSTEXT by the runtime):
 
 from __future__ import annotations
 
+import collections
 import enum
+import itertools
 from dataclasses import dataclass, field
 
 
@@ -37,9 +39,26 @@ class State(enum.Enum):
     LAND = "land"
     DISARMED = "disarmed"
     FC_FAILSAFE = "fc_failsafe"
+    TOUCHDOWN = "touchdown"
+    CRASHED = "crashed"
 
 
-FLYING = {State.TAKEOFF, State.HOVER, State.TRAJECTORY, State.HOLD, State.LAND}
+# airborne: the control scheme flies the vehicle
+FLYING = frozenset({State.TAKEOFF, State.HOVER, State.TRAJECTORY, State.HOLD, State.LAND})
+# the states in which a failsafe may still land the vehicle (LAND itself is landing already)
+_LANDABLE = frozenset({State.TAKEOFF, State.HOVER, State.TRAJECTORY, State.HOLD})
+# the companion commands the rotors (idle on the ground, the scheme in flight, the spin-down at
+# touchdown, zero when crashed)
+COMMANDING = FLYING | {State.ARMED, State.TOUCHDOWN, State.CRASHED}
+# the vehicle is (or may still be) armed: the flight controller has been told to arm and has
+# not been seen to disarm
+ARMED_STATES = COMMANDING | {State.FC_FAILSAFE}
+# the flight-controller link must be alive: a lost IMU stream here is an FC failsafe
+_LINK_NEEDED = FLYING | {State.ARMED, State.TOUCHDOWN}
+
+CAUSES = frozenset(
+    {"mocap_lost", "estimator_diverged", "tracking_error", "crash", "deadline_sustained", "fc_link"}
+)
 
 
 class Command(enum.Enum):
@@ -78,32 +97,58 @@ class Health:
     estimator_converged: bool
     estimator_diverged: bool = False
     tracking_error_m: float = 0.0  # |estimated base position - mission reference| in flight
+    tilt_deg: float = 0.0  # estimated angle between the body z axis and world z
+    deadline_miss_fraction: float = 0.0  # of the ticks over the last deadline_window_s
+    fc_armed: bool | None = None  # the flight controller's own armed flag (None: not known)
 
 
 @dataclass(frozen=True)
 class FailsafeTimeouts:
+    """The state machine's limits (the campaign's ``FailsafeParams`` has the same fields and
+    more; either can be given to :class:`StateMachine`)."""
+
     mocap_timeout_s: float = 0.5
     hold_timeout_s: float = 2.0
     imu_timeout_s: float = 0.05
     joints_timeout_s: float = 0.2
     max_tracking_error_m: float = 0.5
+    crash_tilt_deg: float = 60.0
+    max_deadline_miss_fraction: float = 0.3
+
+
+EVENTS_KEPT = 256  # StateMachine.events keeps the newest ones; events_total counts them all
 
 
 @dataclass
 class StateMachine:
     timeouts: FailsafeTimeouts = field(default_factory=FailsafeTimeouts)
     state: State = State.BOOT
-    events: list[Event] = field(default_factory=list)
+    events: collections.deque = field(default_factory=lambda: collections.deque(maxlen=EVENTS_KEPT))
+    events_total: int = 0  # every event ever recorded (events holds the newest EVENTS_KEPT)
     entered_s: float = 0.0
+    cause: str | None = None  # the failsafe that put the machine in its state (one of CAUSES)
     _hold_since_s: float | None = None
 
     # -- helpers ------------------------------------------------------------------------------
-    def _go(self, t_s: float, new: State, severity: Severity, why: str) -> None:
+    def _event(self, ev: Event) -> None:
+        self.events.append(ev)
+        self.events_total += 1
+
+    def events_since(self, seen: int) -> list[Event]:
+        """The events recorded after the first ``seen`` (of ``events_total``), as far as they
+        are still kept."""
+        n = min(self.events_total - seen, len(self.events))
+        if n <= 0:
+            return []
+        return list(itertools.islice(self.events, len(self.events) - n, None))
+
+    def _go(self, t_s: float, new: State, severity: Severity, why: str, cause: str | None = None) -> None:
         if new is self.state:
             return
-        self.events.append(Event(t_s, severity, f"{self.state.value} -> {new.value}: {why}"))
+        self._event(Event(t_s, severity, f"{self.state.value} -> {new.value}: {why}"))
         self.state = new
         self.entered_s = t_s
+        self.cause = cause
         if new is not State.HOLD:
             self._hold_since_s = None
 
@@ -117,12 +162,44 @@ class StateMachine:
 
     @property
     def flying(self) -> bool:
+        """Airborne under the control scheme (take-off to landing)."""
         return self.state in FLYING
 
     @property
     def sends_commands(self) -> bool:
-        """Whether the runtime should send rotor commands in this state."""
-        return self.state in FLYING or self.state is State.ARMED
+        """Whether the runtime should send rotor commands in this state (idle when armed on the
+        ground, the scheme in flight, the spin-down at touchdown, zero when crashed)."""
+        return self.state in COMMANDING
+
+    @property
+    def armed(self) -> bool:
+        """The vehicle is, or may still be, armed (FC_FAILSAFE: until the FC says it disarmed)."""
+        return self.state in ARMED_STATES
+
+    def active_causes(self, h: Health | None) -> set[str]:
+        """The failsafe causes in force now (names from :data:`CAUSES`): the one that put the
+        machine in its state, and every condition that holds in the latest health."""
+        out = {self.cause} if self.cause is not None else set()
+        s = self.state
+        if s is State.CRASHED:
+            out.add("crash")
+        if s is State.FC_FAILSAFE:
+            out.add("fc_link")
+        if h is None:
+            return out
+        to = self.timeouts
+        if s in _LINK_NEEDED and h.imu_age_s > to.imu_timeout_s:
+            out.add("fc_link")
+        if s in FLYING:
+            if h.mocap_age_s > to.mocap_timeout_s:
+                out.add("mocap_lost")
+            if h.tracking_error_m > to.max_tracking_error_m:
+                out.add("tracking_error")
+            if h.deadline_miss_fraction > to.max_deadline_miss_fraction:
+                out.add("deadline_sustained")
+        if h.estimator_diverged and s in ARMED_STATES:
+            out.add("estimator_diverged")
+        return out
 
     # -- operator -----------------------------------------------------------------------------
     def command(self, t_s: float, cmd: Command) -> tuple[bool, str]:
@@ -136,6 +213,9 @@ class StateMachine:
             if s in (State.ARMED, State.DISARMED, State.READY, State.SENSORS_ALIVE, State.BOOT):
                 self._go(t_s, State.DISARMED, Severity.NOTICE, "disarmed by operator")
                 return True, "disarmed"
+            if s in (State.CRASHED, State.FC_FAILSAFE):
+                self._go(t_s, State.DISARMED, Severity.WARNING, f"disarmed by operator after {s.value}")
+                return True, "disarmed"
             return False, f"refusing to disarm in flight (state {s.value}); use land or abort"
         if cmd is Command.TAKEOFF:
             if s is State.ARMED:
@@ -148,12 +228,12 @@ class StateMachine:
                 return True, "trajectory started"
             return False, f"cannot start the trajectory in state {s.value} (needs hover)"
         if cmd is Command.LAND:
-            if s in (State.TAKEOFF, State.HOVER, State.TRAJECTORY, State.HOLD):
+            if s in _LANDABLE:
                 self._go(t_s, State.LAND, Severity.INFO, "landing by operator")
                 return True, "landing"
             return False, f"cannot land in state {s.value}"
         if cmd is Command.ABORT:
-            if s in (State.TAKEOFF, State.HOVER, State.TRAJECTORY, State.HOLD):
+            if s in _LANDABLE:
                 self._go(t_s, State.LAND, Severity.WARNING, "operator abort: landing")
                 return True, "aborting: landing"
             if s is State.ARMED:
@@ -161,6 +241,37 @@ class StateMachine:
                 return True, "aborted: disarmed"
             return False, f"nothing to abort in state {s.value}"
         raise ValueError(f"unknown command {cmd!r}")
+
+    # -- faults reported by the core ----------------------------------------------------------
+    def fc_link_fault(self, t_s: float, why: str) -> bool:
+        """The flight controller rebooted or its link is unusable. Armed: FC_FAILSAFE (the FC's
+        own failsafe flies); on the ground: BOOT (start again from the next frames). CRASHED
+        and FC_FAILSAFE stay. True when the machine went to BOOT."""
+        s = self.state
+        if s in (State.CRASHED, State.FC_FAILSAFE):
+            self._event(Event(t_s, Severity.CRITICAL, f"flight-controller link fault in {s.value}: {why}"))
+            return False
+        if s in _LINK_NEEDED:
+            self._go(
+                t_s,
+                State.FC_FAILSAFE,
+                Severity.CRITICAL,
+                f"flight-controller link fault ({why}): commands stopped, flight controller failsafe",
+                "fc_link",
+            )
+            return False
+        self._event(
+            Event(
+                t_s,
+                Severity.WARNING,
+                f"{s.value} -> {State.BOOT.value}: flight-controller link fault ({why}): restarting",
+            )
+        )
+        self.state = State.BOOT
+        self.entered_s = t_s
+        self.cause = None
+        self._hold_since_s = None
+        return True
 
     # -- periodic -----------------------------------------------------------------------------
     def update(
@@ -171,29 +282,56 @@ class StateMachine:
         takeoff_done: bool = False,
         trajectory_done: bool = False,
         landed: bool = False,
+        spun_down: bool = False,
     ) -> State:
+        """Advance on the health at ``t_s``. ``landed``: in LAND, the vehicle is down (height,
+        vertical speed and tilt) and the landing reference has reached the ground -> TOUCHDOWN;
+        ``spun_down``: in TOUCHDOWN, the rotors are at idle -> DISARMED."""
         s = self.state
         to = self.timeouts
-        if s in FLYING and h.imu_age_s > to.imu_timeout_s:
+        if s in FLYING or s is State.TOUCHDOWN:
+            if h.tilt_deg > to.crash_tilt_deg:
+                self._go(
+                    t_s,
+                    State.CRASHED,
+                    Severity.EMERGENCY,
+                    f"tilt {h.tilt_deg:.0f} deg beyond {to.crash_tilt_deg:g} deg: crash, motors stopped",
+                    "crash",
+                )
+                return self.state
+        if s in _LINK_NEEDED and h.imu_age_s > to.imu_timeout_s:
             self._go(
                 t_s,
                 State.FC_FAILSAFE,
                 Severity.CRITICAL,
                 f"IMU lost for {h.imu_age_s:.3f} s: commands stopped, flight controller failsafe",
+                "fc_link",
             )
             return self.state
-        if s in (State.TAKEOFF, State.HOVER, State.TRAJECTORY, State.HOLD) and h.estimator_diverged:
-            self._go(t_s, State.LAND, Severity.CRITICAL, "estimator diverged: landing")
+        if s is State.FC_FAILSAFE:
+            if h.fc_armed is False and h.imu_age_s <= to.imu_timeout_s:
+                self._go(t_s, State.DISARMED, Severity.NOTICE, "flight controller landed and disarmed")
             return self.state
-        if (
-            s in (State.TAKEOFF, State.HOVER, State.TRAJECTORY, State.HOLD)
-            and h.tracking_error_m > to.max_tracking_error_m
-        ):
+        if s in _LANDABLE and h.estimator_diverged:
+            self._go(t_s, State.LAND, Severity.CRITICAL, "estimator diverged: landing", "estimator_diverged")
+            return self.state
+        if s in _LANDABLE and h.tracking_error_m > to.max_tracking_error_m:
             self._go(
                 t_s,
                 State.LAND,
                 Severity.CRITICAL,
                 f"vehicle {h.tracking_error_m:.2f} m from its reference (limit {to.max_tracking_error_m:g} m): landing",
+                "tracking_error",
+            )
+            return self.state
+        if s in _LANDABLE and h.deadline_miss_fraction > to.max_deadline_miss_fraction:
+            self._go(
+                t_s,
+                State.LAND,
+                Severity.CRITICAL,
+                f"{100 * h.deadline_miss_fraction:.0f} % of the ticks missed their deadline "
+                f"(limit {100 * to.max_deadline_miss_fraction:g} %): landing",
+                "deadline_sustained",
             )
             return self.state
         if s is State.BOOT and self._sensors_alive(h):
@@ -207,7 +345,11 @@ class StateMachine:
             self._go(t_s, State.SENSORS_ALIVE, Severity.WARNING, "sensors or estimator no longer ready")
         elif s in (State.TAKEOFF, State.HOVER, State.TRAJECTORY) and h.mocap_age_s > to.mocap_timeout_s:
             self._go(
-                t_s, State.HOLD, Severity.WARNING, f"mocap lost for {h.mocap_age_s:.2f} s: holding on IMU"
+                t_s,
+                State.HOLD,
+                Severity.WARNING,
+                f"mocap lost for {h.mocap_age_s:.2f} s: holding on IMU",
+                "mocap_lost",
             )
             self._hold_since_s = t_s
         elif s is State.HOLD:
@@ -219,15 +361,18 @@ class StateMachine:
                     State.LAND,
                     Severity.CRITICAL,
                     f"mocap still lost after {to.hold_timeout_s:g} s hold: landing",
+                    "mocap_lost",
                 )
         elif s is State.TAKEOFF and takeoff_done:
             self._go(t_s, State.HOVER, Severity.INFO, "take-off complete: hovering")
         elif s is State.TRAJECTORY and trajectory_done:
             self._go(t_s, State.HOVER, Severity.INFO, "trajectory complete: hovering")
         elif s is State.LAND and landed:
-            self._go(t_s, State.DISARMED, Severity.NOTICE, "landed: disarmed")
+            self._go(t_s, State.TOUCHDOWN, Severity.NOTICE, "touchdown: rotors spinning down", self.cause)
+        elif s is State.TOUCHDOWN and spun_down:
+            self._go(t_s, State.DISARMED, Severity.NOTICE, "landed: rotors at idle, disarmed")
         return self.state
 
     def report(self, t_s: float, severity: Severity, text: str) -> None:
         """Record an event that does not change the state (NMPC fallback, dropped command...)."""
-        self.events.append(Event(t_s, severity, text))
+        self._event(Event(t_s, severity, text))

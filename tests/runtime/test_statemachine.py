@@ -40,6 +40,10 @@ def test_nominal_sequence():
     assert sm.state is State.HOVER
     assert sm.command(10.5, Command.LAND)[0] and sm.state is State.LAND
     sm.update(12.0, OK, landed=True)
+    assert sm.state is State.TOUCHDOWN and sm.sends_commands
+    sm.update(12.5, OK)
+    assert sm.state is State.TOUCHDOWN
+    sm.update(13.0, OK, spun_down=True)
     assert sm.state is State.DISARMED and not sm.sends_commands
     texts = [e.text for e in sm.events]
     assert any("ready to arm" in t for t in texts) and any("landed" in t for t in texts)
