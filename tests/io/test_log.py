@@ -1,5 +1,6 @@
 """Flight log: tlog readable by pymavlink's mavlogdump.py with our dialect, structured log
-round trip, and crash safety (a SIGKILLed writer loses at most the last 0.1 s)."""
+round trip, crash safety (a SIGKILLed writer loses at most the last 20 ms), the size limit and
+disk errors (a full tmpfs, a read-only one, failing writes), and run-directory retention."""
 
 from __future__ import annotations
 
@@ -31,7 +32,6 @@ from dsam_companion.io.log import (
 from dsam_companion.io.mavlink import MavlinkCodec, MavlinkLink, UdpTransport, dialect, rotor_speed_cmd
 
 MAVLOGDUMP = Path(sys.executable).parent / "mavlogdump.py"
-MAX_LOSS_S = 0.1
 
 
 def test_tlog_records_are_timestamped_frames(tmp_path: Path) -> None:
@@ -187,11 +187,12 @@ _WRITER = textwrap.dedent(
 
     run_dir, progress_path, mode = sys.argv[1], sys.argv[2], sys.argv[3]
     progress = os.open(progress_path, os.O_WRONLY | os.O_CREAT, 0o644)
-    log = FlightLog(run_dir, flush_interval_s=0.05, fsync_interval_s=None)
+    log = FlightLog(run_dir, fsync_interval_s=None)  # the default flush interval
     ch = log.channel("ekf", [("t_unix_s", "s"), ("k", "", (), "i8")])
     codec = MavlinkCodec(1, 191)
     k = 0
-    while True:
+    t_next = time.monotonic()
+    while True:  # 500 Hz, as the control loop
         t = time.time()
         log.tlog.write_frame(codec.encode(rotor_speed_cmd(1, 1, k, [1, 2, 3, 4])), int(t * 1e6))
         ch.write_values(t, k)
@@ -201,20 +202,89 @@ _WRITER = textwrap.dedent(
         if mode == "idle" and k == 200:
             while True:
                 time.sleep(1.0)  # no more writes: only the time-based flush can save the tail
-        time.sleep(0.001)
+        t_next += 0.002
+        time.sleep(max(0.0, t_next - time.monotonic()))
     """
 )
+MAX_LOSS_S = 0.020  # the issue's target: a killed companion loses <= 20 ms of its logs
+# The kill is sent only when the writer's last record is at most this old, so that a writer the
+# loaded machine had not scheduled for a while is not counted as a log that lost data.
+WRITER_CURRENT_S = 0.003
 
 
-def _run_and_kill(tmp_path: Path, mode: str, run_s: float) -> tuple[Path, int, float]:
-    run_dir, progress = tmp_path / f"run_{mode}", tmp_path / f"progress_{mode}"
+def _start_writer(tmp_path: Path, mode: str, tag: str) -> tuple[subprocess.Popen, Path, Path]:
+    run_dir, progress = tmp_path / f"run_{tag}", tmp_path / f"progress_{tag}"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen([sys.executable, "-c", _WRITER, str(run_dir), str(progress), mode], env=env)
+    deadline = time.monotonic() + 30.0
+    while time.monotonic() < deadline and (not progress.exists() or progress.stat().st_size < 16):
+        assert proc.poll() is None, "writer died on its own"
+        time.sleep(0.01)
+    return proc, run_dir, progress
+
+
+def _progress(progress: Path) -> tuple[int, float]:
+    fd = os.open(progress, os.O_RDONLY)
+    try:
+        return struct.unpack("<qd", os.pread(fd, 16, 0))
+    finally:
+        os.close(fd)
+
+
+def _read_back(run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Both logs' wall-clock stamps (s), after checking each is an intact prefix of what was
+    produced."""
+    tl = list(iter_tlog(run_dir / "flight.tlog"))
+    ekf = read_structured_log(run_dir)["ekf"]
+    assert np.array_equal(ekf["k"], np.arange(len(ekf)))
+    codec = MavlinkCodec(2, 2)
+    for k, (_, frame) in enumerate(tl):
+        (m,) = codec.feed(frame)
+        assert m.sample_time_us == k
+    return ekf["t_unix_s"], np.array([t for t, _ in tl]) / 1e6
+
+
+def test_sigkill_loses_at_most_20_ms_of_a_500_hz_channel(tmp_path: Path) -> None:
+    """From outside: a process writing a channel and the tlog at 500 Hz with wall-clock stamps is
+    SIGKILLed at random moments; what survives is an intact prefix whose last record is at most
+    20 ms older than the kill."""
+    rng = np.random.default_rng(14)
+    losses = []
+    for rep in range(4):
+        proc, run_dir, progress = _start_writer(tmp_path, "busy", f"busy{rep}")
+        try:
+            time.sleep(0.3 + 0.3 * rng.random())
+            deadline = time.monotonic() + 10.0
+            t_kill = None
+            while time.monotonic() < deadline:
+                _, t_last = _progress(progress)
+                if time.time() - t_last <= WRITER_CURRENT_S:
+                    t_kill = time.time()
+                    os.kill(proc.pid, signal.SIGKILL)
+                    break
+                time.sleep(0.0002)
+            assert t_kill is not None, "the writer was never current for 10 s"
+            assert proc.wait(timeout=10) == -signal.SIGKILL
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        n_produced, _ = _progress(progress)
+        assert n_produced >= 100
+        for times_s in _read_back(run_dir):
+            assert len(times_s) > 0
+            losses.append(t_kill - times_s[-1])
+    assert max(losses) <= MAX_LOSS_S, [round(x * 1e3, 1) for x in losses]
+
+
+def test_sigkill_after_the_writes_stopped_loses_nothing(tmp_path: Path) -> None:
+    """A writer that went quiet is flushed by time alone: killed 0.5 s later, nothing is lost."""
+    proc, run_dir, progress = _start_writer(tmp_path, "idle", "idle")
     try:
         deadline = time.monotonic() + 30.0
-        while time.monotonic() < deadline and (not progress.exists() or progress.stat().st_size < 16):
+        while _progress(progress)[0] < 200 and time.monotonic() < deadline:
             time.sleep(0.01)
-        time.sleep(run_s)
+        time.sleep(0.5)
         assert proc.poll() is None, "writer died on its own"
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
@@ -222,28 +292,8 @@ def _run_and_kill(tmp_path: Path, mode: str, run_s: float) -> tuple[Path, int, f
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    n_produced, t_last_produced = struct.unpack("<qd", progress.read_bytes()[:16])
-    return run_dir, n_produced, t_last_produced
-
-
-@pytest.mark.parametrize("mode", ["busy", "idle"])
-def test_sigkill_loses_at_most_the_last_tenth_of_a_second(tmp_path: Path, mode: str) -> None:
-    run_dir, n_produced, t_last = _run_and_kill(tmp_path, mode, run_s=0.6)
-    tl = list(iter_tlog(run_dir / "flight.tlog"))
-    ekf = read_structured_log(run_dir)["ekf"]
-    assert n_produced >= 200
-    # what survived is an intact prefix of what was produced...
-    assert np.array_equal(ekf["k"], np.arange(len(ekf)))
-    codec = MavlinkCodec(2, 2)
-    for k, (_, frame) in enumerate(tl):
-        (m,) = codec.feed(frame)
-        assert m.sample_time_us == k
-    # ...missing at most the records of the last 0.1 s before the kill
-    for times_s in (ekf["t_unix_s"], np.array([t for t, _ in tl]) / 1e6):
-        assert len(times_s) > 0
-        assert t_last - times_s[-1] <= MAX_LOSS_S, (mode, t_last - times_s[-1])
-    if mode == "idle":  # no writes for 0.6 s before the kill: everything was flushed by time
-        assert len(ekf) == len(tl) == n_produced
+    ekf_t, tlog_t = _read_back(run_dir)
+    assert len(ekf_t) == len(tlog_t) == _progress(progress)[0] == 200
 
 
 def test_the_writer_never_waits_for_a_slow_fsync(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
