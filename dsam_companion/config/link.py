@@ -10,6 +10,15 @@ bytes or as 64 hexadecimal characters (an optional trailing newline is allowed).
 string disables signing. A relative path is taken relative to the parameter file that set it;
 ``~`` is expanded. The file must not be accessible by group or others (``chmod 600``):
 :func:`load_signing_key` refuses it otherwise, naming the file and the rule.
+
+``signing.timestamp_file`` is where the link keeps its signing timestamps across restarts (our
+outgoing one and the last one of every incoming stream), so that no frame signed before a
+restart is accepted after it; ``''`` = the key file's path + ``.timestamps``. Relative paths
+resolve like ``key_file``. Two links that share a key file must set different timestamp files.
+
+Sources: ``peer.allowed_system_ids`` lists the system ids whose frames the link returns (empty =
+only ``peer.system_id``); frames from any other system, and frames claiming our own
+system+component id, are counted and dropped.
 """
 
 from __future__ import annotations
@@ -19,6 +28,8 @@ import stat
 from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
+
+import numpy as np
 
 from .core import ParameterError, ParamsBase, load_params, param_error, resolve_param_file, section, spec
 
@@ -64,6 +75,31 @@ class PeerParams(ParamsBase):
     component_id: int = spec(
         "int", ge=0, le=255, doc="the peer's component id; 0 = any component of that system"
     )
+    allowed_system_ids: tuple[int, ...] = spec(
+        "array",
+        ge=1,
+        le=255,
+        doc="system ids whose frames the link returns (e.g. several ground stations); [] = only system_id",
+    )
+
+    def check(self) -> None:
+        key = self.key("allowed_system_ids")
+        arr = np.asarray(self.allowed_system_ids, dtype=float)
+        if arr.ndim != 1:
+            raise param_error(key, "must be a flat list of system ids")
+        if not np.all(arr == np.round(arr)):
+            raise param_error(
+                key, f"every element must be an integer system id in 1..255 (got {arr.tolist()})"
+            )
+        ids = tuple(int(v) for v in arr)
+        if len(set(ids)) != len(ids):
+            raise param_error(key, f"system ids must be unique (got {list(ids)})")
+        object.__setattr__(self, "allowed_system_ids", ids)
+
+    @property
+    def allowed_sources(self) -> frozenset[int]:
+        """The system ids the link accepts frames from."""
+        return frozenset(self.allowed_system_ids or (self.system_id,))
 
 
 @dataclass(frozen=True)
@@ -73,7 +109,11 @@ class TransportParams(ParamsBase):
         "str", choices=("udp", "serial"), doc="which transport is used; the other's keys are ignored"
     )
     udp_local: str = spec("str", doc="UDP bind address 'host:port' (port 0 = any free port)")
-    udp_remote: str = spec("str", doc="UDP peer 'host:port'; '' = answer whoever sent the last datagram")
+    udp_remote: str = spec(
+        "str",
+        doc="UDP peer 'host:port' (datagrams from any other address are dropped unparsed); '' = reply to "
+        "the address the allowed peer speaks from (learnt from accepted frames, sticky while it is alive)",
+    )
     serial_device: str = spec("str", doc="serial device path, e.g. /dev/ttyAMA0")
     serial_baud: int = spec("int", choices=SERIAL_BAUDS, unit="baud", doc="UART rate, 8N1")
     serial_rtscts: bool = spec("bool", doc="hardware flow control (RTS/CTS)")
@@ -130,6 +170,15 @@ class SigningParams(ParamsBase):
         "str_list",
         doc="message names accepted unsigned when signing is on (only HEARTBEAT, RADIO_STATUS allowed)",
     )
+    timestamp_file: str = spec(
+        "str", doc="where the signing timestamps persist across restarts; '' = key_file + '.timestamps'"
+    )
+    persist_period_s: float = spec(
+        "float",
+        gt=0.0,
+        unit="s",
+        doc="how often the timestamps are written (also at close and after a command)",
+    )
 
     ALLOWED_UNSIGNED: ClassVar[tuple[str, ...]] = ("HEARTBEAT", "RADIO_STATUS")
 
@@ -147,6 +196,12 @@ class ParserParams(ParamsBase):
     _section: ClassVar[str] = "parser"
     reorder_window: int = spec(
         "int", ge=0, le=127, doc="a frame up to this many sequence numbers behind the newest is late: dropped"
+    )
+    max_datagrams_per_poll: int = spec(
+        "int", ge=1, doc="UDP datagrams parsed per poll (the reply peer's first); the rest are shed"
+    )
+    max_bytes_per_poll: int = spec(
+        "int", ge=1024, unit="bytes", doc="UDP bytes parsed per poll; datagrams beyond it are shed"
     )
 
 
@@ -174,6 +229,22 @@ class LinkParams(ParamsBase):
         p = Path(self.signing.key_file).expanduser()
         if not p.is_absolute():
             src = getattr(self, "_key_source", None) or self.source
+            base = Path(src).parent if src != "<in-memory>" else Path.cwd()
+            p = base / p
+        return p
+
+    def timestamp_path(self) -> Path | None:
+        """The signing timestamp file as an absolute path (``''`` = the key file's path +
+        ``.timestamps``; relative paths are relative to the file that set
+        ``signing.timestamp_file``), or None when signing is off."""
+        key = self.key_path()
+        if key is None:
+            return None
+        if not self.signing.timestamp_file:
+            return key.with_name(key.name + ".timestamps")
+        p = Path(self.signing.timestamp_file).expanduser()
+        if not p.is_absolute():
+            src = getattr(self, "_timestamp_source", None) or self.source
             base = Path(src).parent if src != "<in-memory>" else Path.cwd()
             p = base / p
         return p
@@ -242,4 +313,6 @@ def load_link(name_or_path: str | Path) -> LinkParams:
     loaded = read_toml_layered(path)
     src = loaded.sources.get("signing.key_file")
     object.__setattr__(params, "_key_source", str(src) if src else None)
+    src = loaded.sources.get("signing.timestamp_file")
+    object.__setattr__(params, "_timestamp_source", str(src) if src else None)
     return params

@@ -27,6 +27,23 @@ Layers, bottom up:
   - *Sequence check* per sender (system, component): a repeated sequence number is a
     ``duplicate``, one up to ``reorder_window`` behind the newest is ``late``; both are dropped.
     Gaps are counted (``seq_gaps`` events, ``frames_lost`` total) and the frame is accepted.
+    *Restart policy*: a sender whose sequence jumps back (a late or duplicate frame) and whose
+    next frame is exactly +1 of that frame has restarted (or the newest number was a spoofed
+    jump): the second in-order frame becomes the new baseline and is accepted
+    (``sequence_restarts``). A restarted peer so loses at most its first frame, and one spoofed
+    frame with a sequence jump cannot lock the genuine stream out for more than one frame.
+    With signing on, a signed frame that verified is accepted whatever its sequence number says
+    (also counted ``sequence_restarts``): its timestamp, newer than the stream's last, is the
+    replay protection, so a signed peer that restarts loses nothing.
+  - *Datagrams* (:meth:`MavlinkCodec.feed_datagram`, what the link uses on UDP, where each
+    datagram carries whole frames): each datagram is parsed on its own, so bytes of one sender
+    never join another's frame. A pre-filter finds the candidate frames (a 0xFD start byte,
+    incompat flags 0 or 1, a known message id, a payload length that id allows, the whole frame
+    inside the datagram) with ``bytes.find`` and hands only those slices to the classification
+    above; the bytes between are dropped as garbage and a header that claims more bytes than
+    the datagram holds is ``datagram_truncated``. Nothing stays pending after a datagram.
+    MAVLink 1 frames and frames of unknown ids are garbage on this path (``feed`` still counts
+    them as ``mavlink1`` / ``unknown_id``).
   - *Signing* (when a key is given; a frame whose signature does not verify is resynchronised
     like a bad CRC, as the CRC does not cover the signature block): outgoing frames signed with a timestamp that tracks the wall
     clock (10 us units since 2015-01-01, as the MAVLink signing spec asks; pymavlink only adds
@@ -36,14 +53,34 @@ Layers, bottom up:
     ``bad_signature``, ``replayed`` (timestamp not newer than the stream's last),
     ``stale_stream`` (a new stream more than 60 s behind our clock). Unsigned frames pass only
     if their message is in ``accept_unsigned`` (HEARTBEAT, RADIO_STATUS); they are counted as
-    ``unsigned_accepted`` and carry ``get_signed() == False``.
+    ``unsigned_accepted`` and carry ``get_signed() == False``. The timestamps can be exported
+    and restored (:meth:`MavlinkCodec.signing_timestamps`, :meth:`~MavlinkCodec.restore_signing_timestamps`);
+    a restored floor refuses, as ``replayed``, a new stream not newer than the newest stream
+    timestamp the link had seen before it restarted.
 
 * Transports: :class:`UdpTransport` and :class:`SerialTransport` (termios, raw 8N1, no
-  dependency), both non-blocking ``read() -> bytes`` / ``write(bytes)``.
+  dependency), both non-blocking ``read() -> bytes`` / ``write(bytes)``; UDP also reads
+  datagram by datagram with each one's source address and arrival time (``read_datagrams``).
 
 * :class:`MavlinkLink` — a codec on a transport, configured by a ``params/link`` file:
   heartbeats, link-loss state, TIMESYNC (answers requests, sends its own, filters the offset
-  to the peer's clock), the ``send_*`` API and an optional tlog (:mod:`.log`).
+  to the peer's clock), the ``send_*`` API and an optional tlog (:mod:`.log`). What it adds on
+  top of the codec, so that no stranger can act through it:
+
+  - *Source allowlist*: only frames from ``peer.allowed_system_ids`` (default: the peer's
+    system) are returned; others are counted (``foreign_source``), and frames claiming our own
+    system+component id (``own_id_spoof``) too; neither is written to the tlog.
+  - *Reply peer* (UDP, ``transport.udp_remote = ''``): learnt only from a datagram that carried
+    an accepted frame from an allowed source (signed, with signing on) and sticky: another
+    address takes it only after the current one sent no such frame for
+    ``timing.heartbeat_timeout_s`` (``reply_peer_changes``). With ``udp_remote`` set, datagrams
+    from any other address are dropped unparsed (``foreign_address``).
+  - *Bounded work*: a poll parses at most ``parser.max_datagrams_per_poll`` datagrams and
+    ``parser.max_bytes_per_poll`` bytes, the reply peer's first; the rest is read and dropped
+    (``shed_datagrams``, ``shed_bytes``), never queued.
+  - *Persistent signing timestamps* (``signing.timestamp_file``), restored at construction and
+    written atomically every ``signing.persist_period_s``, at once after an accepted signed
+    COMMAND_LONG/COMMAND_INT and at :meth:`~MavlinkLink.close`.
 
 Wire conventions (see ``dialect/dsam.xml``): body frame B is FLU; rotor speeds travel as
 unsigned 16-bit values in 0.1 rad/s; times on the flight controller's clock are ``uint32`` us
@@ -55,6 +92,7 @@ from __future__ import annotations
 import contextlib
 import enum
 import hashlib
+import json
 import math
 import os
 import socket
@@ -64,10 +102,12 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
 
+from ..config.core import ParameterError
 from ..config.link import LinkParams, load_signing_key
 from .dialect.generated import dsam as dialect
 
@@ -310,10 +350,13 @@ class ParserStats:
     stale_stream: int = 0
     duplicate: int = 0
     late: int = 0
+    datagram_truncated: int = 0  # a frame header claiming more bytes than its datagram held
     # informational
     unsigned_accepted: int = 0
     seq_gaps: int = 0
     frames_lost: int = 0
+    sequence_restarts: int = 0  # a sender re-baselined (see the restart policy)
+    datagrams_in: int = 0  # datagrams parsed by feed_datagram
     internal_errors: int = 0  # exceptions from pymavlink that were caught (should stay 0)
 
     @property
@@ -330,6 +373,7 @@ class ParserStats:
             + self.stale_stream
             + self.duplicate
             + self.late
+            + self.datagram_truncated
         )
 
     def as_dict(self) -> dict[str, int]:
@@ -343,6 +387,7 @@ class _DsamMAVLink(dialect.MAVLink):
     timestamp, and that says why it failed (``sig_failure``)."""
 
     sig_failure: str | None = None
+    new_stream_floor: int = 0  # a stream we do not know must be newer than this (restored)
 
     def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
         key = self.signing.secret_key
@@ -360,6 +405,9 @@ class _DsamMAVLink(dialect.MAVLink):
                 self.sig_failure = "replayed"
                 return False
         else:
+            if timestamp <= self.new_stream_floor:
+                self.sig_failure = "replayed"
+                return False
             ours = max(self.signing.timestamp, signing_timestamp_now())
             if timestamp + SIGNING_NEW_STREAM_MAX_AGE_10US < ours:
                 self.sig_failure = "stale_stream"
@@ -388,6 +436,12 @@ def _crc_consistent_with_some_extra(frame: bytes | bytearray) -> bool:
     crc_wire = frame[end - 2] | (frame[end - 1] << 8)
     crc = dialect.x25crc(bytes(frame[1 : end - 2])).crc
     return (crc_wire ^ (crc >> 8)) in _X25_LAST_STEP
+
+
+# Pre-filter of feed_datagram: the largest payload each known message id may carry (MAVLink 2
+# trims trailing zeros, so 1..size bytes).
+_MAX_PAYLOAD: dict[int, int] = {mid: cls.unpacker.size for mid, cls in dialect.mavlink_map.items()}
+_COMMAND_IDS = frozenset((dialect.MAVLINK_MSG_ID_COMMAND_LONG, dialect.MAVLINK_MSG_ID_COMMAND_INT))
 
 
 def _complete_valid_frame(buf: bytearray, j: int, n: int) -> bool:
@@ -432,6 +486,7 @@ class MavlinkCodec:
         self.stats = ParserStats()
         self.reorder_window = reorder_window
         self._last_seq: dict[tuple, int] = {}
+        self._seq_probe: dict[tuple, int] = {}  # a sender's last late/duplicate sequence number
         self._unsigned_ids: frozenset[int] = frozenset()
         self.signing_enabled = signing_key is not None
         if signing_key is not None:
@@ -475,9 +530,33 @@ class MavlinkCodec:
     def reset_sequence(self, system: int | None = None, component: int | None = None) -> None:
         """Forget the last sequence numbers of one sender (``component=None``: every component of
         ``system``; ``system=None``: everyone); its next frame is a new baseline."""
-        for k in list(self._last_seq):
-            if system is None or (k[0] == system and (component is None or k[1] == component)):
-                del self._last_seq[k]
+        for table in (self._last_seq, self._seq_probe):
+            for k in list(table):
+                if system is None or (k[0] == system and (component is None or k[1] == component)):
+                    del table[k]
+
+    # -- signing timestamps across restarts -----------------------------------------------
+    def signing_timestamps(self) -> tuple[int, dict[tuple[int, int, int], int]]:
+        """Our outgoing signing timestamp (the next one is larger) and the last verified
+        timestamp of every incoming stream, keyed (link_id, system, component)."""
+        s = self.mav.signing
+        return int(s.timestamp), {tuple(int(v) for v in k): int(t) for k, t in s.stream_timestamps.items()}
+
+    def restore_signing_timestamps(
+        self, outgoing: int, streams: dict[tuple[int, int, int], int], floor: int | None = None
+    ) -> None:
+        """Continue after a restart: our next outgoing timestamp exceeds ``outgoing``, every known
+        stream must exceed its stored timestamp, and a stream not in ``streams`` must exceed
+        ``floor`` (default: the largest stored stream timestamp)."""
+        if not self.signing_enabled:
+            raise RuntimeError("signing is off: no timestamps to restore")
+        s = self.mav.signing
+        s.timestamp = max(int(s.timestamp), int(outgoing) + 1)
+        for k, t in streams.items():
+            s.stream_timestamps[k] = max(int(t), s.stream_timestamps.get(k, 0))
+        if floor is None:
+            floor = max(streams.values(), default=0)
+        self.mav.new_stream_floor = max(self.mav.new_stream_floor, int(floor))
 
     def _resync(self, frame: bytes | bytearray) -> None:
         """Drop the start byte of ``frame`` and put the rest back in front of the buffer."""
@@ -515,6 +594,71 @@ class MavlinkCodec:
             self._classify(m, out)
             if not mav.buf_len():  # the common case: the data held whole frames only
                 return out
+
+    def feed_datagram(self, data: bytes | bytearray | memoryview) -> list[MAVLink_message]:
+        """Parse one datagram on its own (MAVLink over UDP carries whole frames); returns the
+        accepted messages and never raises. Only the slices the pre-filter finds (see the module
+        docstring) reach pymavlink; everything else is dropped as garbage and nothing is left
+        pending. Bytes a previous :meth:`feed` left pending are dropped first."""
+        st = self.stats
+        mav = self.mav
+        if mav.buf_len():  # a stream's partial frame cannot continue in a datagram
+            st.bytes_dropped += mav.buf_len()
+            self._clear_buffer()
+        data = bytes(data)
+        n = len(data)
+        st.bytes_in += n
+        st.datagrams_in += 1
+        out: list[MAVLink_message] = []
+        sizes = _MAX_PAYLOAD
+        i = 0  # bytes before i are accounted for
+        j = data.find(b"\xfd")
+        while 0 <= j <= n - 12:
+            plen = data[j + 1]
+            flags = data[j + 2]
+            if flags > 1 or not 0 < plen <= sizes.get(
+                data[j + 7] | (data[j + 8] << 8) | (data[j + 9] << 16), 0
+            ):
+                j = data.find(b"\xfd", j + 1)
+                continue
+            total = 12 + plen + (13 if flags else 0)
+            if j + total > n:  # a (claimed) frame cut by the end of the datagram
+                st.datagram_truncated += 1
+                j = data.find(b"\xfd", j + 1)
+                continue
+            if j > i:
+                st.garbage_runs += 1
+                st.bytes_dropped += j - i
+            done = st.bytes_accepted + st.bytes_dropped
+            mav.buf = bytearray(data[j : j + total])
+            mav.buf_index = 0
+            mav.expected_length = dialect.HEADER_LEN_V1 + 2
+            mav.sig_failure = None
+            try:
+                m = mav.parse_char(b"")
+            except Exception:  # pymavlink must not take the link down
+                st.internal_errors += 1
+                m = None
+            if m is not None:
+                self._classify(m, out)
+            self._clear_buffer()  # what a resync put back is rescanned from the datagram itself
+            used = st.bytes_accepted + st.bytes_dropped - done
+            if used <= 0:  # pymavlink took nothing: drop the start byte
+                st.malformed += 1
+                st.bytes_dropped += 1
+                used = 1
+            i = j + used
+            j = data.find(b"\xfd", i)
+        if i < n:
+            st.garbage_runs += 1
+            st.bytes_dropped += n - i
+        return out
+
+    def _clear_buffer(self) -> None:
+        mav = self.mav
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = dialect.HEADER_LEN_V1 + 2
 
     def _lookahead(self) -> bool:
         """The parser waits for the rest of a frame. If a complete frame of a known message
@@ -602,17 +746,24 @@ class MavlinkCodec:
         last = self._last_seq.get(key)
         if last is not None:
             d = (hdr.seq - last) % 256
-            if d == 0:
-                st.duplicate += 1
-                st.bytes_dropped += len(frame)
-                return
-            if d >= 256 - self.reorder_window:
-                st.late += 1
-                st.bytes_dropped += len(frame)
-                return
-            if d > 1:
-                st.seq_gaps += 1
-                st.frames_lost += d - 1
+            if d == 0 or d >= 256 - self.reorder_window:  # duplicate or late
+                probe = self._seq_probe.pop(key, None)
+                if m._signed or (probe is not None and (hdr.seq - probe) % 256 == 1):
+                    st.sequence_restarts += 1  # re-baselined here (module docstring: restart policy)
+                else:
+                    self._seq_probe[key] = hdr.seq
+                    if d == 0:
+                        st.duplicate += 1
+                    else:
+                        st.late += 1
+                    st.bytes_dropped += len(frame)
+                    return
+            else:
+                if self._seq_probe:
+                    self._seq_probe.pop(key, None)
+                if d > 1:
+                    st.seq_gaps += 1
+                    st.frames_lost += d - 1
         self._last_seq[key] = hdr.seq
         if self.signing_enabled and not m._signed:
             st.unsigned_accepted += 1
@@ -643,8 +794,11 @@ _TIMESPEC = struct.Struct("@qq")
 
 
 class UdpTransport:
-    """Non-blocking UDP datagram transport. ``remote=None`` answers whoever sent the last
-    datagram (nothing is sent before the first one arrives: counted in ``tx_no_peer``).
+    """Non-blocking UDP datagram transport. ``remote`` is where ``write`` sends (None: nothing is
+    sent, counted in ``tx_no_peer``). :meth:`read_datagrams` returns each datagram with its
+    source address and never changes ``remote``: :class:`MavlinkLink` decides who the reply peer
+    is. The byte-stream :meth:`read` of a transport made with ``remote=None`` answers whoever
+    sent the last datagram (for simple tools; a link never uses it on UDP).
 
     ``rx_time_monotonic_s``: when the first datagram of the last non-empty ``read`` arrived, on
     the monotonic clock -- the kernel's receive timestamp (SO_TIMESTAMPNS, CLOCK_REALTIME mapped
@@ -682,6 +836,40 @@ class UdpTransport:
 
     def fileno(self) -> int:
         return self.sock.fileno()
+
+    def read_datagrams(self, max_count: int | None = None) -> list[tuple[bytes, tuple[str, int], float]]:
+        """Up to ``max_count`` (None: all) queued datagrams, oldest first, each as ``(data,
+        source address, arrival time on the monotonic clock in s)``. The arrival time is the
+        kernel's receive timestamp where the platform has it, else the time of this read;
+        ``rx_time_monotonic_s`` becomes the first datagram's."""
+        got: list[tuple[bytes, tuple[str, int], int]] = []
+        recvmsg, anc_size = self.sock.recvmsg, self._anc_size
+        while max_count is None or len(got) < max_count:
+            try:
+                data, anc, _flags, addr = recvmsg(65535, anc_size)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # e.g. ECONNREFUSED reported from an earlier send
+                break
+            stamp = -1
+            for level, kind, payload in anc:
+                if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(payload) >= _TIMESPEC.size:
+                    sec, nsec = _TIMESPEC.unpack_from(payload)
+                    stamp = sec * 1_000_000_000 + nsec
+            got.append((data, addr, stamp))
+        if not got:
+            return []
+        mono_ns, real_ns = time.monotonic_ns(), time.time_ns()
+        out = [
+            (
+                data,
+                addr,
+                (mono_ns - min(max(real_ns - stamp, 0), 10**9)) * 1e-9 if stamp > 0 else mono_ns * 1e-9,
+            )
+            for data, addr, stamp in got
+        ]
+        self.rx_time_monotonic_s = out[0][2]
+        return out
 
     def read(self) -> bytes:
         chunks = []
@@ -933,6 +1121,18 @@ class LinkStats:
     timesync_rejected: int
     timesync_requests_answered: int
     state: str
+    # source policy: frames the codec accepted that the link dropped (never returned, never logged)
+    foreign_source: int = 0  # source system not in peer.allowed_system_ids
+    own_id_spoof: int = 0  # claimed our own system and component id
+    # UDP datagrams
+    foreign_address: int = 0  # from another address than transport.udp_remote: dropped unparsed
+    shed_datagrams: int = 0  # over the per-poll budget: read and dropped
+    shed_bytes: int = 0
+    reply_peer_changes: int = 0  # the reply address was learnt or moved
+    sequence_restarts: int = 0  # = parser["sequence_restarts"]
+    # signing timestamps on disk
+    signing_persists: int = 0
+    signing_persist_errors: int = 0
 
 
 class MavlinkLink:
@@ -942,10 +1142,22 @@ class MavlinkLink:
     requests, feeds TIMESYNC responses to :attr:`timesync`, sends the heartbeat and TIMESYNC
     requests when due, and returns the other accepted messages (TIMESYNC is consumed).
 
+    Sources: only frames whose source system is in ``peer.allowed_system_ids`` (empty: the
+    peer's system) are returned; with signing on only signed ones, except the
+    ``accept_unsigned`` messages. Frames from other systems (``foreign_source``) and frames
+    claiming our own system+component id (``own_id_spoof``) are counted and dropped, never
+    returned and never written to the tlog. On UDP every datagram is parsed on its own, within
+    the per-poll budget, and the reply peer is learnt and kept as the module docstring says.
+
     Liveness: a frame from the peer (``peer.system_id``/``component_id``; component 0 = any)
     refreshes the link; with signing on, only signed frames do (an unsigned HEARTBEAT is
     delivered but proves nothing). :attr:`state` is LOST when no peer frame arrived for
     ``timing.frame_timeout_s`` or no peer HEARTBEAT for ``timing.heartbeat_timeout_s``.
+
+    Signing timestamps persist in ``signing.timestamp_file`` (restored here; an unreadable file
+    raises :class:`ParameterError` naming it). A failed write is counted in
+    ``signing_persist_errors`` and never raises. Writes are atomic (temporary file, then
+    ``os.replace``; mode 0600): a crash never leaves a half-written file.
 
     ``clock_ns`` is our clock (monotonic by default; the SITL passes its simulated clock). It
     times the heartbeats, the link-loss timeouts and TIMESYNC.
@@ -1002,6 +1214,32 @@ class MavlinkLink:
         self._statustext_id = 0
         self._batch: list[bytes] | None = None
         self._held_answers: list[MAVLink_message] = []
+        self._command_arrived = False
+        # sources
+        self._allowed = params.peer.allowed_sources
+        self._own = (ident.system_id, ident.component_id)
+        self.foreign_source = 0
+        self.own_id_spoof = 0
+        # UDP: reply peer and budget
+        self._learn_reply = getattr(self.transport, "remote", False) is None
+        self.reply_peer: tuple[str, int] | None = None
+        self._reply_last_ns: int | None = None
+        self.reply_peer_changes = 0
+        self.foreign_address = 0
+        self.shed_datagrams = 0
+        self.shed_bytes = 0
+        self._max_dg = params.parser.max_datagrams_per_poll
+        self._max_bytes = params.parser.max_bytes_per_poll
+        self._rx_time_s: float | None = None
+        # signing timestamps on disk
+        self.signing_persists = 0
+        self.signing_persist_errors = 0
+        self._ts_path = params.timestamp_path() if key is not None else None
+        self._persist_period_ns = int(params.signing.persist_period_s * 1e9)
+        self._next_persist_ns: int | None = None
+        self._persisted: tuple | None = None
+        if self._ts_path is not None:
+            self._restore_signing_timestamps(self._ts_path)
 
     # -- receive --------------------------------------------------------------------------
     def _is_peer(self, m: MAVLink_message) -> bool:
@@ -1014,6 +1252,8 @@ class MavlinkLink:
     def rx_time_monotonic_s(self) -> float | None:
         """When the first frame of the last non-empty ``poll`` arrived (monotonic clock, s): the
         transport's receive timestamp (the kernel's for UDP), None if it has none."""
+        if self._rx_time_s is not None:
+            return self._rx_time_s
         return getattr(self.transport, "rx_time_monotonic_s", None)
 
     def poll(self, *, service: bool = True) -> list[MAVLink_message]:
@@ -1022,31 +1262,119 @@ class MavlinkLink:
         is handled) and the heartbeat/TIMESYNC requests are not sent until :meth:`service`. The
         delay d before a queued answer goes out biases the peer's offset estimate by d/2 at most
         (its minimum-RTT filter prefers the least delayed)."""
-        data = self.transport.read()
         now = self.clock_ns()
         out: list[MAVLink_message] = []
-        if data:
-            msgs = self.codec.feed(data)
-            if msgs and self.tlog is not None:
-                t_us = int(time.time() * 1e6)
-                for m in msgs:
-                    self.tlog.write_frame(bytes(m.get_msgbuf()), t_us)
-            for m in msgs:
-                mid = m.get_msgId()
-                if self._is_peer(m) and (m._signed or not self.codec.signing_enabled):
-                    if self._last_peer_frame_ns is None:
-                        self._hb_ref_ns = now  # the heartbeat timeout runs from the first frame
-                    self._last_peer_frame_ns = now
-                    if mid == dialect.MAVLINK_MSG_ID_HEARTBEAT:
-                        self._hb_ref_ns = now
-                        self.peer_heartbeat = m
-                if mid == dialect.MAVLINK_MSG_ID_TIMESYNC:
-                    self._handle_timesync(m, now, service)
-                    continue
-                out.append(m)
+        self._command_arrived = False
+        read_datagrams = getattr(self.transport, "read_datagrams", None)
+        if read_datagrams is not None:
+            self._poll_datagrams(read_datagrams, now, service, out)
+        else:
+            data = self.transport.read()
+            if data:
+                n = len(out)
+                self._admit(self.codec.feed(data), now, service, out)
+                if len(out) > n:
+                    self._rx_time_s = getattr(self.transport, "rx_time_monotonic_s", None)
+        if self._command_arrived:
+            self._persist_signing()  # before the command is acted on
         if service:
             self._housekeeping(now)
         return out
+
+    def _poll_datagrams(
+        self, read_datagrams: Callable[..., list], now: int, service: bool, out: list[MAVLink_message]
+    ) -> None:
+        """Parse each datagram on its own, within the budget, the reply peer's first."""
+        got = read_datagrams(4 * self._max_dg)
+        if not got:
+            return
+        if self._learn_reply:
+            reply = self.reply_peer
+            if reply is not None and got[0][1] != reply:
+                got = [d for d in got if d[1] == reply] + [d for d in got if d[1] != reply]
+        else:
+            fixed = getattr(self.transport, "remote", None)
+            if fixed is not None:
+                n = len(got)
+                got = [d for d in got if d[1] == fixed]
+                self.foreign_address += n - len(got)
+        n_left, b_left = self._max_dg, self._max_bytes
+        first_rx: float | None = None
+        codec = self.codec
+        for data, addr, t_rx in got:
+            size = len(data)
+            if n_left <= 0 or size > b_left:
+                self.shed_datagrams += 1
+                self.shed_bytes += size
+                continue
+            n_left -= 1
+            b_left -= size
+            n = len(out)
+            good = self._admit(codec.feed_datagram(data), now, service, out)
+            if good:
+                if first_rx is None and len(out) > n:
+                    first_rx = t_rx
+                if self._learn_reply:
+                    self._note_reply_candidate(addr, now)
+            elif first_rx is None and len(out) > n:
+                first_rx = t_rx
+        if first_rx is not None:
+            self._rx_time_s = first_rx
+
+    def _note_reply_candidate(self, addr: tuple[str, int], now: int) -> None:
+        """``addr`` sent an accepted frame from an allowed source: it becomes the reply peer if
+        there is none, or if the current one has been silent for ``heartbeat_timeout_s``."""
+        if addr == self.reply_peer:
+            self._reply_last_ns = now
+            return
+        if self.reply_peer is None or (
+            self._reply_last_ns is not None and now - self._reply_last_ns > self._hb_timeout_ns
+        ):
+            self.reply_peer = addr
+            self._reply_last_ns = now
+            self.reply_peer_changes += 1
+            self.transport.remote = addr  # type: ignore[attr-defined]
+
+    def _admit(
+        self, msgs: list[MAVLink_message], now: int, service: bool, out: list[MAVLink_message]
+    ) -> bool:
+        """Apply the source policy to frames the codec accepted; log, handle and return the rest
+        (into ``out``). True if one of them may teach the reply peer (signed, with signing on)."""
+        if not msgs:
+            return False
+        signing = self.codec.signing_enabled
+        allowed, own = self._allowed, self._own
+        tlog = self.tlog
+        t_us = int(time.time() * 1e6) if tlog is not None else 0
+        good = False
+        for m in msgs:
+            src = m.get_srcSystem()
+            if src == own[0] and m.get_srcComponent() == own[1]:
+                self.own_id_spoof += 1
+                continue
+            if src not in allowed:
+                self.foreign_source += 1
+                continue
+            if tlog is not None:
+                tlog.write_frame(bytes(m.get_msgbuf()), t_us)
+            signed = m._signed
+            if signed or not signing:
+                good = True
+            mid = m.get_msgId()
+            if signed and mid in _COMMAND_IDS:
+                self._command_arrived = True
+            if self._is_peer(m) and (signed or not signing):
+                if self._last_peer_frame_ns is None:
+                    self._hb_ref_ns = now  # the heartbeat timeout runs from the first frame
+                self._last_peer_frame_ns = now
+                if mid == dialect.MAVLINK_MSG_ID_HEARTBEAT:
+                    self._hb_ref_ns = now
+                    self.peer_heartbeat = m
+            if mid == dialect.MAVLINK_MSG_ID_TIMESYNC:
+                self._handle_timesync(m, now, service)
+                continue
+            out.append(m)
+        return good
 
     def service(self) -> None:
         """Send what ``poll(service=False)`` held back: TIMESYNC answers, heartbeat, TIMESYNC
@@ -1070,6 +1398,12 @@ class MavlinkLink:
             self.timesync.add(m.ts1, m.tc1, now)
 
     def _housekeeping(self, now: int) -> None:
+        if self._ts_path is not None:
+            if self._next_persist_ns is None:
+                self._next_persist_ns = now + self._persist_period_ns
+            elif now >= self._next_persist_ns:
+                self._persist_signing()
+                self._next_persist_ns = now + self._persist_period_ns
         if self._next_hb_ns is None or now >= self._next_hb_ns:
             self.send_heartbeat()
             self._next_hb_ns = now + self._hb_period_ns
@@ -1110,7 +1444,74 @@ class MavlinkLink:
             timesync_rejected=self.timesync.rejected,
             timesync_requests_answered=self.timesync_requests_answered,
             state=self.state.value,
+            foreign_source=self.foreign_source,
+            own_id_spoof=self.own_id_spoof,
+            foreign_address=self.foreign_address,
+            shed_datagrams=self.shed_datagrams,
+            shed_bytes=self.shed_bytes,
+            reply_peer_changes=self.reply_peer_changes,
+            sequence_restarts=self.codec.stats.sequence_restarts,
+            signing_persists=self.signing_persists,
+            signing_persist_errors=self.signing_persist_errors,
         )
+
+    # -- signing timestamps on disk -------------------------------------------------------
+    _TS_FORMAT = "dsam-mavlink-signing-timestamps/1"
+
+    def _restore_signing_timestamps(self, path: Path) -> None:
+        try:
+            raw = path.read_bytes()
+        except FileNotFoundError:
+            return
+        except OSError as exc:
+            raise ParameterError(path, "signing.timestamp_file", f"cannot be read: {exc.strerror}") from None
+        try:
+            doc = json.loads(raw)
+            if doc.get("format") != self._TS_FORMAT:
+                raise ValueError("format")
+            outgoing = int(doc["outgoing"])
+            streams = {(int(a), int(b), int(c)): int(t) for a, b, c, t in doc["streams"]}
+            floor = int(doc.get("floor", 0))
+        except (ValueError, TypeError, KeyError, AttributeError):
+            raise ParameterError(
+                path,
+                "signing.timestamp_file",
+                f"not a signing timestamp file ({self._TS_FORMAT}); delete it only if no old signed frame "
+                "can be replayed",
+            ) from None
+        self.codec.restore_signing_timestamps(outgoing, streams, max([floor, *streams.values()]))
+
+    def _persist_signing(self) -> bool:
+        """Write the signing timestamps now (atomically, mode 0600) if they changed; never raises."""
+        path = self._ts_path
+        if path is None:
+            return False
+        try:
+            outgoing, streams = self.codec.signing_timestamps()
+            floor = max([self.codec.mav.new_stream_floor, *streams.values()])
+            state = (outgoing, tuple(sorted(streams.items())), floor)
+            if state == self._persisted:
+                return True
+            doc = {
+                "format": self._TS_FORMAT,
+                "outgoing": outgoing,
+                "floor": floor,
+                "streams": [[*k, t] for k, t in sorted(streams.items())],
+            }
+            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+            try:
+                os.fchmod(fd, 0o600)
+                os.write(fd, json.dumps(doc).encode("ascii"))
+            finally:
+                os.close(fd)
+            os.replace(tmp, path)
+        except Exception:  # a full or read-only disk must not take the link down
+            self.signing_persist_errors += 1
+            return False
+        self._persisted = state
+        self.signing_persists += 1
+        return True
 
     def peer_time_to_local_ns(self, t_peer_ns: int) -> int:
         """A time on the peer's clock (ns) on ours, from the TIMESYNC estimate."""
@@ -1271,6 +1672,8 @@ class MavlinkLink:
         )
 
     def close(self) -> None:
+        """Write the signing timestamps (if signing is on) and close the transport."""
+        self._persist_signing()
         self.transport.close()
 
 

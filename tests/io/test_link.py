@@ -375,6 +375,10 @@ def test_with_signing_unsigned_frames_do_not_keep_the_link_alive(tmp_path: Path)
     co_clock = FakeClock()
     signed = {"signing.key_file": str(key)}
     fc, co = _pair(fc_over=signed, co_over=signed, co_clock=co_clock)
+    co.close()  # a companion that learns its peer, so the intruder's datagrams are parsed
+    co_t = UdpTransport(("127.0.0.1", 0), None)
+    fc.transport.remote = co_t.local_address
+    co = MavlinkLink(_params("companion_udp", **signed), co_t, clock_ns=co_clock)
     intruder = UdpTransport(("127.0.0.1", 0), co.transport.local_address)
     try:
         unsigned_fc = MavlinkCodec(1, 1)  # claims to be the flight controller
@@ -382,10 +386,11 @@ def test_with_signing_unsigned_frames_do_not_keep_the_link_alive(tmp_path: Path)
         intruder.write(unsigned_fc.encode(rotor_speed_cmd(1, 191, 0, [1, 1, 1, 1])))
         got = _pump([co], lambda r: co.codec.stats.unsigned_rejected >= 1)[0]
         assert _ids(got) == [dialect.MAVLINK_MSG_ID_HEARTBEAT] and not got[0].get_signed()
-        assert co.state is LinkState.WAITING
+        assert co.state is LinkState.WAITING and co.reply_peer is None  # unsigned: nobody learnt
         fc.send_sensor(0, [0, 0, 0], [0, 0, 9.81], [0, 0, 0, 0], [0, 0])
         got = _pump([co], lambda r: dialect.MAVLINK_MSG_ID_DSAM_SENSOR in _ids(r[0]))[0]
         assert all(m.get_signed() for m in got) and co.state is LinkState.ALIVE
+        assert co.reply_peer == fc.transport.local_address
     finally:
         intruder.close()
         fc.close()
