@@ -4,6 +4,9 @@ disk errors (a full tmpfs, a read-only one, failing writes), and run-directory r
 
 from __future__ import annotations
 
+import calendar
+import contextlib
+import errno
 import json
 import os
 import signal
@@ -11,8 +14,11 @@ import struct
 import subprocess
 import sys
 import textwrap
+import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -26,6 +32,8 @@ from dsam_companion.io.log import (
     StructuredLog,
     TlogWriter,
     iter_tlog,
+    new_run_dir,
+    prune_log_root,
     read_channel_header,
     read_structured_log,
 )
@@ -322,3 +330,282 @@ def test_the_writer_never_waits_for_a_slow_fsync(tmp_path: Path, monkeypatch: py
     log.close()
     assert longest < 0.25 * fsync_s, longest  # a blocked writer would wait ~fsync_s
     assert read_structured_log(tmp_path / "run")["tick"]["k"].tolist() == list(range(k))
+
+
+# --------------------------------------------------------------------------------------------
+# Size limit and disk errors
+# --------------------------------------------------------------------------------------------
+@contextlib.contextmanager
+def _tmpfs(path: Path, size: str, options: str = "") -> Iterator[bool]:
+    """A real small file system at ``path`` (we run as root); yields False where mounting is not
+    allowed, and the caller then fakes the disk error."""
+    path.mkdir(parents=True, exist_ok=True)
+    opts = f"size={size}" + (f",{options}" if options else "")
+    ok = (
+        subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", opts, "tmpfs", str(path)], capture_output=True
+        ).returncode
+        == 0
+    )
+    try:
+        yield ok
+    finally:
+        if ok:
+            subprocess.run(["umount", "-l", str(path)], check=True)
+
+
+class _Errors:
+    """``on_error`` recorder: each reason with the name of the thread that reported it."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[str, str]] = []
+
+    def __call__(self, reason: str) -> None:
+        self.calls.append((reason, threading.current_thread().name))
+
+
+def _check_whole_records(run_dir: Path, n_ticks: int) -> tuple[int, int]:
+    """Every file holds its header and whole records only, a prefix of what was written."""
+    raw = (run_dir / "flight.tlog").read_bytes()
+    tl = list(iter_tlog(run_dir / "flight.tlog"))
+    assert sum(8 + len(f) for _, f in tl) == len(raw)  # no torn tail
+    codec = MavlinkCodec(2, 2)
+    assert [codec.feed(f)[0].sample_time_us for _, f in tl] == list(range(len(tl)))
+    path = run_dir / "structured" / "tick.dslog"
+    hdr = read_channel_header(path)
+    assert (path.stat().st_size - hdr["data_offset"]) % hdr["itemsize"] == 0
+    tick = read_structured_log(run_dir)["tick"]
+    assert np.array_equal(tick["k"], np.arange(len(tick)))
+    assert len(tl) <= n_ticks and len(tick) <= n_ticks
+    return len(tl), len(tick)
+
+
+def _fly(log: FlightLog, n: int, k0: int = 0) -> list[BaseException]:
+    """Control ticks ``k0 .. k0 + n - 1``: one tlog frame and one record each; what they raised."""
+    codec = MavlinkCodec(1, 191)
+    ch = log.structured.channels.get("tick") or log.channel(
+        "tick", [("t_s", "s"), ("k", "", (), "i8"), ("pad", "", (16,))]
+    )
+    raised = []
+    for k in range(k0, k0 + n):
+        try:
+            log.tlog.write_frame(codec.encode(rotor_speed_cmd(1, 1, k, [1, 2, 3, 4])))
+            ch.write_values(0.002 * k, k, np.zeros(16))
+        except Exception as exc:  # noqa: BLE001 - the test counts them: there must be none
+            raised.append(exc)
+        if k % 50 == 0:
+            time.sleep(0.005)  # let the flusher run
+    return raised
+
+
+def test_a_full_disk_stops_the_log_once_and_never_the_writer(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    disk = tmp_path / "disk"
+    with _tmpfs(disk, "256k") as mounted:
+        if not mounted:  # no mount here: the same failure, raised by os.write past 256 KiB
+            import dsam_companion.io.log as log_mod
+
+            real_write, written = os.write, [0]
+
+            def write(fd: int, data: bytes) -> int:
+                if written[0] + len(data) > 256 * 1024:
+                    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+                written[0] += len(data)
+                return real_write(fd, data)
+
+            monkeypatch.setattr(log_mod.os, "write", write)
+        errors = _Errors()
+        log = FlightLog(disk / "run", flush_interval_s=0.02, fsync_interval_s=0.1, on_error=errors)
+        n = 10_000  # ~2.2 MB of records for a 256 KiB disk
+        raised = _fly(log, n)
+        deadline = time.monotonic() + 5.0
+        while log._flusher.alive and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert raised == []
+        assert log.stopped_reason is not None and "No space left on device (ENOSPC)" in log.stopped_reason
+        assert errors.calls == [(log.stopped_reason, errors.calls[0][1])]  # once
+        # the flusher closed the files and ended by itself (it did not die: no exception)
+        assert not log._flusher.alive
+        assert log.tlog._file.closed and all(c._file.closed for c in log.structured.channels.values())
+        frames, records = log.tlog.frames, log.structured.channels["tick"].records
+        log.tlog.write_frame(b"\xfd" + bytes(20))  # later writes: no-ops
+        log.structured.channels["tick"].write_values(0.0, -1, np.zeros(16))
+        assert (log.tlog.frames, log.structured.channels["tick"].records) == (frames, records)
+        log.close()
+        log.close()
+        n_tl, n_rec = _check_whole_records(disk / "run", n)
+        assert 0 < n_tl < n and 0 < n_rec < n
+        assert errors.calls == [(log.stopped_reason, errors.calls[0][1])]
+        assert f"writing {disk / 'run'}" in log.stopped_reason
+
+
+def test_the_size_limit_stops_the_log_at_a_record_boundary(tmp_path: Path) -> None:
+    errors = _Errors()
+    limit = 50_000
+    log = FlightLog(tmp_path / "run", max_bytes=limit, on_error=errors)
+    raised = _fly(log, 2000)
+    log.close()
+    assert raised == []
+    assert log.stopped_reason == f"log stopped: size limit of {limit} bytes reached in {tmp_path / 'run'}"
+    ((reason, thread),) = errors.calls
+    assert reason == log.stopped_reason and thread == threading.current_thread().name  # the writer noticed
+    on_disk = sum(p.stat().st_size for p in (tmp_path / "run").rglob("*") if p.is_file())
+    assert on_disk == log.bytes_written and limit - 200 < on_disk <= limit
+    n_tl, n_rec = _check_whole_records(tmp_path / "run", 2000)
+    assert n_tl == log.tlog.frames and n_rec == log.structured.channels["tick"].records
+    with pytest.raises(ValueError, match="max_bytes"):
+        FlightLog(tmp_path / "bad", max_bytes=-1)
+
+
+def test_on_error_may_log_and_may_raise(tmp_path: Path) -> None:
+    """The caller's handler sends a STATUSTEXT (which goes into the tlog) and raises: neither
+    reaches the writer, and the handler is still called once."""
+    calls = []
+    codec = MavlinkCodec(1, 191)
+
+    def on_error(reason: str) -> None:
+        calls.append(reason)
+        log.tlog.write_frame(codec.encode(rotor_speed_cmd(1, 1, 0, [0, 0, 0, 0])))
+        raise RuntimeError("handler bug")
+
+    log = FlightLog(tmp_path / "run", max_bytes=10_000, on_error=on_error)
+    assert _fly(log, 500) == []
+    log.close()
+    assert len(calls) == 1 and "size limit" in calls[0]
+    _check_whole_records(tmp_path / "run", 500)
+
+
+def test_failing_writes_and_fsyncs_stop_the_log_the_flusher_survives(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """EIO from the flusher's write and from its fsync: the log stops with the cause, the
+    flusher closes every file and ends without an exception, the writer never sees it."""
+    import dsam_companion.io.log as log_mod
+
+    hook_calls = []
+    monkeypatch.setattr(threading, "excepthook", lambda args: hook_calls.append(args))
+    for call in ("write", "fsync"):
+        real = getattr(os, call)
+        fail = {"on": False}
+
+        def failing(fd: int, *a: Any, _real: Any = real, _fail: dict = fail) -> Any:
+            if _fail["on"] and threading.current_thread().name == "dsam-log-flusher":
+                raise OSError(errno.EIO, os.strerror(errno.EIO))
+            return _real(fd, *a)
+
+        monkeypatch.setattr(log_mod.os, call, failing)
+        errors = _Errors()
+        log = FlightLog(tmp_path / call, flush_interval_s=0.02, fsync_interval_s=0.02, on_error=errors)
+        assert _fly(log, 200) == []
+        log.flush()  # these 200 are on disk before the disk fails
+        fail["on"] = True
+        assert _fly(log, 2000, k0=200) == []
+        deadline = time.monotonic() + 5.0
+        while log._flusher.alive and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert not log._flusher.alive and log.tlog._file.closed
+        ((reason, thread),) = errors.calls
+        verb = {"write": "writing", "fsync": "syncing"}[call]
+        assert reason == log.stopped_reason and reason.startswith(
+            f"log stopped: Input/output error (EIO) {verb}"
+        )
+        assert thread == "dsam-log-flusher"
+        log.close()
+        fail["on"] = False
+        monkeypatch.setattr(log_mod.os, call, real)
+        n_tl, n_rec = _check_whole_records(tmp_path / call, 2200)
+        assert n_tl >= 200 and n_rec >= 200
+    assert hook_calls == []
+
+
+def test_a_read_only_log_directory_stops_the_log_at_start(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    disk = tmp_path / "ro"
+    with _tmpfs(disk, "64k", "ro") as mounted:
+        if not mounted:  # no mount here: the same failure, raised by os.open
+            import dsam_companion.io.log as log_mod
+
+            def ro_open(*a: Any, **k: Any) -> int:
+                raise OSError(errno.EROFS, os.strerror(errno.EROFS))
+
+            monkeypatch.setattr(log_mod.os, "open", ro_open)
+            disk.mkdir(exist_ok=True)
+        errors = _Errors()
+        log = FlightLog(disk, on_error=errors)  # the directory exists: only its files fail
+        assert _fly(log, 100) == []
+        log.close()
+        assert log.stopped_reason is not None and "Read-only file system (EROFS)" in log.stopped_reason
+        assert [r for r, _ in errors.calls] == [log.stopped_reason]
+        assert log.tlog.frames == 0 and log.bytes_written == 0
+
+
+# --------------------------------------------------------------------------------------------
+# Run directories and retention
+# --------------------------------------------------------------------------------------------
+def test_new_run_dir_names_runs_by_utc_time(tmp_path: Path) -> None:
+    root = tmp_path / "logs"
+    t0 = time.time()
+    a, b, c = new_run_dir(root), new_run_dir(root), new_run_dir(root)
+    t1 = time.time()
+    assert all(p.is_dir() and p.parent == root for p in (a, b, c))
+    assert len({a, b, c}) == 3
+    for p in (a, b, c):
+        stamp = p.name.split("-")[0]
+        t = calendar.timegm(time.strptime(stamp, "%Y%m%dT%H%M%SZ"))
+        assert int(t0) - 1 <= t <= t1
+        assert p.name == stamp or p.name.split("-")[1].isdigit()
+    stamp = a.name.split("-")[0]
+    (root / f"{stamp}-1").mkdir(exist_ok=True)
+    (root / f"{stamp}-2").mkdir(exist_ok=True)
+    assert new_run_dir(root).name != a.name  # never an existing directory
+
+
+def _make_run(root: Path, name: str, n_bytes: int, mtime: float) -> Path:
+    run = root / name
+    (run / "structured").mkdir(parents=True)
+    (run / "flight.tlog").write_bytes(b"x" * (n_bytes // 2))
+    (run / "structured" / "tick.dslog").write_bytes(b"y" * (n_bytes - n_bytes // 2))
+    for p in [run / "structured" / "tick.dslog", run / "flight.tlog", run / "structured", run]:
+        os.utime(p, (mtime, mtime))
+    return run
+
+
+def test_prune_log_root_deletes_the_oldest_runs_but_never_the_current_one(tmp_path: Path) -> None:
+    root = tmp_path / "logs"
+    root.mkdir()
+    now = time.time()
+    runs = [_make_run(root, f"run{k}", 10_000, now - 1000 + 100 * k) for k in range(6)]
+    # run1 was written most recently of the old ones: newest mtime inside it, not of its directory
+    os.utime(runs[1] / "flight.tlog", (now - 1, now - 1))
+    (root / "notes.txt").write_bytes(b"z" * 500)  # counted, never deleted
+    os.symlink(runs[5], root / "latest")  # not followed, not deleted
+    assert prune_log_root(root, 100_000) == []
+    deleted = prune_log_root(root, 35_000, keep=runs[0])
+    assert deleted == [runs[2], runs[3], runs[4]]  # run0 kept (the one being written), run1 is newer
+    assert all(not p.exists() for p in deleted) and runs[0].exists() and runs[1].exists() and runs[5].exists()
+    assert (root / "notes.txt").exists() and (root / "latest").is_symlink()
+    total = sum(p.stat().st_size for p in root.rglob("*") if p.is_file() and not p.is_symlink())
+    assert total <= 35_000
+    # nothing deletable is left but the kept run (given as a path inside it): over the limit
+    assert prune_log_root(root, 0, keep=runs[0] / "structured") == [runs[5], runs[1]]
+    assert runs[0].exists() and sorted(p.name for p in root.iterdir()) == ["latest", "notes.txt", "run0"]
+    with pytest.raises(ValueError, match="max_total_bytes"):
+        prune_log_root(root, -1)
+
+
+def test_a_flight_log_in_a_new_run_dir_with_retention(tmp_path: Path) -> None:
+    """How a service uses them: a run directory per flight, the root pruned before logging."""
+    root = tmp_path / "logs"
+    for k in range(5):
+        run = new_run_dir(root)
+        with FlightLog(run, max_bytes=40_000) as log:
+            _fly(log, 1000)
+        assert log.stopped_reason is not None and log.bytes_written <= 40_000
+        os.utime(run, (time.time() - 100 + k, time.time() - 100 + k))
+        prune_log_root(root, 100_000, keep=run)
+        size = sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
+        assert size <= 100_000
+        assert run.exists()
+    assert len(list(root.iterdir())) == 2
