@@ -9,6 +9,10 @@ logs) is ``sitl/server.py``.
 Clock
     The FC clock is the simulation clock: ``sample_time_us = round(t_s * 1e6) mod 2^32``,
     simulated time since the SITL started (t = 0). Mocap capture times are on the same clock.
+    Fault injection (``faults.fc_clock_reset_at_s`` >= 0): from that simulated time on the FC's
+    sample clock counts from 0 again, as a rebooting FC's would (``sample_time_us`` of the
+    frames, and the freshness check of the commands); the FC keeps sending and keeps its state.
+    The mocap clock is not the FC's and does not restart.
 
 Out (to the companion)
     * DSAM_SENSOR at ``flight_controller.sensor_rate_hz`` (500 Hz), at simulated times
@@ -132,6 +136,7 @@ class FcStats:
     failsafes: int = 0
     failsafe_landings: int = 0
     failsafe_cuts: int = 0
+    clock_resets: int = 0  # injected FC sample-clock restarts (faults.fc_clock_reset_at_s)
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -203,6 +208,9 @@ class FlightController:
         self._J = np.diag(self._dyn.mass_matrix(q_level)[3:6, 3:6]).copy()
         self.stats = FcStats()
         self._k = 0  # physics steps since start
+        self._clock_zero_s = 0.0  # simulated time at which the FC's sample clock reads 0
+        reset_at = plant.params.faults.fc_clock_reset_at_s
+        self._clock_reset_at_s = reset_at if reset_at >= 0.0 else None
         self._reset_state()
 
     # ------------------------------------------------------------------------------------------
@@ -238,7 +246,11 @@ class FlightController:
 
     @property
     def t_us(self) -> int:
-        return round(self.plant.t_s * 1e6) % UINT32_WRAP
+        """The FC's sample clock now (us, wraps at 2^32)."""
+        return self._clock_us(self.plant.t_s)
+
+    def _clock_us(self, t_s: float) -> int:
+        return max(round((t_s - self._clock_zero_s) * 1e6), 0) % UINT32_WRAP
 
     @property
     def rotor_command_rad_s(self) -> np.ndarray:
@@ -445,6 +457,11 @@ class FlightController:
         self._goal_new = False
         self.plant.step(self._w_cmd, goal, None)
         self._k += 1
+        at = self._clock_reset_at_s
+        if at is not None and self.t_s >= at - 1e-9:
+            self._clock_reset_at_s = None
+            self._clock_zero_s = at
+            self.stats.clock_resets += 1
         if self._k % self.steps_per_frame:
             return StepOutput(events) if events else _EMPTY
         return self._frame(events)
@@ -526,7 +543,7 @@ class FlightController:
         if js is None or t - js.t_s > p.telemetry_stale_s:
             flags |= FLAG_JOINT_STALE
         eta = [0.0, 0.0] if js is None else js.eta_rad.tolist()
-        st = round(imu.t_s * 1e6) % UINT32_WRAP
+        st = self._clock_us(imu.t_s)
         out.sensor = dialect.MAVLink_dsam_sensor_message(st, gyro, acc, wire_w, eta, flags)
         out.sample_time_us = st
         self.stats.frames += 1

@@ -22,6 +22,7 @@ The plant's true vehicle is the given vehicle with ``sitl.mismatch`` applied
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from dataclasses import dataclass, field
@@ -235,10 +236,14 @@ class Plant:
         ss = np.random.SeedSequence(self.seed)
         r_imu, r_mocap, r_joint, r_rotor, r_dist = (np.random.default_rng(s) for s in ss.spawn(5))
         self.imu = ImuModel(p.imu, r_imu)
-        self.mocap = MocapModel(p.mocap, r_mocap)
+        self.mocap = MocapModel(p.mocap, r_mocap, faults=p.faults)
         self.joint_encoders = JointEncoderModel(p.joint_encoders, p.servos.tick_rad, r_joint)
         self.rotor_telemetry = RotorTelemetryModel(p.rotor_telemetry, r_rotor)
-        self.disturbances = Disturbances(p.disturbances, r_dist)
+        dist = p.disturbances
+        fault_pulse = p.faults.torque_pulse()  # [faults] torque pulse: one more torque pulse
+        if fault_pulse is not None:
+            dist = dataclasses.replace(dist, torque_pulses=(*dist.torque_pulses, fault_pulse))
+        self.disturbances = Disturbances(dist, r_dist)
         d = self.disturbances
         self._has_disturbances = bool(
             d.has_gust or d.fp or d.tp or any(x != 0.0 for x in d.wind) or any(x != 0.0 for x in d.torque)

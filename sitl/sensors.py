@@ -14,7 +14,11 @@ Every model takes its parameter section (``dsam_companion.config.sitl``) and its
   own rate, delays each frame by ``latency_s`` (+ jitter) and returns the frames that have
   arrived by ``t_s`` (possibly none). Random dropouts lose a frame (no sample; ``frame_number``
   still advances, so gaps are visible); frames captured in an occlusion window arrive with
-  ``occluded=True`` and NaN pose -- check the flag.
+  ``occluded=True`` and NaN pose -- check the flag. Injected faults (``[faults]``,
+  :class:`~dsam_companion.config.sitl.FaultParams`): frames captured in the mocap outage are
+  lost like dropouts (counted in ``frames_outage``), and the first visible frame captured at or
+  after ``mocap_future_stamp_at_s`` is stamped ``MOCAP_FUTURE_STAMP_OFFSET_S`` (1000 s) in the
+  future (its arrival time is the true one). Both leave the random streams as without them.
 * ``JointEncoderModel`` / ``RotorTelemetryModel`` behave like the IMU (stamp = t + delay).
 
 Quaternions are [w, x, y, z], q_IB maps body vectors to world.
@@ -29,6 +33,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from dsam_companion.config.sitl import (
+    MOCAP_FUTURE_STAMP_OFFSET_S,
+    FaultParams,
     ImuParams,
     JointEncoderParams,
     MocapParams,
@@ -217,9 +223,12 @@ class MocapModel:
     """Motion-capture pose of the base at ``rate_hz`` with noise, latency, dropouts, occlusion
     windows and an optional body-side orientation calibration offset (see module doc)."""
 
-    def __init__(self, params: MocapParams, rng: np.random.Generator):
+    def __init__(self, params: MocapParams, rng: np.random.Generator, faults: FaultParams | None = None):
         self.params = params
         self._rng = rng
+        self._outage = faults.mocap_outage if faults is not None else None
+        t_future = faults.mocap_future_stamp_at_s if faults is not None else -1.0
+        self._future_at_s = t_future if t_future >= 0.0 else None  # None: off or done
         self._normal = _NormalStream(rng, 8)
         self._q_off = calibration_offset_quat(
             params.calibration_roll_offset_deg, params.calibration_pitch_offset_deg
@@ -235,6 +244,8 @@ class MocapModel:
         self.frames_captured = 0
         self.frames_dropped = 0
         self.frames_occluded = 0
+        self.frames_outage = 0
+        self.frames_future_stamped = 0
 
     @property
     def period_s(self) -> float:
@@ -283,6 +294,9 @@ class MocapModel:
         if p.dropout_probability > 0.0 and self._rng.random() < p.dropout_probability:
             self.frames_dropped += 1
             return
+        if self._outage is not None and self._outage[0] <= t_cap < self._outage[1]:
+            self.frames_outage += 1
+            return
         lat = p.latency_s + abs(float(z[6])) * p.latency_jitter_std_s
         t_arr = max(t_cap + lat, self._last_arrival)  # a stream arrives in order
         self._last_arrival = t_arr
@@ -300,7 +314,12 @@ class MocapModel:
         q = q / np.linalg.norm(q)
         if q[0] < 0.0:
             q = -q
-        self._pending.append(MocapSample(t_cap, t_arr, self._frame, False, pos, q))
+        t_stamp = t_cap
+        if self._future_at_s is not None and t_cap >= self._future_at_s - 1e-9:
+            self._future_at_s = None  # one pose only
+            self.frames_future_stamped += 1
+            t_stamp = t_cap + MOCAP_FUTURE_STAMP_OFFSET_S
+        self._pending.append(MocapSample(t_stamp, t_arr, self._frame, False, pos, q))
 
 
 class JointEncoderModel:

@@ -502,6 +502,120 @@ class RotorTelemetryParams(ParamsBase):
 
 
 # ----------------------------------------------------------------------------------------------
+# fault injection
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class FaultParams(ParamsBase):
+    """Faults the SITL injects for the failsafe tests, all off in ``default.toml``. Times are
+    simulated seconds since the SITL started (t = 0), the clock of the plant and of the mocap
+    capture stamps.
+
+    * ``mocap_outage_s = [start, end]``: no pose is published for frames captured in
+      start <= t < end (lost, not occluded: nothing arrives; frame numbers still advance).
+    * ``mocap_future_stamp_at_s``: the first pose captured at or after this time carries a
+      capture time 1000 s (:data:`MOCAP_FUTURE_STAMP_OFFSET_S`) in the future.
+    * ``torque_pulse_body_nm`` from ``torque_pulse_at_s`` for ``torque_pulse_duration_s``: a
+      rectangular torque on the base in B, on top of ``[disturbances]`` (the same mechanism as
+      ``disturbances.torque_pulses``); strong enough, it flips the vehicle. A horizontal force
+      pulse is ``[[disturbances.force_pulses]]`` with a horizontal ``force_world_n``.
+    * ``fc_clock_reset_at_s``: the flight controller's sample clock restarts from 0 at this
+      time (``sample_time_us`` of the frames and the freshness check of the commands), as a
+      rebooting FC's would; it keeps sending.
+
+    A negative time switches its fault off; ``mocap_outage_s = []`` is no outage.
+    :func:`write_fault_overlay` writes a file that layers faults over a shipped set.
+    """
+
+    _section: ClassVar[str] = "faults"
+    mocap_outage_s: np.ndarray = spec("array", ge=0.0, unit="s", doc="[start, end] or [] (none)")
+    mocap_future_stamp_at_s: float = spec("float", unit="s", doc="negative = off")
+    torque_pulse_body_nm: np.ndarray = spec("array", shape=(3,), unit="N m", doc="torque on the base, in B")
+    torque_pulse_at_s: float = spec("float", unit="s", doc="start of the torque pulse; negative = off")
+    torque_pulse_duration_s: float = spec("float", ge=0.0, unit="s")
+    fc_clock_reset_at_s: float = spec("float", unit="s", doc="negative = off")
+
+    def check(self) -> None:
+        w = self.mocap_outage_s
+        if w.size == 0:
+            w = np.zeros(0)
+            w.setflags(write=False)
+            object.__setattr__(self, "mocap_outage_s", w)
+        elif w.shape != (2,):
+            raise param_error(self.key("mocap_outage_s"), "must be [start, end] in s, or [] for none")
+        elif w[1] <= w[0]:
+            raise param_error(self.key("mocap_outage_s"), f"must end after it starts (got {list(w)})")
+        if self.torque_pulse_at_s >= 0.0 and self.torque_pulse_duration_s <= 0.0:
+            raise param_error(
+                self.key("torque_pulse_duration_s"),
+                f"must be > 0 s when torque_pulse_at_s is on (got {self.torque_pulse_duration_s:g})",
+            )
+
+    @property
+    def mocap_outage(self) -> tuple[float, float] | None:
+        """(start, end) of the mocap outage, None if there is none."""
+        w = self.mocap_outage_s
+        return (float(w[0]), float(w[1])) if w.size else None
+
+    def torque_pulse(self) -> TorquePulseParams | None:
+        """The torque pulse as a ``disturbances.torque_pulses`` entry, None if off."""
+        if self.torque_pulse_at_s < 0.0:
+            return None
+        return TorquePulseParams(
+            self.torque_pulse_at_s, self.torque_pulse_duration_s, self.torque_pulse_body_nm, "rect"
+        )
+
+
+MOCAP_FUTURE_STAMP_OFFSET_S = 1000.0
+FAULT_DEFAULTS: dict[str, Any] = {
+    "mocap_outage_s": [],
+    "mocap_future_stamp_at_s": -1.0,
+    "torque_pulse_body_nm": [0.0, 0.0, 0.0],
+    "torque_pulse_at_s": -1.0,
+    "torque_pulse_duration_s": 0.0,
+    "fc_clock_reset_at_s": -1.0,
+}
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float, np.integer, np.floating)):
+        return repr(float(v))  # inf/nan are TOML too: the loader refuses them with the key
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    return "[" + ", ".join(_toml_value(x) for x in np.asarray(v, dtype=float).tolist()) + "]"
+
+
+def write_fault_overlay(path: str | Path, base: str | Path = "ground", **faults: Any) -> Path:
+    """Write a SITL parameter file at ``path`` that ``extends`` the shipped set (or file) ``base``
+    and sets the given ``[faults]`` keys (:class:`FaultParams`), e.g.
+    ``write_fault_overlay(tmp / "sitl.toml", "ground", mocap_outage_s=[4.0, 5.0])``. The file is
+    loaded once before returning, so a bad key or value raises :class:`ParameterError` here.
+    Pass the path wherever a SITL set is named (``dsam-sitl --sitl PATH``,
+    ``run_loopback(sitl_params=str(path))``)."""
+    known = {f.name for f in fields(FaultParams)}
+    unknown = sorted(set(faults) - known)
+    path = Path(path)
+    if unknown:
+        raise ParameterError(str(path), f"faults.{unknown[0]}", f"unknown key (known: {sorted(known)})")
+    base_file = resolve_param_file("sitl", base).resolve()
+    lines = [
+        f"extends = {_toml_value(str(base_file))}",
+        f"name = {_toml_value(base_file.stem + '_faults')}",
+        f"description = {_toml_value(base_file.stem + ' with injected faults')}",
+        "",
+        "[faults]",
+    ]
+    lines += [f"{k} = {_toml_value(v)}" for k, v in faults.items()]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines) + "\n")
+    load_sitl(path)
+    return path
+
+
+# ----------------------------------------------------------------------------------------------
 # top level
 # ----------------------------------------------------------------------------------------------
 
@@ -521,6 +635,7 @@ class SitlParams(ParamsBase):
     joint_encoders: JointEncoderParams = section()
     rotor_telemetry: RotorTelemetryParams = section()
     flight_controller: FlightControllerParams = section()
+    faults: FaultParams = section()
 
     @property
     def dt_s(self) -> float:
