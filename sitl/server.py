@@ -526,6 +526,11 @@ class SitlServer:
                 "frames_dropped": st.parser.get("frames_dropped", 0),
                 "link_lost_events": st.link_lost_events,
                 "timesync_requests_answered": st.timesync_requests_answered,
+                # the link's source and budget policy (frames it dropped before the emulator)
+                **{
+                    k: getattr(st, k, 0)
+                    for k in ("foreign_source", "own_id_spoof", "foreign_address", "shed_datagrams")
+                },
             },
             cpu_s=time.process_time() - cpu0,
         )

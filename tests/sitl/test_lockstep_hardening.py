@@ -9,7 +9,6 @@ from __future__ import annotations
 import select
 import socket
 import time
-import tomllib
 
 from dsam_companion.io import lockstep
 from dsam_companion.io.mavlink import MavlinkCodec, dialect
@@ -17,10 +16,6 @@ from dsam_companion.io.mavlink import MavlinkCodec, dialect
 from .test_server import Loopback, _summary, _wait
 
 PEER = (1, 191)  # the SITL link's peer: the companion
-
-
-def udp_port(link_file) -> int:
-    return int(tomllib.loads(link_file.read_text())["transport"]["udp_local"].rsplit(":", 1)[1])
 
 
 class RawCompanion:
@@ -70,7 +65,7 @@ class RawCompanion:
 
 def test_spoofed_and_stale_acks_do_not_advance_and_an_unanswered_frame_is_resent(tmp_path):
     lb = Loopback(tmp_path)
-    comp_port, fc_port = udp_port(lb.comp_link), udp_port(lb.sitl_link)
+    comp_port, fc_port = lb.comp_port, lb.fc_port
     comp = RawCompanion(comp_port)
     comp.fc_addr = ("127.0.0.1", fc_port)
     proc, run_dir = lb.start("ls", "--clock", "lockstep", "--duration", "0.02", "--no-mocap-wait")
@@ -103,4 +98,8 @@ def test_spoofed_and_stale_acks_do_not_advance_and_an_unanswered_frame_is_resent
     s = _summary(run_dir)
     assert s["exit_reason"] == "duration" and s["frames"] == 10
     assert s["lockstep_resends"] >= 1
-    assert s["lockstep_acks_foreign"] == 2 and s["lockstep_acks_other"] == 1
+    # the foreign system's ACK is dropped by the link's source allowlist or by the lockstep
+    # wait; the ACK from the peer's system but another component passes the link and not the wait
+    assert s["lockstep_acks_foreign"] >= 1
+    assert s["lockstep_acks_foreign"] + s["link"]["foreign_source"] == 2
+    assert s["lockstep_acks_other"] == 1

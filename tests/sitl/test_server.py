@@ -42,15 +42,17 @@ def _free_port(kind=socket.SOCK_DGRAM) -> int:
 class Loopback:
     """Parameter files for one SITL <-> companion pair on private loopback ports."""
 
-    def __init__(self, tmp: Path, gcs_port: int | None = None):
+    def __init__(self, tmp: Path, gcs_port: int | None = None, allowed_system_ids: tuple[int, ...] = ()):
         self.tmp = tmp
         p_fc, p_comp, p_zenoh = _free_port(), _free_port(), _free_port(socket.SOCK_STREAM)
+        self.fc_port, self.comp_port = p_fc, p_comp
         remote = gcs_port if gcs_port is not None else p_comp
         pd = params_dir()
+        allowed = f"[peer]\nallowed_system_ids = {list(allowed_system_ids)}\n" if allowed_system_ids else ""
         self.sitl_link = self._write(
             "link_sitl.toml",
             f'extends = "{pd / "link" / "sitl_udp.toml"}"\nname = "t_sitl"\ndescription = "test"\n'
-            f'[transport]\nudp_local = "127.0.0.1:{p_fc}"\nudp_remote = "127.0.0.1:{remote}"\n',
+            f'[transport]\nudp_local = "127.0.0.1:{p_fc}"\nudp_remote = "127.0.0.1:{remote}"\n{allowed}',
         )
         self.comp_link = self._write(
             "link_comp.toml",
@@ -352,7 +354,7 @@ def test_a_pymavlink_ground_station_sees_heartbeat_and_statustext(tmp_path):
     """pymavlink's own mavutil (the library MAVProxy is built on), knowing only the standard
     dialect, connects, sees the SITL's heartbeat, arms it and reads the ACK and STATUSTEXT."""
     gcs = _free_port()
-    lb = Loopback(tmp_path, gcs_port=gcs)
+    lb = Loopback(tmp_path, gcs_port=gcs, allowed_system_ids=(1, 255))  # the SITL's link lets it in
     proc, _ = lb.start("gcs", "--duration", "4")
     try:
         out = subprocess.run(
