@@ -76,8 +76,8 @@ Layers, bottom up:
     ``timing.heartbeat_timeout_s`` (``reply_peer_changes``). With ``udp_remote`` set, datagrams
     from any other address are dropped unparsed (``foreign_address``).
   - *Bounded work*: a poll parses at most ``parser.max_datagrams_per_poll`` datagrams and
-    ``parser.max_bytes_per_poll`` bytes, the reply peer's first; the rest is read and dropped
-    (``shed_datagrams``, ``shed_bytes``), never queued.
+    ``parser.max_bytes_per_poll`` bytes, the reply peer's first, then the others in arrival
+    order; the rest is read and dropped (``shed_datagrams``, ``shed_bytes``), never queued.
   - *Persistent signing timestamps* (``signing.timestamp_file``), restored at construction and
     written atomically every ``signing.persist_period_s``, at once after an accepted signed
     COMMAND_LONG/COMMAND_INT and at :meth:`~MavlinkLink.close`.
@@ -1284,8 +1284,11 @@ class MavlinkLink:
     def _poll_datagrams(
         self, read_datagrams: Callable[..., list], now: int, service: bool, out: list[MAVLink_message]
     ) -> None:
-        """Parse each datagram on its own, within the budget, the reply peer's first."""
-        got = read_datagrams(4 * self._max_dg)
+        """Parse each datagram on its own, within the budget, the reply peer's first. Every queued
+        datagram is read (the socket's receive buffer bounds how many), so what is over the
+        budget is dropped here instead of filling the kernel's queue and pushing out genuine
+        frames that arrive later."""
+        got = read_datagrams()
         if not got:
             return
         if self._learn_reply:
