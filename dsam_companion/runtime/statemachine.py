@@ -1,22 +1,46 @@
 """The companion's flight state machine and failsafes, transport-free.
 
     BOOT -> SENSORS_ALIVE -> READY (estimator converged) -ARM-> ARMED -TAKEOFF-> TAKEOFF -> HOVER
-    HOVER -START-> TRAJECTORY -> (done) HOVER -LAND-> LAND -> (landed) DISARMED
+    HOVER -START-> TRAJECTORY -> (done) HOVER -LAND-> LAND -> (down) TOUCHDOWN -> DISARMED
 
-Arming happens only on an explicit command, and only from READY. Failsafes (each an event with
-a severity, reported over STATUSTEXT by the runtime):
+Arming happens only on an explicit command, and only from READY. Landing ends in TOUCHDOWN
+when the estimate is within ``mission.landed_height_m`` of the ground, its vertical speed is
+below 0.1 m/s, its tilt below ``mission.landed_max_tilt_deg`` and the landing reference has
+reached the ground; the rotors then ramp down to idle over ``mission.spindown_s`` and the
+machine disarms (the flight controller accepts a disarm at idle thrust).
 
-- mocap older than ``mocap_timeout_s`` in flight -> HOLD (hover where the estimate is, on the
-  IMU alone); mocap back within ``hold_timeout_s`` -> HOVER, else -> LAND;
-- estimator diverged -> LAND; operator ABORT -> LAND;
+The core evaluates the machine at every frame (``tick``, 500 Hz) and, between frames, on the
+runtime's clock (``CompanionCore.watch``, every few ms): the time-driven failsafes fire whether
+or not a frame comes. Failsafes (each an event with a severity, reported over STATUSTEXT by the
+runtime), with their reaction time after the cause (tick = one frame period, 2 ms; watch = the
+runtime's watch period):
+
+- crash: estimated tilt of the body z axis beyond ``crash_tilt_deg`` in flight or at
+  touchdown -> CRASHED (EMERGENCY) in the tick whose estimate shows it; that tick's rotor
+  commands are 0 and ``stop_motors`` asks the runtime to force the FC's disarm. Terminal: only
+  an operator DISARM leaves it (to DISARMED); it is never reported as landed;
+- IMU stream (the FC link) older than ``imu_timeout_s`` while armed -> FC_FAILSAFE (CRITICAL):
+  the companion stops sending commands so that the flight controller's own command timeout
+  takes over; within ``imu_timeout_s`` + one watch period. It ends when frames say the FC
+  disarmed -> DISARMED ("flight controller landed and disarmed"), or on an operator DISARM. An
+  FC reboot or unusable link reported by the runtime (``fc_link_fault``) does the same at once
+  while armed; on the ground it restarts from BOOT;
+- mocap older than ``mocap_timeout_s`` (aged from the arrival of the newest pose the estimator
+  took) in flight -> HOLD (hover where the estimate is, on the IMU alone), within
+  ``mocap_timeout_s`` + one tick or watch period; mocap back within ``hold_timeout_s`` -> HOVER,
+  else -> LAND (CRITICAL) ``hold_timeout_s`` after the hold began (+ one tick or watch);
+- estimator diverged -> LAND (CRITICAL), at the first tick that reports it; operator ABORT ->
+  LAND at the command;
 - base farther than ``max_tracking_error_m`` from the mission reference in flight (the vehicle
   does not follow: a failed take-off, an actuator fault, a flight controller that took over)
-  -> LAND;
-- IMU stream older than ``imu_timeout_s`` in flight -> FC_FAILSAFE: the companion stops sending
-  commands so that the flight controller's own command timeout takes over (without the IMU the
-  companion cannot estimate or control anything);
+  -> LAND (CRITICAL), at the first tick that shows it;
+- more than ``max_deadline_miss_fraction`` of the ticks of the last ``deadline_window_s`` late
+  (real time: ``CompanionCore.record_deadline``) in flight -> LAND (CRITICAL, once), at the
+  record that crosses the limit, never before the records span the window;
 - NMPC failure and non-finite commands are handled inside the tick (fallback command, never sent
   NaN) and only reported here.
+
+``active_causes`` names the failsafes in force (for DSAM_CONTROLLER_STATUS.failsafe_flags).
 """
 
 from __future__ import annotations

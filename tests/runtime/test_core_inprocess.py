@@ -102,6 +102,7 @@ def test_nominal_flight_sequence_on_noisy_sensors(setup):
         State.TRAJECTORY,
         State.HOVER,
         State.LAND,
+        State.TOUCHDOWN,
         State.DISARMED,
     ]
     rec = flight.record.arrays()
@@ -169,8 +170,8 @@ def test_mocap_loss_beyond_the_hold_timeout_lands(setup):
     def mocap_ok(m):
         return m.t_arrival_s < 3.6
 
-    flight = fly_core(core, plant, 9.0, on_tick=Pilot(hover_s=10.0), mocap_filter=mocap_ok)
-    assert states(flight)[-3:] == [State.HOLD, State.LAND, State.DISARMED]
+    flight = fly_core(core, plant, 10.0, on_tick=Pilot(hover_s=10.0), mocap_filter=mocap_ok)
+    assert states(flight)[-4:] == [State.HOLD, State.LAND, State.TOUCHDOWN, State.DISARMED]
     rec = flight.record.arrays()
     assert rec["p_b_world_m"][-1, 2] == pytest.approx(0.08, abs=0.02)  # down on the gear
     x0 = core.mission.ground_state()
@@ -188,7 +189,7 @@ def test_operator_abort_lands(setup):
         return pilot(t, out)
 
     flight = fly_core(core, plant, 10.0, on_tick=on_tick)
-    assert states(flight)[-3:] == [State.TRAJECTORY, State.LAND, State.DISARMED]
+    assert states(flight)[-4:] == [State.TRAJECTORY, State.LAND, State.TOUCHDOWN, State.DISARMED]
     assert any("operator abort" in ev.text for ev in flight.events)
     assert flight.record.arrays()["p_b_world_m"][-1, 2] == pytest.approx(0.08, abs=0.01)
 

@@ -131,3 +131,100 @@ def test_a_vehicle_that_does_not_follow_its_reference_lands():
     assert sm.state is State.HOVER
     sm.update(4.1, Health(0.002, 0.01, 0.01, True, tracking_error_m=0.6))
     assert sm.state is State.LAND and "from its reference" in sm.events[-1].text
+
+
+def test_events_are_bounded_and_counted():
+    from dsam_companion.runtime.statemachine import EVENTS_KEPT
+
+    sm = StateMachine()
+    for k in range(3 * EVENTS_KEPT):
+        sm.report(0.001 * k, Severity.INFO, f"event {k}")
+    assert len(sm.events) == EVENTS_KEPT and sm.events_total == 3 * EVENTS_KEPT
+    assert sm.events[-1].text == f"event {3 * EVENTS_KEPT - 1}"
+    seen = sm.events_total
+    sm.report(1.0, Severity.INFO, "new")
+    assert [e.text for e in sm.events_since(seen)] == ["new"]
+    assert sm.events_since(sm.events_total) == []
+    # more new events than are kept: the newest kept ones
+    assert len(sm.events_since(0)) == EVENTS_KEPT
+
+
+@pytest.mark.parametrize("state", [State.HOVER, State.TRAJECTORY, State.TOUCHDOWN])
+def test_tilt_beyond_the_limit_is_a_crash_and_terminal(state):
+    sm = flying_sm(State.TRAJECTORY if state is State.TRAJECTORY else State.HOVER)
+    if state is State.TOUCHDOWN:
+        sm.command(3.0, Command.LAND)
+        sm.update(4.0, OK, landed=True)
+        assert sm.state is State.TOUCHDOWN
+    sm.update(4.1, Health(0.002, 0.01, 0.01, True, tilt_deg=59.0))
+    assert sm.state is state
+    sm.update(4.2, Health(0.002, 0.01, 0.01, True, tilt_deg=61.0))
+    assert sm.state is State.CRASHED and sm.events[-1].severity is Severity.EMERGENCY
+    assert sm.sends_commands and sm.armed and sm.active_causes(OK) == {"crash"}
+    # terminal: level again, landed, spun down, IMU lost: nothing moves it
+    sm.update(5.0, Health(1.0, 0.01, 0.01, True), landed=True, spun_down=True)
+    assert sm.state is State.CRASHED
+    for cmd in (Command.LAND, Command.ABORT, Command.ARM, Command.TAKEOFF):
+        assert not sm.command(5.1, cmd)[0]
+    assert sm.command(5.2, Command.DISARM)[0] and sm.state is State.DISARMED
+    assert not any("landed" in e.text for e in sm.events)
+
+
+def test_landing_goes_through_touchdown_and_never_disarms_while_spinning():
+    sm = flying_sm()
+    sm.command(3.0, Command.LAND)
+    sm.update(3.5, OK, spun_down=True)  # not down yet: stays landing
+    assert sm.state is State.LAND
+    sm.update(4.0, OK, landed=True)
+    assert sm.state is State.TOUCHDOWN
+    assert not sm.command(4.1, Command.DISARM)[0]
+    sm.update(5.0, OK, spun_down=True)
+    assert sm.state is State.DISARMED
+
+
+def test_fc_failsafe_ends_when_the_fc_reports_disarmed():
+    sm = flying_sm()
+    sm.update(4.0, Health(0.2, 0.01, 0.01, True))
+    assert sm.state is State.FC_FAILSAFE and sm.active_causes(None) == {"fc_link"}
+    sm.update(5.0, Health(0.002, 0.01, 0.01, True, fc_armed=None))
+    sm.update(5.1, Health(0.002, 0.01, 0.01, True, fc_armed=True))
+    assert sm.state is State.FC_FAILSAFE  # frames back, the FC still flying its failsafe
+    sm.update(5.2, Health(0.002, 0.01, 0.01, True, fc_armed=False))
+    assert sm.state is State.DISARMED and "flight controller landed and disarmed" in sm.events[-1].text
+
+
+def test_fc_link_fault_armed_hands_over_on_the_ground_restarts():
+    sm = flying_sm()
+    assert not sm.fc_link_fault(4.0, "FC clock reset")
+    assert sm.state is State.FC_FAILSAFE and "FC clock reset" in sm.events[-1].text
+    sm = StateMachine()
+    sm.update(0.0, OK)
+    sm.update(0.1, OK)
+    assert sm.state is State.READY
+    assert sm.fc_link_fault(0.2, "FC clock reset") and sm.state is State.BOOT
+    sm.update(0.0, OK)  # the new clock
+    sm.update(0.01, OK)
+    assert sm.state is State.READY
+
+
+def test_sustained_deadline_misses_land_once():
+    sm = flying_sm(State.TRAJECTORY)
+    sm.update(4.0, Health(0.002, 0.01, 0.01, True, deadline_miss_fraction=0.3))
+    assert sm.state is State.TRAJECTORY
+    sm.update(4.1, Health(0.002, 0.01, 0.01, True, deadline_miss_fraction=0.31))
+    assert sm.state is State.LAND and sm.events[-1].severity is Severity.CRITICAL
+    n = sm.events_total
+    sm.update(4.2, Health(0.002, 0.01, 0.01, True, deadline_miss_fraction=0.9))
+    assert sm.state is State.LAND and sm.events_total == n
+    assert "deadline_sustained" in sm.active_causes(Health(0.002, 0.01, 0.01, True))
+
+
+def test_active_causes_name_the_conditions_in_force():
+    sm = flying_sm()
+    assert sm.active_causes(OK) == set()
+    h = Health(0.002, 0.6, 0.01, True, tracking_error_m=0.6, deadline_miss_fraction=0.5)
+    assert sm.active_causes(h) == {"mocap_lost", "tracking_error", "deadline_sustained"}
+    sm.update(4.0, NO_MOCAP)
+    assert sm.state is State.HOLD and sm.active_causes(OK) == {"mocap_lost"}  # latched by the hold
+    sm.update(4.1, OK)
+    assert sm.state is State.HOVER and sm.active_causes(OK) == set()
