@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
 from ..config.core import ParameterError
 
@@ -77,9 +78,17 @@ def cmd_fly(args) -> int:
     from .companion import Companion
 
     campaign = load_campaign(args.campaign)
+    log_dir = args.log_dir
+    if args.log_root is not None:  # the service: one run directory per start, old runs pruned
+        from ..io.log import new_run_dir, prune_log_root
+
+        log_dir = new_run_dir(Path(args.log_root))
+        if campaign.logging.max_total_mb > 0:
+            for gone in prune_log_root(Path(args.log_root), int(campaign.logging.max_total_mb * 1e6), keep=log_dir):
+                print(f"dsam-companion: removed old run {gone} (logging.max_total_mb)", file=sys.stderr)
     comp = Companion(
         campaign,
-        args.log_dir,
+        log_dir,
         lockstep_mode=args.lockstep,
         rt_priority=args.rt_priority,
         cpu=args.cpu,
@@ -90,7 +99,13 @@ def cmd_fly(args) -> int:
         exit_when_disarmed=not args.stay,
         idle_exit_s=args.idle_exit,
     )
-    summary = {**comp.timing.summary(), "mocap_wait_timeouts": comp.mocap_wait_timeouts}
+    summary = {
+        **comp.timing.summary(deadlines=not args.lockstep),
+        "mocap_wait_timeouts": comp.mocap_wait_timeouts,
+        "tick_errors": comp.tick_errors,
+        "fc_clock_rejected": comp.fc_clock.counters.rejected,
+        "fc_clock_resets": comp.fc_clock.counters.resets,
+    }
     print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in summary.items()))
     return code
 
@@ -147,7 +162,13 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="cmd", required=True)
     p = sub.add_parser("fly", help="run the companion")
     p.add_argument("--campaign", required=True, help="params/campaigns/<name>.toml or a path")
-    p.add_argument("--log-dir", required=True)
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--log-dir", help="write this run's logs into this directory")
+    where.add_argument(
+        "--log-root",
+        help="write each run into a new ROOT/<UTC time> directory and delete the oldest runs beyond "
+        "the campaign's logging.max_total_mb (the service)",
+    )
     p.add_argument("--lockstep", action="store_true", help="the SITL's lockstep protocol (deterministic)")
     p.add_argument(
         "--rt-priority", type=int, default=0, help="SCHED_FIFO priority of the control loop (0: off)"

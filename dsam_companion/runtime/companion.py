@@ -31,6 +31,7 @@ import math
 import select
 import signal
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -47,7 +48,6 @@ from ..io.log import Field, FlightLog
 from ..io.mavlink import (
     LinkState,
     MavlinkLink,
-    SampleTimeUnwrapper,
     controller_status_msg,
     decode_sensor,
     dialect,
@@ -63,8 +63,10 @@ from ..sched import (
     short_gil_switch,
 )
 from .core import CompanionCore, CoreOptions, FcSample
+from .fc_clock import FcClockGuard, Verdict
 from .notify import Notifier
-from .statemachine import Command, FailsafeTimeouts, Severity, State
+from .statemachine import Command, Severity, State
+from .stats import LatencyHistogram
 
 STATE_CODE = {
     State.BOOT: dialect.DSAM_COMPANION_STATE_BOOT,
@@ -78,8 +80,23 @@ STATE_CODE = {
     State.LAND: dialect.DSAM_COMPANION_STATE_LAND,
     State.DISARMED: dialect.DSAM_COMPANION_STATE_DISARMED,
     State.FC_FAILSAFE: dialect.DSAM_COMPANION_STATE_FAILSAFE,
+    State.TOUCHDOWN: dialect.DSAM_COMPANION_STATE_TOUCHDOWN,
+    State.CRASHED: dialect.DSAM_COMPANION_STATE_CRASHED,
 }
 CODE_STATE = {v: k for k, v in STATE_CODE.items() if k is not State.HOLD}
+
+# DSAM_CONTROLLER_STATUS.failsafe_flags of the core's active causes (CompanionCore.active_causes)
+CAUSE_FLAGS = {
+    "mocap_lost": dialect.DSAM_FAILSAFE_FLAGS_MOCAP_LOST,
+    "estimator_diverged": dialect.DSAM_FAILSAFE_FLAGS_ESTIMATOR_DIVERGED,
+    "tracking_error": dialect.DSAM_FAILSAFE_FLAGS_TRACKING_ERROR,
+    "crash": dialect.DSAM_FAILSAFE_FLAGS_CRASH,
+    "deadline_sustained": dialect.DSAM_FAILSAFE_FLAGS_DEADLINE_SUSTAINED,
+    "fc_link": dialect.DSAM_FAILSAFE_FLAGS_LINK_LOST,
+}
+FORCE_DISARM = 21196  # MAVLink: COMMAND_LONG ARM_DISARM param2 that forces a disarm in flight
+REFUSAL_TEXT_PERIOD_S = 1.0  # at most one refusal STATUSTEXT per second (a summary of the others)
+WATCH_AFTER_S = 0.004  # no sensor frame for this long: the failsafes are evaluated on the clock
 
 
 class LoopCollector:
@@ -149,20 +166,11 @@ def build_core(
         transition_width_m=controller.contact.transition_width_m,
         arm_model_gains=(controller.arm_model.kp_arm_per_s2, controller.arm_model.kd_arm_per_s),
     )
-    m, fs = campaign.mission, campaign.failsafe
     options = CoreOptions(
         scheme=campaign.scheme,
         coupling=campaign.coupling,
-        idle_speed_rad_s=m.idle_speed_rad_s,
-        ground_z_m=m.ground_z_m,
-        spinup_s=m.spinup_s,
-        climb_speed_mps=m.climb_speed_mps,
-        land_speed_mps=m.land_speed_mps,
-        landed_height_m=m.landed_height_m,
-        max_takeoff_offset_m=m.max_takeoff_offset_m,
-        timeouts=FailsafeTimeouts(
-            fs.mocap_timeout_s, fs.hold_timeout_s, fs.imu_timeout_s, fs.joints_timeout_s
-        ),
+        mission=campaign.mission,  # the sections as loaded: no limit can be left behind
+        failsafe=campaign.failsafe,
         nmpc_plan_delay_ticks=campaign.schedule.nmpc_plan_delay_ticks,
         nmpc_wait_for_plan=wait_for_plan,
         nmpc_kwargs=dict(nmpc_kwargs or {}),
@@ -173,37 +181,51 @@ def build_core(
 @dataclass
 class TickTiming:
     """Tick latency (frame arrived -> rotor command written) and deadline misses; a frame that
-    was skipped because a newer one was already waiting counts as a miss too."""
+    was skipped because a newer one was already waiting counts as a miss too. Fixed-size: the
+    latencies and the NMPC call times go into histograms (:class:`~.stats.LatencyHistogram`),
+    so a service left running all day keeps the same memory."""
 
-    latencies_s: list[float] = field(default_factory=list)
+    latency: LatencyHistogram = field(default_factory=LatencyHistogram)
     misses: int = 0
     skipped: int = 0
     frames_before_loop: int = 0  # real time: queued while the process started (not misses)
     # in flight: the control thread's CPU time and the frames it handled (ticked or skipped)
     flight_cpu_s: float = 0.0
     flight_frames: int = 0
-    nmpc_calls_s: list[tuple[float, float]] = field(default_factory=list)  # wall, CPU per plan
+    nmpc_wall: LatencyHistogram = field(default_factory=LatencyHistogram)
+    nmpc_cpu: LatencyHistogram = field(default_factory=LatencyHistogram)
 
-    def add(self, dt_s: float, deadline_s: float) -> None:
-        self.latencies_s.append(dt_s)
-        if dt_s > deadline_s:
+    def add(self, dt_s: float, deadline_s: float) -> bool:
+        """Count one tick; True if it missed its deadline."""
+        self.latency.add(dt_s)
+        missed = dt_s > deadline_s
+        if missed:
             self.misses += 1
+        return missed
 
-    def summary(self) -> dict[str, float]:
-        a = np.asarray(self.latencies_s)
-        if a.size == 0:
+    def add_nmpc_call(self, wall_s: float, cpu_s: float) -> None:
+        if math.isfinite(wall_s) and math.isfinite(cpu_s):
+            self.nmpc_wall.add(wall_s)
+            self.nmpc_cpu.add(cpu_s)
+
+    def summary(self, deadlines: bool = True) -> dict[str, float]:
+        """``deadlines=False`` (lockstep: simulated time, no wall-clock deadline): the latency
+        figures without the miss counts."""
+        h = self.latency
+        if h.count == 0:
             return {"ticks": 0}
-        return {
-            "ticks": int(a.size),
-            "latency_median_ms": float(np.median(a) * 1e3),
-            "latency_p99_ms": float(np.percentile(a, 99) * 1e3),
-            "latency_max_ms": float(a.max() * 1e3),
-            "deadline_misses": int(self.misses),
-            "deadline_miss_fraction": float(self.misses / (a.size + self.skipped)),
-            "skipped_frames": int(self.skipped),
-            "frames_before_loop": int(self.frames_before_loop),
-            **self._cpu_summary(),
+        out = {
+            "ticks": int(h.count),
+            "latency_median_ms": h.quantile(0.5) * 1e3,
+            "latency_p99_ms": h.quantile(0.99) * 1e3,
+            "latency_max_ms": h.max_s * 1e3,
         }
+        if deadlines:
+            out["deadline_misses"] = int(self.misses)
+            out["deadline_miss_fraction"] = float(self.misses / (h.count + self.skipped))
+        out["skipped_frames"] = int(self.skipped)
+        out["frames_before_loop"] = int(self.frames_before_loop)
+        return {**out, **self._cpu_summary()}
 
     def _cpu_summary(self) -> dict[str, float]:
         """Where the CPU goes: the control thread's CPU time per frame in flight (against the
@@ -212,12 +234,10 @@ class TickTiming:
         out = {}
         if self.flight_frames:
             out["control_cpu_per_frame_ms"] = self.flight_cpu_s / self.flight_frames * 1e3
-        calls = np.asarray(self.nmpc_calls_s, dtype=float).reshape(-1, 2)
-        calls = calls[np.isfinite(calls).all(axis=1)]
-        if len(calls):
-            out["nmpc_call_wall_median_ms"] = float(np.median(calls[:, 0]) * 1e3)
-            out["nmpc_call_wall_p99_ms"] = float(np.percentile(calls[:, 0], 99) * 1e3)
-            out["nmpc_call_cpu_median_ms"] = float(np.median(calls[:, 1]) * 1e3)
+        if self.nmpc_wall.count:
+            out["nmpc_call_wall_median_ms"] = self.nmpc_wall.quantile(0.5) * 1e3
+            out["nmpc_call_wall_p99_ms"] = self.nmpc_wall.quantile(0.99) * 1e3
+            out["nmpc_call_cpu_median_ms"] = self.nmpc_cpu.quantile(0.5) * 1e3
         return out
 
 
@@ -252,7 +272,14 @@ class Companion:
         # held while run() runs (sched.CpuWakeupLatency); refused here, not mid-start
         self.cpu_latency_us = None if cpu_latency_us is None else check_cpu_latency_us(cpu_latency_us)
         self.notifier = notifier or Notifier()
-        self.log = FlightLog(Path(log_dir))
+        lg = campaign.logging
+        self._log_problem: str | None = None  # set by the log's writer threads, reported by the loop
+        self._log_problem_reported = False
+        self.log = FlightLog(
+            Path(log_dir),
+            max_bytes=int(lg.max_run_mb * 1e6) if lg.max_run_mb > 0 else None,
+            on_error=self._on_log_error,
+        )
         # pinned: the control thread alone on its CPU, the NMPC's worker thread on the others
         # in real time the tick never waits for the NMPC's worker (lockstep: deterministic)
         self.core = build_core(
@@ -269,8 +296,18 @@ class Companion:
             MavlinkLink(load_link(campaign.gcs_link), tlog=self.log.tlog) if campaign.gcs_link else None
         )
         self.mocap = MocapSubscriber(load_mocap(campaign.mocap))
-        self.unwrap = SampleTimeUnwrapper()
-        self.timing = TickTiming(nmpc_calls_s=self.core.nmpc_calls_s)
+        fs = campaign.failsafe
+        self.fc_clock = FcClockGuard(frame_period_s=fs.deadline_s)
+        self.timing = TickTiming()
+        self.tick_errors = 0
+        self._last_frame_mono: float | None = None  # when the last accepted sensor frame was read
+        self._last_out = None  # the last tick's commands (a lockstep re-sent frame gets them again)
+        self._refusals = 0  # operator commands refused since the last refusal STATUSTEXT
+        self._refusal_text = ""
+        self._next_refusal_text_s = -math.inf
+        self._error_text_next_s = -math.inf
+        self._idle_log_period_s = 1.0 / lg.idle_tick_rate_hz
+        self._next_idle_log_t = -math.inf
         self._last_mocap_frame = -1
         self._announced_mocap = -1
         self.mocap_wait_timeouts = 0
@@ -305,7 +342,7 @@ class Companion:
             ],
         )
         self._ch_event = self.log.channel("events", [Field("t_fc_s", "s"), Field("severity", "MAV_SEVERITY")])
-        self.event_texts: list[tuple[float, int, str]] = []
+        self.event_texts: deque[tuple[float, int, str]] = deque(maxlen=1024)  # the newest (all: tlog)
         rate = campaign.telemetry.status_rate_hz
         self._status_period_s = 1.0 / rate if rate > 0 else None
         self._next_status_t = -math.inf
@@ -313,15 +350,22 @@ class Companion:
         self._set_heartbeat(State.BOOT)
 
     # -- helpers ----------------------------------------------------------------------------------
+    def _on_log_error(self, reason: str) -> None:
+        """The flight log stopped (disk full, size limit): called once, from whichever thread
+        noticed; the loop reports it (STATUSTEXT) and flies on."""
+        self._log_problem = reason
+
     def _set_heartbeat(self, state: State) -> None:
-        flying = state in (State.TAKEOFF, State.HOVER, State.TRAJECTORY, State.HOLD, State.LAND)
+        flying = state in (State.TAKEOFF, State.HOVER, State.TRAJECTORY, State.HOLD, State.LAND, State.TOUCHDOWN)
         armed = flying or state is State.ARMED
         base = dialect.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
             dialect.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
         )
         # STANDBY from the start: the process is up and ticks every frame (the SITL's lockstep
         # handshake waits for a heartbeat that is no longer MAV_STATE_BOOT)
-        if state in (State.HOLD, State.FC_FAILSAFE):
+        if state is State.CRASHED:
+            status = dialect.MAV_STATE_EMERGENCY
+        elif state in (State.HOLD, State.FC_FAILSAFE):
             status = dialect.MAV_STATE_CRITICAL
         elif armed:
             status = dialect.MAV_STATE_ACTIVE
@@ -331,43 +375,47 @@ class Companion:
             if link is not None:
                 link.set_heartbeat_status(base, STATE_CODE[state], status)
 
-    def _statustext(self, text: str, severity: int) -> None:
+    def _statustext(self, text: str, severity: int, *, gcs_only: bool = False) -> None:
+        """An event to the logs and as STATUSTEXT to both links (``gcs_only``: the operator's
+        business, e.g. a refused command, stays off the flight controller's UART)."""
         self.event_texts.append((self._t_fc, int(severity), text))
         self._ch_event.write(t_fc_s=self._t_fc, severity=float(severity))
-        for link in (self.fc, self.gcs):
+        for link in (self.gcs,) if gcs_only else (self.fc, self.gcs):
             if link is not None:
                 link.send_statustext(text[:200], severity)
 
     def _status(self, out, latency_s: float) -> None:
-        """DSAM_CONTROLLER_STATUS at ``telemetry.status_rate_hz`` (FC clock), to both links."""
+        """DSAM_CONTROLLER_STATUS at ``telemetry.status_rate_hz`` (FC clock), to both links.
+        ``out`` is the tick's output, None when the failsafes ran on the clock (no frame)."""
         if self._status_period_s is None or self._t_fc < self._next_status_t:
             return
         self._next_status_t = self._t_fc + self._status_period_s
-        h, fs = self.core.health, self.campaign.failsafe
         flags = 0
-        if h is not None and h.mocap_age_s > fs.mocap_timeout_s and self.core.sm.flying:
-            flags |= dialect.DSAM_FAILSAFE_FLAGS_MOCAP_LOST
+        for cause in self.core.active_causes():
+            flags |= CAUSE_FLAGS.get(cause, 0)
         if self.fc.state is LinkState.LOST:
             flags |= dialect.DSAM_FAILSAFE_FLAGS_LINK_LOST
-        if out.diagnostics is not None and not out.nmpc_ok:
+        if self.fc_clock.counters.resets:
+            flags |= dialect.DSAM_FAILSAFE_FLAGS_FC_CLOCK_RESET
+        if out is not None and out.diagnostics is not None and not out.nmpc_ok:
             flags |= dialect.DSAM_FAILSAFE_FLAGS_NMPC_FAILURE
-        if latency_s > fs.deadline_s:
-            flags |= dialect.DSAM_FAILSAFE_FLAGS_DEADLINE_OVERRUN
+        if not self.lockstep and latency_s > self.campaign.failsafe.deadline_s:
+            flags |= dialect.DSAM_FAILSAFE_FLAGS_DEADLINE_OVERRUN  # no wall-clock deadline in lockstep
         if self.core.dropped_commands > self._dropped_reported:
             self._dropped_reported = self.core.dropped_commands
             flags |= dialect.DSAM_FAILSAFE_FLAGS_NONFINITE_COMMAND
         ee_err = math.nan
-        if self.core.sm.flying and self.core.ekf.initialized:
+        if out is not None and self.core.sm.flying and self.core.ekf.initialized:
             p_e, _ = self.core.model.ee_pose(out.q_est)
             ee_err = float(np.linalg.norm(np.asarray(p_e) - out.p_e_ref_world_m))
         msg = controller_status_msg(
             int(self._t_fc * 1e3),
-            STATE_CODE[out.state],
+            STATE_CODE[self.core.sm.state],
             flags,
             ee_err,
             latency_s * 1e3,
             self.core.last_nmpc_solve_s * 1e3,
-            self.timing.misses,
+            0 if self.lockstep else self.timing.misses,
         )
         for link in (self.fc, self.gcs):
             if link is not None:
@@ -386,7 +434,9 @@ class Companion:
             from dataclasses import replace
 
             r = replace(r, t_capture_s=t_fc_s - self.campaign.clock.mocap_latency_s)
-        self.core.on_mocap(r)
+        # the pose arrived by now (read within one frame period of its arrival); the core ages
+        # mocap from its arrival and refuses capture times that do not fit it
+        self.core.on_mocap(r, t_fc_s)
 
     def _wait_for_mocap(self) -> None:
         """Lockstep: block (bounded, 1 s) until the announced mocap frame has arrived."""
@@ -400,6 +450,10 @@ class Companion:
             time.sleep(0.0002)
 
     def _handle_gcs(self, msgs) -> None:
+        """Operator commands (the link returns only frames of allowlisted ground stations). Each
+        is acknowledged; accepted ones are reported at once, refusals at most once per
+        ``REFUSAL_TEXT_PERIOD_S`` (a summary with the newest reason): a flood of refused
+        commands costs one STATUSTEXT a second, on the ground-station link only."""
         for m in msgs:
             if m.get_msgId() != dialect.MAVLINK_MSG_ID_COMMAND_LONG:
                 continue
@@ -412,13 +466,29 @@ class Companion:
                 cmd = MAV_CMD_TO_COMMAND.get(m.command)
             if cmd is None:
                 self._ack(m, dialect.MAV_RESULT_UNSUPPORTED)
+                self._refused(f"command {m.command} not supported")
                 continue
             ok, why = self.core.command(self._t_fc, cmd)
             self._ack(m, dialect.MAV_RESULT_ACCEPTED if ok else dialect.MAV_RESULT_DENIED)
-            self._statustext(
-                ("accepted: " if ok else "refused: ") + why, Severity.INFO if ok else Severity.WARNING
-            )
+            if ok:
+                self._statustext("accepted: " + why, Severity.INFO, gcs_only=True)
+            else:
+                self._refused(why)
             self._after_state_change()
+        self._flush_refusals()
+
+    def _refused(self, why: str) -> None:
+        self._refusals += 1
+        self._refusal_text = why
+
+    def _flush_refusals(self) -> None:
+        now = time.monotonic()
+        if not self._refusals or now < self._next_refusal_text_s:
+            return
+        n, self._refusals = self._refusals, 0
+        more = f" ({n} commands refused in the last {REFUSAL_TEXT_PERIOD_S:g} s)" if n > 1 else ""
+        self._statustext("refused: " + self._refusal_text + more, Severity.WARNING, gcs_only=True)
+        self._next_refusal_text_s = now + REFUSAL_TEXT_PERIOD_S
 
     def _ack(self, m, result: int) -> None:
         self.gcs.send_command_ack(
@@ -433,7 +503,11 @@ class Companion:
         self._set_heartbeat(new)
         if new is State.ARMED:
             self.fc.send_arm(True)
-        if new is State.DISARMED and old is not State.BOOT:
+        if new is State.CRASHED:
+            # the motors are stopped by the tick's zero command; the FC is told to disarm even
+            # though it may think the vehicle flies (MAVLink's force value)
+            self.fc.send_command_long(dialect.MAV_CMD_COMPONENT_ARM_DISARM, [0.0, float(FORCE_DISARM)])
+        elif new is State.DISARMED and old is not State.BOOT:
             self.fc.send_arm(False)
         if new in (State.TAKEOFF, State.HOVER, State.TRAJECTORY):
             self._flew = True
@@ -449,52 +523,109 @@ class Companion:
                 break
             for m in msgs:
                 if m.get_msgId() == dialect.MAVLINK_MSG_ID_DSAM_SENSOR:
-                    self._absorb(m, missed=False)
+                    self._absorb(m, time.monotonic(), missed=False)
                     self.timing.frames_before_loop += 1
 
     # -- the tick ---------------------------------------------------------------------------------
-    def _absorb(self, msg, missed: bool = True) -> None:
+    def _sample(self, s, t_s: float) -> FcSample:
+        return FcSample(
+            t_s,
+            s.gyro_body_rad_s,
+            s.specific_force_body_m_s2,
+            s.rotor_speed_rad_s,
+            s.joint_angle_rad,
+            fc_armed=bool(s.status_flags & dialect.DSAM_SENSOR_FLAGS_ARMED),
+        )
+
+    def _clock_verdict(self, s, t_read: float) -> tuple[Verdict, float]:
+        """The FC clock guard's verdict on a frame (see :mod:`.fc_clock`) and its core time (s).
+        A reset (the FC rebooted) is a link fault for the core: in flight the FC's own failsafe
+        takes over, on the ground the estimator starts again."""
+        verdict, t_us = self.fc_clock.check(s.sample_time_us, t_read)
+        t = t_us * 1e-6
+        if verdict is Verdict.RESET:
+            why = "flight controller clock reset (reboot?): handled as a link fault"
+            self._t_fc = t
+            self.core.fc_link_fault(t, why)
+        if verdict in (Verdict.TICK, Verdict.RESET):
+            self._last_frame_mono = t_read
+        return verdict, t
+
+    def _absorb(self, msg, t_read: float, missed: bool = True) -> None:
         s = decode_sensor(msg)
-        t = self.unwrap.unwrap(s.sample_time_us) * 1e-6
+        verdict, t = self._clock_verdict(s, t_read)
+        if verdict not in (Verdict.TICK, Verdict.RESET):
+            return
         if missed:
             self.timing.misses += 1  # a frame we could not answer in time
             self.timing.skipped += 1
-        self.core.absorb(
-            FcSample(t, s.gyro_body_rad_s, s.specific_force_body_m_s2, s.rotor_speed_rad_s, s.joint_angle_rad)
-        )
+        self.core.absorb(self._sample(s, t))
 
     def _on_sensor(self, msg, t_recv: float, t_read: float) -> None:
+        """One sensor frame. Nothing it carries can raise out of here: a tick that fails is
+        counted and reported (one STATUSTEXT a second at most) and sends no command, so the
+        flight controller holds the last one until its command timeout takes over."""
         s = decode_sensor(msg)
-        t_us = self.unwrap.unwrap(s.sample_time_us)
-        t = t_us * 1e-6
+        verdict, t = self._clock_verdict(s, t_read)
+        if verdict is Verdict.REJECT or verdict is Verdict.REPEAT:
+            if self.lockstep:  # answered again (a re-sent frame) or refused, never left hanging
+                with self.fc.batched():
+                    if verdict is Verdict.REPEAT and self._last_out is not None:
+                        self._send_commands(self._last_out, s.sample_time_us)
+                    self.fc.send(lockstep.ack_message(s.sample_time_us))
+            return
         self._t_fc = t
+        try:
+            self._tick(s, t, t_recv, t_read)
+        except Exception as exc:  # noqa: BLE001 - the loop must survive any frame
+            self.tick_errors += 1
+            if self.lockstep:
+                self.fc.send(lockstep.ack_message(s.sample_time_us))
+            now = time.monotonic()
+            if now >= self._error_text_next_s:
+                self._error_text_next_s = now + 1.0
+                self._statustext(
+                    f"control tick failed ({self.tick_errors} so far): {type(exc).__name__}: {exc}",
+                    Severity.ERROR,
+                )
+
+    def _send_commands(self, out, sample_time_us: int) -> None:
+        if out.rotor_speed_cmd_rad_s is not None:
+            self.fc.send_rotor_speeds(out.rotor_speed_cmd_rad_s, sample_time_us)
+        if out.joint_cmd_rad is not None:
+            self.fc.send_joint_positions(out.joint_cmd_rad, sample_time_us)
+
+    def _tick(self, s, t: float, t_recv: float, t_read: float) -> None:
         if self.lockstep:
             self._wait_for_mocap()
         self._poll_mocap(t)
-        rotors = s.rotor_speed_rad_s
         t_tick = time.monotonic()
-        out = self.core.tick(
-            FcSample(t, s.gyro_body_rad_s, s.specific_force_body_m_s2, rotors, s.joint_angle_rad)
-        )
+        out = self.core.tick(self._sample(s, t))
         t_ticked = time.monotonic()
         # one datagram: rotor and joint commands [, arm/disarm on a state change] [, the
         # lockstep ack: the SITL steps while we solve the NMPC -- it has all it needs]
         with self.fc.batched():
-            if out.rotor_speed_cmd_rad_s is not None:
-                self.fc.send_rotor_speeds(out.rotor_speed_cmd_rad_s, s.sample_time_us)
-            if out.joint_cmd_rad is not None:
-                self.fc.send_joint_positions(out.joint_cmd_rad, s.sample_time_us)
+            self._send_commands(out, s.sample_time_us)
+            self._last_out = out
             self._after_state_change()
             if self.lockstep:
                 self.fc.send(lockstep.ack_message(s.sample_time_us))
         t_sent = time.monotonic()
         latency = t_sent - t_recv
-        self.timing.add(latency, self.campaign.failsafe.deadline_s)
+        missed = self.timing.add(latency, self.campaign.failsafe.deadline_s)
+        if not self.lockstep:  # simulated time has no wall-clock deadline
+            self.core.record_deadline(t, missed)
         self.core.after_command()  # the deferred NMPC solve, once the commands are out
         t_after = time.monotonic()
+        self._collect_nmpc_calls()
         for ev in out.events:
             self._statustext(ev.text, int(ev.severity))
+        self._after_state_change()
         self._status(out, latency)
+        if out.state in (State.BOOT, State.SENSORS_ALIVE, State.READY, State.DISARMED):
+            if t < self._next_idle_log_t:  # on the ground, not armed: the tick log at a lower rate
+                return
+            self._next_idle_log_t = t + self._idle_log_period_s
         self._ch_tick.write(
             t_fc_s=t,
             state=float(STATE_CODE[out.state]),
@@ -518,8 +649,39 @@ class Companion:
             thrust_cmd_n=_num(getattr(out.diagnostics, "thrust_cmd_n", None)),
             torque_cmd_body_nm=_vec3(getattr(out.diagnostics, "torque_cmd_body_nm", None)),
             specific_force_body_mps2=s.specific_force_body_m_s2,
-            rotor_speed_rad_s=rotors,
+            rotor_speed_rad_s=s.rotor_speed_rad_s,
         )
+
+    def _collect_nmpc_calls(self) -> None:
+        """Move the core's new NMPC call times (wall, CPU; it only appends) into the histograms."""
+        calls = self.core.nmpc_calls_s
+        while calls:
+            self.timing.add_nmpc_call(*calls.popleft())
+
+    def _watch(self, now: float) -> None:
+        """No sensor frame for ``WATCH_AFTER_S``: the failsafes run on the clock (the FC clock
+        estimated from the last frame and the monotonic time since), so a dead link is noticed
+        and reported whether or not anything arrives."""
+        if self._last_frame_mono is None or now - self._last_frame_mono < WATCH_AFTER_S:
+            return
+        t_est = self._t_fc + (now - self._last_frame_mono)
+        try:
+            events = self.core.watch(t_est)
+        except Exception as exc:  # noqa: BLE001 - never out of the loop
+            self.tick_errors += 1
+            events = []
+            self._statustext(f"failsafe check failed: {type(exc).__name__}: {exc}", Severity.ERROR)
+        t_prev, self._t_fc = self._t_fc, t_est
+        for ev in events:
+            self._statustext(ev.text, int(ev.severity))
+        self._after_state_change()
+        self._status(None, math.nan)
+        self._t_fc = t_prev  # the frames' clock stays the frames'
+
+    def _report_log_problem(self) -> None:
+        if self._log_problem is not None and not self._log_problem_reported:
+            self._log_problem_reported = True
+            self._statustext(f"flight log stopped: {self._log_problem}; flying on", Severity.ERROR)
 
     def run(
         self,
@@ -588,14 +750,21 @@ class Companion:
                         if self.lockstep or i == newest:
                             self._on_sensor(m, t_recv, t_read)
                         else:
-                            self._absorb(m)
+                            self._absorb(m, t_read)
                     elif mid == dialect.MAVLINK_MSG_ID_NAMED_VALUE_INT:
                         p = lockstep.parse(m)
                         if p is not None and p[0] == "mocap":
                             self._announced_mocap = p[1]
                 self.fc.service()
+                if not sensors:
+                    self._watch(time.monotonic())
                 if self.gcs is not None:
-                    self._handle_gcs(self.gcs.poll())
+                    try:
+                        self._handle_gcs(self.gcs.poll())
+                    except Exception as exc:  # noqa: BLE001 - a ground station never ends the loop
+                        self.tick_errors += 1
+                        self._statustext(f"ground-station input failed: {exc}", Severity.ERROR)
+                self._report_log_problem()
                 self.notifier.watchdog()
                 flying = self.core.sm.flying
                 collector.step(flying)

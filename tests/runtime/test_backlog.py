@@ -31,7 +31,7 @@ def test_frames_queued_before_the_loop_starts_are_counted_apart_not_as_misses(tm
         fc.close()
     t = comp.timing
     assert t.frames_before_loop == 12
-    assert t.misses == 0 and t.skipped == 0 and not t.latencies_s
+    assert t.misses == 0 and t.skipped == 0 and t.latency.count == 0
     assert comp.core.skipped_frames == 12  # each one went into the estimator
 
 

@@ -44,7 +44,7 @@ def test_execstart_parses_and_raises_the_control_thread_within_the_limit():
     assert Path(argv[0]).name == "dsam-companion"
     args = build_parser().parse_args(argv[1:])
     assert args.cmd == "fly" and not args.lockstep
-    assert args.campaign.endswith("%i.toml") and args.log_dir.endswith("%i")
+    assert args.campaign.endswith("%i.toml") and args.log_root.endswith("%i") and args.log_dir is None
     # ... and asks SCHED_FIFO for its control thread alone, within what the unit allows
     assert 0 < args.rt_priority <= int(svc["LimitRTPRIO"][0])
     assert args.cpu == 3  # the control thread on the Pi 5's last core (the worker on the others)
