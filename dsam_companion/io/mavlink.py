@@ -417,6 +417,23 @@ class _DsamMAVLink(dialect.MAVLink):
         return True
 
 
+_HEARTBEAT_CRC_EXTRA = dialect.MAVLink_heartbeat_message.crc_extra
+
+
+def _mavlink1_heartbeat_source(data: bytes) -> int | None:
+    """The source system of the first CRC-valid MAVLink 1 HEARTBEAT in a datagram, or None."""
+    j = data.find(b"\xfe")
+    n = len(data)
+    while 0 <= j <= n - 17:
+        if data[j + 1] == 9 and data[j + 5] == dialect.MAVLINK_MSG_ID_HEARTBEAT:
+            crc = dialect.x25crc(data[j + 1 : j + 15])
+            crc.accumulate(bytes([_HEARTBEAT_CRC_EXTRA]))
+            if crc.crc == data[j + 15] | (data[j + 16] << 8):
+                return data[j + 3]
+        j = data.find(b"\xfe", j + 1)
+    return None
+
+
 def _x25_table_entry(t: int) -> int:
     t = (t ^ (t << 4)) & 0xFF
     return ((t << 8) ^ (t << 3) ^ (t >> 4)) & 0xFFFF
@@ -1314,6 +1331,11 @@ class MavlinkLink:
             b_left -= size
             n = len(out)
             good = self._admit(codec.feed_datagram(data), now, service, out)
+            if not good and self._learn_reply and not codec.signing_enabled:
+                # discovery: a ground station that starts in MAVLink 1 (MAVProxy, mavutil) and
+                # switches to MAVLink 2 once it hears us: its HEARTBEAT teaches the reply peer
+                # (it is still dropped: we speak MAVLink 2 only)
+                good = _mavlink1_heartbeat_source(data) in self._allowed
             if good:
                 if first_rx is None and len(out) > n:
                     first_rx = t_rx

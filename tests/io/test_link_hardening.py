@@ -640,3 +640,35 @@ def test_random_datagrams_over_udp_leave_the_link_working() -> None:
         junk.close()
         gcs.close()
         link.close()
+
+
+def _mavlink1_heartbeat(system: int, component: int) -> bytes:
+    """A MAVLink 1 HEARTBEAT as pymavlink's mavutil sends it before it hears MAVLink 2."""
+    from pymavlink.dialects.v10 import common as v10
+
+    mav = v10.MAVLink(None, srcSystem=system, srcComponent=component)
+    return v10.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mav)
+
+
+def test_a_mavlink1_heartbeat_of_an_allowed_ground_station_teaches_the_reply_peer() -> None:
+    """MAVProxy and mavutil start in MAVLink 1 and switch once they hear MAVLink 2: their
+    heartbeat is enough to be answered (and is still dropped); a foreign one is not."""
+    link = _gcs_endpoint(**{"timing.heartbeat_rate_hz": 50.0})
+    dest = link.transport.local_address
+    foreign, gcs = _raw(), _raw()
+    try:
+        foreign.sendto(_mavlink1_heartbeat(42, 190), dest)
+        _wait_readable(link)
+        assert link.poll() == [] and link.reply_peer is None
+        gcs.sendto(_mavlink1_heartbeat(255, 190), dest)
+        _poll_until(link, lambda g: link.reply_peer is not None)
+        assert link.reply_peer == gcs.getsockname()
+        time.sleep(0.05)
+        link.poll()
+        frames = _drain(gcs)
+        assert _heartbeats_from(frames, 1) >= 1  # the companion's MAVLink 2 heartbeat comes back
+        assert _drain(foreign) == []
+    finally:
+        foreign.close()
+        gcs.close()
+        link.close()
