@@ -167,6 +167,30 @@ class LoggingParams(ParamsBase):
 
 
 @dataclass(frozen=True)
+class FaultInjectionParams(ParamsBase):
+    """Faults the companion puts into its own control path on purpose, so that the failsafes
+    that answer them can be tested from outside the process (as PX4's failure injection).
+    Times count from the operator's take-off command; a negative time is off. Every flight
+    campaign leaves them off."""
+
+    _section: ClassVar[str] = "fault_injection"
+    nmpc_failure_after_takeoff_s: float = spec(
+        "float",
+        unit="s",
+        doc="from then on every NMPC step fails (shifted plan, then hover, as on a solver failure); < 0: off",
+    )
+    nonfinite_command_after_takeoff_s: float = spec(
+        "float",
+        unit="s",
+        doc="one tick's rotor command is made NaN then (it must never be sent); < 0: off",
+    )
+
+    @property
+    def any(self) -> bool:
+        return self.nmpc_failure_after_takeoff_s >= 0 or self.nonfinite_command_after_takeoff_s >= 0
+
+
+@dataclass(frozen=True)
 class CampaignParams(ParamsBase):
     name: str = spec("str")
     description: str = spec("str")
@@ -185,6 +209,7 @@ class CampaignParams(ParamsBase):
     telemetry: TelemetryParams = section()
     schedule: ScheduleParams = section()
     logging: LoggingParams = section()
+    fault_injection: FaultInjectionParams = section()
 
     def check(self) -> None:
         if self.mission.climb_speed_mps <= 0:

@@ -190,7 +190,9 @@ STATUS_NAMES = {
     2: "min_step",
     3: "nan",
     4: "inconsistent_equality",
+    99: "injected",
 }
+INJECTED_FAILURE_STATUS = 99  # NmpcFF.inject_failure: a failure put there on purpose (tests)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -801,6 +803,9 @@ class NmpcFF:
         self.deadline_s = period if deadline_s is None else float(deadline_s)
         self.shift_s = period if shift_s is None else float(shift_s)
         self.max_shifted_fallbacks = int(max_shifted_fallbacks)
+        # fault injection (tests, ``[fault_injection]`` of a campaign): every step fails as an
+        # HPIPM failure would, so the fallbacks run exactly as on a real failure
+        self.inject_failure = False
         if initial_guess not in ("hold", "rollout"):
             raise ValueError("initial_guess must be 'hold' or 'rollout'")
         self.initial_guess = initial_guess
@@ -1233,6 +1238,8 @@ class NmpcFF:
 
     def _conclude_step(self, st: _Step, out, elapsed_s: float) -> NmpcSolution:
         X, U, cost, gap, status, iters = out
+        if self.inject_failure:
+            status = INJECTED_FAILURE_STATUS
         finite = X is not None and _finite(X, U, cost)
         x0, shift = st.x0, st.shift_s
         qp_ok = status == 0 and finite

@@ -174,6 +174,7 @@ def build_core(
         nmpc_plan_delay_ticks=campaign.schedule.nmpc_plan_delay_ticks,
         nmpc_wait_for_plan=wait_for_plan,
         nmpc_kwargs=dict(nmpc_kwargs or {}),
+        fault_injection=campaign.fault_injection if campaign.fault_injection.any else None,
     )
     return CompanionCore(vehicle, controller, estimation, table, options)
 

@@ -179,6 +179,8 @@ class CoreOptions:
     # taken when it is, the tick never waits for it (Scheme.nmpc_wait_for_plan)
     nmpc_wait_for_plan: bool = True
     nmpc_kwargs: dict = field(default_factory=dict)
+    # the campaign's [fault_injection] (tests); None: none
+    fault_injection: object = None
 
     def __post_init__(self) -> None:
         over = {k: getattr(self, k) for k in _MISSION_OVERRIDES if getattr(self, k) is not None}
@@ -304,6 +306,8 @@ class CompanionCore:
         self._t_last_tick = -math.inf
         self._fc_armed: bool | None = None
         self._spinup_until = -math.inf
+        self._t_takeoff = math.inf  # fault injection counts from the take-off command
+        self._nonfinite_injected = False
         self._spinup_from = 0.0
         self._spindown_from = -math.inf
         self._spindown_w2 = self._w_hover**2
@@ -467,6 +471,7 @@ class CompanionCore:
         q, v, _, _ = self._estimate()
         x = self._x17(q, v)
         if new is State.TAKEOFF:
+            self._t_takeoff = t_s
             self.scheme.reset()
             spinup = self.options.mission.spinup_s
             self._spinup_until = t_s + spinup
@@ -480,6 +485,23 @@ class CompanionCore:
             self.mission.hold(t_s, x)
         elif new is State.LAND:
             self.mission.land(t_s, x)
+
+    def _inject_faults(self, t: float, rotor_cmd: np.ndarray) -> np.ndarray:
+        """The campaign's ``[fault_injection]``: from ``nmpc_failure_after_takeoff_s`` after
+        take-off every NMPC step fails; at ``nonfinite_command_after_takeoff_s`` one rotor
+        command is made NaN (the check below must replace it)."""
+        fi = self.options.fault_injection
+        since = t - self._t_takeoff
+        nmpc = getattr(self.scheme, "nmpc", None)
+        if nmpc is not None and 0 <= fi.nmpc_failure_after_takeoff_s <= since and not nmpc.inject_failure:
+            nmpc.inject_failure = True
+            self.sm.report(t, Severity.WARNING, "fault injection: NMPC steps fail from now on")
+        if 0 <= fi.nonfinite_command_after_takeoff_s <= since and not self._nonfinite_injected:
+            self._nonfinite_injected = True
+            self.sm.report(t, Severity.WARNING, "fault injection: a NaN rotor command")
+            rotor_cmd = np.array(rotor_cmd, dtype=float)
+            rotor_cmd[0] = math.nan
+        return rotor_cmd
 
     def _safe_command(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         eta = np.clip(q[7:9], self.vehicle.arm.joint_min_rad, self.vehicle.arm.joint_max_rad)
@@ -695,6 +717,8 @@ class CompanionCore:
             nmpc_ok, nmpc_solved = bool(d.nmpc_ok), bool(d.nmpc_solved)
             f_ext = d.wrench.force_world_n
             self._check_new_plan(t)
+        if self.options.fault_injection is not None and rotor_cmd is not None:
+            rotor_cmd = self._inject_faults(t, rotor_cmd)
         if rotor_cmd is not None and not (_finite(rotor_cmd) and (joint_cmd is None or _finite(joint_cmd))):
             self.dropped_commands += 1
             self.sm.report(t, Severity.ERROR, "non-finite command replaced by the hover command")
