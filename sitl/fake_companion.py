@@ -64,6 +64,7 @@ class FakeCompanion:
         self.mocap_wait_s = mocap_wait_s
         self.armed_sent = False
         self.announced = 0
+        self._last_ticked_us: int | None = None
         self.log = FakeCompanionLog()
         self._fd = self.link.transport.fileno()
 
@@ -102,6 +103,11 @@ class FakeCompanion:
         t_in = time.monotonic()
         s = decode_sensor(m)
         t = s.sample_time_us * 1e-6
+        if self.lockstep and s.sample_time_us == self._last_ticked_us:
+            # the SITL re-sent a frame whose ACK it did not get in time: answer it again, do not tick
+            self.link.send(lockstep.ack_message(s.sample_time_us))
+            return t
+        self._last_ticked_us = s.sample_time_us
         if self.lockstep and self.announced:
             self._wait_mocap(self.announced)
         log = self.log

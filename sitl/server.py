@@ -194,10 +194,29 @@ class RunSummary:
         return d
 
 
-def _percentiles(values) -> dict[str, float]:
+class _Recent:
+    """The newest ``n`` samples in a fixed numpy ring (a SITL left running for hours keeps the
+    same memory); the summary's percentiles are over these."""
+
+    def __init__(self, n: int = 1 << 16):
+        self._a = np.empty(n)
+        self._i = 0  # samples added in all
+
+    def append(self, x: float) -> None:
+        self._a[self._i % len(self._a)] = x
+        self._i += 1
+
+    def __len__(self) -> int:
+        return min(self._i, len(self._a))
+
+    def values(self) -> np.ndarray:
+        return self._a[: len(self)]
+
+
+def _percentiles(values: _Recent) -> dict[str, float]:
     if not len(values):
         return {}
-    a = np.asarray(values, dtype=float)
+    a = values.values()
     return {
         "median": float(np.median(a)),
         "p95": float(np.percentile(a, 95)),
@@ -231,9 +250,9 @@ class SitlServer:
         self._mocap_new = False
         self._newest_mocap = 0
         self.slips = 0
-        self._lateness: list[float] = []
+        self._lateness = _Recent()  # ms, the newest frames' (65536: 131 s at 500 Hz)
         self._t_frame_sent = math.nan  # time.monotonic() when the last sensor frame was written
-        self._ack_wait: list[float] = []
+        self._ack_wait = _Recent()  # ms
         self._frame_msgs: tuple = ()  # lockstep: what went out for the waiting frame (to re-send)
         self.lockstep_resends = 0
         self.lockstep_acks_foreign = 0

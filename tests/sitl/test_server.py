@@ -431,3 +431,14 @@ def test_realtime_sends_each_frame_at_its_due_time_never_before_and_ahead_of_the
     for t in steps_with_both:
         kinds = [what for what, _, tt in events if tt == t]
         assert kinds.index("frame") < kinds.index("mocap")
+
+
+def test_the_servers_timing_statistics_keep_a_fixed_size():
+    """A SITL left running for hours keeps the same memory: the newest 65536 samples."""
+    from sitl.server import _percentiles, _Recent
+
+    r = _Recent(1 << 16)
+    for k in range(200_000):
+        r.append(float(k))
+    assert len(r) == 1 << 16 and r.values().nbytes == 8 << 16
+    assert r.values().min() == 200_000 - (1 << 16) and _percentiles(r)["max"] == 199_999.0
