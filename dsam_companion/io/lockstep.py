@@ -33,7 +33,11 @@ What the SITL does (``sitl/server.py``)
    arrives; then it steps the plant one frame period (2 ms at 500 Hz) and goes to 2.
    Nothing is applied "late": a command sent before the LS_ACK of frame k acts from t_k on.
    A bounded wall-clock wait (``--lockstep-timeout``, default 30 s) ends the run with a clear
-   message when the companion stops answering.
+   message when the companion stops answering. Only an LS_ACK from the link's peer (its system
+   and component; signed when signing is on) naming frame k's sample time counts; others are
+   counted and ignored. Without that ACK within ``--lockstep-resend`` (0.25 s) the SITL sends
+   frame k again (same ``sample_time_us``, a new MAVLink sequence number), so one frame lost or
+   dropped by the companion's link (e.g. after a spoofed sequence jump) does not stop the run.
 4. This holds in every FC state (disarmed, armed, failsafe): the companion acknowledges every
    frame. Commands and acknowledgement are independent, so a companion that sends no command
    (disarmed, or deliberately silent to test the FC's command-timeout failsafe) still sends
@@ -54,6 +58,9 @@ b. Run the tick on the frame as usual; send its commands (joint command, rotor c
    ``sample_time_us``.
 c. Send ``LS_ACK = to_int32(frame.sample_time_us)`` (:func:`ack_message`). Always, also when
    no command was sent, and only after everything else of this tick.
+d. A frame with the same ``sample_time_us`` as the last one ticked is a re-send: answer it with
+   the same commands and LS_ACK, without ticking again. A frame whose time the companion refuses
+   (see ``dsam_companion.runtime.fc_clock``) is acknowledged too, so the SITL never waits on it.
 
 Time base for the companion in lockstep: take "now" from the frames (``sample_time_us``), not
 from the wall clock; mocap capture times are on the same clock (simulated seconds since the
