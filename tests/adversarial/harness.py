@@ -250,7 +250,8 @@ class AttackedFlight:
                     rc = self.comp.wait(timeout=1.0)
                 except subprocess.TimeoutExpired:
                     rc = None
-                if rc != 0 or self.op.state is not State.LAND or self.sitl.poll() is not None:
+                landing = {State.LAND, getattr(State, "TOUCHDOWN", State.LAND)}
+                if rc != 0 or self.op.state not in landing or self.sitl.poll() is not None:
                     self._need({State.DISARMED}, 0.0, "DISARMED")
             r.alive_to_the_end = self.sitl.poll() is None
             r.completed = True
