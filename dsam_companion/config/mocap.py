@@ -88,6 +88,14 @@ class StreamParams(ParamsBase):
         ge=1,
         doc="a frame number this far behind the newest is taken as a publisher restart, not as a late frame",
     )
+    max_capture_lead_s: float = spec(
+        "float",
+        gt=0.0,
+        le=10.0,
+        unit="s",
+        doc="a pose's capture time may run ahead of the arrival clock by this much since the newest pose "
+        "(more: inconsistent, dropped)",
+    )
 
     def check(self) -> None:
         if not _SUBJECT_RE.match(self.subject):

@@ -35,10 +35,19 @@ raised — if its size, magic or version is wrong, or (when not occluded) a fiel
 or the quaternion norm is off by more than ``stream.quat_norm_tolerance``; within the tolerance
 the quaternion is renormalised.
 
-Delivery for the control loop is latest-wins: each payload is validated and the newest pose
-stored; :meth:`MocapReceiver.latest` returns it with its arrival time. A frame number not newer
-than the newest seen is dropped (counted as out of order) unless it is far enough behind to
-mean the publisher restarted, or the stream is stale.
+Delivery for the control loop: each payload is validated and every new pose queued for
+:meth:`MocapReceiver.take_new` (the newest ``NEW_POSES_KEPT``); :meth:`MocapReceiver.latest`
+returns the newest with its arrival time. A pose continues the stream only if its frame number
+is newer than the newest seen, its capture time is later than the newest's, and its capture time
+has not run ahead of the arrival clock by more than ``stream.max_capture_lead_s`` since the
+newest (capture and arrival clocks tick at the same rate). A frame number not newer is dropped
+as out of order; a later frame number with a capture time that does not fit is dropped as
+inconsistent (a duplicated frame, a pose stamped in the future): so no single payload, however
+numbered or stamped, can make the genuine stream look old. The stream re-anchors on a pose
+that does not continue it only when it is far enough behind to mean the publisher restarted, or
+when no pose continued the stream for ``stream.stale_timeout_s``. The poses are not
+authenticated: a publisher that imitates the stream exactly is not told apart here (run Zenoh
+with TLS and access control where the network is not trusted).
 
 :class:`MocapSubscriber` runs no Python on Zenoh's threads: Zenoh queues the samples in a
 ring channel (``SUBSCRIBER_QUEUE`` poses; when full, the oldest is dropped: latest-wins, and
@@ -57,6 +66,7 @@ import math
 import struct
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -72,6 +82,8 @@ PAYLOAD_SIZE = _FMT.size  # 80
 FLAG_OCCLUDED = 0x01
 _NAN3 = (math.nan,) * 3
 _NAN4 = (math.nan,) * 4
+SUBSCRIBER_QUEUE = 64  # poses Zenoh holds for the reader: 0.5 s of a 120 Hz stream
+NEW_POSES_KEPT = 64  # poses take_new() can return: the reader takes them every 2 ms
 
 
 def key_expr_for(subject: str) -> str:
@@ -198,6 +210,7 @@ class MocapCounters:
     accepted: int = 0
     occluded: int = 0
     out_of_order: int = 0
+    inconsistent: int = 0  # a later frame number whose capture time does not fit the stream
     restarts: int = 0
     malformed: dict[str, int] = field(default_factory=dict)
 
@@ -218,7 +231,10 @@ class MocapReceiver:
         self._clock = clock
         self._lock = threading.Lock()
         self._latest: MocapReading | None = None
+        self._new: deque[MocapReading] = deque(maxlen=NEW_POSES_KEPT)
         self._newest_frame: int | None = None
+        self._newest_capture_s = -math.inf
+        self._newest_arrival_s = -math.inf  # of the newest frame (occluded ones included)
         self._last_valid_arrival_s: float | None = None
         self.counters = MocapCounters()
 
@@ -240,20 +256,32 @@ class MocapReceiver:
                 self._count_malformed(exc.reason)
                 return False
             newest = self._newest_frame
-            if newest is not None and pose.frame_number <= newest:
+            if newest is not None:
                 behind = newest - pose.frame_number
-                if behind >= self._stream.restart_gap_frames or self._is_stale_locked(t_arr):
+                later = pose.t_capture_s > self._newest_capture_s and (
+                    pose.t_capture_s - self._newest_capture_s
+                    <= t_arr - self._newest_arrival_s + self._stream.max_capture_lead_s
+                )
+                if behind < 0 and later:
+                    pass  # continues the stream
+                elif behind >= self._stream.restart_gap_frames or self._is_stale_locked(t_arr):
                     self.counters.restarts += 1
-                else:
+                elif behind >= 0:
                     self.counters.out_of_order += 1
                     return False
+                else:
+                    self.counters.inconsistent += 1
+                    return False
             self._newest_frame = pose.frame_number
+            self._newest_capture_s = pose.t_capture_s
+            self._newest_arrival_s = t_arr
             if pose.occluded:
                 self.counters.occluded += 1
                 return False
-            self._latest = MocapReading(
+            self._latest = r = MocapReading(
                 pose.t_capture_s, t_arr, pose.frame_number, False, pose.p_world_m, pose.q_wxyz
             )
+            self._new.append(r)
             self._last_valid_arrival_s = t_arr
             self.counters.accepted += 1
             return True
@@ -272,6 +300,14 @@ class MocapReceiver:
         """The newest valid (visible) pose with its arrival time, or None before the first."""
         return self._latest
 
+    def take_new(self) -> list[MocapReading]:
+        """The visible poses accepted since the last call, oldest first (at most
+        ``NEW_POSES_KEPT``: a reader that falls behind gets the newest)."""
+        with self._lock:
+            out = list(self._new)
+            self._new.clear()
+        return out
+
     def is_stale(self, now_s: float | None = None) -> bool:
         """True before the first valid pose and when the newest one arrived more than
         ``stream.stale_timeout_s`` before ``now_s`` (subscriber clock; default: now)."""
@@ -284,7 +320,6 @@ class MocapReceiver:
         return last is None or now_s - last > self._stream.stale_timeout_s
 
 
-SUBSCRIBER_QUEUE = 64  # poses Zenoh holds for the reader: 0.5 s of a 120 Hz stream
 
 
 class MocapSubscriber(MocapReceiver):
@@ -329,6 +364,10 @@ class MocapSubscriber(MocapReceiver):
     def latest(self) -> MocapReading | None:
         self.poll()
         return super().latest()
+
+    def take_new(self) -> list[MocapReading]:
+        self.poll()
+        return super().take_new()
 
     def is_stale(self, now_s: float | None = None) -> bool:
         self.poll()

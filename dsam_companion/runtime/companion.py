@@ -32,7 +32,7 @@ import select
 import signal
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -309,7 +309,6 @@ class Companion:
         self._error_text_next_s = -math.inf
         self._idle_log_period_s = 1.0 / lg.idle_tick_rate_hz
         self._next_idle_log_t = -math.inf
-        self._last_mocap_frame = -1
         self._announced_mocap = -1
         self.mocap_wait_timeouts = 0
         self._state = State.BOOT
@@ -427,17 +426,13 @@ class Companion:
 
     # -- inputs -----------------------------------------------------------------------------------
     def _poll_mocap(self, t_fc_s: float) -> None:
-        r = self.mocap.latest()
-        if r is None or r.frame_number <= self._last_mocap_frame:
-            return
-        self._last_mocap_frame = r.frame_number
-        if self.campaign.clock.mocap_capture_clock == "arrival":
-            from dataclasses import replace
-
-            r = replace(r, t_capture_s=t_fc_s - self.campaign.clock.mocap_latency_s)
-        # the pose arrived by now (read within one frame period of its arrival); the core ages
-        # mocap from its arrival and refuses capture times that do not fit it
-        self.core.on_mocap(r, t_fc_s)
+        """Every pose the receiver accepted since the last tick goes to the core, with its arrival
+        on the FC clock (read within one frame period of its arrival); the core ages mocap from
+        the arrival and refuses capture times that do not fit it."""
+        for r in self.mocap.take_new():
+            if self.campaign.clock.mocap_capture_clock == "arrival":
+                r = replace(r, t_capture_s=t_fc_s - self.campaign.clock.mocap_latency_s)
+            self.core.on_mocap(r, t_fc_s)
 
     def _wait_for_mocap(self) -> None:
         """Lockstep: block (bounded, 1 s) until the announced mocap frame has arrived."""
@@ -502,6 +497,9 @@ class Companion:
             return
         old, self._state = self._state, new
         self._set_heartbeat(new)
+        for link in (self.fc, self.gcs):  # a state change is announced at once, not at the next 1 Hz beat
+            if link is not None:
+                link.send_heartbeat()
         if new is State.ARMED:
             self.fc.send_arm(True)
         if new is State.CRASHED:

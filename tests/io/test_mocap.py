@@ -146,7 +146,7 @@ def test_random_bytes_never_raise_and_every_payload_is_accounted_for(payloads):
         rx.handle_payload(b, t_arrival_s=0.001 * i)
     c = rx.counters
     assert c.received == len(payloads)
-    assert c.received == c.accepted + c.malformed_total + c.occluded + c.out_of_order
+    assert c.received == c.accepted + c.malformed_total + c.occluded + c.out_of_order + c.inconsistent
 
 
 def test_unreadable_payload_object_is_counted():
@@ -273,7 +273,7 @@ PUBLISHER_CODE = textwrap.dedent(
             sys.exit(3)
         i = 0
         while not select.select([sys.stdin], [], [], 0.005)[0]:
-            pub.publish(0.001 * i, i, [0.0, 0.0, 0.0], q)
+            pub.publish(1e-6 * i, i, [0.0, 0.0, 0.0], q)  # capture 1 us a frame: behind arrival
             i += 1
             if i > 4000:
                 sys.exit(4)
@@ -281,9 +281,9 @@ PUBLISHER_CODE = textwrap.dedent(
         base = i
         print("warm", base - 1, flush=True)
         sys.stdin.readline()
-        def send(k):
-            pub.publish(0.01 * k, base + k, [float(k), -1.0, 2.0], q)
-            time.sleep(0.002)
+        def send(k):  # 100 Hz, capture times after the warm-up's and in step with arrival
+            pub.publish(0.005 + 0.01 * k, base + k, [float(k), -1.0, 2.0], q)
+            time.sleep(0.01)
         for k in range(50):
             send(k)
         pub.put_raw(b"short")
@@ -344,7 +344,7 @@ def _run_pair(pub_changes: dict[str, str], sub_params) -> None:
         assert r.frame_number == base + 59, (sub.counters, out, err[-2000:])
         np.testing.assert_array_equal(r.p_world_m, [59.0, -1.0, 2.0])
         np.testing.assert_allclose(r.q_wxyz, [np.cos(0.3), 0.0, 0.0, np.sin(0.3)], atol=1e-15)
-        assert r.t_capture_s == pytest.approx(0.59)
+        assert r.t_capture_s == pytest.approx(0.595)
         c = sub.counters
         assert {k: v - before.malformed.get(k, 0) for k, v in c.malformed.items()} == {"size": 1, "magic": 1}
         assert c.out_of_order - before.out_of_order == 1  # the late frame
@@ -444,3 +444,41 @@ def test_poses_wait_in_zenoh_until_read_and_are_handled_on_the_readers_thread(mo
         assert sub.latest().frame_number == base + 10 + 2 * SUBSCRIBER_QUEUE
         assert sub.counters.received - received <= SUBSCRIBER_QUEUE  # the oldest were dropped
     assert threads == {threading.get_ident()}
+
+
+def _genuine(frame: int) -> bytes:
+    return encode_pose(0.01 * frame, frame, [0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0])
+
+
+@pytest.mark.parametrize(
+    "fake",
+    [
+        encode_pose(0.01 * 5, 6, [0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0]),  # next frame number, old time
+        encode_pose(0.01 * 5, 400, [0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0]),  # frames ahead, same time
+        encode_pose(0.01 * 5 + 1000.0, 6, [0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0]),  # 1000 s in the future
+        encode_pose(0.01 * 5, (1 << 64) - 1, [0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0]),  # the last frame number
+    ],
+)
+def test_no_single_hostile_pose_makes_the_genuine_stream_look_old(fake):
+    """A spoofed or corrupted pose, however numbered or stamped, is dropped (or, for a frame
+    number beyond the restart gap, re-anchors once) and the genuine 100 Hz stream goes on."""
+    rx = MocapReceiver(PARAMS)
+    for k in range(6):
+        rx.handle_payload(_genuine(k), t_arrival_s=0.01 * k)
+    rx.take_new()
+    rx.handle_payload(fake, t_arrival_s=0.055)
+    for k in range(6, 20):
+        rx.handle_payload(_genuine(k), t_arrival_s=0.01 * k)
+    frames = [r.frame_number for r in rx.take_new()]
+    assert frames[-14:] == list(range(6, 20)), (frames, rx.counters)
+    assert rx.latest().frame_number == 19
+
+
+def test_take_new_hands_each_accepted_pose_over_once():
+    rx = MocapReceiver(PARAMS)
+    for k in range(3):
+        rx.handle_payload(_genuine(k), t_arrival_s=0.01 * k)
+    assert [r.frame_number for r in rx.take_new()] == [0, 1, 2]
+    assert rx.take_new() == []
+    rx.handle_payload(_genuine(3), t_arrival_s=0.03)
+    assert [r.frame_number for r in rx.take_new()] == [3]
