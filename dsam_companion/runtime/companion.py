@@ -97,6 +97,7 @@ CAUSE_FLAGS = {
 FORCE_DISARM = 21196  # MAVLink: COMMAND_LONG ARM_DISARM param2 that forces a disarm in flight
 REFUSAL_TEXT_PERIOD_S = 1.0  # at most one refusal STATUSTEXT per second (a summary of the others)
 WATCH_AFTER_S = 0.004  # no sensor frame for this long: the failsafes are evaluated on the clock
+LOCKSTEP_SILENCE_S = 2.0  # lockstep: wall time without a frame before the FC link counts as silent
 
 
 class LoopCollector:
@@ -296,7 +297,11 @@ class Companion:
         self.gcs = (
             MavlinkLink(load_link(campaign.gcs_link), tlog=self.log.tlog) if campaign.gcs_link else None
         )
-        self.mocap = MocapSubscriber(load_mocap(campaign.mocap))
+        # the receiver's arrival clock (its staleness and capture-time checks): the wall clock in
+        # real time; in lockstep the FC's (simulated) clock, which may run faster or slower
+        self.mocap = MocapSubscriber(
+            load_mocap(campaign.mocap), clock=(lambda: self._t_fc) if lockstep_mode else time.monotonic
+        )
         fs = campaign.failsafe
         self.fc_clock = FcClockGuard(frame_period_s=fs.deadline_s)
         self.timing = TickTiming()
@@ -663,7 +668,13 @@ class Companion:
         and reported whether or not anything arrives."""
         if self._last_frame_mono is None or now - self._last_frame_mono < WATCH_AFTER_S:
             return
-        t_est = self._t_fc + (now - self._last_frame_mono)
+        silent_s = now - self._last_frame_mono
+        if self.lockstep:  # simulated time stands still while the SITL waits (a re-send, a slow
+            # mocap put): only a SITL silent for LOCKSTEP_SILENCE_S of wall time is gone
+            silent_s = max(silent_s - LOCKSTEP_SILENCE_S, 0.0)
+            if silent_s == 0.0:
+                return
+        t_est = self._t_fc + silent_s
         try:
             events = self.core.watch(t_est)
         except Exception as exc:  # noqa: BLE001 - never out of the loop
