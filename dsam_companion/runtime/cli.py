@@ -93,6 +93,7 @@ def cmd_fly(args) -> int:
         rt_priority=args.rt_priority,
         cpu=args.cpu,
         cpu_latency_us=args.cpu_latency_us,
+        log_root=args.log_root,
     )
     code = comp.run(
         max_duration_s=args.max_duration,
@@ -166,8 +167,8 @@ def build_parser() -> argparse.ArgumentParser:
     where.add_argument("--log-dir", help="write this run's logs into this directory")
     where.add_argument(
         "--log-root",
-        help="write each run into a new ROOT/<UTC time> directory and delete the oldest runs beyond "
-        "the campaign's logging.max_total_mb (the service)",
+        help="write each run, and each flight (from its arming), into a new ROOT/<UTC time> directory "
+        "and delete the oldest beyond the campaign's logging.max_total_mb (the service)",
     )
     p.add_argument("--lockstep", action="store_true", help="the SITL's lockstep protocol (deterministic)")
     p.add_argument(

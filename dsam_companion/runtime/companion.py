@@ -266,6 +266,7 @@ class Companion:
         cpu: int | None = None,
         cpu_latency_us: int | None = None,
         notifier: Notifier | None = None,
+        log_root: str | Path | None = None,
     ):
         self.campaign = campaign
         self.lockstep = lockstep_mode
@@ -277,11 +278,11 @@ class Companion:
         lg = campaign.logging
         self._log_problem: str | None = None  # set by the log's writer threads, reported by the loop
         self._log_problem_reported = False
-        self.log = FlightLog(
-            Path(log_dir),
-            max_bytes=int(lg.max_run_mb * 1e6) if lg.max_run_mb > 0 else None,
-            on_error=self._on_log_error,
-        )
+        self._persist_reported: set = set()  # links whose signing-timestamp write failure was reported
+        # ``log_root`` (the service): log_dir is the first run directory under it, and every arming
+        # starts a new one (one directory per flight; the oldest pruned to logging.max_total_mb)
+        self.log_root = None if log_root is None else Path(log_root)
+        self.log = self._open_log(Path(log_dir))
         # pinned: the control thread alone on its CPU, the NMPC's worker thread on the others
         # in real time the tick never waits for the NMPC's worker (lockstep: deterministic)
         self.core = build_core(
@@ -320,6 +321,24 @@ class Companion:
         self._stop = False
         self._flew = False
         self._t_fc = 0.0
+        self._open_channels()
+        self.event_texts: deque[tuple[float, int, str]] = deque(maxlen=1024)  # the newest (all: tlog)
+        rate = campaign.telemetry.status_rate_hz
+        self._status_period_s = 1.0 / rate if rate > 0 else None
+        self._next_status_t = -math.inf
+        self._dropped_reported = 0
+        self._set_heartbeat(State.BOOT)
+
+    def _open_log(self, run_dir: Path) -> FlightLog:
+        lg = self.campaign.logging
+        self._log_problem, self._log_problem_reported = None, False
+        return FlightLog(
+            run_dir,
+            max_bytes=int(lg.max_run_mb * 1e6) if lg.max_run_mb > 0 else None,
+            on_error=self._on_log_error,
+        )
+
+    def _open_channels(self) -> None:
         self._ch_tick = self.log.channel(
             "tick",
             [
@@ -347,12 +366,27 @@ class Companion:
             ],
         )
         self._ch_event = self.log.channel("events", [Field("t_fc_s", "s"), Field("severity", "MAV_SEVERITY")])
-        self.event_texts: deque[tuple[float, int, str]] = deque(maxlen=1024)  # the newest (all: tlog)
-        rate = campaign.telemetry.status_rate_hz
-        self._status_period_s = 1.0 / rate if rate > 0 else None
-        self._next_status_t = -math.inf
-        self._dropped_reported = 0
-        self._set_heartbeat(State.BOOT)
+
+    def _new_flight_log(self) -> None:
+        """Arming under a log root: the run so far is closed and the flight gets a directory of
+        its own (old runs pruned to ``logging.max_total_mb``). Done on the ground, where opening
+        files may take a few milliseconds."""
+        from ..io.log import new_run_dir, prune_log_root
+
+        old = self.log
+        run_dir = new_run_dir(self.log_root)
+        self.log = self._open_log(run_dir)
+        for link in (self.fc, self.gcs):
+            if link is not None:
+                link.tlog = self.log.tlog
+        self._open_channels()
+        try:
+            old.close()
+        except Exception:  # noqa: BLE001 - the old log's trouble must not stop the new flight
+            pass
+        total_mb = self.campaign.logging.max_total_mb
+        if total_mb > 0:
+            prune_log_root(self.log_root, int(total_mb * 1e6), keep=run_dir)
 
     # -- helpers ----------------------------------------------------------------------------------
     def _on_log_error(self, reason: str) -> None:
@@ -506,6 +540,8 @@ class Companion:
             if link is not None:
                 link.send_heartbeat()
         if new is State.ARMED:
+            if self.log_root is not None:
+                self._new_flight_log()
             self.fc.send_arm(True)
         if new is State.CRASHED:
             # the motors are stopped by the tick's zero command; the FC is told to disarm even
@@ -692,6 +728,14 @@ class Companion:
         if self._log_problem is not None and not self._log_problem_reported:
             self._log_problem_reported = True
             self._statustext(f"flight log stopped: {self._log_problem}; flying on", Severity.ERROR)
+        for link in (self.fc, self.gcs):
+            if link is not None and link.signing_persist_errors and link not in self._persist_reported:
+                self._persist_reported.add(link)
+                self._statustext(
+                    f"{link.params.name}: cannot save the signing timestamps to "
+                    f"{link.params.timestamp_path()}: a restart could accept replayed frames",
+                    Severity.ERROR,
+                )
 
     def run(
         self,

@@ -42,3 +42,31 @@ def test_a_bad_cpu_latency_request_is_refused_before_the_companion_starts(tmp_pa
     with pytest.raises(ValueError, match="integer >= 0 us"):
         Companion(load_campaign(camp_file), tmp_path / "comp", cpu_latency_us=-5)
     assert not (tmp_path / "comp").exists()  # refused before anything was opened or written
+
+
+def test_under_a_log_root_each_arming_starts_a_flight_directory_of_its_own(tmp_path):
+    """The service (``fly --log-root``): the time on the ground before arming and each flight
+    are separate run directories; the flight's tlog holds the arm command sent at arming."""
+    from dsam_companion.io.log import iter_tlog, new_run_dir
+    from dsam_companion.io.mavlink import MavlinkCodec, dialect
+    from dsam_companion.runtime.statemachine import State
+
+    camp_file, _, _, _ = isolated_params(tmp_path, "sitl_eight_short")
+    root = tmp_path / "logs"
+    first = new_run_dir(root)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ParameterWarning)
+        comp = Companion(load_campaign(camp_file), first, log_root=root)
+    try:
+        comp.core.sm.state = State.ARMED
+        comp._after_state_change()
+        flight = comp.log.run_dir
+        comp.log.flush()
+        assert sorted(p for p in root.iterdir() if p.is_dir()) == sorted([first, flight]) and flight != first
+        assert comp.fc.tlog is comp.log.tlog
+        codec = MavlinkCodec(250, 1)
+        msgs = [m for _t, fr in iter_tlog(flight / "flight.tlog") for m in codec.feed(fr)]
+        arm = [m for m in msgs if m.get_msgId() == dialect.MAVLINK_MSG_ID_COMMAND_LONG]
+        assert arm and arm[0].command == dialect.MAV_CMD_COMPONENT_ARM_DISARM and arm[0].param1 == 1.0
+    finally:
+        comp.close()
