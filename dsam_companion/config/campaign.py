@@ -94,6 +94,13 @@ class FailsafeParams(ParamsBase):
     deadline_window_s: float = spec(
         "float", gt=0.0, le=10.0, unit="s", doc="window of the sustained deadline-miss failsafe"
     )
+    nmpc_failure_land_s: float = spec(
+        "float",
+        gt=0.0,
+        le=10.0,
+        unit="s",
+        doc="NMPC plans failing in a row for this long in flight (the fallback flies): land",
+    )
     max_deadline_miss_fraction: float = spec(
         "float",
         gt=0.0,

@@ -1023,6 +1023,7 @@ class NmpcFF:
         self._Ug = None  # (N, 6)
         self._x0_prev = None  # the x_0 that trajectory starts from
         self._pending_s = 0.0  # age of that iterate beyond one shift (failed steps since)
+        self._hold_x = None  # the hover fallback's state, while steps fail
         self._shift_buf = np.empty((self.N + 1, NX))
         self._shift_cache = {}
         self._last_good: NmpcSolution | None = None
@@ -1252,6 +1253,7 @@ class NmpcFF:
         if qp_ok and not late:
             self._fails = 0
             self._since_good_s = 0.0
+            self._hold_x = None
             sol = NmpcSolution(
                 u0=U[0].copy(),
                 x_traj=np.vstack([x0, X]),
@@ -1302,9 +1304,15 @@ class NmpcFF:
         if not qp_ok:  # too old to be a useful warm start: restart from x0 once a step works
             self._Xg = self._Ug = self._x0_prev = None
             self._pending_s = 0.0
+        if self._hold_x is None:  # hold where the failure began, at rest: a reference that followed
+            # the vehicle (x0 at every step) let it sink or drift without the inner loops noticing
+            self._hold_x = np.array(x0, dtype=float)
+            self._hold_x[X_VEL] = 0.0
+            self._hold_x[X_OMEGA] = 0.0
+            self._hold_x[X_ETA_DOT] = 0.0
         return NmpcSolution(
             u0=u_h.copy(),
-            x_traj=np.tile(x0, (self.N + 1, 1)),
+            x_traj=np.tile(self._hold_x, (self.N + 1, 1)),
             u_traj=np.tile(u_h, (self.N, 1)),
             status=status,
             status_str=reason,

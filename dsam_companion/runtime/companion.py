@@ -93,6 +93,7 @@ CAUSE_FLAGS = {
     "crash": dialect.DSAM_FAILSAFE_FLAGS_CRASH,
     "deadline_sustained": dialect.DSAM_FAILSAFE_FLAGS_DEADLINE_SUSTAINED,
     "fc_link": dialect.DSAM_FAILSAFE_FLAGS_LINK_LOST,
+    "nmpc_failure": dialect.DSAM_FAILSAFE_FLAGS_NMPC_FAILURE,
 }
 FORCE_DISARM = 21196  # MAVLink: COMMAND_LONG ARM_DISARM param2 that forces a disarm in flight
 REFUSAL_TEXT_PERIOD_S = 1.0  # at most one refusal STATUSTEXT per second (a summary of the others)

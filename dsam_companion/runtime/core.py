@@ -307,6 +307,10 @@ class CompanionCore:
         self._fc_armed: bool | None = None
         self._spinup_until = -math.inf
         self._t_takeoff = math.inf  # fault injection counts from the take-off command
+        self._nmpc_bad_since: float | None = None  # first of the NMPC plans failing in a row
+        self._fallbacks = 0  # fallback plans not reported yet
+        self._fallback_text = ""
+        self._next_fallback_report_s = -math.inf
         self._nonfinite_injected = False
         self._spinup_from = 0.0
         self._spindown_from = -math.inf
@@ -390,6 +394,7 @@ class CompanionCore:
                 tilt_deg=self._tilt_deg,
                 deadline_miss_fraction=self._miss_fraction,
                 fc_armed=self._fc_armed,
+                nmpc_failing_s=self._nmpc_failing_s(t),
             )
             self.health = health
             self.sm.update(t, health)
@@ -526,10 +531,32 @@ class CompanionCore:
                 getattr(nmpc, "last_compiled_call_cpu_s", math.nan),
             )
         )
-        if not bool(getattr(plan, "ok", False)):
-            fallback = getattr(plan, "fallback_used", None)
-            status = getattr(plan, "status_str", getattr(plan, "status", None))
-            self.sm.report(t_s, Severity.WARNING, f"NMPC fallback: {fallback} ({status})")
+        if bool(getattr(plan, "ok", False)):
+            if self._nmpc_bad_since is not None:
+                self._nmpc_bad_since = None
+                self._report_fallbacks(t_s, force=True)
+            return
+        if self._nmpc_bad_since is None:
+            self._nmpc_bad_since = t_s
+        self._fallbacks += 1
+        self._fallback_text = (
+            f"{getattr(plan, 'fallback_used', None)} ({getattr(plan, 'status_str', getattr(plan, 'status', None))})"
+        )
+        self._report_fallbacks(t_s)
+
+    def _nmpc_failing_s(self, t_s: float) -> float:
+        return 0.0 if self._nmpc_bad_since is None else max(t_s - self._nmpc_bad_since, 0.0)
+
+    def _report_fallbacks(self, t_s: float, force: bool = False) -> None:
+        """NMPC fallbacks as one event a second at most (the first at once): a failing solver
+        makes ~100 fallback plans a second, each a STATUSTEXT otherwise."""
+        if not self._fallbacks or (t_s < self._next_fallback_report_s and not force):
+            return
+        n, self._fallbacks = self._fallbacks, 0
+        more = f", {n} fallback plans since the last report" if n > 1 else ""
+        ended = "; plans good again" if force else ""
+        self.sm.report(t_s, Severity.WARNING, f"NMPC fallback: {self._fallback_text}{more}{ended}")
+        self._next_fallback_report_s = t_s + 1.0
 
     # -- the tick ---------------------------------------------------------------------------------
     def after_command(self) -> None:
@@ -668,6 +695,7 @@ class CompanionCore:
             tilt_deg=self._tilt_deg,
             deadline_miss_fraction=self._miss_fraction,
             fc_armed=self._fc_armed,
+            nmpc_failing_s=self._nmpc_failing_s(t),
         )
         self.health = health
         self.sm.update(

@@ -37,8 +37,11 @@ runtime's watch period):
 - more than ``max_deadline_miss_fraction`` of the ticks of the last ``deadline_window_s`` late
   (real time: ``CompanionCore.record_deadline``) in flight -> LAND (CRITICAL, once), at the
   record that crosses the limit, never before the records span the window;
-- NMPC failure and non-finite commands are handled inside the tick (fallback command, never sent
-  NaN) and only reported here.
+- NMPC failure and non-finite commands are handled inside the tick (the shifted plan, then a
+  hover that holds where the failure began; a non-finite command is never sent) and reported
+  (fallbacks: the first at once, then one summary a second); NMPC plans failing in a row for
+  more than ``nmpc_failure_land_s`` in flight -> LAND (CRITICAL) at the first tick or watch
+  after that time.
 
 ``active_causes`` names the failsafes in force (for DSAM_CONTROLLER_STATUS.failsafe_flags).
 """
@@ -81,7 +84,7 @@ ARMED_STATES = COMMANDING | {State.FC_FAILSAFE}
 _LINK_NEEDED = FLYING | {State.ARMED, State.TOUCHDOWN}
 
 CAUSES = frozenset(
-    {"mocap_lost", "estimator_diverged", "tracking_error", "crash", "deadline_sustained", "fc_link"}
+    {"mocap_lost", "estimator_diverged", "tracking_error", "crash", "deadline_sustained", "fc_link", "nmpc_failure"}
 )
 
 
@@ -124,6 +127,7 @@ class Health:
     tilt_deg: float = 0.0  # estimated angle between the body z axis and world z
     deadline_miss_fraction: float = 0.0  # of the ticks over the last deadline_window_s
     fc_armed: bool | None = None  # the flight controller's own armed flag (None: not known)
+    nmpc_failing_s: float = 0.0  # since the first of the NMPC plans that failed in a row (0: ok)
 
 
 @dataclass(frozen=True)
@@ -138,6 +142,7 @@ class FailsafeTimeouts:
     max_tracking_error_m: float = 0.5
     crash_tilt_deg: float = 60.0
     max_deadline_miss_fraction: float = 0.3
+    nmpc_failure_land_s: float = 0.5
 
 
 EVENTS_KEPT = 256  # StateMachine.events keeps the newest ones; events_total counts them all
@@ -221,6 +226,8 @@ class StateMachine:
                 out.add("tracking_error")
             if h.deadline_miss_fraction > to.max_deadline_miss_fraction:
                 out.add("deadline_sustained")
+            if h.nmpc_failing_s > 0.0:
+                out.add("nmpc_failure")
         if h.estimator_diverged and s in ARMED_STATES:
             out.add("estimator_diverged")
         return out
@@ -356,6 +363,15 @@ class StateMachine:
                 f"{100 * h.deadline_miss_fraction:.0f} % of the ticks missed their deadline "
                 f"(limit {100 * to.max_deadline_miss_fraction:g} %): landing",
                 "deadline_sustained",
+            )
+            return self.state
+        if s in _LANDABLE and h.nmpc_failing_s > to.nmpc_failure_land_s:
+            self._go(
+                t_s,
+                State.LAND,
+                Severity.CRITICAL,
+                f"NMPC failing for {h.nmpc_failing_s:.2f} s (limit {to.nmpc_failure_land_s:g} s): landing on the fallback",
+                "nmpc_failure",
             )
             return self.state
         if s is State.BOOT and self._sensors_alive(h):

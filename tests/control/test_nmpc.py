@@ -598,7 +598,16 @@ def test_late_solves_return_the_shifted_plan_then_hover_then_recover(fresh):
     s = fresh.solve(x0, ref)
     assert not s.ok and s.fallback_used == "hover"
     assert np.allclose(s.u0, fresh.hover_input(x0[13:15]))
-    assert np.allclose(s.x_traj, x0) and np.allclose(s.u_traj, s.u0)
+    # the hover holds where the failure began, at rest (a reference that followed the vehicle
+    # let it sink unnoticed): x0's pose and joints, zero rates, at every stage ...
+    hold = x0.copy()
+    hold[3:6] = hold[10:13] = hold[15:17] = 0.0
+    assert np.allclose(s.x_traj, hold) and np.allclose(s.u_traj, s.u0)
+    # ... and keeps holding there while the steps go on failing from elsewhere
+    moved = x0.copy()
+    moved[2] -= 0.2
+    s2 = fresh.solve(moved, ref)
+    assert s2.fallback_used == "hover" and np.allclose(s2.x_traj, hold)
     fresh.deadline_s = RELAXED_DEADLINE_S
     s = fresh.solve(x0, ref)
     assert s.ok and s.fallback_used is None

@@ -93,7 +93,8 @@ def test_link_parameter_files_load_and_pair_up() -> None:
     assert serial.transport.kind == "serial" and serial.transport.serial_baud == 921600
     assert (
         serial.signing_enabled
-        and serial.key_path() == Path("~/.config/dsam/mavlink_signing.key").expanduser()
+        and serial.key_path() == Path("/etc/dsam-companion/mavlink_signing.key")
+        and serial.timestamp_path() == Path("/var/lib/dsam-companion/mavlink_signing.timestamps")
     )
 
 

@@ -228,3 +228,16 @@ def test_active_causes_name_the_conditions_in_force():
     assert sm.state is State.HOLD and sm.active_causes(OK) == {"mocap_lost"}  # latched by the hold
     sm.update(4.1, OK)
     assert sm.state is State.HOVER and sm.active_causes(OK) == set()
+
+
+def test_nmpc_failing_in_a_row_lands_after_its_limit_and_not_before():
+    from dsam_companion.runtime.statemachine import FailsafeTimeouts, Health, State, StateMachine
+
+    sm = StateMachine(FailsafeTimeouts(nmpc_failure_land_s=0.5))
+    sm.state = State.HOVER
+    h = Health(imu_age_s=0.0, mocap_age_s=0.0, joints_age_s=0.0, estimator_converged=True)
+    h.nmpc_failing_s = 0.49
+    assert sm.update(1.0, h) is State.HOVER and "nmpc_failure" in sm.active_causes(h)
+    h.nmpc_failing_s = 0.51
+    assert sm.update(1.02, h) is State.LAND and sm.cause == "nmpc_failure"
+    assert "NMPC failing" in sm.events[-1].text
