@@ -55,6 +55,7 @@ DEFAULT_CAMPAIGN = "sitl_eight"  # CoreOptions' defaults: this campaign's missio
 _TAKEN = frozenset(
     {MocapUpdate.ACCEPTED, MocapUpdate.INITIALIZED, MocapUpdate.REANCHORED, MocapUpdate.PENDING}
 )
+TOUCHDOWN_THRUST_FRACTION = 0.8  # of the hover thrust, per rotor: where the spin-down starts
 NMPC_CALLS_KEPT = 1024  # CompanionCore.nmpc_calls_s: the newest plans' call times
 
 
@@ -468,9 +469,14 @@ class CompanionCore:
         if new is self._prev_state:
             return
         self._prev_state = new
-        if new is State.TOUCHDOWN:  # the spin-down starts from the last command
+        if new is State.TOUCHDOWN:
+            # the spin-down starts below the weight at once (TOUCHDOWN_THRUST_FRACTION of hover, or
+            # the last command where that is lower): the last flight command could hold more than
+            # hover thrust (the controller still pushing towards a reference at the gear) and, ramped
+            # down slowly from there, lifted the vehicle 2 cm off its gear in a loopback landing
             self._spindown_from = t_s
-            self._spindown_w2 = np.square(self._last_cmd) if _finite(self._last_cmd) else self._w_hover**2
+            w2 = TOUCHDOWN_THRUST_FRACTION * self._w_hover**2
+            self._spindown_w2 = np.minimum(np.square(self._last_cmd), w2) if _finite(self._last_cmd) else w2
         if not self.ekf.initialized:
             return
         q, v, _, _ = self._estimate()

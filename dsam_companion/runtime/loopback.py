@@ -45,8 +45,12 @@ class Operator:
         self.state: State | None = None
         self.texts: list[str] = []
         self.heartbeats = 0
+        # (monotonic receive time, state) of every companion heartbeat, (time, text) of every text
+        self.heartbeat_log: list[tuple[float, State | None]] = []
+        self.text_log: list[tuple[float, str]] = []
 
     def poll(self) -> None:
+        now = time.monotonic()
         for m in self.link.poll():
             mid = m.get_msgId()
             if (
@@ -55,9 +59,12 @@ class Operator:
             ):
                 self.heartbeats += 1
                 self.state = CODE_STATE.get(m.custom_mode, self.state)
+                self.heartbeat_log.append((now, CODE_STATE.get(m.custom_mode)))
             elif mid == dialect.MAVLINK_MSG_ID_STATUSTEXT:
                 t = m.text if isinstance(m.text, str) else m.text.decode(errors="replace")
-                self.texts.append(t.rstrip("\x00"))
+                t = t.rstrip("\x00")
+                self.texts.append(t)
+                self.text_log.append((now, t))
 
     def send(self, name: str) -> None:
         command, params = _command_long(name)

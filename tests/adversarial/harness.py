@@ -26,41 +26,12 @@ from dsam_companion.config.campaign import load_campaign
 from dsam_companion.config.link import load_link
 from dsam_companion.config.mocap import load_mocap
 from dsam_companion.io.log import read_structured_log
-from dsam_companion.io.mavlink import dialect
-from dsam_companion.runtime.companion import CODE_STATE
 from dsam_companion.runtime.loopback import Operator, _start_pose, isolated_params
 from dsam_companion.runtime.statemachine import State
 
 NOMINAL = [State.ARMED, State.TAKEOFF, State.HOVER, State.TRAJECTORY, State.HOVER, State.LAND]
 BEFORE_ARM = [State.BOOT, State.SENSORS_ALIVE, State.READY]
 DEADLINE_S = 0.002  # a tick later than this (frame arrival -> command) is a deadline miss
-
-
-class RecordingOperator(Operator):
-    """The loopback's ground station, keeping (monotonic time, state) of every companion
-    heartbeat and (time, text) of every status text it receives."""
-
-    def __init__(self, link_name: str):
-        super().__init__(link_name)
-        self.heartbeat_log: list[tuple[float, State | None]] = []
-        self.text_log: list[tuple[float, str]] = []
-
-    def poll(self) -> None:
-        now = time.monotonic()
-        for m in self.link.poll():
-            mid = m.get_msgId()
-            if (
-                mid == dialect.MAVLINK_MSG_ID_HEARTBEAT
-                and m.get_srcComponent() == self.link.params.peer.component_id
-            ):
-                self.heartbeats += 1
-                self.state = CODE_STATE.get(m.custom_mode, self.state)
-                self.heartbeat_log.append((now, CODE_STATE.get(m.custom_mode)))
-            elif mid == dialect.MAVLINK_MSG_ID_STATUSTEXT:
-                t = m.text if isinstance(m.text, str) else m.text.decode(errors="replace")
-                t = t.rstrip("\x00")
-                self.texts.append(t)
-                self.text_log.append((now, t))
 
 
 def collapse(states) -> list:
@@ -189,7 +160,7 @@ class AttackedFlight:
         ] + (["--lockstep"] if clock == "lockstep" else [])  # fmt: skip
         self.sitl = subprocess.Popen(sitl_cmd, stdout=self._sitl_log, stderr=subprocess.STDOUT)
         self.comp = subprocess.Popen(comp_cmd, stdout=self._comp_log, stderr=subprocess.STDOUT)
-        self.op = RecordingOperator(client)
+        self.op = Operator(client)
         self.result = FlightResult()
 
     def alive(self) -> bool:

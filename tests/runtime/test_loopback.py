@@ -220,7 +220,9 @@ def test_controller_status_is_sent_and_logged(loopback_run):
     # one per 0.1 s of FC time, to the FC link and the ground-station link (both in this tlog)
     assert len(status) == pytest.approx(2 * (t_s[-1] - t_s[0]) / 0.1, rel=0.05)
     states = [m.state for m in status]
-    order = [STATE_CODE[s] for s in (State.ARMED, State.TAKEOFF, State.HOVER, State.TRAJECTORY, State.LAND)]
+    # (ARMED lasts only until the operator, who takes off as soon as the heartbeat that announces
+    # it arrives, sends the take-off: in lockstep a few milliseconds, less than a status period)
+    order = [STATE_CODE[s] for s in (State.TAKEOFF, State.HOVER, State.TRAJECTORY, State.LAND)]
     firsts = [states.index(c) for c in order]
     assert firsts == sorted(firsts)
     traj = [m for m in status if m.state == STATE_CODE[State.TRAJECTORY]]
@@ -233,5 +235,6 @@ def test_controller_status_is_sent_and_logged(loopback_run):
     assert all(0.0 < m.nmpc_solve_ms < 1000.0 for m in traj)
     misses = [m.deadline_misses for m in status]
     assert misses == sorted(misses)
-    ground = [m for m in status if m.state == STATE_CODE[State.ARMED]]
+    on_ground = {STATE_CODE[s] for s in (State.BOOT, State.SENSORS_ALIVE, State.READY)}
+    ground = [m for m in status if m.state in on_ground]
     assert ground and all(math.isnan(m.ee_pos_err_m) for m in ground)
