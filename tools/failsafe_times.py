@@ -641,17 +641,44 @@ def flight_nan_tracking_link(
     return res
 
 
-FLIGHTS = {1: flight_mocap_abort, 2: flight_hold_land_nmpc_crash, 3: flight_nan_tracking_link}
+def flight_estimator(out: Path, unhealthy_after_s: float = 5.0) -> FlightResult:
+    """In hover the estimator reports itself unhealthy ``unhealthy_after_s`` after the take-off
+    command (the campaign's ``[fault_injection]``: no outside cause isolates it, a mocap outage
+    lands the vehicle long before the filter's uncertainty passes its limit): LAND, and the
+    landing ends in a disarm the FC accepts."""
+    res = FlightResult("estimator unhealthy")
+    f = Flight(out, fault_injection={"estimator_unhealthy_after_takeoff_s": unhealthy_after_s})
+    t_takeoff = None
+    try:
+        f.start()
+        t_takeoff = f.take_off()
+        res.checks["hover_sim_s"] = f.station.sim_s
+        if not f.station.pump(unhealthy_after_s + 5.0, lambda: f.station.seen("land"), f.alive):
+            raise RuntimeError(f"no LAND after the estimator fault (state {f.station.state})")
+        f.station.pump(30.0, lambda: f.station.seen("disarmed"), f.alive)
+        f.station.pump(0.3)
+    except RuntimeError as exc:
+        res.problems.append(str(exc))
+    finally:
+        f.stop()
+    st = f.station
+    if t_takeoff is not None:
+        u = t_takeoff + unhealthy_after_s
+        hit = st.first_text("estimator diverged", after=u - 0.5)
+        res.rows.append(Row(
+            f"estimator unhealthy (injected {unhealthy_after_s:g} s after take-off)", "LAND (STATUSTEXT)",
+            TICK_S + WATCH_S + OUTSIDE_S, "the first tick that reports it + the command's loop iteration",
+            _since(hit, u)))  # fmt: skip
+        res.checks["estimator_flag"] = (
+            st.first_flag(dialect.DSAM_FAILSAFE_FLAGS_ESTIMATOR_DIVERGED, after=u - 0.5) is not None
+        )
+        res.checks["after_fault"] = [b for t, _, b, _ in st.transitions() if t >= u - 0.5]
+    return res
 
-NOT_MEASURED = [
-    (
-        "estimator unhealthy",
-        "not isolated from outside: a mocap outage is the only outside cause that grows the "
-        "position std, and the mocap-loss HOLD (0.5 s) and LAND (2.5 s) come long before it "
-        "passes health.max_position_std_m (0.5 m); in LAND the estimator failsafe has nothing "
-        "left to do",
-    )
-]
+
+FLIGHTS = {1: flight_mocap_abort, 2: flight_hold_land_nmpc_crash, 3: flight_nan_tracking_link, 4: flight_estimator}
+
+NOT_MEASURED: list[tuple[str, str]] = []  # (cause, why) of a failsafe no flight here can cause
 
 
 def table(rows: list[Row]) -> str:

@@ -192,9 +192,19 @@ class FaultInjectionParams(ParamsBase):
         doc="one tick's rotor command is made NaN then (it must never be sent); < 0: off",
     )
 
+    estimator_unhealthy_after_takeoff_s: float = spec(
+        "float",
+        unit="s",
+        doc="from then on the estimator reports itself unhealthy (as a diverged filter would); < 0: off",
+    )
+
     @property
     def any(self) -> bool:
-        return self.nmpc_failure_after_takeoff_s >= 0 or self.nonfinite_command_after_takeoff_s >= 0
+        return (
+            self.nmpc_failure_after_takeoff_s >= 0
+            or self.nonfinite_command_after_takeoff_s >= 0
+            or self.estimator_unhealthy_after_takeoff_s >= 0
+        )
 
 
 @dataclass(frozen=True)

@@ -514,6 +514,12 @@ class CompanionCore:
             rotor_cmd[0] = math.nan
         return rotor_cmd
 
+    def _estimator_fault(self, t: float) -> bool:
+        """``[fault_injection] estimator_unhealthy_after_takeoff_s``: the estimator reports itself
+        unhealthy from then on."""
+        fi = self.options.fault_injection
+        return fi is not None and 0 <= fi.estimator_unhealthy_after_takeoff_s <= t - self._t_takeoff
+
     def _safe_command(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         eta = np.clip(q[7:9], self.vehicle.arm.joint_min_rad, self.vehicle.arm.joint_max_rad)
         try:
@@ -696,7 +702,7 @@ class CompanionCore:
             mocap_age_s=t - self._t_mocap,
             joints_age_s=t - self._t_joint,
             estimator_converged=bool(out is not None and out.converged),
-            estimator_diverged=bool(out is not None and not out.healthy),
+            estimator_diverged=bool(out is not None and not out.healthy) or self._estimator_fault(t),
             tracking_error_m=tracking,
             tilt_deg=self._tilt_deg,
             deadline_miss_fraction=self._miss_fraction,

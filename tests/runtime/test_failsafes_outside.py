@@ -1,6 +1,6 @@
 """Issue 14: every failsafe fires within its stated time after its cause, measured from outside.
 
-Three real-time loopback flights (``tools/failsafe_times.py``: SITL and companion as processes
+Four real-time loopback flights (``tools/failsafe_times.py``: SITL and companion as processes
 on free ports, our own ground station recording the receive time of each STATUSTEXT; causes
 timed by the SITL's own tlog and truth log, or by the wall time this process acted):
 
@@ -13,7 +13,9 @@ timed by the SITL's own tlog and truth log, or by the wall time this process act
    tracking error -> LAND (limit lowered, see ``TRACKING_LIMIT_M``); the SITL SIGKILLed:
    FC_FAILSAFE.
 
-The estimator-unhealthy failsafe has no outside cause that isolates it (``NOT_MEASURED``).
+4. the estimator reports itself unhealthy (``[fault_injection]``: no outside cause isolates it,
+   a mocap outage lands the vehicle long before the filter's uncertainty passes its limit):
+   LAND -> TOUCHDOWN -> DISARMED.
 Each bound is the statemachine docstring's reaction time plus what lies outside the companion
 (mocap latency, frame period, the command's loop iteration) and ``OUTSIDE_S`` (10 ms) for the
 measurement itself. About 50-60 s of wall time.
@@ -108,3 +110,11 @@ def test_nonfinite_command_tracking_error_and_fc_link_loss(flights):
     assert c["fc_rotor_cmd_all_finite"]  # the NaN never reached the flight controller
     assert c["max_displacement_m"] > ft.TRACKING_LIMIT_M and c["max_tilt_deg"] < 60.0
     assert c["state_before_kill"] is State.LAND
+
+
+def test_estimator_unhealthy_lands(flights):
+    res = flights[4]
+    _assert_rows(res, 1)
+    c = res.checks
+    assert c["estimator_flag"]
+    assert c["after_fault"][:1] == ["land"] and c["after_fault"][-1] == "disarmed", c["after_fault"]
