@@ -358,6 +358,19 @@ class Flight:
             self.station.close()
 
     # -- after the flight -----------------------------------------------------------------------
+    def injected_unix(self, t_takeoff_sent: float, after_s: float) -> float:
+        """When a companion fault ``after_s`` after take-off happened, on the unix clock: the
+        companion counts from its take-off on the FC's clock, which this ground station sees as
+        the "-> takeoff" STATUSTEXT (sent in the loop iteration that applied the command);
+        mapped to simulated time through the SITL's tlog, plus ``after_s``, and back. (The
+        wall time the command was sent, plus ``after_s``, is off by however much the SITL's
+        clock slipped against the wall clock in between.)"""
+        hit = self.station.first_transition("takeoff", after=t_takeoff_sent - 0.5)
+        if hit is None:
+            return t_takeoff_sent + after_s
+        sim, unix = self._map()
+        return self.sim_unix(float(np.interp(hit[0], unix, sim)) + after_s)
+
     def sim_unix(self, t_sim: float) -> float:
         sim, unix = self._map()
         if not sim.size or not sim[0] <= t_sim <= sim[-1]:
@@ -507,7 +520,7 @@ def flight_hold_land_nmpc_crash(
     except ValueError as exc:
         res.problems.append(str(exc))
     if t_takeoff is not None:
-        u = t_takeoff + nmpc_after_s
+        u = f.injected_unix(t_takeoff, nmpc_after_s)
         hit = st.first_text("NMPC fallback", after=u - 0.5)
         res.rows.append(Row(
             f"NMPC failure (injected {nmpc_after_s:g} s after the take-off command)", "'NMPC fallback' STATUSTEXT",
@@ -598,7 +611,7 @@ def flight_nan_tracking_link(
         f.stop()
     st = f.station
     if t_takeoff is not None:
-        u = t_takeoff + nan_after_s
+        u = f.injected_unix(t_takeoff, nan_after_s)
         hit = st.first_text("non-finite command replaced", after=u - 0.5)
         res.rows.append(Row(
             f"non-finite rotor command (injected {nan_after_s:g} s after take-off)",
@@ -663,7 +676,7 @@ def flight_estimator(out: Path, unhealthy_after_s: float = 5.0) -> FlightResult:
         f.stop()
     st = f.station
     if t_takeoff is not None:
-        u = t_takeoff + unhealthy_after_s
+        u = f.injected_unix(t_takeoff, unhealthy_after_s)
         hit = st.first_text("estimator diverged", after=u - 0.5)
         res.rows.append(Row(
             f"estimator unhealthy (injected {unhealthy_after_s:g} s after take-off)", "LAND (STATUSTEXT)",
@@ -698,7 +711,7 @@ def table(rows: list[Row]) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default=None, help="run directory (default: a temporary one)")
-    ap.add_argument("--flights", default="1,2,3", help="which flights (default %(default)s)")
+    ap.add_argument("--flights", default=",".join(str(k) for k in FLIGHTS), help="which flights (default %(default)s)")
     ap.add_argument("--json", default=None, help="also write the rows and checks here")
     a = ap.parse_args(argv)
     out = Path(a.out) if a.out else Path(tempfile.mkdtemp(prefix="failsafe_times_"))
