@@ -96,6 +96,7 @@ CAUSE_FLAGS = {
     "nmpc_failure": dialect.DSAM_FAILSAFE_FLAGS_NMPC_FAILURE,
 }
 FORCE_DISARM = 21196  # MAVLink: COMMAND_LONG ARM_DISARM param2 that forces a disarm in flight
+FORCE_DISARM_PERIOD_S = 0.5  # crashed, the FC still armed: the forced disarm is asked again
 REFUSAL_TEXT_PERIOD_S = 1.0  # at most one refusal STATUSTEXT per second (a summary of the others)
 WATCH_AFTER_S = 0.004  # no sensor frame for this long: the failsafes are evaluated on the clock
 LOCKSTEP_SILENCE_S = 2.0  # lockstep: wall time without a frame before the FC link counts as silent
@@ -310,6 +311,7 @@ class Companion:
         self.tick_errors = 0
         self._last_frame_mono: float | None = None  # when the last accepted sensor frame was read
         self._last_out = None  # the last tick's commands (a lockstep re-sent frame gets them again)
+        self._next_force_disarm_t = math.inf  # crashed: when the forced disarm is asked again
         self._refusals = 0  # operator commands refused since the last refusal STATUSTEXT
         self._refusal_text = ""
         self._next_refusal_text_s = -math.inf
@@ -545,13 +547,18 @@ class Companion:
                 self._new_flight_log()
             self.fc.send_arm(True)
         if new is State.CRASHED:
-            # the motors are stopped by the tick's zero command; the FC is told to disarm even
-            # though it may think the vehicle flies (MAVLink's force value)
-            self.fc.send_command_long(dialect.MAV_CMD_COMPONENT_ARM_DISARM, [0.0, float(FORCE_DISARM)])
+            self._force_disarm(self._t_fc)
         elif new is State.DISARMED and old is not State.BOOT:
             self.fc.send_arm(False)
         if new in (State.TAKEOFF, State.HOVER, State.TRAJECTORY):
             self._flew = True
+
+    def _force_disarm(self, t_s: float) -> None:
+        """Crashed: the motors are stopped by the tick's zero command, and the FC is told to
+        disarm even though it may think the vehicle flies (MAVLink's force value); asked again
+        every ``FORCE_DISARM_PERIOD_S`` while the FC's frames say it is armed."""
+        self.fc.send_command_long(dialect.MAV_CMD_COMPONENT_ARM_DISARM, [0.0, float(FORCE_DISARM)])
+        self._next_force_disarm_t = t_s + FORCE_DISARM_PERIOD_S
 
     def _drain_backlog(self) -> None:
         """Real time: the sensor frames the flight controller sent while this process started
@@ -649,6 +656,9 @@ class Companion:
             self._send_commands(out, s.sample_time_us)
             self._last_out = out
             self._after_state_change()
+            if out.stop_motors and s.status_flags & dialect.DSAM_SENSOR_FLAGS_ARMED and t >= self._next_force_disarm_t:
+                # crashed and the FC still armed: the forced disarm is asked again (it may be lost)
+                self._force_disarm(t)
             if self.lockstep:
                 self.fc.send(lockstep.ack_message(s.sample_time_us))
         t_sent = time.monotonic()
