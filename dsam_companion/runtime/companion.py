@@ -600,14 +600,19 @@ class Companion:
         return verdict, t
 
     def _absorb(self, msg, t_read: float, missed: bool = True) -> None:
-        s = decode_sensor(msg)
-        verdict, t = self._clock_verdict(s, t_read)
-        if verdict not in (Verdict.TICK, Verdict.RESET):
-            return
-        if missed:
-            self.timing.misses += 1  # a frame we could not answer in time
-            self.timing.skipped += 1
-        self.core.absorb(self._sample(s, t))
+        """A frame not ticked on (a newer one waits, or the loop has not started): into the
+        estimator only. Like a tick, nothing it carries can raise out of the loop."""
+        try:
+            s = decode_sensor(msg)
+            verdict, t = self._clock_verdict(s, t_read)
+            if verdict not in (Verdict.TICK, Verdict.RESET):
+                return
+            if missed:
+                self.timing.misses += 1  # a frame we could not answer in time
+                self.timing.skipped += 1
+            self.core.absorb(self._sample(s, t))
+        except Exception as exc:  # noqa: BLE001 - the loop must survive any frame
+            self._tick_failed(exc)
 
     def _on_sensor(self, msg, t_recv: float, t_read: float) -> None:
         """One sensor frame. Nothing it carries can raise out of here: a tick that fails is
@@ -626,16 +631,20 @@ class Companion:
         try:
             self._tick(s, t, t_recv, t_read)
         except Exception as exc:  # noqa: BLE001 - the loop must survive any frame
-            self.tick_errors += 1
             if self.lockstep:
                 self.fc.send(lockstep.ack_message(s.sample_time_us))
-            now = time.monotonic()
-            if now >= self._error_text_next_s:
-                self._error_text_next_s = now + 1.0
-                self._statustext(
-                    f"control tick failed ({self.tick_errors} so far): {type(exc).__name__}: {exc}",
-                    Severity.ERROR,
-                )
+            self._tick_failed(exc)
+
+    def _tick_failed(self, exc: Exception) -> None:
+        """Count a failed tick; report it, once a second at most."""
+        self.tick_errors += 1
+        now = time.monotonic()
+        if now >= self._error_text_next_s:
+            self._error_text_next_s = now + 1.0
+            self._statustext(
+                f"control tick failed ({self.tick_errors} so far): {type(exc).__name__}: {exc}",
+                Severity.ERROR,
+            )
 
     def _send_commands(self, out, sample_time_us: int) -> None:
         if out.rotor_speed_cmd_rad_s is not None:

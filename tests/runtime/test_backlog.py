@@ -70,3 +70,45 @@ def test_under_a_log_root_each_arming_starts_a_flight_directory_of_its_own(tmp_p
         assert arm and arm[0].command == dialect.MAV_CMD_COMPONENT_ARM_DISARM and arm[0].param1 == 1.0
     finally:
         comp.close()
+
+
+def test_a_tick_that_raises_is_counted_and_reported_and_the_loop_goes_on(tmp_path):
+    """Whatever a frame does to the control code, the loop survives: the failed tick sends no
+    command, is counted, and is reported once (STATUSTEXT), and the next frames are read."""
+    from dsam_companion.io.mavlink import dialect
+
+    camp_file, sitl_link, _, _ = isolated_params(tmp_path, "sitl_eight_short")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ParameterWarning)
+        comp = Companion(load_campaign(camp_file), tmp_path / "comp")
+
+    def broken_tick(sample):
+        raise ZeroDivisionError("a frame the code did not expect")
+
+    comp.core.tick = broken_tick
+    fc = MavlinkLink(load_link(sitl_link))
+    got = []
+    try:
+        comp._drain_backlog = lambda: None  # every frame through the loop's tick
+
+        def send_frames():
+            for k in range(20):
+                fc.send(sensor_msg(2000 * (k + 1), np.zeros(3), [0.0, 0.0, 9.81], np.zeros(4), np.zeros(2)))
+                time.sleep(0.004)
+
+        import threading
+
+        th = threading.Thread(target=send_frames)
+        th.start()
+        comp.run(max_duration_s=0.4, exit_when_disarmed=False)
+        th.join()
+        time.sleep(0.05)
+        got = fc.poll()
+    finally:
+        fc.close()
+    # every frame was ticked (and failed), or absorbed when a newer one was already waiting
+    assert comp.tick_errors >= 1 and comp.tick_errors + comp.timing.skipped == 20
+    texts = [m.text for m in got if m.get_msgId() == dialect.MAVLINK_MSG_ID_STATUSTEXT]
+    assert sum("control tick failed" in t for t in texts) == 1, texts  # once, not 20 times
+    cmds = [m for m in got if m.get_msgId() == dialect.MAVLINK_MSG_ID_DSAM_ROTOR_SPEED_CMD]
+    assert cmds == []  # a failed tick commands nothing
