@@ -343,37 +343,11 @@ class StateMachine:
             if h.fc_armed is False and h.imu_age_s <= to.imu_timeout_s:
                 self._go(t_s, State.DISARMED, Severity.NOTICE, "flight controller landed and disarmed")
             return self.state
-        if s in _LANDABLE and h.estimator_diverged:
-            self._go(t_s, State.LAND, Severity.CRITICAL, "estimator diverged: landing", "estimator_diverged")
-            return self.state
-        if s in _LANDABLE and h.tracking_error_m > to.max_tracking_error_m:
-            self._go(
-                t_s,
-                State.LAND,
-                Severity.CRITICAL,
-                f"vehicle {h.tracking_error_m:.2f} m from its reference (limit {to.max_tracking_error_m:g} m): landing",
-                "tracking_error",
-            )
-            return self.state
-        if s in _LANDABLE and h.deadline_miss_fraction > to.max_deadline_miss_fraction:
-            self._go(
-                t_s,
-                State.LAND,
-                Severity.CRITICAL,
-                f"{100 * h.deadline_miss_fraction:.0f} % of the ticks missed their deadline "
-                f"(limit {100 * to.max_deadline_miss_fraction:g} %): landing",
-                "deadline_sustained",
-            )
-            return self.state
-        if s in _LANDABLE and h.nmpc_failing_s > to.nmpc_failure_land_s:
-            self._go(
-                t_s,
-                State.LAND,
-                Severity.CRITICAL,
-                f"NMPC failing for {h.nmpc_failing_s:.2f} s (limit {to.nmpc_failure_land_s:g} s): landing on the fallback",
-                "nmpc_failure",
-            )
-            return self.state
+        if s in _LANDABLE:
+            why = self._land_cause(h)
+            if why is not None:
+                self._go(t_s, State.LAND, Severity.CRITICAL, why[1], why[0])
+                return self.state
         if s is State.BOOT and self._sensors_alive(h):
             self._go(t_s, State.SENSORS_ALIVE, Severity.INFO, "IMU, mocap and joints alive")
         elif s is State.SENSORS_ALIVE:
@@ -412,6 +386,26 @@ class StateMachine:
         elif s is State.TOUCHDOWN and spun_down:
             self._go(t_s, State.DISARMED, Severity.NOTICE, "landed: rotors at idle, disarmed")
         return self.state
+
+    def _land_cause(self, h: Health) -> tuple[str, str] | None:
+        """The first failsafe in ``h`` that lands a flying vehicle, as (cause, text), or None."""
+        to = self.timeouts
+        if h.estimator_diverged:
+            return "estimator_diverged", "estimator diverged: landing"
+        if h.tracking_error_m > to.max_tracking_error_m:
+            return "tracking_error", (
+                f"vehicle {h.tracking_error_m:.2f} m from its reference (limit {to.max_tracking_error_m:g} m): landing"
+            )
+        if h.deadline_miss_fraction > to.max_deadline_miss_fraction:
+            return "deadline_sustained", (
+                f"{100 * h.deadline_miss_fraction:.0f} % of the ticks missed their deadline "
+                f"(limit {100 * to.max_deadline_miss_fraction:g} %): landing"
+            )
+        if h.nmpc_failing_s > to.nmpc_failure_land_s:
+            return "nmpc_failure", (
+                f"NMPC failing for {h.nmpc_failing_s:.2f} s (limit {to.nmpc_failure_land_s:g} s): landing on the fallback"
+            )
+        return None
 
     def report(self, t_s: float, severity: Severity, text: str) -> None:
         """Record an event that does not change the state (NMPC fallback, dropped command...)."""
