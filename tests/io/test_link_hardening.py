@@ -25,19 +25,10 @@ from dsam_companion.io.mavlink import (
     sensor_msg,
 )
 
+from .test_link import FakeClock  # the link's clock, stepped by the test
+
 KEY = bytes(range(7, 39))
 LOCAL = {"transport.udp_local": "127.0.0.1:0"}
-
-
-class FakeClock:
-    def __init__(self, t_ns: int = 1_000_000_000) -> None:
-        self.t_ns = t_ns
-
-    def __call__(self) -> int:
-        return self.t_ns
-
-    def advance(self, dt_s: float) -> None:
-        self.t_ns += int(dt_s * 1e9)
 
 
 class Tlog:
