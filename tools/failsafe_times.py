@@ -67,8 +67,9 @@ WATCH_S = 0.005  # the companion's loop waits at most this long for a datagram (
 NMPC_PERIOD_S = 5 * TICK_S  # an NMPC step every 5th tick
 OUTSIDE_S = 0.010  # the outside measurement's allowance: loopback UDP to this ground station,
 # its poll, and the simulated -> unix mapping through the SITL's tlog (one frame period)
-TAKEOFF_SIM_S = 5.0  # the take-off command goes at this simulated time (READY comes at ~3 s):
-# the SITL's fault times and the companion's (after the take-off) are then on one time line
+TAKEOFF_SIM_S = 9.0  # the take-off command goes at this simulated time: the SITL's fault times
+# and the companion's (after the take-off) are then on one time line. READY comes at ~2.3 s on
+# a quiet machine, ~4 s with both cores busy and at ~7 s in a loaded CI run: the margin is for that
 # The tracking-error flight lowers failsafe.max_tracking_error_m from the campaigns' 0.5 m: no
 # outside force pushes the vehicle hovering at 0.5 m that far without tipping it past the crash
 # tilt first or putting it on the floor (measured: a 25 N, 0.12 s horizontal pulse tilted it
@@ -434,10 +435,10 @@ def _sitl_summary(f: Flight) -> dict:
 
 # ------------------------------------------------------------------------------------------------
 # the flights. Simulated time starts when the companion's first heartbeat reaches the SITL; the
-# companion is READY ~3 s later; the take-off goes at TAKEOFF_SIM_S and the vehicle hovers ~3 s
+# companion is READY 2-7 s later; the take-off goes at TAKEOFF_SIM_S and the vehicle hovers ~3 s
 # after it. Every fault is scheduled after that with margin, and the flight waits for it in hover.
 # ------------------------------------------------------------------------------------------------
-def flight_mocap_abort(out: Path, t_fault: float = 10.0) -> FlightResult:
+def flight_mocap_abort(out: Path, t_fault: float = TAKEOFF_SIM_S + 5.0) -> FlightResult:
     """A future-stamped pose (it must not blind the mocap failsafe), a 1 s mocap outage 0.5 s
     later (HOLD, then HOVER when it returns), then the operator's abort: LAND -> TOUCHDOWN ->
     DISARMED, the FC accepting the companion's disarm."""
@@ -487,7 +488,10 @@ def flight_mocap_abort(out: Path, t_fault: float = 10.0) -> FlightResult:
 
 
 def flight_hold_land_nmpc_crash(
-    out: Path, t_out0: float = 9.0, nmpc_after_s: float = 6.7, t_pulse: float = 12.4
+    out: Path,
+    t_out0: float = TAKEOFF_SIM_S + 4.0,
+    nmpc_after_s: float = 6.7,
+    t_pulse: float = TAKEOFF_SIM_S + 7.4,
 ) -> FlightResult:
     """A 2.7 s mocap outage in hover: HOLD, LAND 2 s later; in the landing every NMPC step fails
     from ``nmpc_after_s`` after the take-off command (the fallbacks fly), then a 2 N m 0.1 s
@@ -570,7 +574,7 @@ def flight_hold_land_nmpc_crash(
 def flight_nan_tracking_link(
     out: Path,
     nan_after_s: float = 4.5,
-    t_pulse: float = 10.5,
+    t_pulse: float = TAKEOFF_SIM_S + 5.5,
     pulse_n: float = 6.0,
     pulse_s: float = 1.0,
     max_tracking_error_m: float = TRACKING_LIMIT_M,
