@@ -1,6 +1,7 @@
-"""A plain simulation loop around the plant, readable in one screen.
+"""The one loop that steps the plant, readable in one screen, and a recording driver on it.
 
-    from sitl.run import simulate
+    from sitl.run import fly, simulate
+    ticks = fly(plant, step, n_ticks=500, dt_s=0.002)   # step(k, t_s) -> commands, or None: stop
     rec = simulate(plant, controller, duration_s=5.0, dt_s=0.002)
     rec.truth.q, rec.imu, rec.mocap ...
 
@@ -25,6 +26,21 @@ from .plant import Plant, SensorBatch, TruthLog
 from .sensors import ImuSample, JointSample, MocapSample, RotorSample
 
 Controller = Callable[[float, SensorBatch], tuple]
+# step(k, t_s) -> (rotor_speed_cmd_rad_s, joint_cmd_rad) for tick k at t_s = k * dt_s; None stops
+Step = Callable[[int, float], tuple | None]
+
+
+def fly(plant: Plant, step: Step, n_ticks: int, dt_s: float) -> int:
+    """Step ``plant`` ``n_ticks`` times by ``dt_s``, each with the commands ``step(k, k * dt_s)``
+    returns (it reads the plant's sensors or truth itself); ``None`` ends the flight before that
+    tick's step. Returns the number of ticks flown. Every driver of the plant outside the SITL's
+    network server (the recording below, the experiments' in-process runners) flies this loop."""
+    for k in range(n_ticks):
+        cmd = step(k, k * dt_s)
+        if cmd is None:
+            return k
+        plant.step(cmd[0], cmd[1], dt_s=dt_s)
+    return n_ticks
 
 
 @dataclass
@@ -45,21 +61,30 @@ class Recording:
 
 
 def simulate(plant: Plant, controller: Controller, duration_s: float, dt_s: float) -> Recording:
+    """Fly ``controller(t_s, batch)`` (the samples delivered since its last call) and record
+    every sample and command."""
     rec = Recording()
-    n = round(duration_s / dt_s)
-    batch = plant.sensors()
-    for _ in range(n):
+    batch = [plant.sensors()]
+
+    def take() -> None:  # the samples the last plant step delivered
+        b = batch[0] = plant.sensors()
+        rec.imu += b.imu
+        rec.mocap += b.mocap
+        rec.joints += b.joints
+        rec.rotors += b.rotors
+        rec.truth_parts.append(b.truth)
+
+    def step(k: int, _t: float):
+        if k > 0:
+            take()
         t = plant.t_s
-        w_cmd, j_cmd = controller(t, batch)
+        w_cmd, j_cmd = controller(t, batch[0])
         rec.commands_t_s.append(t)
         rec.rotor_cmd_rad_s.append(np.asarray(w_cmd, dtype=float))
-        plant.step(w_cmd, j_cmd, dt_s)
-        batch = plant.sensors()
-        rec.imu += batch.imu
-        rec.mocap += batch.mocap
-        rec.joints += batch.joints
-        rec.rotors += batch.rotors
-        rec.truth_parts.append(batch.truth)
+        return w_cmd, j_cmd
+
+    if fly(plant, step, round(duration_s / dt_s), dt_s):
+        take()
     return rec
 
 

@@ -134,7 +134,7 @@ def flight(args) -> int:
     from dsam_companion.config.controller import load_controller
     from dsam_companion.config.sitl import load_sitl
     from dsam_companion.reference import build_reference, trajectories
-    from dsam_companion.sim.runner import quiet_load_vehicle, run_closed_loop
+    from experiments.runner import quiet_load_vehicle, run_closed_loop
 
     vehicle = quiet_load_vehicle(args.vehicle)
     controller = load_controller(args.controller)

@@ -69,7 +69,7 @@ def main() -> int:
     )
     args = ap.parse_args()
     latency_us = args.cpu_latency_us
-    from dsam_companion.runtime.loopback import run_loopback
+    from experiments.loopback import run_loopback
 
     base = Path(args.out or tempfile.mkdtemp(prefix="bench_runtime_"))
     # (pinned, latency request) of each variant, flown alternately

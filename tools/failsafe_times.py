@@ -56,8 +56,8 @@ from dsam_companion.config.sitl import load_sitl, write_fault_overlay  # noqa: E
 from dsam_companion.io.log import iter_tlog, read_structured_log  # noqa: E402
 from dsam_companion.io.mavlink import dialect  # noqa: E402
 from dsam_companion.runtime.companion import CODE_STATE  # noqa: E402
-from dsam_companion.runtime.loopback import Operator, _start_pose, isolated_params  # noqa: E402
 from dsam_companion.runtime.statemachine import State  # noqa: E402
+from experiments.loopback import Operator, _start_pose, isolated_params  # noqa: E402
 
 CAMPAIGN = "sitl_eight_short"
 TICK_S = 0.002  # one DSAM_SENSOR frame period (500 Hz)
@@ -91,7 +91,7 @@ class Received:
 
 
 class Station(Operator):
-    """The ground station: :class:`~dsam_companion.runtime.loopback.Operator` that records the
+    """The ground station: :class:`~experiments.loopback.Operator` that records the
     receive time of everything (kernel receive time of the batch's first datagram, unix clock),
     reassembles chunked STATUSTEXTs (the first chunk's time is the text's), and tracks the
     companion's FC clock from DSAM_CONTROLLER_STATUS.time_boot_ms."""

@@ -37,17 +37,17 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests.adversarial.harness
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
 
 from dsam_companion.io.dialect.generated import dsam  # noqa: E402
-from sitl import adversary as adv  # noqa: E402
-from tests.adversarial.harness import (  # noqa: E402
+from experiments.attacked_flight import (  # noqa: E402
     NOMINAL,
     AttackedFlight,
     collapse,
     is_nominal_sequence,
     tick_latency,
 )
+from sitl import adversary as adv  # noqa: E402
 
 LOCAL = "127.0.0.1"
 CASES = ("random", "valid-crc", "mutated", "flood", "sensor", "mocap", "realtime")

@@ -43,7 +43,7 @@ def fly_all() -> dict[str, dict]:
         sys.path.insert(0, str(ROOT))
     from dsam_companion.config.core import ParameterWarning
     from dsam_companion.config.experiment import SCHEMES, load_experiment
-    from dsam_companion.sim.runner import run_experiment
+    from experiments.runner import run_experiment
 
     out = {}
     with warnings.catch_warnings():

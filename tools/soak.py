@@ -27,12 +27,12 @@ import threading
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests.adversarial.harness
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
 
 import numpy as np  # noqa: E402
 
 from dsam_companion.io.log import read_structured_log  # noqa: E402
-from tests.adversarial.harness import DEADLINE_S, AttackedFlight  # noqa: E402
+from experiments.attacked_flight import DEADLINE_S, AttackedFlight  # noqa: E402
 
 
 def rss_mb(pid: int) -> float:

@@ -37,7 +37,7 @@ class SchemeOptions(ParamsBase):
         "str",
         choices=("truth",),
         doc="the in-process runner feeds back the plant's true state; the EKF in the loop is the "
-        "companion's (dsam-companion loopback, sim.core_loop.fly_core)",
+        "companion's (dsam-sim loopback, experiments.core_loop.fly_core)",
     )
     arm_correction: bool = spec("bool", doc="CINDI: the eta1 correction (4-62 as adapted; false = ablation)")
     consistent_nmpc_state: bool = spec("bool", doc="CINDI: NMPC re-solved without the position INDI's tilt")

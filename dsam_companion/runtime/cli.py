@@ -3,13 +3,12 @@
     dsam-companion fly --campaign NAME --log-dir DIR [--lockstep] [--rt-priority N]
     dsam-companion arm | disarm | takeoff | start | land | abort  [--link gcs_client]
     dsam-companion status [--seconds S]
-    dsam-companion loopback [--out DIR] [--clock lockstep|realtime] [--campaign NAME]
 
 ``fly`` runs the companion (the systemd service runs exactly this). The operator commands send a
 MAVLink COMMAND_LONG to the companion's ground-station endpoint and print its COMMAND_ACK (exit
 0 when accepted, 1 when refused or unanswered). ``status`` prints the companion's heartbeats
-and status texts. ``loopback`` is the README's main job: a SITL and a companion process on
-loopback fly the campaign's trajectory and write the logs, metrics and plots.
+and status texts. (The SITL loopback flight, the README's main job, is ``dsam-sim loopback``:
+it lives with the experiments, outside the flight package.)
 """
 
 from __future__ import annotations
@@ -141,21 +140,6 @@ def cmd_status(args) -> int:
         link.close()
 
 
-def cmd_loopback(args) -> int:
-    from .loopback import run_loopback
-
-    return run_loopback(
-        out_dir=args.out,
-        campaign=args.campaign,
-        clock=args.clock,
-        sitl_params=args.sitl,
-        isolated=args.free_ports,
-        rt_priority=args.rt_priority,
-        pin=args.pin,
-        cpu_latency_us=args.cpu_latency_us,
-    )
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="dsam-companion", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -193,30 +177,6 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("status", help="print the companion's heartbeats and status texts")
     s.add_argument("--link", default="gcs_client")
     s.add_argument("--seconds", type=float, default=3.0)
-    lb = sub.add_parser(
-        "loopback", help="the main job: SITL + companion loopback flight, logs, metrics, plots"
-    )
-    lb.add_argument("--out", default="runs/loopback")
-    lb.add_argument("--campaign", default="sitl_eight")
-    lb.add_argument("--sitl", default="ground")
-    lb.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
-    lb.add_argument(
-        "--free-ports", action="store_true", help="put every endpoint on a free port (parallel runs)"
-    )
-    lb.add_argument(
-        "--rt-priority",
-        type=int,
-        default=0,
-        help="SCHED_FIFO priority of the companion's control loop and the SITL's emulator (0: off)",
-    )
-    lb.add_argument(
-        "--pin",
-        action="store_true",
-        help="the companion's control thread alone on the last CPU; the SITL and the NMPC worker on the others",
-    )
-    lb.add_argument(
-        "--cpu-latency-us", type=microseconds_arg, default=None, help="the companion's: " + CPU_LATENCY_HELP
-    )
     return parser
 
 
@@ -245,9 +205,7 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_fly(args)
         if args.cmd in OPERATOR:
             return cmd_operator(args)
-        if args.cmd == "status":
-            return cmd_status(args)
-        return cmd_loopback(args)
+        return cmd_status(args)
     except ParameterError as exc:
         print(f"dsam-companion: {exc}", file=sys.stderr)
         return 2

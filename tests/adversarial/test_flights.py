@@ -15,9 +15,8 @@ from __future__ import annotations
 import math
 
 from dsam_companion.io.dialect.generated import dsam
+from experiments.attacked_flight import AttackedFlight, FlightResult, is_nominal_sequence
 from sitl import adversary as adv
-
-from .harness import AttackedFlight, FlightResult, is_nominal_sequence
 
 LOCAL = "127.0.0.1"
 ATTACK_MAX_S = 240.0  # bounded: the flight's own waits end long before

@@ -245,7 +245,7 @@ def test_udp_attacker_counts_frames_sent_back_to_it():
 def test_zenoh_attacker_reaches_the_subscriber_and_observes_the_genuine_stream(tmp_path):
     from dsam_companion.config.mocap import load_mocap
     from dsam_companion.io.mocap import MocapPublisher, MocapSubscriber
-    from dsam_companion.runtime.loopback import _free_port
+    from experiments.loopback import _free_port
 
     port = _free_port(socket.SOCK_STREAM)
     f = tmp_path / "mocap.toml"

@@ -43,7 +43,7 @@ from dsam_companion.config.sitl import ForcePulseParams, load_sitl
 from dsam_companion.control.nmpc import NmpcFF
 from dsam_companion.control.schemes import SCHEME_NAMES
 from dsam_companion.reference import build_reference, trajectories
-from dsam_companion.sim.runner import quiet_load_vehicle, run_closed_loop
+from experiments.runner import quiet_load_vehicle, run_closed_loop
 
 pytestmark = pytest.mark.filterwarnings("ignore::dsam_companion.config.core.ParameterWarning")
 

@@ -13,7 +13,7 @@ from dsam_companion.config.core import ParameterWarning
 from dsam_companion.config.link import load_link
 from dsam_companion.io.mavlink import MavlinkLink, sensor_msg
 from dsam_companion.runtime.companion import Companion
-from dsam_companion.runtime.loopback import isolated_params
+from experiments.loopback import isolated_params
 
 
 def test_frames_queued_before_the_loop_starts_are_counted_apart_not_as_misses(tmp_path):

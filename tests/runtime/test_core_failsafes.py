@@ -18,7 +18,7 @@ from dsam_companion.runtime.statemachine import (
     Severity,
     State,
 )
-from dsam_companion.sim.core_loop import fly_core
+from experiments.core_loop import fly_core
 
 from . import test_core_inprocess as _base
 from .test_core_inprocess import Pilot, make, states

@@ -16,7 +16,7 @@ from dsam_companion.config.sitl import load_sitl
 from dsam_companion.reference import build_reference, eight, hover
 from dsam_companion.runtime.core import CompanionCore, CoreOptions
 from dsam_companion.runtime.statemachine import Command, Severity, State
-from dsam_companion.sim.core_loop import fly_core
+from experiments.core_loop import fly_core
 from sitl.plant import Plant
 
 START_Z = 0.5  # EE height of the test trajectories: a short climb

@@ -13,8 +13,8 @@ import numpy as np
 
 from dsam_companion.config.campaign import load_campaign
 from dsam_companion.io.log import read_structured_log
-from dsam_companion.runtime.loopback import Operator, _start_pose, isolated_params
 from dsam_companion.runtime.statemachine import State
+from experiments.loopback import Operator, _start_pose, isolated_params
 
 # Both processes run SCHED_FIFO where the user may (as the service runs the companion; the SITL
 # stands in for the flight controller's own processor), so that the real-time flight does not

@@ -13,7 +13,7 @@ import pytest
 
 from dsam_companion.config.core import params_dir
 from dsam_companion.config.experiment import load_experiment
-from dsam_companion.sim.runner import apply_case, case_label, run_experiment, sweep_cases
+from experiments.runner import apply_case, case_label, run_experiment, sweep_cases
 
 SHORT_S = 0.2
 METRIC_KEYS = (  # issue 5: what metrics.json holds at least

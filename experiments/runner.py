@@ -6,7 +6,7 @@ one inner period with the commands held -> one record row. State feedback ``trut
 controller the plant's true state, and an accelerometer/gyro built from it (specific force
 R_IB^T (a_b - g_I), body rate) without noise -- the only feedback here (the plant samples no
 sensors); the EKF on the SITL's noisy sensors is the companion core's (``sim.core_loop.fly_core``,
-``dsam-companion loopback``).
+``dsam-sim loopback``).
 """
 
 from __future__ import annotations
@@ -25,14 +25,19 @@ from typing import Any
 
 import numpy as np
 
-from ..config.controller import ControllerParams, load_controller
-from ..config.core import ParameterError, ParameterWarning
-from ..config.experiment import ExperimentParams
-from ..config.sitl import SitlParams, load_sitl
-from ..config.vehicle import VehicleParams, load_vehicle
-from ..control.nmpc import NmpcReference, StageTable
-from ..control.schemes import ControlInput, Scheme, build_scheme
-from ..reference import ReferenceTable, build_reference, trajectories
+from dsam_companion.config.controller import ControllerParams, load_controller
+from dsam_companion.config.core import ParameterError, ParameterWarning
+from dsam_companion.config.experiment import ExperimentParams
+from dsam_companion.config.sitl import SitlParams, load_sitl
+from dsam_companion.config.vehicle import VehicleParams, load_vehicle
+from dsam_companion.control.nmpc import NmpcReference, StageTable
+from dsam_companion.control.schemes import ControlInput, Scheme, build_scheme
+from dsam_companion.model.so3 import quat_to_rot_np
+from dsam_companion.model.state import qv_from_x
+from dsam_companion.reference import ReferenceTable, build_reference, trajectories
+from sitl.plant import Plant  # the SITL stands beside the stack
+from sitl.run import fly
+
 from .metrics import DIVERGENCE_EE_ERROR_M, compute_metrics, is_diverged_state, jsonable
 from .record import FlightRecord
 
@@ -163,8 +168,6 @@ def run_closed_loop(
     """Fly ``reference`` for ``duration_s`` with ground-truth state feedback; returns the record,
     whether the run diverged (then stopped early) and the scheme. The NMPC's wall-clock deadline
     is off (``deadline_s = inf``) so that results do not depend on the machine's load."""
-    from sitl.plant import Plant  # the SITL stands beside the stack
-
     provider = ReferenceProvider(reference, controller.nmpc.horizon_steps, controller.nmpc.step_s)
     scheme = build_scheme(
         scheme_name,
@@ -178,21 +181,17 @@ def run_closed_loop(
         **{"deadline_s": math.inf, **(nmpc_kwargs or {})},
     )
     plant = Plant(vehicle, sitl, seed=seed, sample_sensors=False)  # the true state is fed back
-    x0 = reference.x_ref[0]
-    q0 = np.r_[x0[0:3], x0[6:10], x0[13:15]]
-    v0 = np.r_[x0[3:6], x0[10:13], x0[15:17]]
-    plant.reset(q0, v0)
+    plant.reset(*qv_from_x(reference.x_ref[0]))
     dt = 1.0 / controller.rates.inner_rate_hz
     n_ticks = int(round(duration_s / dt))
     g_I = np.array([0.0, 0.0, -vehicle.gravity_mps2])
     rec = FlightRecord()
     progress = Progress(duration_s, progress_label or scheme_name, progress_label is not None)
-    diverged = False
-    for k in range(n_ticks):
-        t = k * dt
+
+    def step(_k: int, t: float):
         st = plant.state
         q, v = st.q, st.v
-        R_IB = _rot(q[3:7])
+        R_IB = quat_to_rot_np(q[3:7])
         f_body = R_IB.T @ (st.v_dot[0:3] - g_I)
         ci = ControlInput(
             q=q,
@@ -204,44 +203,39 @@ def run_closed_loop(
         cmd = scheme.tick(t, ci)
         ref = reference.task_at(t)
         p_e, n_e = st.contact.p_ee_world_m, st.contact.n_ee_world  # the plant's truth
-        rec.append(
-            t_s=t,
-            p_b_world_m=q[0:3],
-            q_IB_wxyz=q[3:7],
-            eta_rad=q[7:9],
-            p_e_world_m=p_e,
-            n_e_world=n_e,
-            p_e_ref_world_m=ref.p_e_ref_world_m,
-            n_e_ref_world=ref.n_e_ref_world,
-            f_n_ref_n=ref.f_n_ref_n,
-            contact_indicator_ref=ref.contact_indicator,
-            f_normal_world_n=st.contact.normal_force_world_n,
-            f_friction_world_n=st.contact.friction_force_world_n,
-            f_disturbance_world_n=st.disturbance_force_world_n,
-            rotor_cmd_rad_s=cmd.rotor_speeds_rad_s,
-            rotor_speed_rad_s=st.rotor_speed_rad_s,
-            joint_cmd_rad=cmd.joint_positions_rad,
-            nmpc_ok=float(cmd.diagnostics.nmpc_ok),
-            f_ext_est_world_n=cmd.diagnostics.wrench.force_world_n,
-        )
+        _append(rec, t, st, p_e, n_e, ref, cmd)
         err = float(np.linalg.norm(p_e - ref.p_e_ref_world_m))
         if is_diverged_state(err, q[3:7], q, v, cmd.rotor_speeds_rad_s):
-            diverged = True
-            break
-        plant.step(cmd.rotor_speeds_rad_s, cmd.joint_positions_rad, dt_s=dt)
+            return None
         progress.update(t)
+        return cmd.rotor_speeds_rad_s, cmd.joint_positions_rad
+
+    diverged = fly(plant, step, n_ticks, dt) < n_ticks
     progress.close()
     return rec, diverged, scheme
 
 
-def _rot(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
+def _append(rec: FlightRecord, t: float, st, p_e, n_e, ref, cmd) -> None:
+    q = st.q
+    rec.append(
+        t_s=t,
+        p_b_world_m=q[0:3],
+        q_IB_wxyz=q[3:7],
+        eta_rad=q[7:9],
+        p_e_world_m=p_e,
+        n_e_world=n_e,
+        p_e_ref_world_m=ref.p_e_ref_world_m,
+        n_e_ref_world=ref.n_e_ref_world,
+        f_n_ref_n=ref.f_n_ref_n,
+        contact_indicator_ref=ref.contact_indicator,
+        f_normal_world_n=st.contact.normal_force_world_n,
+        f_friction_world_n=st.contact.friction_force_world_n,
+        f_disturbance_world_n=st.disturbance_force_world_n,
+        rotor_cmd_rad_s=cmd.rotor_speeds_rad_s,
+        rotor_speed_rad_s=st.rotor_speed_rad_s,
+        joint_cmd_rad=cmd.joint_positions_rad,
+        nmpc_ok=float(cmd.diagnostics.nmpc_ok),
+        f_ext_est_world_n=cmd.diagnostics.wrench.force_world_n,
     )
 
 

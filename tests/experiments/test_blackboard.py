@@ -13,7 +13,7 @@ from dsam_companion.config.core import ParameterWarning
 from dsam_companion.config.experiment import load_experiment
 from dsam_companion.config.sitl import load_sitl
 from dsam_companion.config.vehicle import load_vehicle
-from dsam_companion.sim.runner import run_experiment
+from experiments.runner import run_experiment
 
 pytestmark = pytest.mark.filterwarnings("ignore::dsam_companion.config.core.ParameterWarning")
 

@@ -3,11 +3,14 @@
     dsam-sim list
     dsam-sim run EXPERIMENT [--controller SCHEME] --out DIR
     dsam-sim compare EXPERIMENT --out DIR [--jobs N]
+    dsam-sim loopback [--out DIR] [--clock lockstep|realtime] [--campaign NAME] ...
 
 ``run`` writes DIR/record.npz (the flight record), DIR/metrics.json and DIR/figures/*.png; an
 experiment with a sweep runs every case (in parallel processes) into DIR/<case>/ and writes
 DIR/sweep.md. ``compare`` runs the three schemes and writes DIR/<scheme>/..., DIR/comparison.md
-(a Markdown table of the metrics) and overlay figures in DIR/figures/.
+(a Markdown table of the metrics) and overlay figures in DIR/figures/. ``loopback`` is the main
+job: the SITL and the companion as two processes on loopback (MAVLink over UDP, mocap over
+Zenoh) fly the campaign's trajectory and write the logs, metrics and plots into DIR.
 """
 
 from __future__ import annotations
@@ -20,8 +23,9 @@ import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from ..config.core import ParameterError, params_dir
-from ..config.experiment import SCHEMES, load_experiment
+from dsam_companion.config.core import ParameterError, params_dir
+from dsam_companion.config.experiment import SCHEMES, load_experiment
+
 from .runner import apply_case, case_label, run_experiment, sweep_cases
 
 TABLE_KEYS = (
@@ -127,12 +131,63 @@ def _parallel(jobs: list[tuple], n_jobs: int | None) -> list[dict]:
 
 
 def _warm_cache(job: tuple) -> None:
-    from ..config.controller import load_controller
-    from ..control.nmpc import NmpcFF
+    from dsam_companion.config.controller import load_controller
+    from dsam_companion.control.nmpc import NmpcFF
+
     from .runner import quiet_load_vehicle
 
     exp = apply_case(load_experiment(job[0]), job[1])
     NmpcFF(quiet_load_vehicle(exp.vehicle), load_controller(exp.controller))
+
+
+def cmd_loopback(args) -> int:
+    from .loopback import run_loopback
+
+    return run_loopback(
+        out_dir=args.out,
+        campaign=args.campaign,
+        clock=args.clock,
+        sitl_params=args.sitl,
+        isolated=args.free_ports,
+        rt_priority=args.rt_priority,
+        pin=args.pin,
+        cpu_latency_us=args.cpu_latency_us,
+    )
+
+
+def _add_loopback(sub) -> None:
+    from dsam_companion.runtime.cli import CPU_LATENCY_HELP, microseconds_arg
+
+    lb = sub.add_parser(
+        "loopback", help="the main job: SITL + companion loopback flight, logs, metrics, plots"
+    )
+    lb.add_argument("--out", default="runs/loopback", help="output directory (default %(default)s)")
+    lb.add_argument("--campaign", default="sitl_eight", help="campaign name or file (default %(default)s)")
+    lb.add_argument("--sitl", default="ground", help="SITL parameter set (default %(default)s)")
+    lb.add_argument(
+        "--clock",
+        choices=("lockstep", "realtime"),
+        default="lockstep",
+        help="lockstep: the SITL waits for each command (deterministic); realtime: wall clock "
+        "(default %(default)s)",
+    )
+    lb.add_argument(
+        "--free-ports", action="store_true", help="put every endpoint on a free port (parallel runs)"
+    )
+    lb.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        help="SCHED_FIFO priority of the companion's control loop and the SITL's emulator (0: off)",
+    )
+    lb.add_argument(
+        "--pin",
+        action="store_true",
+        help="the companion's control thread alone on the last CPU; the SITL and the NMPC worker on the others",
+    )
+    lb.add_argument(
+        "--cpu-latency-us", type=microseconds_arg, default=None, help="the companion's: " + CPU_LATENCY_HELP
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -151,9 +206,11 @@ def main(argv: list[str] | None = None) -> int:
     p_cmp.add_argument("experiment")
     p_cmp.add_argument("--out", required=True)
     p_cmp.add_argument("--jobs", type=int, default=None)
+    _add_loopback(sub)
     args = parser.parse_args(argv)
     try:
-        return {"list": cmd_list, "run": cmd_run, "compare": cmd_compare}[args.cmd](args)
+        cmds = {"list": cmd_list, "run": cmd_run, "compare": cmd_compare, "loopback": cmd_loopback}
+        return cmds[args.cmd](args)
     except ParameterError as exc:
         print(f"dsam-sim: {exc}", file=sys.stderr)
         return 2

@@ -21,10 +21,10 @@ from dsam_companion.config.campaign import load_campaign
 from dsam_companion.config.sitl import load_sitl
 from dsam_companion.io.dialect import install_dialect
 from dsam_companion.runtime.companion import build_core
-from dsam_companion.runtime.loopback import run_loopback
 from dsam_companion.runtime.statemachine import Command, State
-from dsam_companion.sim.core_loop import fly_core
-from dsam_companion.sim.metrics import compute_metrics
+from experiments.core_loop import fly_core
+from experiments.loopback import run_loopback
+from experiments.metrics import compute_metrics
 from sitl.plant import Plant
 
 CAMPAIGN = "sitl_eight_short"
@@ -119,7 +119,7 @@ def test_a_ground_station_sees_heartbeat_and_status_text(tmp_path):
     from pymavlink import mavutil
 
     from dsam_companion.config.link import load_link
-    from dsam_companion.runtime.loopback import isolated_params
+    from experiments.loopback import isolated_params
 
     camp_file, sitl_link, mocap_file, client = isolated_params(tmp_path, CAMPAIGN)
     gcs_address = load_link(client).transport.udp_remote

@@ -2,7 +2,7 @@
 
 Used by the adversarial tests (short) and by ``tools/fuzz_ports.py`` / ``tools/soak.py`` (long):
 both processes start on free ports (``loopback.isolated_params``), the ground station is the
-loopback's :class:`~dsam_companion.runtime.loopback.Operator` and records every heartbeat and
+loopback's :class:`~experiments.loopback.Operator` and records every heartbeat and
 status text it receives with its arrival time. :meth:`AttackedFlight.fly` flies the nominal
 flight (arm, take-off, [hover], trajectory, land) and calls ``on_ready`` once the companion is
 READY, before the arm, so that whatever it starts (attackers) runs through the whole flight.
@@ -26,8 +26,9 @@ from dsam_companion.config.campaign import load_campaign
 from dsam_companion.config.link import load_link
 from dsam_companion.config.mocap import load_mocap
 from dsam_companion.io.log import read_structured_log
-from dsam_companion.runtime.loopback import Operator, _start_pose, isolated_params
 from dsam_companion.runtime.statemachine import State
+
+from .loopback import Operator, _start_pose, isolated_params
 
 NOMINAL = [State.ARMED, State.TAKEOFF, State.HOVER, State.TRAJECTORY, State.HOVER, State.LAND]
 BEFORE_ARM = [State.BOOT, State.SENSORS_ALIVE, State.READY]

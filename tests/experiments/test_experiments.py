@@ -10,9 +10,9 @@ import pytest
 
 from dsam_companion.config.core import ParameterError, params_dir
 from dsam_companion.config.experiment import load_experiment
-from dsam_companion.sim.cli import main as dsam_sim
-from dsam_companion.sim.runner import apply_case, make_trajectory, run_experiment, sweep_cases
-from tests.sim.test_every_experiment import METRIC_KEYS
+from experiments.cli import main as dsam_sim
+from experiments.runner import apply_case, make_trajectory, run_experiment, sweep_cases
+from tests.experiments.test_every_experiment import METRIC_KEYS
 
 FILES = sorted((params_dir() / "experiments").glob("*.toml"))
 

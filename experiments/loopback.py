@@ -10,7 +10,7 @@ disarm. Then it stops the SITL and writes into ``out_dir``:
   --dialect dsam``), ``companion/structured/`` and ``sitl/structured/`` (numpy channels);
 - ``record.npz``: the flight record (truth from the SITL beside the companion's references);
 - ``metrics.json``: the experiment metrics over the trajectory phase (definitions in
-  :mod:`dsam_companion.sim.metrics`) plus the tick latency and deadline misses;
+  :mod:`experiments.metrics`) plus the tick latency and deadline misses;
 - ``figures/*.png``: the thesis-style plots.
 """
 
@@ -27,14 +27,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config.campaign import load_campaign
-from ..config.link import load_link
-from ..io.log import read_structured_log
-from ..io.mavlink import MavlinkLink, dialect
-from ..sched import pin_process
-from .cli import _command_long
-from .companion import CODE_STATE
-from .statemachine import State
+from dsam_companion.config.campaign import load_campaign
+from dsam_companion.config.link import load_link
+from dsam_companion.io.log import read_structured_log
+from dsam_companion.io.mavlink import MavlinkLink, dialect
+from dsam_companion.runtime.cli import _command_long
+from dsam_companion.runtime.companion import CODE_STATE
+from dsam_companion.runtime.statemachine import State
+from dsam_companion.sched import pin_process
 
 
 class Operator:
@@ -87,7 +87,7 @@ class Operator:
 
 
 def _start_pose(campaign) -> tuple[float, float, float, float]:
-    from .companion import build_core
+    from dsam_companion.runtime.companion import build_core
 
     core = build_core(campaign)
     x = core.mission.ground_state()
@@ -110,7 +110,7 @@ def isolated_params(out: Path, campaign: str) -> tuple[str, str, str, str]:
     link, mocap and GCS-client files."""
     import socket
 
-    from ..config.core import params_dir, resolve_param_file
+    from dsam_companion.config.core import params_dir, resolve_param_file
 
     d = out / "params"
     d.mkdir(parents=True, exist_ok=True)
@@ -284,11 +284,12 @@ def _parse_timing(text: str) -> dict:
 
 def write_results(out: Path, camp, timing: dict, wall_s: float) -> dict:
     """Align the SITL's truth with the companion's ticks, compute metrics, write record and plots."""
-    from ..config.vehicle import load_vehicle
-    from ..model import DSAMModel
-    from ..sim.metrics import compute_metrics, jsonable
-    from ..sim.plots import plot_all
-    from .companion import STATE_CODE
+    from dsam_companion.config.vehicle import load_vehicle
+    from dsam_companion.model import DSAMModel
+    from dsam_companion.runtime.companion import STATE_CODE
+
+    from .metrics import compute_metrics, jsonable
+    from .plots import plot_all
 
     vehicle = load_vehicle(camp.vehicle)
     model = DSAMModel(vehicle)

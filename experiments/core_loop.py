@@ -16,8 +16,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..runtime.core import CompanionCore, FcSample, TickOutput
-from ..runtime.statemachine import Command, State
+from dsam_companion.runtime.core import CompanionCore, FcSample, TickOutput
+from dsam_companion.runtime.statemachine import Command, State
+from sitl.run import fly
+
 from .record import FlightRecord
 
 
@@ -62,10 +64,10 @@ def fly_core(
     f = np.array([0.0, 0.0, 9.81])
     rotors = np.zeros(4)
     joints = plant.state.q[7:9].copy()
-    last_state = None
-    n = int(round(duration_s / dt_s))
-    for k in range(n):
-        t = k * dt_s
+    last = [None, pending]  # the last state seen, the commands still to issue
+
+    def step(_k: int, t: float):
+        nonlocal gyro, f, rotors, joints
         batch = plant.sensors(t)
         if batch.imu:  # like the flight controller: the mean of the frame period's IMU samples
             gyro = np.mean([s.gyro_rad_s_body for s in batch.imu], axis=0)
@@ -77,52 +79,58 @@ def fly_core(
         for m in batch.mocap:
             if mocap_filter is None or mocap_filter(m):
                 core.on_mocap(m)
-        while pending and pending[0][0] <= t:
-            _, cmd = pending.pop(0)
+        todo = last[1]
+        while todo and todo[0][0] <= t:
+            _, cmd = todo.pop(0)
             core.command(t, cmd)
         out = core.tick(FcSample(t, gyro, f, rotors, joints))
         core.after_command()  # as the runtime: after the commands are out
         flight.outputs += 1
-        if out.state is not last_state:
+        if out.state is not last[0]:
             flight.states.append((t, out.state))
-            last_state = out.state
+            last[0] = out.state
         flight.events.extend(out.events)
         if on_tick is not None:
             more = on_tick(t, out)
             if more:
-                pending = sorted([*pending, *more], key=lambda c: c[0])
+                last[1] = sorted([*todo, *more], key=lambda c: c[0])
         st = plant.state
-        p_e, n_e = _ee(core, st.q)
         rotor_cmd = out.rotor_speed_cmd_rad_s if out.rotor_speed_cmd_rad_s is not None else np.zeros(4)
         joint_cmd = out.joint_cmd_rad if out.joint_cmd_rad is not None else st.q[7:9]
-        flight.record.append(
-            t_s=t,
-            p_b_world_m=st.q[0:3],
-            q_IB_wxyz=st.q[3:7],
-            eta_rad=st.q[7:9],
-            p_e_world_m=p_e,
-            n_e_world=n_e,
-            p_e_ref_world_m=out.p_e_ref_world_m,
-            n_e_ref_world=out.n_e_ref_world,
-            f_n_ref_n=0.0,
-            contact_indicator_ref=0.0,
-            f_normal_world_n=st.contact.normal_force_world_n,
-            f_friction_world_n=st.contact.friction_force_world_n,
-            f_disturbance_world_n=st.disturbance_force_world_n,
-            rotor_cmd_rad_s=rotor_cmd,
-            rotor_speed_rad_s=st.rotor_speed_rad_s,
-            joint_cmd_rad=joint_cmd,
-            nmpc_ok=float(out.nmpc_ok),
-            f_ext_est_world_n=out.f_ext_world_n,
-        )
+        _append(flight.record, core, t, st, out, rotor_cmd, joint_cmd)
         if command_delay_ticks:
             in_transit.append((rotor_cmd, joint_cmd))
             if len(in_transit) <= command_delay_ticks:  # nothing has arrived yet: the FC holds
-                rotor_cmd, joint_cmd = np.zeros(4), st.q[7:9]
-            else:
-                rotor_cmd, joint_cmd = in_transit.pop(0)
-        plant.step(rotor_cmd, joint_cmd, dt_s=dt_s)
+                return np.zeros(4), st.q[7:9]
+            return in_transit.pop(0)
+        return rotor_cmd, joint_cmd
+
+    fly(plant, step, int(round(duration_s / dt_s)), dt_s)
     return flight
+
+
+def _append(record: FlightRecord, core: CompanionCore, t: float, st, out: TickOutput, rotor_cmd, joint_cmd):
+    p_e, n_e = _ee(core, st.q)
+    record.append(
+        t_s=t,
+        p_b_world_m=st.q[0:3],
+        q_IB_wxyz=st.q[3:7],
+        eta_rad=st.q[7:9],
+        p_e_world_m=p_e,
+        n_e_world=n_e,
+        p_e_ref_world_m=out.p_e_ref_world_m,
+        n_e_ref_world=out.n_e_ref_world,
+        f_n_ref_n=0.0,
+        contact_indicator_ref=0.0,
+        f_normal_world_n=st.contact.normal_force_world_n,
+        f_friction_world_n=st.contact.friction_force_world_n,
+        f_disturbance_world_n=st.disturbance_force_world_n,
+        rotor_cmd_rad_s=rotor_cmd,
+        rotor_speed_rad_s=st.rotor_speed_rad_s,
+        joint_cmd_rad=joint_cmd,
+        nmpc_ok=float(out.nmpc_ok),
+        f_ext_est_world_n=out.f_ext_world_n,
+    )
 
 
 def _ee(core: CompanionCore, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
