@@ -5,7 +5,7 @@ Per inner tick (500 Hz): read the plant's state -> ControlInput -> ``scheme.tick
 one inner period with the commands held -> one record row. State feedback ``truth`` gives the
 controller the plant's true state, and an accelerometer/gyro built from it (specific force
 R_IB^T (a_b - g_I), body rate) without noise -- the only feedback here (the plant samples no
-sensors); the EKF on the SITL's noisy sensors is the companion core's (``sim.core_loop.fly_core``,
+sensors); the EKF on the SITL's noisy sensors is the companion core's (``experiments.core_loop.fly_core``,
 ``dsam-sim loopback``).
 """
 

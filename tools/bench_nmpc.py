@@ -1,4 +1,4 @@
-"""Benchmark of one NMPC-FF real-time iteration (issue 4: median <= 1.5 ms, p95 <= 2.5 ms).
+"""Benchmark of one NMPC-FF real-time iteration (target: median <= 1.5 ms, p95 <= 2.5 ms).
 
     .venv/bin/python tools/bench_nmpc.py [--calls 1000] [--controller sim] [--vehicle sim_nominal]
                                          [--interpreted] [--warmup 50]
@@ -14,8 +14,8 @@ speeds as input reference), one solve per 10 ms NMPC period, and prints median /
 * ``compiled``: the generated C function alone (linearisation + QP assembly + HPIPM + update),
   timed on the same inputs right after each solve.
 
-``--flight`` instead flies the issue's in-process closed loop (issue 4: a 20 s NMPC-FF-CINDI
-flight at >= 2x real time): ``sim.runner.run_closed_loop`` -- SITL plant (default preset, 1 kHz
+``--flight`` instead flies an in-process closed loop (target: a 20 s NMPC-FF-CINDI
+flight at >= 2x real time): ``experiments.runner.run_closed_loop`` -- SITL plant (default preset, 1 kHz
 physics, sensors), the scheme at 500 Hz with the NMPC at 100 Hz, ground-truth feedback -- along
 the 1 m eight (5-1, 0.2 Hz), ``--repeats`` times, and prints the wall time and the real-time
 factor (simulated / wall seconds) of each flight, their median and minimum, and the same by the

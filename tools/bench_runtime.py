@@ -1,4 +1,4 @@
-"""Benchmark of the companion in real time (issue 7): control tick latency (sensor frame arrived
+"""Benchmark of the companion in real time: control tick latency (sensor frame arrived
 -> rotor command written) median / p99, deadline misses at 500 Hz.
 
     .venv/bin/python tools/bench_runtime.py [--campaign sitl_eight_short] [--out /tmp/bench_runtime]

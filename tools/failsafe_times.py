@@ -1,4 +1,4 @@
-"""Every failsafe's reaction time, measured from outside (issue 14).
+"""Every failsafe's reaction time, measured from outside.
 
 Real-time loopback flights, the SITL (``dsam-sitl --clock realtime``) and the companion
 (``dsam-companion fly``, no lockstep) as two processes on free ports, and a ground station of our

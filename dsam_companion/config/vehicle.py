@@ -5,7 +5,7 @@ CoG, x forward), R arm root (fixed in B at ``p_br_body_m``), A arm frame (rotate
 R_BA(eta) = R_y(eta1) R_x(eta2), origin at the root), E end effector (translated along A by
 ``p_re_arm_m``, same orientation as A).
 
-Rotor convention (thesis 2-4, with the erratum in SEED_NOTES #10): rotor i's thrust axis in B
+Rotor convention (thesis 2-4, with erratum 10 of docs/thesis-deviations.md): rotor i's thrust axis in B
 is R_x(theta_i) e3 = [0, sin theta_i, cos theta_i]; ``spin_dir`` n_i is the sign of the rotor's
 drag (and spin-up) reaction torque on the base along its thrust axis. A rotor turning
 counter-clockwise seen from above (angular velocity along +axis) pushes the base the other way:

@@ -1,7 +1,7 @@
 """Contact model of the controller (thesis 4-1-1): penetration, contact indicator, the force in
 the dynamics (4-9, 4-10) and the force of the cost (4-6).
 
-Conventions (SEED_NOTES): e_n points out of the surface, towards the vehicle (a vertical wall
+Conventions (docs/thesis-deviations.md): e_n points out of the surface, towards the vehicle (a vertical wall
 at y = 0.95 has e_n = [0, -1, 0]); d_pen = (p_c - p_e)^T e_n is positive behind the surface.
 All functions accept CasADi symbols or numbers (numbers give CasADi DM/float results; wrap with
 ``float()`` / ``np.asarray``).

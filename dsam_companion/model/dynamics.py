@@ -2,7 +2,7 @@
 
     M(q) v_dot + C(q, v) v + g(q) = tau + tau_ext                                  (2-11)
 
-M follows 2-12. C(q, v) v follows 2-13 with the correction of SEED_NOTES erratum 1: the arm's
+M follows 2-12. C(q, v) v follows 2-13 with erratum 1 (docs/thesis-deviations.md): the arm's
 rotational Newton–Euler equation, written in the rotating base frame B, contains the transport
 term B_I_a (B_omega_b x B_Omega_a) that the printed equation omits. Derivation: the arm's
 angular momentum rate in the world, expressed in B, is

@@ -6,7 +6,7 @@ m), pointing direction n_e (world, unit), the joint schedule eta1 (rad), the hea
 when n_e is vertical (rad), the reference normal force f_n (N, along e_n, on the vehicle) and the
 contact surface (point p_c, outward normal e_n pointing towards the vehicle).
 
-Smoothing (the thesis does not define it; SEED_NOTES erratum 7):
+Smoothing (the thesis does not define it; erratum 7 of docs/thesis-deviations.md):
 - every phase that starts or stops moving uses the C2 minimum-jerk time scaling
   ``s(u) = 10u^3 - 15u^4 + 6u^5`` (zero velocity and acceleration at both ends);
 - periodic motions (the eights) advance a warped phase tau(t) whose rate ramps from 0 to 1 over

@@ -45,7 +45,7 @@ def test_hover_speeds_equal_when_the_composite_cog_is_on_the_rotor_axis():
 
 
 def test_printed_rotor_order_cannot_hover():
-    """SEED_NOTES erratum 10: rotor 3 back-left, 4 front-right with tilts [-15, 15, 15, -15]
+    """Erratum 10 (docs/thesis-deviations.md): rotor 3 back-left, 4 front-right with tilts [-15, 15, 15, -15]
     make all tilted thrusts yaw the same way, so hover asks negative w^2 of one same-spin pair:
     rotors 3, 4 with the printed spin sign of 2-19 (as the notes say), rotors 1, 2 with ours."""
     v = nominal()
