@@ -19,11 +19,12 @@ import argparse
 import json
 import math
 import os
+import signal
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from dsam_companion.config.core import ParameterError, params_dir
+from dsam_companion.config.core import ParameterError, available_param_sets, params_dirs
 from dsam_companion.config.experiment import SCHEMES, load_experiment
 
 from .runner import apply_case, case_label, run_experiment, sweep_cases
@@ -66,11 +67,16 @@ def _run_case(args: tuple) -> dict:
 
 
 def cmd_list(_args) -> int:
-    for path in sorted((params_dir() / "experiments").glob("*.toml")):
+    sets = available_param_sets("experiments")
+    if not sets:
+        where = ", ".join(str(d / "experiments") for d in params_dirs())
+        print(f"dsam-sim: no experiments in {where}: the installation is incomplete", file=sys.stderr)
+        return 2
+    for name, path in sets.items():
         try:
             exp = load_experiment(path)
         except ParameterError as exc:
-            print(f"{path.stem:28s} INVALID: {exc}")
+            print(f"{name:28s} INVALID: {exc}")
             continue
         n = len(sweep_cases(exp))
         extra = f" [{n} cases]" if n > 1 else ""
@@ -191,6 +197,8 @@ def _add_loopback(sub) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    if hasattr(signal, "SIGPIPE"):  # `dsam-sim list | head`: end quietly, as a Unix tool does
+        signal.signal(signal.SIGPIPE, signal.SIG_DFL)
     parser = argparse.ArgumentParser(
         prog="dsam-sim", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )

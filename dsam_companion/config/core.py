@@ -510,26 +510,62 @@ def load_params(cls: type[T], path: str | Path) -> T:
     return obj
 
 
+SITE_PARAMS_DIR = Path("/etc/dsam-companion")  # a lab's own sets on the vehicle, over the shipped ones
+
+
 def params_dir() -> Path:
-    """The ``params/`` folder: ``$DSAM_PARAMS_DIR`` if set, else the one beside the package."""
+    """The parameter sets shipped with the package (``dsam_companion/params/``, package data
+    read through :mod:`importlib.resources`)."""
+    from importlib.resources import files
+
+    return Path(str(files("dsam_companion") / "params"))
+
+
+def params_dirs() -> list[Path]:
+    """Where a named parameter set is looked up, the first match winning: every directory of
+    ``$DSAM_PARAMS_DIR`` (``os.pathsep``-separated), the site directory ``/etc/dsam-companion``
+    (when it exists), then the shipped sets. Each holds ``<kind>/<name>.toml``."""
     import os
 
-    env = os.environ.get("DSAM_PARAMS_DIR")
-    if env:
-        return Path(env)
-    return Path(__file__).resolve().parents[2] / "params"
+    env = os.environ.get("DSAM_PARAMS_DIR", "")
+    dirs = [Path(d) for d in env.split(os.pathsep) if d]
+    if SITE_PARAMS_DIR.is_dir():
+        dirs.append(SITE_PARAMS_DIR)
+    dirs.append(params_dir())
+    return dirs
+
+
+def available_param_sets(kind: str) -> dict[str, Path]:
+    """{name: file} of every ``kind`` set on the search path (:func:`params_dirs`), the first
+    directory's winning. Empty when no directory has one: callers report that, see
+    :func:`resolve_param_file`."""
+    found: dict[str, Path] = {}
+    for d in params_dirs():
+        for f in sorted((d / kind).glob("*.toml")):
+            found.setdefault(f.stem, f)
+    return found
 
 
 def resolve_param_file(kind: str, name_or_path: str | Path) -> Path:
-    """``resolve_param_file("vehicle", "sim_nominal")`` -> ``params/vehicle/sim_nominal.toml``;
-    an existing path is returned as it is."""
+    """``resolve_param_file("vehicle", "sim_nominal")`` -> the first ``vehicle/sim_nominal.toml``
+    on the search path (:func:`params_dirs`); an existing path, or a name ending in ``.toml``,
+    is a path and returned as it is."""
     p = Path(name_or_path)
     if p.suffix == ".toml" or p.exists():
         return p
-    candidate = params_dir() / kind / f"{name_or_path}.toml"
-    if not candidate.is_file():
-        available = sorted(q.stem for q in (params_dir() / kind).glob("*.toml"))
+    sets = available_param_sets(kind)
+    if name_or_path in sets:
+        return sets[str(name_or_path)]
+    where = ", ".join(str(d / kind) for d in params_dirs())
+    if not sets:
         raise ParameterError(
-            candidate, "<file>", f"no {kind} parameter set named {name_or_path!r}; available: {available}"
+            Path(kind) / f"{name_or_path}.toml",
+            "<file>",
+            f"no {kind} parameter sets at all in {where}: the installation is incomplete, or "
+            "DSAM_PARAMS_DIR names the wrong directory",
         )
-    return candidate
+    raise ParameterError(
+        Path(kind) / f"{name_or_path}.toml",
+        "<file>",
+        f"no {kind} parameter set named {name_or_path!r} in {where}; available: {sorted(sets)}",
+    )
