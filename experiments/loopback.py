@@ -23,6 +23,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -164,6 +165,8 @@ def run_loopback(
     rt_priority: int = 0,
     pin: bool = False,
     cpu_latency_us: int | None = None,
+    companion: Callable[[str], dict] | None = None,
+    evaluate: bool = True,
 ) -> int:
     """Fly the campaign in loopback (see the module doc). ``isolated``: every endpoint on a free
     port (parameter overlays in ``out_dir/params``) instead of the parameter files' ports.
@@ -172,57 +175,73 @@ def run_loopback(
     controller's own processor). ``pin``: the companion's control thread alone on the highest
     CPU this process may use, the SITL and the companion's NMPC worker on the others (needs two
     or more CPUs; ignored otherwise). ``cpu_latency_us``: the companion's PM QoS request
-    (``fly --cpu-latency-us``; it applies to every CPU, the SITL's too)."""
+    (``fly --cpu-latency-us``; it applies to every CPU, the SITL's too).
+    ``companion(campaign_file)``: how to start the companion instead (``subprocess.Popen``
+    keyword arguments with ``args``; e.g. an installed service's ``ExecStart``), ``evaluate``:
+    write the record, metrics and plots (needs the companion's logs in ``out_dir/companion``).
+    Returns 0 when the flight was flown to the disarm."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     sitl_link, mocap_params, client = "sitl_udp", None, "gcs_client"
     if isolated:
         campaign, sitl_link, mocap_params, client = isolated_params(out, campaign)
     camp = load_campaign(campaign)
-    if mocap_params is None:
-        mocap_params = camp.mocap
     x, y, z, yaw = _start_pose(camp)
-    py = sys.executable
-    env = dict(os.environ)
-    cpu_args, sitl_cpu_args = [], []
-    if pin:
-        cpus = sorted(os.sched_getaffinity(0))
-        if len(cpus) >= 2:
-            cpu_args = ["--cpu", str(cpus[-1])]
-            sitl_cpu_args = ["--cpus", ",".join(str(c) for c in cpus[:-1])]
+    cpus = sorted(os.sched_getaffinity(0))
+    pinned = pin and len(cpus) >= 2
     sitl_cmd = [
-        py, "-m", "sitl.cli", "--clock", clock, "--sitl", sitl_params, "--vehicle", camp.vehicle,
+        sys.executable, "-m", "sitl.cli", "--clock", clock, "--sitl", sitl_params, "--vehicle", camp.vehicle,
         f"--start={x},{y},{z},{yaw}", "--log-dir", str(out / "sitl"), "--quiet",
-        "--link", sitl_link, "--mocap", mocap_params, "--rt-priority", str(rt_priority), *sitl_cpu_args,
-    ]  # fmt: skip
-    comp_cmd = [
-        py, "-m", "dsam_companion.runtime.cli", "fly", "--campaign", campaign,
-        "--log-dir", str(out / "companion"), "--idle-exit", "20", "--rt-priority", str(rt_priority),
-        *cpu_args,
-    ] + (["--lockstep"] if clock == "lockstep" else []) + (
-        [] if cpu_latency_us is None else ["--cpu-latency-us", str(cpu_latency_us)]
-    )  # fmt: skip
+        "--link", sitl_link, "--mocap", mocap_params or camp.mocap, "--rt-priority", str(rt_priority),
+    ] + (["--cpus", ",".join(str(c) for c in cpus[:-1])] if pinned else [])  # fmt: skip
+    if companion is None:
+        comp_cmd = [
+            sys.executable, "-m", "dsam_companion.runtime.cli", "fly", "--campaign", campaign,
+            "--log-dir", str(out / "companion"), "--idle-exit", "20", "--rt-priority", str(rt_priority),
+        ] + (["--cpu", str(cpus[-1])] if pinned else []) + (["--lockstep"] if clock == "lockstep" else []) + (
+            [] if cpu_latency_us is None else ["--cpu-latency-us", str(cpu_latency_us)]
+        )  # fmt: skip
+        comp_kw = {"args": comp_cmd}
+    else:
+        comp_kw = companion(campaign)
     print(f"loopback: SITL ({clock}) and companion ({camp.scheme}) on 127.0.0.1; logs in {out}", flush=True)
-    sitl = subprocess.Popen(sitl_cmd, env=env)
-    comp = subprocess.Popen(comp_cmd, env=env, stdout=subprocess.PIPE, text=True)
-    if cpu_args:  # this driver (the operator) keeps off the control thread's CPU too, until
+    sitl = subprocess.Popen(sitl_cmd, env=dict(os.environ))
+    comp = subprocess.Popen(**{"env": dict(os.environ), **comp_kw}, stdout=subprocess.PIPE, text=True)
+    if pinned:  # this driver (the operator) keeps off the control thread's CPU too, until
         pin_process(cpus[:-1])  # the flight ends (a caller may fly again: the full set back)
     op = Operator(client)
     t0 = time.monotonic()
-    code = 0
-
-    def alive() -> bool:
-        return comp.poll() is None and sitl.poll() is None
-
     try:
-        steps = [
+        code = fly_mission(
+            op, camp, lambda: comp.poll() is None and sitl.poll() is None, lambda: comp.poll() is not None
+        )
+    finally:
+        if pinned:
+            pin_process(cpus)
+        op.close()
+        comp_out = _stop(comp, sitl)
+    if not evaluate:
+        return code
+    try:
+        metrics = write_results(out, camp, _parse_timing(comp_out or ""), time.monotonic() - t0)
+    except (OSError, KeyError, ValueError) as exc:
+        print(f"loopback: could not evaluate the flight: {exc}", file=sys.stderr)
+        return code or 1
+    print(json.dumps(metrics, indent=2))
+    return code
+
+
+def fly_mission(op: Operator, camp, alive: Callable[[], bool], exited: Callable[[], bool]) -> int:
+    """The operator's part: arm when READY, take off, start the trajectory in hover, land when it
+    is done, wait for the disarm (or the companion's exit after it). 0 when all of it happened,
+    1 (and why, on stderr) otherwise."""
+    try:
+        for states, timeout, cmd in (
             ({State.READY}, 60.0, "arm"),
             ({State.ARMED}, 10.0, "takeoff"),
             ({State.HOVER}, 60.0, None),
-        ]
-        for states, timeout, cmd in steps:
-            got = op.wait_for(states, timeout, alive)
-            if got is None:
+        ):
+            if op.wait_for(states, timeout, alive) is None:
                 raise RuntimeError(
                     f"the companion did not reach {[s.value for s in states]} (now {op.state})"
                 )
@@ -237,36 +256,30 @@ def run_loopback(
             raise RuntimeError(f"the trajectory did not complete (state {op.state})")
         time.sleep(0.5)
         op.send("land")
-        if op.wait_for({State.DISARMED}, 120.0, alive) is None and comp.poll() is None:
+        if op.wait_for({State.DISARMED}, 120.0, alive) is None and not exited():
             raise RuntimeError(f"the vehicle did not land (state {op.state})")
         print("loopback: landed and disarmed", flush=True)
+        return 0
     except RuntimeError as exc:
         print(f"loopback: {exc}", file=sys.stderr, flush=True)
-        code = 1
-    finally:
-        if cpu_args:
-            pin_process(cpus)
-        op.close()
-        try:
-            comp_out, _ = comp.communicate(timeout=30)
-        except subprocess.TimeoutExpired:
-            comp.send_signal(signal.SIGINT)
-            comp_out, _ = comp.communicate(timeout=10)
-        if sitl.poll() is None:
-            sitl.send_signal(signal.SIGINT)
-            try:
-                sitl.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                sitl.kill()
-    wall = time.monotonic() - t0
-    timing = _parse_timing(comp_out or "")
+        return 1
+
+
+def _stop(comp: subprocess.Popen, sitl: subprocess.Popen) -> str:
+    """Wait for the companion (it exits after the disarm), then stop the SITL; the companion's
+    standard output."""
     try:
-        metrics = write_results(out, camp, timing, wall)
-    except (OSError, KeyError, ValueError) as exc:
-        print(f"loopback: could not evaluate the flight: {exc}", file=sys.stderr)
-        return code or 1
-    print(json.dumps(metrics, indent=2))
-    return code
+        comp_out, _ = comp.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        comp.send_signal(signal.SIGINT)
+        comp_out, _ = comp.communicate(timeout=10)
+    if sitl.poll() is None:
+        sitl.send_signal(signal.SIGINT)
+        try:
+            sitl.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            sitl.kill()
+    return comp_out or ""
 
 
 def _parse_timing(text: str) -> dict:
