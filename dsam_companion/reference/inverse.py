@@ -43,9 +43,8 @@ from ..config.vehicle import VehicleParams
 from ..model import DSAMModel
 from ..model.contact import contact_indicator
 from ..model.so3 import rot_to_quat_np as rot_to_quat
+from ..model.state import NX as NX  # the 17-state x (re-exported by the reference package)
 from .trajectories import Trajectory
-
-NX = 17  # [p_b, v_b, q_b (wxyz), omega_b, eta, eta_dot]
 
 
 def attitude_from_thrust(thrust_dir_world: np.ndarray, psi_rad: float) -> np.ndarray:

@@ -13,9 +13,9 @@ import enum
 
 import numpy as np
 
-from ..control.nmpc import NmpcReference, StageTable
 from ..model import DSAMModel
 from ..reference import ReferenceTable, min_jerk
+from ..reference.window import NmpcReference, StageTable
 
 NO_SURFACE_P = np.array([0.0, 0.0, -1.0e3])
 UP = np.array([0.0, 0.0, 1.0])
