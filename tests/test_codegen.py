@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import sys
 import time
+from importlib import resources
 
 import casadi as ca
 import numpy as np
 import pytest
 
+from dsam_companion import codegen
 from dsam_companion.codegen import CodegenError, compile_cached
 
 
@@ -134,3 +136,12 @@ def test_a_library_compiled_without_a_worker_says_so(tmp_path):
     call, _, _ = _bound(lib)
     with pytest.raises(CodegenError, match="without a worker"):
         lib.worker(call)
+
+
+def test_the_worker_c_source_is_package_data():
+    """The worker thread's C source ships with the package and is appended as read."""
+    res = resources.files("dsam_companion").joinpath(codegen.WORKER_C_RESOURCE)
+    assert res.is_file()
+    src = res.read_text(encoding="utf-8")
+    assert "pthread_create" in src and "NAME_worker_t" in src
+    assert codegen.worker_source() == "\n" + src

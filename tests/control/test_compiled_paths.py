@@ -16,12 +16,12 @@ from dsam_companion.codegen import FastFunction
 from dsam_companion.config.estimation import load_estimation
 from dsam_companion.control.allocation import NewtonAllocator
 from dsam_companion.control.inner import InnerStep
-from dsam_companion.control.nmpc import NmpcReference, StageTable
 from dsam_companion.control.schemes import COUPLINGS, SCHEME_NAMES
 from dsam_companion.estimation.ekf import ErrorStateEkf, _step, prediction_function
 from dsam_companion.model.model import DSAMModel
 from dsam_companion.model.rotors import rotor_maps
 from dsam_companion.reference import build_reference, eight
+from dsam_companion.reference.window import NmpcReference, StageTable
 
 from .test_schemes import ETA, hover_input, make
 

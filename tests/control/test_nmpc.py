@@ -10,6 +10,7 @@ that sets an impossible deadline on purpose.
 from __future__ import annotations
 
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -890,3 +891,16 @@ def test_auto_mode_without_a_compiler_falls_back_to_the_interpreted_solver(vehic
     assert nm.solve(x0, ref).ok
     with pytest.raises(codegen.CodegenError, match="gcc not found"):
         NmpcFF(vehicle, controller, codegen=True)
+
+
+def test_the_nmpc_package_modules_stay_small():
+    """Every module of the NMPC package (and the reference window it consumes) stays under 600
+    lines, so the OCP, the solver, its warm start and its fallbacks stay apart."""
+    import dsam_companion.control.nmpc as pkg
+    import dsam_companion.reference.window as window
+
+    paths = [*Path(pkg.__file__).parent.glob("*.py"), Path(window.__file__)]
+    assert len(paths) >= 6
+    for p in paths:
+        n = len(p.read_text(encoding="utf-8").splitlines())
+        assert n < 600, f"{p.name}: {n} lines"
