@@ -48,7 +48,6 @@ expressions (for tests and analysis; they are not on the hot path). Degenerate c
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import casadi as ca
@@ -57,52 +56,15 @@ import numpy as np
 from ..config.controller import AttitudeParams
 from ..model import so3
 from ..model.operands import is_symbolic
-from ..model.so3 import rot_to_quat_np as rot_to_quat  # noqa: F401 - part of this module's API
+
+# The plain-float quaternion helpers of this module's API are the shared ones of model/so3.py.
+quat_mul = so3.quat_mul_np
+quat_conj = so3.quat_conj_np
+quat_to_rot = so3.quat_to_rot_np
+quat_from_rotvec = so3.quat_exp_np
+rot_to_quat = so3.rot_to_quat_np
 
 _TINY = 1e-300  # a divisor floor for branches that are not taken
-
-
-# ------------------------------------------------------------------------------------------------
-# Small quaternion helpers in plain floats (hot path: a few microseconds each)
-# ------------------------------------------------------------------------------------------------
-def quat_mul(a, b) -> np.ndarray:
-    """Hamilton product a (x) b, [w, x, y, z]."""
-    aw, ax, ay, az = float(a[0]), float(a[1]), float(a[2]), float(a[3])
-    bw, bx, by, bz = float(b[0]), float(b[1]), float(b[2]), float(b[3])
-    return np.array(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ]
-    )
-
-
-def quat_conj(q) -> np.ndarray:
-    return np.array([q[0], -q[1], -q[2], -q[3]], dtype=float)
-
-
-def quat_to_rot(q) -> np.ndarray:
-    """R of a unit quaternion [w, x, y, z] (R_IB for q_IB)."""
-    w, x, y, z = float(q[0]), float(q[1]), float(q[2]), float(q[3])
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
-def quat_from_rotvec(phi) -> np.ndarray:
-    """[w, x, y, z] of the rotation vector phi (rad)."""
-    px, py, pz = float(phi[0]), float(phi[1]), float(phi[2])
-    a = math.sqrt(px * px + py * py + pz * pz)
-    if a < 1e-12:
-        return np.array([1.0, 0.5 * px, 0.5 * py, 0.5 * pz]) / math.sqrt(1.0 + 0.25 * a * a)
-    s = math.sin(0.5 * a) / a
-    return np.array([math.cos(0.5 * a), px * s, py * s, pz * s])
 
 
 # ------------------------------------------------------------------------------------------------

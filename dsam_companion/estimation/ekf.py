@@ -73,7 +73,7 @@ from scipy.linalg.lapack import dpotrf, dpotrs
 
 from ..codegen import FastFunction
 from ..config.estimation import EstimationParams
-from .quaternion import quat_conj, quat_exp, quat_log, quat_mul
+from ..model.so3 import quat_conj_np, quat_exp_np, quat_log_np, quat_mul_np
 
 # Index slices of the nominal state (16) and the error state (15).
 P_, V_, Q_, BG_, BA_ = slice(0, 3), slice(3, 6), slice(6, 10), slice(10, 13), slice(13, 16)
@@ -330,7 +330,7 @@ def boxplus(x: np.ndarray, dx: np.ndarray) -> np.ndarray:
     out = np.array(x, dtype=float)
     out[P_] += dx[DP]
     out[V_] += dx[DV]
-    out[Q_] = quat_mul(x[Q_], quat_exp(dx[DTH]))
+    out[Q_] = quat_mul_np(x[Q_], quat_exp_np(dx[DTH]))
     out[BG_] += dx[DBG]
     out[BA_] += dx[DBA]
     return out
@@ -341,7 +341,7 @@ def boxminus(x1: np.ndarray, x0: np.ndarray) -> np.ndarray:
     d = np.empty(15)
     d[DP] = x1[P_] - x0[P_]
     d[DV] = x1[V_] - x0[V_]
-    d[DTH] = quat_log(quat_mul(quat_conj(x0[Q_]), x1[Q_]))
+    d[DTH] = quat_log_np(quat_mul_np(quat_conj_np(x0[Q_]), x1[Q_]))
     d[DBG] = x1[BG_] - x0[BG_]
     d[DBA] = x1[BA_] - x0[BA_]
     return d

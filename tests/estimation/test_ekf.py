@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from dsam_companion.estimation.ekf import MocapUpdate
-from dsam_companion.estimation.quaternion import quat_exp, quat_mul
+from dsam_companion.model.so3 import quat_exp_np as quat_exp
+from dsam_companion.model.so3 import quat_mul_np as quat_mul
 
 from .test_ekf_trajectory import default_estimation, default_sitl, qconj, qmul, sensor_events, simulate
 

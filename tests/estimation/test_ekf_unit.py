@@ -22,16 +22,14 @@ from dsam_companion.estimation.ekf import (
     propagate,
     transition_matrix,
 )
-from dsam_companion.estimation.quaternion import (
-    quat_conj,
-    quat_exp,
-    quat_log,
-    quat_mul,
-    quat_to_rotmat,
-    right_jacobian,
-    skew,
-    so3_exp,
-)
+from dsam_companion.model.so3 import quat_conj_np as quat_conj
+from dsam_companion.model.so3 import quat_exp_np as quat_exp
+from dsam_companion.model.so3 import quat_log_np as quat_log
+from dsam_companion.model.so3 import quat_mul_np as quat_mul
+from dsam_companion.model.so3 import quat_to_rot_np as quat_to_rotmat
+from dsam_companion.model.so3 import right_jacobian_np as right_jacobian
+from dsam_companion.model.so3 import skew_np as skew
+from dsam_companion.model.so3 import so3_exp_np as so3_exp
 
 from .test_ekf_trajectory import GRAVITY, rotmat, truth
 
