@@ -1,8 +1,9 @@
 """Benchmark of the error-state EKF on the SITL sensor stream (median / p95, microseconds).
 
 The sensor events (IMU at ``--imu-rate``, 120 Hz mocap with 10 ms latency and 1 ms jitter,
-params/sitl/default.toml) are generated first by the SITL sensor models on the analytic eight
-of the EKF tests; only the EKF calls are timed, each call individually, both as wall time
+params/sitl/default.toml) are generated first by the SITL sensor models on an analytic eight
+(the trajectory of the EKF tests: a 0.2 Hz figure eight with a vertical oscillation and a
+sinusoidal ZYX attitude, up to about 1.4 m/s and 25 deg of tilt); only the EKF calls are timed, each call individually, both as wall time
 (``perf_counter_ns``) and as the thread's CPU time (``thread_time_ns``, which leaves out time
 the scheduler gave to other processes on this shared machine):
 
@@ -27,18 +28,97 @@ from __future__ import annotations
 import argparse
 import gc
 import os
-import sys
 import time
-from pathlib import Path
+from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # for the test trajectory
+from dsam_companion.config.core import vary
+from dsam_companion.config.estimation import load_estimation
+from dsam_companion.config.sitl import SitlParams, load_sitl
+from dsam_companion.estimation.ekf import ErrorStateEkf
+from sitl.sensors import ImuModel, MocapModel
 
-from dsam_companion.config.core import vary  # noqa: E402
-from dsam_companion.config.estimation import load_estimation  # noqa: E402
-from dsam_companion.estimation.ekf import ErrorStateEkf  # noqa: E402
-from tests.estimation.test_ekf_trajectory import GRAVITY, default_sitl, sensor_events  # noqa: E402
+GRAVITY = 9.81
+W_EIGHT = 2.0 * np.pi * 0.2  # rad/s
+A_X, A_Y, Z0, A_Z, W_Z = 1.0, 1.0, 1.0, 0.2, 0.9
+# ZYX Euler angle sinusoids (amplitude rad, rad/s, phase rad): angle(t) = sum a sin(w t + phase)
+YAW = ((0.5, 0.5, 0.0), (0.1, 2.1, 1.0))
+PITCH = ((0.15, 1.3, 0.4), (0.05, 3.1, 0.0))
+ROLL = ((0.2, 1.7, 0.0), (0.05, 2.9, 0.3))
+
+
+def _angle(terms, t):
+    return (
+        sum(a * np.sin(w * t + ph) for a, w, ph in terms),
+        sum(a * w * np.cos(w * t + ph) for a, w, ph in terms),
+    )
+
+
+def eight(t: np.ndarray):
+    """(p, a (world), R_IB, q_IB [w, x, y, z], omega_body) of the analytic eight at times t."""
+    w, wz = W_EIGHT, W_Z
+    p = np.stack([A_X * np.sin(w * t), 0.5 * A_Y * np.sin(2 * w * t), Z0 + A_Z * np.sin(wz * t)], -1)
+    a = np.stack(
+        [-A_X * w**2 * np.sin(w * t), -2 * A_Y * w**2 * np.sin(2 * w * t), -A_Z * wz**2 * np.sin(wz * t)], -1
+    )
+    (yaw, yd), (th, thd), (ph, phd) = _angle(YAW, t), _angle(PITCH, t), _angle(ROLL, t)
+    rot = Rotation.from_euler("ZYX", np.stack([yaw, th, ph], -1))
+    omega = np.stack(
+        [
+            phd - yd * np.sin(th),
+            thd * np.cos(ph) + yd * np.sin(ph) * np.cos(th),
+            -thd * np.sin(ph) + yd * np.cos(ph) * np.cos(th),
+        ],
+        -1,
+    )
+    return p, a, rot.as_matrix(), rot.as_quat()[:, [3, 0, 1, 2]], omega
+
+
+@dataclass
+class Event:
+    """One sensor event in arrival order: an IMU sample or a mocap frame."""
+
+    t_s: float
+    imu: object | None = None
+    mocap: object | None = None
+
+
+def default_sitl(**changes) -> SitlParams:
+    return vary(load_sitl("default"), **changes) if changes else load_sitl("default")
+
+
+def sensor_events(duration_s: float, seed: int, sitl: SitlParams) -> list[Event]:
+    """The SITL IMU and mocap models on the eight, in the order the companion would receive them
+    (IMU measured at every physics step, mocap at its capture times)."""
+    rng = np.random.default_rng(seed)
+    imu = ImuModel(sitl.imu, np.random.default_rng(rng.integers(2**63)))
+    moc = MocapModel(sitl.mocap, np.random.default_rng(rng.integers(2**63)))
+    dt = 1.0 / sitl.imu.rate_hz
+    n = int(round(duration_s / dt))
+    t_phys = np.arange(n) * dt
+    p, a, R, q, omega = eight(t_phys)
+    t_caps = np.arange(int(duration_s * sitl.mocap.rate_hz) + 2) / sitl.mocap.rate_hz
+    p_cap, _, _, q_cap, _ = eight(t_caps)
+    events: list[Event] = []
+    imu_queue: list[Event] = []
+    j_cap = 0
+    for k in range(n):
+        now = t_phys[k]
+        arrived = []
+        while j_cap < len(t_caps) and t_caps[j_cap] <= now + 1e-12:
+            arrived += moc.measure(t_caps[j_cap], p_cap[j_cap], q_cap[j_cap])
+            j_cap += 1
+        arrived += moc.measure(now, p[k], q[k])
+        s = imu.measure(now, R[k], omega[k], a[k], GRAVITY)
+        imu_queue.append(Event(s.t_s, imu=s))
+        due = [Event(m.t_arrival_s, mocap=m) for m in arrived]
+        while imu_queue and imu_queue[0].t_s <= now + 1e-12:
+            due.append(imu_queue.pop(0))
+        due.sort(key=lambda e: (e.t_s, e.mocap is not None))
+        events += due
+    return events
 
 
 def reference_us() -> float:
