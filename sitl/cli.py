@@ -64,6 +64,13 @@ def build_parser() -> argparse.ArgumentParser:
         description="SITL of the DSAM: plant + flight-controller emulator (MAVLink, DSAM dialect) "
         "+ mocap over Zenoh, in real time or in lockstep with the companion.",
     )
+    _add_setup_arguments(ap)
+    _add_timing_arguments(ap)
+    return ap
+
+
+def _add_setup_arguments(ap: argparse.ArgumentParser) -> None:
+    """Parameter sets, seed, clock, duration and start state."""
     ap.add_argument(
         "--vehicle", default="sim_nominal", help="params/vehicle name or file (default %(default)s)"
     )
@@ -102,6 +109,10 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="ETA1,ETA2",
         help="initial joint angles (rad, default 0,0)",
     )
+
+
+def _add_timing_arguments(ap: argparse.ArgumentParser) -> None:
+    """Log directory, lockstep and connection timeouts, scheduling, verbosity."""
     ap.add_argument("--log-dir", default=None, help="run directory (default runs/sitl/<UTC time>)")
     ap.add_argument(
         "--lockstep-timeout",
@@ -146,7 +157,6 @@ def build_parser() -> argparse.ArgumentParser:
         help="comma-separated CPUs the emulator's loop runs on (e.g. '0'; default: any)",
     )
     ap.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
-    return ap
 
 
 def start_state(plant, start, joints):
@@ -184,6 +194,104 @@ def _cpu_set(text: str) -> set[int]:
     return cpus
 
 
+def _load_parameters(args):
+    """(vehicle, sitl, link, mocap) parameter sets named on the command line."""
+    from dsam_companion.config.core import ParameterWarning
+    from dsam_companion.config.link import load_link
+    from dsam_companion.config.mocap import load_mocap
+    from dsam_companion.config.sitl import load_sitl
+    from dsam_companion.config.vehicle import load_vehicle
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ParameterWarning)
+        vehicle = load_vehicle(args.vehicle)
+    sitl = load_sitl(args.sitl)
+    link_params = load_link(args.link)
+    mocap_params = load_mocap(args.mocap)
+    return vehicle, sitl, link_params, mocap_params
+
+
+def _server_options(args):
+    from .server import ServerOptions
+
+    return ServerOptions(
+        clock=args.clock,
+        duration_s=args.duration,
+        lockstep_timeout_s=args.lockstep_timeout,
+        lockstep_resend_s=args.lockstep_resend,
+        connect_timeout_s=args.connect_timeout,
+        wait_for_companion=args.wait_for_companion,
+        require_mocap_subscriber=not args.no_mocap_wait,
+    )
+
+
+def _open_transports(args, plant, log, link_params, mocap_params):
+    """(MAVLink link, mocap publisher); on an error the log and anything opened are closed."""
+    from dsam_companion.config.core import ParameterError
+    from dsam_companion.io.mavlink import MavlinkLink
+    from dsam_companion.io.mocap import MocapPublisher
+
+    from .server import lossless_mocap_publisher
+
+    link = None
+    try:
+        link = MavlinkLink(link_params, clock_ns=lambda: round(plant.t_s * 1e9), tlog=log.tlog)
+        publisher = (
+            lossless_mocap_publisher(mocap_params)
+            if args.clock == "lockstep"
+            else MocapPublisher(mocap_params)
+        )
+    except (OSError, ParameterError):
+        if link is not None:
+            link.close()
+        log.close()
+        raise
+    return link, publisher
+
+
+def _meta(args, argv, vehicle, sitl, link_params, mocap_params, q0, w0, in_air) -> dict:
+    """The run's ``meta.json``: parameter sources, start state and clock settings."""
+    return {
+        "clock": args.clock,
+        "seed": args.seed,
+        "vehicle": vehicle.source,
+        "sitl": sitl.source,
+        "link": link_params.source,
+        "mocap": mocap_params.source,
+        "mocap_key": mocap_params.key_expr,
+        "start_q": q0.tolist(),
+        "start_rotor_speed_rad_s": w0.tolist(),
+        "start_in_air": in_air,
+        "physics_rate_hz": sitl.physics.rate_hz,
+        "sensor_rate_hz": sitl.flight_controller.sensor_rate_hz,
+        "duration_s": args.duration,
+        "argv": sys.argv if argv is None else ["dsam-sitl", *argv],
+    }
+
+
+def _serve(server, args, say):
+    """Run the server to its end (SIGINT/SIGTERM stop it cleanly) and return its summary."""
+    from dsam_companion.sched import pin_process, set_thread_policy, short_gil_switch
+
+    def on_signal(signum, frame) -> None:
+        server.request_stop()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    short_gil_switch()  # the emulator loop gets the GIL back from the log flusher within 0.2 ms
+    for problem in ([] if args.cpus is None else pin_process(args.cpus)) + set_thread_policy(
+        args.rt_priority
+    ):
+        say(problem)
+    summary = None
+    try:
+        summary = server.run()
+    finally:
+        server.close(summary)
+        for s, h in old.items():
+            signal.signal(s, h)
+    return summary
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
 
@@ -191,31 +299,19 @@ def main(argv: list[str] | None = None) -> int:
         if not args.quiet:
             print(f"dsam-sitl: {text}", file=sys.stderr, flush=True)
 
-    from dsam_companion.config.core import ParameterError, ParameterWarning
-    from dsam_companion.config.link import load_link
-    from dsam_companion.config.mocap import load_mocap
-    from dsam_companion.config.sitl import load_sitl
-    from dsam_companion.config.vehicle import load_vehicle
+    from dsam_companion.config.core import ParameterError
 
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", ParameterWarning)
-            vehicle = load_vehicle(args.vehicle)
-        sitl = load_sitl(args.sitl)
-        link_params = load_link(args.link)
-        mocap_params = load_mocap(args.mocap)
+        vehicle, sitl, link_params, mocap_params = _load_parameters(args)
     except ParameterError as exc:
         print(f"dsam-sitl: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
 
     from dsam_companion.io.log import FlightLog
-    from dsam_companion.io.mavlink import MavlinkLink
-    from dsam_companion.io.mocap import MocapPublisher
-    from dsam_companion.sched import pin_process, set_thread_policy, short_gil_switch
 
     from .autopilot import FlightController
     from .plant import Plant
-    from .server import ServerOptions, SitlServer, lossless_mocap_publisher
+    from .server import SitlServer
 
     plant = Plant(vehicle, sitl, seed=args.seed)
     try:
@@ -235,53 +331,16 @@ def main(argv: list[str] | None = None) -> int:
         if args.log_dir
         else Path("runs") / "sitl" / time.strftime("%Y%m%d-%H%M%S", time.gmtime())
     )
-    opts = ServerOptions(
-        clock=args.clock,
-        duration_s=args.duration,
-        lockstep_timeout_s=args.lockstep_timeout,
-        lockstep_resend_s=args.lockstep_resend,
-        connect_timeout_s=args.connect_timeout,
-        wait_for_companion=args.wait_for_companion,
-        require_mocap_subscriber=not args.no_mocap_wait,
-    )
+    opts = _server_options(args)
     log = FlightLog(run_dir)
-    link = publisher = None
     try:
-        link = MavlinkLink(link_params, clock_ns=lambda: round(plant.t_s * 1e9), tlog=log.tlog)
-        publisher = (
-            lossless_mocap_publisher(mocap_params)
-            if args.clock == "lockstep"
-            else MocapPublisher(mocap_params)
-        )
+        link, publisher = _open_transports(args, plant, log, link_params, mocap_params)
     except (OSError, ParameterError) as exc:
-        if link is not None:
-            link.close()
-        log.close()
         print(f"dsam-sitl: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     server = SitlServer(plant, fc, link, publisher, log, opts)
-    meta = {
-        "clock": args.clock,
-        "seed": args.seed,
-        "vehicle": vehicle.source,
-        "sitl": sitl.source,
-        "link": link_params.source,
-        "mocap": mocap_params.source,
-        "mocap_key": mocap_params.key_expr,
-        "start_q": q0.tolist(),
-        "start_rotor_speed_rad_s": w0.tolist(),
-        "start_in_air": in_air,
-        "physics_rate_hz": sitl.physics.rate_hz,
-        "sensor_rate_hz": sitl.flight_controller.sensor_rate_hz,
-        "duration_s": args.duration,
-        "argv": sys.argv if argv is None else ["dsam-sitl", *argv],
-    }
+    meta = _meta(args, argv, vehicle, sitl, link_params, mocap_params, q0, w0, in_air)
     (run_dir / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
-
-    def on_signal(signum, frame) -> None:
-        server.request_stop()
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     t = link_params.transport
     where = (
         f"udp {t.udp_local} -> {t.udp_remote or '<first sender>'}"
@@ -292,18 +351,7 @@ def main(argv: list[str] | None = None) -> int:
         f"{args.clock}, link {where}, mocap {mocap_params.key_expr}, "
         f"{'in the air (armed)' if in_air else 'on the ground'} at {np.round(q0[0:3], 3).tolist()}, log {run_dir}"
     )
-    short_gil_switch()  # the emulator loop gets the GIL back from the log flusher within 0.2 ms
-    for problem in ([] if args.cpus is None else pin_process(args.cpus)) + set_thread_policy(
-        args.rt_priority
-    ):
-        say(problem)
-    summary = None
-    try:
-        summary = server.run()
-    finally:
-        server.close(summary)
-        for s, h in old.items():
-            signal.signal(s, h)
+    summary = _serve(server, args, say)
     if summary.message:
         print(f"dsam-sitl: {summary.message}", file=sys.stderr)
     say(

@@ -212,16 +212,7 @@ class Plant:
         self._k = 0
         self._t0 = float(t0_s)
         self._vdot = [0.0] * 8
-        if omega_rotor0 is None:
-            try:
-                w = self.hover_rotor_speeds(q)
-            except ValueError:  # no level hover at this pose: start from the weight split evenly
-                G = self.rotors.wrench_map()
-                w = np.full(4, math.sqrt(self.dyn.m * self.dyn.g / float(np.sum(G[5]))))
-        else:
-            w = np.asarray(omega_rotor0, dtype=float)
-            if w.shape != (4,) or not np.all(np.isfinite(w)):
-                raise ValueError(f"omega_rotor0 must be 4 finite rotor speeds, got shape {w.shape}")
+        w = self._initial_rotor_speeds(q, omega_rotor0)
         self._w = [float(x) for x in w]
         self._w_cmd = list(self._w)
         # servos holding the plant's own gravity joint torque at q0
@@ -260,7 +251,28 @@ class Plant:
         self._q_rotor: deque = deque()
         self._q_mocap: deque = deque()
         self._truth: deque = deque()
-        # contact / disturbance bookkeeping of the last step
+        self._reset_contact()
+        if self.ground is not None:
+            self.ground.reset()
+        self.contact_solver_failures = 0
+        self._state_cache = None
+
+    def _initial_rotor_speeds(self, q, omega_rotor0) -> np.ndarray:
+        """``omega_rotor0`` checked, or (None) the plant's hover speeds at q (the weight split
+        evenly where there is no level hover)."""
+        if omega_rotor0 is None:
+            try:
+                return self.hover_rotor_speeds(q)
+            except ValueError:  # no level hover at this pose: start from the weight split evenly
+                G = self.rotors.wrench_map()
+                return np.full(4, math.sqrt(self.dyn.m * self.dyn.g / float(np.sum(G[5]))))
+        w = np.asarray(omega_rotor0, dtype=float)
+        if w.shape != (4,) or not np.all(np.isfinite(w)):
+            raise ValueError(f"omega_rotor0 must be 4 finite rotor speeds, got shape {w.shape}")
+        return w
+
+    def _reset_contact(self) -> None:
+        """No contact and no disturbance in the last step; no contact mass matrix cached."""
         self._contact_n = (0.0, 0.0, 0.0)
         self._contact_f = (0.0, 0.0, 0.0)
         self._contact_d = 0.0
@@ -271,10 +283,6 @@ class Plant:
         self._contact_W_every = 5
         self._dist_F = (0.0, 0.0, 0.0)
         self._dist_T = (0.0, 0.0, 0.0)
-        if self.ground is not None:
-            self.ground.reset()
-        self.contact_solver_failures = 0
-        self._state_cache = None
 
     @property
     def t_s(self) -> float:
@@ -384,23 +392,7 @@ class Plant:
         q = self._q
         v = self._v
         dyn = self.dyn
-        # servo firmware tick (zero-order hold), joint torques at the start of the step
-        sv = self.servos
-        if self.pd_model_arm:
-            tj1 = tj2 = 0.0  # computed below, once the rest of the generalized force is known
-        else:
-            if k >= self._servo_next:
-                sv.control(q[7:9])
-                self._servo_next = k + self._servo_every
-            tj1, tj2 = sv.joint_torque(q[7:9], v[6:8])
-            self._tau_joint = (tj1, tj2)
-            sv.advance_torque(h)
-        if self._has_disturbances:
-            F_d, T_d = self.disturbances.sample(t, h)
-            self._dist_F = F_d
-            self._dist_T = T_d
-        else:
-            F_d = T_d = (0.0, 0.0, 0.0)
+        tj1, tj2, F_d, T_d = self._joint_torques_and_disturbances(k, t, q, v)
         # rotors: exact first-order update, mean spin-up rate over the step
         w0 = self._w
         w1 = self.rotors.advance(w0, self._w_cmd, h)
@@ -465,17 +457,34 @@ class Plant:
         ]
         if self.sample_sensors:
             self._sample_sensors(t, vdot, R, kin[6])
-        # positions: symplectic Euler, quaternion by the exponential map
-        q[0] += h * vn[0]
-        q[1] += h * vn[1]
-        q[2] += h * vn[2]
-        _quat_step(q, vn[3], vn[4], vn[5], h)
-        q[7] += h * vn[6]
-        q[8] += h * vn[7]
+        _advance_positions(q, vn, h)
         self._v = vn
         self._vdot = vdot
         self._w = w1
         self._k += 1
+
+    def _joint_torques_and_disturbances(self, k: int, t: float, q, v):
+        """(tj1, tj2, F_d, T_d) of step k: the servo firmware tick (zero-order hold) and the joint
+        torques at the start of the step (zero for the 'pd_model' arm, whose torques follow from
+        the rest of the generalized force), and the disturbance force (world) and torque (body)."""
+        h = self.h
+        sv = self.servos
+        if self.pd_model_arm:
+            tj1 = tj2 = 0.0  # computed later, once the rest of the generalized force is known
+        else:
+            if k >= self._servo_next:
+                sv.control(q[7:9])
+                self._servo_next = k + self._servo_every
+            tj1, tj2 = sv.joint_torque(q[7:9], v[6:8])
+            self._tau_joint = (tj1, tj2)
+            sv.advance_torque(h)
+        if self._has_disturbances:
+            F_d, T_d = self.disturbances.sample(t, h)
+            self._dist_F = F_d
+            self._dist_T = T_d
+        else:
+            F_d = T_d = (0.0, 0.0, 0.0)
+        return tj1, tj2, F_d, T_d
 
     def _pd_model_joints(self, kin, fac, a0, q, v) -> list:
         """servos.model = 'pd_model': the joint torques that make eta_ddot = kp (goal - eta) -
@@ -500,7 +509,6 @@ class Plant:
         h = self.h
         q = self._q
         R, _, u2, _, _, se, re, _, _, _ = kin
-        dyn = self.dyn
         pB = (
             R[0] * re[0] + R[1] * re[1] + R[2] * re[2],
             R[3] * re[0] + R[4] * re[1] + R[5] * re[2],
@@ -517,52 +525,43 @@ class Plant:
             self._contact_name = ""
             self._contact_d = 0.0
             return
-        sex, sey, sez = se
-        rex, rey, rez = re
-        u2x, _, u2z = u2
         # W = h J M^-1 J^T (3x3, world): the velocity change of the end effector per unit world
         # force over the step. It changes slowly with q and is refreshed every few steps (and at
         # every new contact); the velocity update below uses the exact M^-1 J^T F of this step.
         W = self._contact_W
         if W is None or self._k >= self._contact_W_next:
-            W = [0.0] * 9
-            for k in range(3):
-                Fx, Fy, Fz = R[3 * k], R[3 * k + 1], R[3 * k + 2]  # R^T e_k
-                nx = sey * Fz - sez * Fy
-                ny = sez * Fx - sex * Fz
-                nz = sex * Fy - sey * Fx
-                x = dyn.solve(
-                    kin,
-                    fac,
-                    (
-                        Fx,
-                        Fy,
-                        Fz,
-                        rey * Fz - rez * Fy,
-                        rez * Fx - rex * Fz,
-                        rex * Fy - rey * Fx,
-                        ny,
-                        u2x * nx + u2z * nz,
-                    ),
-                )
-                aw = _ee_velocity_B(R, u2, se, re, x)
-                W[k] = h * aw[0]
-                W[3 + k] = h * aw[1]
-                W[6 + k] = h * aw[2]
+            W = self._contact_mass_matrix(kin, fac)
             self._contact_W = W
             self._contact_W_next = self._k + self._contact_W_every
         sol = solve_contact(cands, ve, W, h, v_start=self._contact_v)
         if not sol.converged:
             self.contact_solver_failures += 1
-        F = sol.force_world_n
-        # v+ = v* + h M^-1 J_E^T F (generalized force of the world force F at the end effector)
+        x = self._generalized_accel_of_ee_force(kin, fac, sol.force_world_n)
+        vn[0] += h * (R[0] * x[0] + R[1] * x[1] + R[2] * x[2])
+        vn[1] += h * (R[3] * x[0] + R[4] * x[1] + R[5] * x[2])
+        vn[2] += h * (R[6] * x[0] + R[7] * x[1] + R[8] * x[2])
+        vn[3] += h * x[3]
+        vn[4] += h * x[4]
+        vn[5] += h * x[5]
+        vn[6] += h * x[6]
+        vn[7] += h * x[7]
+        self._contact_v = sol.velocity_world_mps  # warm start of the next solve
+        self._record_contact(sol)
+
+    def _generalized_accel_of_ee_force(self, kin, fac, F) -> list:
+        """M^-1 J_E^T F: the generalized acceleration (linear part in B) of the world force F
+        at the end effector."""
+        R, _, u2, _, _, se, re, _, _, _ = kin
+        sex, sey, sez = se
+        rex, rey, rez = re
+        u2x, _, u2z = u2
         Fx = R[0] * F[0] + R[3] * F[1] + R[6] * F[2]
         Fy = R[1] * F[0] + R[4] * F[1] + R[7] * F[2]
         Fz = R[2] * F[0] + R[5] * F[1] + R[8] * F[2]
         nx = sey * Fz - sez * Fy
         ny = sez * Fx - sex * Fz
         nz = sex * Fy - sey * Fx
-        x = dyn.solve(
+        return self.dyn.solve(
             kin,
             fac,
             (
@@ -576,15 +575,44 @@ class Plant:
                 u2x * nx + u2z * nz,
             ),
         )
-        vn[0] += h * (R[0] * x[0] + R[1] * x[1] + R[2] * x[2])
-        vn[1] += h * (R[3] * x[0] + R[4] * x[1] + R[5] * x[2])
-        vn[2] += h * (R[6] * x[0] + R[7] * x[1] + R[8] * x[2])
-        vn[3] += h * x[3]
-        vn[4] += h * x[4]
-        vn[5] += h * x[5]
-        vn[6] += h * x[6]
-        vn[7] += h * x[7]
-        self._contact_v = sol.velocity_world_mps  # warm start of the next solve
+
+    def _contact_mass_matrix(self, kin, fac) -> list:
+        """W = h J M^-1 J^T (9 floats, row major, world): column k is the end effector's velocity
+        change over the step under a unit world force along e_k."""
+        h = self.h
+        R, _, u2, _, _, se, re, _, _, _ = kin
+        sex, sey, sez = se
+        rex, rey, rez = re
+        u2x, _, u2z = u2
+        dyn = self.dyn
+        W = [0.0] * 9
+        for k in range(3):
+            Fx, Fy, Fz = R[3 * k], R[3 * k + 1], R[3 * k + 2]  # R^T e_k
+            nx = sey * Fz - sez * Fy
+            ny = sez * Fx - sex * Fz
+            nz = sex * Fy - sey * Fx
+            x = dyn.solve(
+                kin,
+                fac,
+                (
+                    Fx,
+                    Fy,
+                    Fz,
+                    rey * Fz - rez * Fy,
+                    rez * Fx - rex * Fz,
+                    rex * Fy - rey * Fx,
+                    ny,
+                    u2x * nx + u2z * nz,
+                ),
+            )
+            aw = _ee_velocity_B(R, u2, se, re, x)
+            W[k] = h * aw[0]
+            W[3 + k] = h * aw[1]
+            W[6 + k] = h * aw[2]
+        return W
+
+    def _record_contact(self, sol) -> None:
+        """The contact forces of this step (summed over the surfaces) and the first touching one."""
         nx = ny = nz = fx = fy = fz = 0.0
         name = ""
         dmax = 0.0
@@ -870,6 +898,17 @@ def _quat_step(q: list, wx: float, wy: float, wz: float, h: float) -> None:
     q[4] = nx * n
     q[5] = ny * n
     q[6] = nz * n
+
+
+def _advance_positions(q: list, vn, h: float) -> None:
+    """Symplectic Euler position update with the new velocities ``vn`` (v_b in world), the
+    quaternion by the exponential map; in place on q."""
+    q[0] += h * vn[0]
+    q[1] += h * vn[1]
+    q[2] += h * vn[2]
+    _quat_step(q, vn[3], vn[4], vn[5], h)
+    q[7] += h * vn[6]
+    q[8] += h * vn[7]
 
 
 def _qdot(q, v) -> list:

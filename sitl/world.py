@@ -205,6 +205,20 @@ def solve_contact(
     (started from ``v_start``, e.g. last step's contact velocity, else u*), and returns
     F = Phi(v), so that v = u* + W F.
     """
+    evaluate = _contact_residual(candidates, u_star, W, h)
+    start = tuple(u_star) if v_start is None else tuple(v_start)
+    v, F, parts, it, converged = _contact_newton(evaluate, W, start, max_iterations, tol_mps)
+    if not converged and v_start is not None:
+        v, F, parts, it2, converged = _contact_newton(evaluate, W, tuple(u_star), max_iterations, tol_mps)
+        it += it2
+    sol = ContactSolution(F, parts, it, converged)
+    sol.velocity_world_mps = v
+    return sol
+
+
+def _contact_residual(candidates, u_star, W, h):
+    """evaluate(ve, jac=True) -> (F, dPhi/dv (9 floats or None), per-surface parts, r(ve)) of the
+    contact equation r(v) = v - u* - W Phi(v)."""
     u0, u1, u2 = u_star
     W00, W01, W02, W10, W11, W12, W20, W21, W22 = W
     single = candidates[0] if len(candidates) == 1 else None
@@ -237,48 +251,45 @@ def solve_contact(
         )
         return (tot0, tot1, tot2), Jt, parts, r
 
-    def newton(v, max_it):
-        F, Jp, parts, r = evaluate(v)
-        nr = abs(r[0]) + abs(r[1]) + abs(r[2])
-        it = 0
-        while nr > tol_mps and it < max_it:
-            it += 1
-            # Jacobian of r: I - W dPhi/dv
-            A = (
-                1.0 - (W00 * Jp[0] + W01 * Jp[3] + W02 * Jp[6]),
-                -(W00 * Jp[1] + W01 * Jp[4] + W02 * Jp[7]),
-                -(W00 * Jp[2] + W01 * Jp[5] + W02 * Jp[8]),
-                -(W10 * Jp[0] + W11 * Jp[3] + W12 * Jp[6]),
-                1.0 - (W10 * Jp[1] + W11 * Jp[4] + W12 * Jp[7]),
-                -(W10 * Jp[2] + W11 * Jp[5] + W12 * Jp[8]),
-                -(W20 * Jp[0] + W21 * Jp[3] + W22 * Jp[6]),
-                -(W20 * Jp[1] + W21 * Jp[4] + W22 * Jp[7]),
-                1.0 - (W20 * Jp[2] + W21 * Jp[5] + W22 * Jp[8]),
-            )
-            dv = _solve3(A, r)
-            if dv is None:
-                break
-            lam = 1.0
-            while True:
-                vt = (v[0] - lam * dv[0], v[1] - lam * dv[1], v[2] - lam * dv[2])
-                Ft, _, pt, rt = evaluate(vt, False)
-                nt = abs(rt[0]) + abs(rt[1]) + abs(rt[2])
-                if nt < nr or lam < 1e-6:
-                    break
-                lam *= 0.5
-            v, F, parts, r, nr = vt, Ft, pt, rt, nt
-            if nr > tol_mps and it < max_it:
-                Jp = evaluate(v)[1]  # the Jacobian only where another Newton step follows
-        return v, F, parts, it, nr <= tol_mps
+    return evaluate
 
-    start = tuple(u_star) if v_start is None else tuple(v_start)
-    v, F, parts, it, converged = newton(start, max_iterations)
-    if not converged and v_start is not None:
-        v, F, parts, it2, converged = newton(tuple(u_star), max_iterations)
-        it += it2
-    sol = ContactSolution(F, parts, it, converged)
-    sol.velocity_world_mps = v
-    return sol
+
+def _contact_newton(evaluate, W, v, max_it: int, tol_mps: float):
+    """Newton's method with a backtracking line search on |r|_1 from v: (v, F, parts,
+    iterations, converged)."""
+    W00, W01, W02, W10, W11, W12, W20, W21, W22 = W
+    F, Jp, parts, r = evaluate(v)
+    nr = abs(r[0]) + abs(r[1]) + abs(r[2])
+    it = 0
+    while nr > tol_mps and it < max_it:
+        it += 1
+        # Jacobian of r: I - W dPhi/dv
+        A = (
+            1.0 - (W00 * Jp[0] + W01 * Jp[3] + W02 * Jp[6]),
+            -(W00 * Jp[1] + W01 * Jp[4] + W02 * Jp[7]),
+            -(W00 * Jp[2] + W01 * Jp[5] + W02 * Jp[8]),
+            -(W10 * Jp[0] + W11 * Jp[3] + W12 * Jp[6]),
+            1.0 - (W10 * Jp[1] + W11 * Jp[4] + W12 * Jp[7]),
+            -(W10 * Jp[2] + W11 * Jp[5] + W12 * Jp[8]),
+            -(W20 * Jp[0] + W21 * Jp[3] + W22 * Jp[6]),
+            -(W20 * Jp[1] + W21 * Jp[4] + W22 * Jp[7]),
+            1.0 - (W20 * Jp[2] + W21 * Jp[5] + W22 * Jp[8]),
+        )
+        dv = _solve3(A, r)
+        if dv is None:
+            break
+        lam = 1.0
+        while True:
+            vt = (v[0] - lam * dv[0], v[1] - lam * dv[1], v[2] - lam * dv[2])
+            Ft, _, pt, rt = evaluate(vt, False)
+            nt = abs(rt[0]) + abs(rt[1]) + abs(rt[2])
+            if nt < nr or lam < 1e-6:
+                break
+            lam *= 0.5
+        v, F, parts, r, nr = vt, Ft, pt, rt, nt
+        if nr > tol_mps and it < max_it:
+            Jp = evaluate(v)[1]  # the Jacobian only where another Newton step follows
+    return v, F, parts, it, nr <= tol_mps
 
 
 # ----------------------------------------------------------------------------------------------
