@@ -272,15 +272,12 @@ class Plant:
         return w
 
     def _reset_contact(self) -> None:
-        """No contact and no disturbance in the last step; no contact mass matrix cached."""
+        """No contact and no disturbance in the last step."""
         self._contact_n = (0.0, 0.0, 0.0)
         self._contact_f = (0.0, 0.0, 0.0)
         self._contact_d = 0.0
         self._contact_name = ""
         self._contact_v = None
-        self._contact_W = None
-        self._contact_W_next = 0
-        self._contact_W_every = 5
         self._dist_F = (0.0, 0.0, 0.0)
         self._dist_T = (0.0, 0.0, 0.0)
 
@@ -319,13 +316,26 @@ class Plant:
 
     def ground_rest_pose(self, x_m: float = 0.0, y_m: float = 0.0, yaw_rad: float = 0.0, eta_rad=(0.0, 0.0)):
         """q of the vehicle standing level on its gear at (x, y) with heading ``yaw_rad`` (the
-        static sink of the gear included, equal load per foot). Raises if there is no ground."""
+        static sink of the gear included, equal load per foot). Raises if there is no ground, or
+        if the arm pose ``eta_rad`` puts the tool tip under the floor (the vehicle could not
+        stand there: the tip's contact would start deep in the floor and throw it up)."""
         if self.ground is None:
             raise ValueError("this SITL parameter set has no ground (ground.enabled = false)")
         z = self.ground.rest_height_m(self.dyn.m, self.dyn.g)
         c, s = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
         e1, e2 = (float(e) for e in eta_rad)
-        return np.array([x_m, y_m, z, c, 0.0, 0.0, s, e1, e2])
+        q = np.array([x_m, y_m, z, c, 0.0, 0.0, s, e1, e2])
+        kin = self.dyn.kin(q)
+        R, re = kin[0], kin[6]
+        tip_z = z + R[6] * re[0] + R[7] * re[1] + R[8] * re[2]
+        floor = self.ground.height
+        if tip_z < floor:
+            raise ValueError(
+                f"arm pose eta = ({e1:g}, {e2:g}) rad puts the tool tip {100.0 * (floor - tip_z):.1f} cm "
+                f"under the floor (tip z {tip_z:.4f} m, floor z {floor:g} m): a vehicle standing on "
+                "its gear needs the tool tip at or above the floor"
+            )
+        return q
 
     def energy(self) -> tuple[float, float]:
         """(kinetic, potential) energy of the current state, from the body velocities."""
@@ -340,8 +350,9 @@ class Plant:
             sv.tau_cmd = [0.0, 0.0]
             sv.integ = [0.0, 0.0]
         else:  # restart holding the present angles
-            sv.setpoint = [sv.quantise(self._q[7]), sv.quantise(self._q[8])]
+            sv.setpoint = [sv.register_goal(self._q[7], 0), sv.register_goal(self._q[8], 1)]
             sv.goal = list(sv.setpoint)
+            sv.goal_command = list(sv.setpoint)
 
     # ------------------------------------------------------------------------------------------
     # stepping
@@ -493,7 +504,7 @@ class Plant:
         dyn = self.dyn
         c1 = dyn.solve(kin, fac, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0))
         c2 = dyn.solve(kin, fac, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0))
-        g1, g2 = self.servos.goal
+        g1, g2 = self.servos.goal_command
         kp, kd = self._pd_kp, self._pd_kd
         r1 = kp * (g1 - q[7]) - kd * v[6] - a0[6]
         r2 = kp * (g2 - q[8]) - kd * v[7] - a0[7]
@@ -520,19 +531,15 @@ class Plant:
         cands = active_surfaces(self.surfaces, pe, 2.0 * h * speed + 1e-6)
         if not cands:
             self._contact_v = None
-            self._contact_W = None
             self._contact_n = self._contact_f = (0.0, 0.0, 0.0)
             self._contact_name = ""
             self._contact_d = 0.0
             return
         # W = h J M^-1 J^T (3x3, world): the velocity change of the end effector per unit world
-        # force over the step. It changes slowly with q and is refreshed every few steps (and at
-        # every new contact); the velocity update below uses the exact M^-1 J^T F of this step.
-        W = self._contact_W
-        if W is None or self._k >= self._contact_W_next:
-            W = self._contact_mass_matrix(kin, fac)
-            self._contact_W = W
-            self._contact_W_next = self._k + self._contact_W_every
+        # force over the step, of this step's configuration, as the velocity update below is.
+        # The solved end velocity is then the end effector's true velocity, so the friction force
+        # the solve returns (opposing that velocity) never does positive work.
+        W = self._contact_mass_matrix(kin, fac)
         sol = solve_contact(cands, ve, W, h, v_start=self._contact_v)
         if not sol.converged:
             self.contact_solver_failures += 1

@@ -5,8 +5,10 @@ Per joint, at the firmware rate ``control_rate_hz`` (zero-order hold in between)
 1. encoder: theta_enc = tick * round(eta / tick) (``encoder_ticks_per_rev``, 4096 by default);
 2. velocity estimate: difference of encoder readings, first-order low-pass at
    ``velocity_filter_cutoff_hz``;
-3. profile: the set point slews towards the goal (clipped to the joint limits) at no more than
-   ``profile_velocity_rad_s``;
+3. profile: the set point slews towards the goal at no more than ``profile_velocity_rad_s``. The
+   goal is held as the goal-position register holds it: clipped to the joint limits and rounded
+   to the encoder tick (the nearest tick inside the limits), so a settled joint reads its goal
+   exactly instead of hunting between the two ticks around it;
 4. position loop: omega_des = clip(k_pos (set point - theta_enc), +-velocity_limit);
 5. velocity PI loop: tau_cmd = clip(k_v e + integral, +-torque_limit), integral += k_i e T_s
    clamped to the torque limit (anti-windup);
@@ -54,8 +56,10 @@ class ServoPair:
         self.reset([0.0, 0.0], [0.0, 0.0])
 
     def reset(self, eta, hold_torque_nm) -> None:
-        """Servos at rest at ``eta`` already producing ``hold_torque_nm`` (integrators preloaded)."""
-        self.goal = [self._clip_goal(float(eta[j]), j) for j in range(2)]
+        """Servos at rest at ``eta`` already producing ``hold_torque_nm`` (integrators preloaded):
+        goal and set point on the tick the encoder reads at ``eta``, so no position error."""
+        self.goal_command = [self._clip_goal(float(eta[j]), j) for j in range(2)]
+        self.goal = [self.register_goal(self.goal_command[j], j) for j in range(2)]
         self.setpoint = list(self.goal)
         self.enc_prev = [self.quantise(float(eta[j])) for j in range(2)]
         self.vel_est = [0.0, 0.0]
@@ -73,8 +77,22 @@ class ServoPair:
             raise ValueError(f"joint command must be finite, got {x}")
         return self.lo[j] if x < self.lo[j] else self.hi[j] if x > self.hi[j] else x
 
+    def register_goal(self, x: float, j: int) -> float:
+        """Joint j's goal ``x`` as the goal-position register holds it: clipped to the joint
+        limits, then the nearest tick, moved one tick inwards where that lies beyond a limit."""
+        tick = self.tick
+        n = round(self._clip_goal(x, j) / tick)
+        if tick * n > self.hi[j]:
+            n -= 1
+        elif tick * n < self.lo[j]:
+            n += 1
+        return tick * n
+
     def set_goal(self, eta_goal) -> None:
-        self.goal = [self._clip_goal(float(eta_goal[0]), 0), self._clip_goal(float(eta_goal[1]), 1)]
+        """New goal: ``goal_command`` clipped to the joint limits (what the PD model arm
+        follows), ``goal`` that on the tick grid (what the firmware's loops follow)."""
+        self.goal_command = [self._clip_goal(float(eta_goal[0]), 0), self._clip_goal(float(eta_goal[1]), 1)]
+        self.goal = [self.register_goal(self.goal_command[0], 0), self.register_goal(self.goal_command[1], 1)]
 
     def control(self, eta) -> None:
         """One firmware tick with the true joint angles ``eta`` (read through the encoder)."""

@@ -227,6 +227,28 @@ def test_recorded_contact_force_is_the_force_that_acts():
         assert np.allclose(lhs, tau, atol=1e-8)
 
 
+def test_sliding_friction_never_does_positive_work():
+    """Sliding along the wall, the friction force times the end effector's velocity (the new
+    velocities through the Jacobian of the step's configuration, the one the contact solve
+    uses) is never positive: the solve's mass matrix is that step's."""
+    plant, st = wall_plant()
+    for _ in range(400):
+        plant.step(st.command(), (0.0, 0.0), 0.002)
+    power = []
+    speed = []
+    for i in range(1500):
+        st.p_ref[0] = 0.2 * min(1.0, i / 500) * (i * 0.001)  # ramp into a slide along x
+        s0 = plant.state
+        plant.step(st.command(), (0.0, 0.0))
+        s1 = plant.state
+        assert s1.contact.active
+        power.append(s1.contact.friction_force_world_n @ (plant.dyn.ee_jacobian(s0.q) @ s1.v))
+        speed.append(s1.contact.v_ee_world_mps[0])
+    assert max(speed) > 5e-3  # it slid
+    assert max(power) <= 1e-12
+    assert min(power) < -1e-3  # friction did work against the slide
+
+
 def test_drop_onto_the_floor_is_dissipative_and_bounded():
     """Rotors off, limp arm pointing down, falling 2 cm onto a horizontal surface."""
     params = sitl("whiteboard_horizontal")

@@ -137,3 +137,15 @@ def test_feet_stick_below_mu_w_and_slide_above(nominal, ground_params):
     a = -(6.5 - mu * weight) / mass
     assert dv / 0.5 == pytest.approx(a, rel=0.1)  # slides at Coulomb friction
     assert st.ground_force_world_n[0] == pytest.approx(mu * st.ground_force_world_n[2], rel=2e-2)
+
+
+def test_rest_pose_refuses_a_tool_tip_under_the_floor(nominal):
+    """Arm down and forward, (1.0, 0.5) rad, puts the tool tip about 9 cm under the floor: refused,
+    naming the pose, the tip's depth and the rule. A pose with the tip above the floor is kept."""
+    p = _plant(nominal, sitl("ground"))
+    with pytest.raises(ValueError, match=r"eta = \(1, 0.5\) rad .* 9\.\d cm under the floor .* at or above"):
+        p.ground_rest_pose(eta_rad=(1.0, 0.5))
+    q = p.ground_rest_pose(eta_rad=(0.3, 0.0))
+    np.testing.assert_array_equal(q[7:9], [0.3, 0.0])
+    p.reset(q, omega_rotor0=np.zeros(4))
+    assert p.state.contact.p_ee_world_m[2] >= p.ground.height

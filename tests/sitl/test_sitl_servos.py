@@ -83,7 +83,35 @@ def test_goal_outside_the_joint_limits_is_clipped():
     plant, st = held_plant(params)
     lim = plant.vehicle.arm.joint_max_rad[0]
     plant.step(st.command(), (10.0, 0.0), 0.002)
-    assert plant.state.servo["goal_rad"][0] == lim
+    goal = plant.state.servo["goal_rad"][0]
+    tick = params.servos.tick_rad
+    assert lim - tick < goal <= lim  # the last tick inside the limit
+    assert goal == tick * round(goal / tick)
+
+
+def test_goal_register_holds_the_goal_on_the_tick_grid():
+    """A goal between two ticks is held as the nearest tick, as a Dynamixel's goal-position
+    register (in ticks) holds it."""
+    params = sitl()
+    tick = params.servos.tick_rad
+    plant, st = held_plant(params)
+    plant.step(st.command(), (100.3 * tick, -50.6 * tick), 0.002)
+    np.testing.assert_array_equal(plant.state.servo["goal_rad"], [100 * tick, -51 * tick])
+
+
+def test_reset_between_ticks_is_at_rest():
+    """Reset with joint angles between ticks: goal and set point are the tick the encoder reads,
+    so the servos hold the gravity torque with no position error and the joints stay at rest
+    (without the rounding they hunt about 0.16 rad/s)."""
+    params = sitl()
+    tick = params.servos.tick_rad
+    plant = Plant(nominal_vehicle(), params, seed=0)
+    q0 = np.array([0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 100.4 * tick, -60.3 * tick])
+    plant.reset(q0)
+    st = HoldStabiliser(plant, q0[0:3])
+    log = fly(plant, st, None, 1.0, dt=0.001)
+    assert np.max(np.abs(log[:, 3:5])) < 1e-9  # joint rates
+    assert np.max(np.abs(log[:, 1:3] - q0[7:9])) < 1e-9
 
 
 def test_torque_disabled_leaves_the_joint_limp():
