@@ -212,16 +212,7 @@ class Plant:
         self._k = 0
         self._t0 = float(t0_s)
         self._vdot = [0.0] * 8
-        if omega_rotor0 is None:
-            try:
-                w = self.hover_rotor_speeds(q)
-            except ValueError:  # no level hover at this pose: start from the weight split evenly
-                G = self.rotors.wrench_map()
-                w = np.full(4, math.sqrt(self.dyn.m * self.dyn.g / float(np.sum(G[5]))))
-        else:
-            w = np.asarray(omega_rotor0, dtype=float)
-            if w.shape != (4,) or not np.all(np.isfinite(w)):
-                raise ValueError(f"omega_rotor0 must be 4 finite rotor speeds, got shape {w.shape}")
+        w = self._initial_rotor_speeds(q, omega_rotor0)
         self._w = [float(x) for x in w]
         self._w_cmd = list(self._w)
         # servos holding the plant's own gravity joint torque at q0
@@ -260,21 +251,35 @@ class Plant:
         self._q_rotor: deque = deque()
         self._q_mocap: deque = deque()
         self._truth: deque = deque()
-        # contact / disturbance bookkeeping of the last step
+        self._reset_contact()
+        if self.ground is not None:
+            self.ground.reset()
+        self.contact_solver_failures = 0
+        self._state_cache = None
+
+    def _initial_rotor_speeds(self, q, omega_rotor0) -> np.ndarray:
+        """``omega_rotor0`` checked, or (None) the plant's hover speeds at q (the weight split
+        evenly where there is no level hover)."""
+        if omega_rotor0 is None:
+            try:
+                return self.hover_rotor_speeds(q)
+            except ValueError:  # no level hover at this pose: start from the weight split evenly
+                G = self.rotors.wrench_map()
+                return np.full(4, math.sqrt(self.dyn.m * self.dyn.g / float(np.sum(G[5]))))
+        w = np.asarray(omega_rotor0, dtype=float)
+        if w.shape != (4,) or not np.all(np.isfinite(w)):
+            raise ValueError(f"omega_rotor0 must be 4 finite rotor speeds, got shape {w.shape}")
+        return w
+
+    def _reset_contact(self) -> None:
+        """No contact and no disturbance in the last step."""
         self._contact_n = (0.0, 0.0, 0.0)
         self._contact_f = (0.0, 0.0, 0.0)
         self._contact_d = 0.0
         self._contact_name = ""
         self._contact_v = None
-        self._contact_W = None
-        self._contact_W_next = 0
-        self._contact_W_every = 5
         self._dist_F = (0.0, 0.0, 0.0)
         self._dist_T = (0.0, 0.0, 0.0)
-        if self.ground is not None:
-            self.ground.reset()
-        self.contact_solver_failures = 0
-        self._state_cache = None
 
     @property
     def t_s(self) -> float:
@@ -311,13 +316,26 @@ class Plant:
 
     def ground_rest_pose(self, x_m: float = 0.0, y_m: float = 0.0, yaw_rad: float = 0.0, eta_rad=(0.0, 0.0)):
         """q of the vehicle standing level on its gear at (x, y) with heading ``yaw_rad`` (the
-        static sink of the gear included, equal load per foot). Raises if there is no ground."""
+        static sink of the gear included, equal load per foot). Raises if there is no ground, or
+        if the arm pose ``eta_rad`` puts the tool tip under the floor (the vehicle could not
+        stand there: the tip's contact would start deep in the floor and throw it up)."""
         if self.ground is None:
             raise ValueError("this SITL parameter set has no ground (ground.enabled = false)")
         z = self.ground.rest_height_m(self.dyn.m, self.dyn.g)
         c, s = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
         e1, e2 = (float(e) for e in eta_rad)
-        return np.array([x_m, y_m, z, c, 0.0, 0.0, s, e1, e2])
+        q = np.array([x_m, y_m, z, c, 0.0, 0.0, s, e1, e2])
+        kin = self.dyn.kin(q)
+        R, re = kin[0], kin[6]
+        tip_z = z + R[6] * re[0] + R[7] * re[1] + R[8] * re[2]
+        floor = self.ground.height
+        if tip_z < floor:
+            raise ValueError(
+                f"arm pose eta = ({e1:g}, {e2:g}) rad puts the tool tip {100.0 * (floor - tip_z):.1f} cm "
+                f"under the floor (tip z {tip_z:.4f} m, floor z {floor:g} m): a vehicle standing on "
+                "its gear needs the tool tip at or above the floor"
+            )
+        return q
 
     def energy(self) -> tuple[float, float]:
         """(kinetic, potential) energy of the current state, from the body velocities."""
@@ -332,8 +350,9 @@ class Plant:
             sv.tau_cmd = [0.0, 0.0]
             sv.integ = [0.0, 0.0]
         else:  # restart holding the present angles
-            sv.setpoint = [sv.quantise(self._q[7]), sv.quantise(self._q[8])]
+            sv.setpoint = [sv.register_goal(self._q[7], 0), sv.register_goal(self._q[8], 1)]
             sv.goal = list(sv.setpoint)
+            sv.goal_command = list(sv.setpoint)
 
     # ------------------------------------------------------------------------------------------
     # stepping
@@ -384,23 +403,7 @@ class Plant:
         q = self._q
         v = self._v
         dyn = self.dyn
-        # servo firmware tick (zero-order hold), joint torques at the start of the step
-        sv = self.servos
-        if self.pd_model_arm:
-            tj1 = tj2 = 0.0  # computed below, once the rest of the generalized force is known
-        else:
-            if k >= self._servo_next:
-                sv.control(q[7:9])
-                self._servo_next = k + self._servo_every
-            tj1, tj2 = sv.joint_torque(q[7:9], v[6:8])
-            self._tau_joint = (tj1, tj2)
-            sv.advance_torque(h)
-        if self._has_disturbances:
-            F_d, T_d = self.disturbances.sample(t, h)
-            self._dist_F = F_d
-            self._dist_T = T_d
-        else:
-            F_d = T_d = (0.0, 0.0, 0.0)
+        tj1, tj2, F_d, T_d = self._joint_torques_and_disturbances(k, t, q, v)
         # rotors: exact first-order update, mean spin-up rate over the step
         w0 = self._w
         w1 = self.rotors.advance(w0, self._w_cmd, h)
@@ -465,17 +468,34 @@ class Plant:
         ]
         if self.sample_sensors:
             self._sample_sensors(t, vdot, R, kin[6])
-        # positions: symplectic Euler, quaternion by the exponential map
-        q[0] += h * vn[0]
-        q[1] += h * vn[1]
-        q[2] += h * vn[2]
-        _quat_step(q, vn[3], vn[4], vn[5], h)
-        q[7] += h * vn[6]
-        q[8] += h * vn[7]
+        _advance_positions(q, vn, h)
         self._v = vn
         self._vdot = vdot
         self._w = w1
         self._k += 1
+
+    def _joint_torques_and_disturbances(self, k: int, t: float, q, v):
+        """(tj1, tj2, F_d, T_d) of step k: the servo firmware tick (zero-order hold) and the joint
+        torques at the start of the step (zero for the 'pd_model' arm, whose torques follow from
+        the rest of the generalized force), and the disturbance force (world) and torque (body)."""
+        h = self.h
+        sv = self.servos
+        if self.pd_model_arm:
+            tj1 = tj2 = 0.0  # computed later, once the rest of the generalized force is known
+        else:
+            if k >= self._servo_next:
+                sv.control(q[7:9])
+                self._servo_next = k + self._servo_every
+            tj1, tj2 = sv.joint_torque(q[7:9], v[6:8])
+            self._tau_joint = (tj1, tj2)
+            sv.advance_torque(h)
+        if self._has_disturbances:
+            F_d, T_d = self.disturbances.sample(t, h)
+            self._dist_F = F_d
+            self._dist_T = T_d
+        else:
+            F_d = T_d = (0.0, 0.0, 0.0)
+        return tj1, tj2, F_d, T_d
 
     def _pd_model_joints(self, kin, fac, a0, q, v) -> list:
         """servos.model = 'pd_model': the joint torques that make eta_ddot = kp (goal - eta) -
@@ -484,7 +504,7 @@ class Plant:
         dyn = self.dyn
         c1 = dyn.solve(kin, fac, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0))
         c2 = dyn.solve(kin, fac, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0))
-        g1, g2 = self.servos.goal
+        g1, g2 = self.servos.goal_command
         kp, kd = self._pd_kp, self._pd_kd
         r1 = kp * (g1 - q[7]) - kd * v[6] - a0[6]
         r2 = kp * (g2 - q[8]) - kd * v[7] - a0[7]
@@ -500,7 +520,6 @@ class Plant:
         h = self.h
         q = self._q
         R, _, u2, _, _, se, re, _, _, _ = kin
-        dyn = self.dyn
         pB = (
             R[0] * re[0] + R[1] * re[1] + R[2] * re[2],
             R[3] * re[0] + R[4] * re[1] + R[5] * re[2],
@@ -512,57 +531,44 @@ class Plant:
         cands = active_surfaces(self.surfaces, pe, 2.0 * h * speed + 1e-6)
         if not cands:
             self._contact_v = None
-            self._contact_W = None
             self._contact_n = self._contact_f = (0.0, 0.0, 0.0)
             self._contact_name = ""
             self._contact_d = 0.0
             return
-        sex, sey, sez = se
-        rex, rey, rez = re
-        u2x, _, u2z = u2
         # W = h J M^-1 J^T (3x3, world): the velocity change of the end effector per unit world
-        # force over the step. It changes slowly with q and is refreshed every few steps (and at
-        # every new contact); the velocity update below uses the exact M^-1 J^T F of this step.
-        W = self._contact_W
-        if W is None or self._k >= self._contact_W_next:
-            W = [0.0] * 9
-            for k in range(3):
-                Fx, Fy, Fz = R[3 * k], R[3 * k + 1], R[3 * k + 2]  # R^T e_k
-                nx = sey * Fz - sez * Fy
-                ny = sez * Fx - sex * Fz
-                nz = sex * Fy - sey * Fx
-                x = dyn.solve(
-                    kin,
-                    fac,
-                    (
-                        Fx,
-                        Fy,
-                        Fz,
-                        rey * Fz - rez * Fy,
-                        rez * Fx - rex * Fz,
-                        rex * Fy - rey * Fx,
-                        ny,
-                        u2x * nx + u2z * nz,
-                    ),
-                )
-                aw = _ee_velocity_B(R, u2, se, re, x)
-                W[k] = h * aw[0]
-                W[3 + k] = h * aw[1]
-                W[6 + k] = h * aw[2]
-            self._contact_W = W
-            self._contact_W_next = self._k + self._contact_W_every
+        # force over the step, of this step's configuration, as the velocity update below is.
+        # The solved end velocity is then the end effector's true velocity, so the friction force
+        # the solve returns (opposing that velocity) never does positive work.
+        W = self._contact_mass_matrix(kin, fac)
         sol = solve_contact(cands, ve, W, h, v_start=self._contact_v)
         if not sol.converged:
             self.contact_solver_failures += 1
-        F = sol.force_world_n
-        # v+ = v* + h M^-1 J_E^T F (generalized force of the world force F at the end effector)
+        x = self._generalized_accel_of_ee_force(kin, fac, sol.force_world_n)
+        vn[0] += h * (R[0] * x[0] + R[1] * x[1] + R[2] * x[2])
+        vn[1] += h * (R[3] * x[0] + R[4] * x[1] + R[5] * x[2])
+        vn[2] += h * (R[6] * x[0] + R[7] * x[1] + R[8] * x[2])
+        vn[3] += h * x[3]
+        vn[4] += h * x[4]
+        vn[5] += h * x[5]
+        vn[6] += h * x[6]
+        vn[7] += h * x[7]
+        self._contact_v = sol.velocity_world_mps  # warm start of the next solve
+        self._record_contact(sol)
+
+    def _generalized_accel_of_ee_force(self, kin, fac, F) -> list:
+        """M^-1 J_E^T F: the generalized acceleration (linear part in B) of the world force F
+        at the end effector."""
+        R, _, u2, _, _, se, re, _, _, _ = kin
+        sex, sey, sez = se
+        rex, rey, rez = re
+        u2x, _, u2z = u2
         Fx = R[0] * F[0] + R[3] * F[1] + R[6] * F[2]
         Fy = R[1] * F[0] + R[4] * F[1] + R[7] * F[2]
         Fz = R[2] * F[0] + R[5] * F[1] + R[8] * F[2]
         nx = sey * Fz - sez * Fy
         ny = sez * Fx - sex * Fz
         nz = sex * Fy - sey * Fx
-        x = dyn.solve(
+        return self.dyn.solve(
             kin,
             fac,
             (
@@ -576,15 +582,44 @@ class Plant:
                 u2x * nx + u2z * nz,
             ),
         )
-        vn[0] += h * (R[0] * x[0] + R[1] * x[1] + R[2] * x[2])
-        vn[1] += h * (R[3] * x[0] + R[4] * x[1] + R[5] * x[2])
-        vn[2] += h * (R[6] * x[0] + R[7] * x[1] + R[8] * x[2])
-        vn[3] += h * x[3]
-        vn[4] += h * x[4]
-        vn[5] += h * x[5]
-        vn[6] += h * x[6]
-        vn[7] += h * x[7]
-        self._contact_v = sol.velocity_world_mps  # warm start of the next solve
+
+    def _contact_mass_matrix(self, kin, fac) -> list:
+        """W = h J M^-1 J^T (9 floats, row major, world): column k is the end effector's velocity
+        change over the step under a unit world force along e_k."""
+        h = self.h
+        R, _, u2, _, _, se, re, _, _, _ = kin
+        sex, sey, sez = se
+        rex, rey, rez = re
+        u2x, _, u2z = u2
+        dyn = self.dyn
+        W = [0.0] * 9
+        for k in range(3):
+            Fx, Fy, Fz = R[3 * k], R[3 * k + 1], R[3 * k + 2]  # R^T e_k
+            nx = sey * Fz - sez * Fy
+            ny = sez * Fx - sex * Fz
+            nz = sex * Fy - sey * Fx
+            x = dyn.solve(
+                kin,
+                fac,
+                (
+                    Fx,
+                    Fy,
+                    Fz,
+                    rey * Fz - rez * Fy,
+                    rez * Fx - rex * Fz,
+                    rex * Fy - rey * Fx,
+                    ny,
+                    u2x * nx + u2z * nz,
+                ),
+            )
+            aw = _ee_velocity_B(R, u2, se, re, x)
+            W[k] = h * aw[0]
+            W[3 + k] = h * aw[1]
+            W[6 + k] = h * aw[2]
+        return W
+
+    def _record_contact(self, sol) -> None:
+        """The contact forces of this step (summed over the surfaces) and the first touching one."""
         nx = ny = nz = fx = fy = fz = 0.0
         name = ""
         dmax = 0.0
@@ -870,6 +905,17 @@ def _quat_step(q: list, wx: float, wy: float, wz: float, h: float) -> None:
     q[4] = nx * n
     q[5] = ny * n
     q[6] = nz * n
+
+
+def _advance_positions(q: list, vn, h: float) -> None:
+    """Symplectic Euler position update with the new velocities ``vn`` (v_b in world), the
+    quaternion by the exponential map; in place on q."""
+    q[0] += h * vn[0]
+    q[1] += h * vn[1]
+    q[2] += h * vn[2]
+    _quat_step(q, vn[3], vn[4], vn[5], h)
+    q[7] += h * vn[6]
+    q[8] += h * vn[7]
 
 
 def _qdot(q, v) -> list:
