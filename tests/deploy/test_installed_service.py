@@ -1,0 +1,213 @@
+"""The service as a lab installs it: the wheel built from this checkout, installed in a fresh
+venv outside it (no extras: what the Pi needs), the unit file checked by systemd's own tool, and
+the unit's ``ExecStart`` (paths substituted) flying a short SITL campaign from ``/`` as an
+unprivileged user, with systemd's notify socket and watchdog played by this test.
+
+Slow (a wheel build and a venv install, then a real-time flight): about 3-4 minutes.
+"""
+
+from __future__ import annotations
+
+import os
+import pwd
+import shlex
+import shutil
+import socket
+import stat
+import subprocess
+import sys
+import tempfile
+import threading
+from pathlib import Path
+
+import pytest
+
+from dsam_companion.config.core import params_dir
+from experiments.loopback import run_loopback
+
+ROOT = Path(__file__).resolve().parents[2]
+UNIT = ROOT / "deploy" / "dsam-companion@.service"
+VENV_IN_UNIT = "/opt/dsam-companion/venv"
+CAMPAIGN = "sitl_eight_short"
+
+
+def _unit_service() -> dict[str, list[str]]:
+    out: dict[str, list[str]] = {}
+    section = None
+    for raw in UNIT.read_text().splitlines():
+        line = raw.strip()
+        if line.startswith("[") and line.endswith("]"):
+            section = line[1:-1]
+        elif line and not line.startswith("#") and section == "Service":
+            key, _, value = line.partition("=")
+            out.setdefault(key, []).append(value)
+    return out
+
+
+def _runnable_by_all(path: Path) -> bool:
+    """Every directory on the way to ``path`` searchable and the file executable by others."""
+    p = path.resolve()
+    if not p.stat().st_mode & stat.S_IXOTH:
+        return False
+    return all(d.stat().st_mode & stat.S_IXOTH for d in p.parents)
+
+
+def _unprivileged() -> tuple[str | None, Path]:
+    """(user to run the service as, a Python that user can run): ``nobody`` when this test runs
+    as root, else the current (already unprivileged) user."""
+    if os.geteuid() != 0:
+        return None, Path(sys.executable)
+    user = "nobody"
+    pwd.getpwnam(user)
+    ver = f"python{sys.version_info.major}.{sys.version_info.minor}"
+    for cand in (Path(sys.executable), Path("/usr/bin") / ver, Path("/usr/local/bin") / ver):
+        if cand.exists() and _runnable_by_all(cand):
+            return user, cand
+    raise AssertionError(f"no {ver} that user {user!r} may run (the venv needs one)")
+
+
+@pytest.fixture(scope="module")
+def installed():
+    user, python = _unprivileged()
+    base = Path(tempfile.mkdtemp(prefix="dsam-installed-", dir="/tmp"))
+    base.chmod(0o755)
+    wheels = base / "wheel"
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(wheels), str(ROOT)], check=True
+    )
+    (wheel,) = wheels.glob("dsam_companion-*.whl")
+    venv = base / "venv"
+    subprocess.run([str(python), "-m", "venv", str(venv)], check=True)
+    subprocess.run([str(venv / "bin" / "pip"), "install", "-q", str(wheel)], check=True)
+    yield {"base": base, "venv": venv, "user": user}
+    shutil.rmtree(base, ignore_errors=True)
+
+
+def _as_user(user: str | None) -> dict:
+    return {} if user is None else {"user": user, "group": pwd.getpwnam(user).pw_gid}
+
+
+def test_systemd_verifies_the_unit(installed):
+    tool = shutil.which("systemd-analyze")
+    if tool is None:
+        pytest.skip("systemd-analyze is not on this machine: the unit file is not verified here")
+    d = installed["base"] / "units"
+    d.mkdir(exist_ok=True)
+    text = UNIT.read_text().replace(VENV_IN_UNIT, str(installed["venv"]))
+    unit = d / f"dsam-companion@{CAMPAIGN}.service"
+    unit.write_text(text)
+    res = subprocess.run([tool, "verify", str(unit)], capture_output=True, text=True)
+    assert res.returncode == 0, res.stdout + res.stderr
+    # and the tool does fail on a unit whose ExecStart is not there (the check is real)
+    unit.write_text(UNIT.read_text())
+    assert subprocess.run([tool, "verify", str(unit)], capture_output=True).returncode != 0
+
+
+def test_the_installed_package_lists_every_experiment_from_root(installed):
+    res = subprocess.run(
+        [str(installed["venv"] / "bin" / "dsam-sim"), "list"],
+        cwd="/", capture_output=True, text=True, **_as_user(installed["user"]),
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    names = {line.split()[0] for line in res.stdout.splitlines() if line.strip()}
+    assert names == {p.stem for p in (params_dir() / "experiments").glob("*.toml")}
+    assert "INVALID" not in res.stdout
+    # the service's install carries no plotting library
+    probe = subprocess.run([str(installed["venv"] / "bin" / "python"), "-c", "import matplotlib"], capture_output=True)
+    assert probe.returncode != 0
+
+
+class NotifySocket:
+    """systemd's side of sd_notify: a datagram socket that records every message."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.bind(str(path))
+        path.chmod(0o777)
+        self.sock.settimeout(0.2)
+        self.messages: list[str] = []
+        self._stop = False
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        while not self._stop:
+            try:
+                data = self.sock.recv(4096)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            self.messages.extend(data.decode(errors="replace").splitlines())
+
+    def close(self) -> None:
+        self._stop = True
+        self.thread.join(timeout=2)
+        self.sock.close()
+
+
+def _warnings_in_tlog(run_dirs: list[Path]) -> list[str]:
+    from dsam_companion.io.mavlink import dialect
+
+    texts = []
+    for d in run_dirs:
+        tlog = d / "flight.tlog"
+        if not tlog.exists():
+            continue
+        from pymavlink import mavutil
+
+        mlog = mavutil.mavlink_connection(str(tlog), dialect="dsam", robust_parsing=True)
+        while (m := mlog.recv_match(type="STATUSTEXT")) is not None:
+            if m.severity == dialect.MAV_SEVERITY_WARNING and m.get_srcSystem() != 255:
+                t = m.text if isinstance(m.text, str) else m.text.decode(errors="replace")
+                texts.append(t.rstrip("\x00"))
+    return texts
+
+
+def test_the_units_execstart_flies_a_campaign_as_an_unprivileged_user(installed):
+    svc = _unit_service()
+    base, user = installed["base"], installed["user"]
+    log_root, cache = base / "log", base / "cache"
+    for d in (log_root, cache):
+        d.mkdir()
+        if user is not None:
+            os.chown(d, pwd.getpwnam(user).pw_uid, pwd.getpwnam(user).pw_gid)
+    notify = NotifySocket(base / "notify.sock")
+    env = {"PATH": "/usr/bin:/bin", "NOTIFY_SOCKET": str(notify.path)}
+    env["WATCHDOG_USEC"] = str(int(float(svc["WatchdogSec"][0].rstrip("s")) * 1e6))
+    for assignment in svc.get("Environment", []):
+        key, _, value = assignment.partition("=")
+        env[key] = str(cache) if key == "DSAM_CACHE_DIR" else value
+
+    def companion(campaign_file: str) -> dict:
+        argv = shlex.split(svc["ExecStart"][0].replace(VENV_IN_UNIT, str(installed["venv"])))
+        argv = [
+            campaign_file if a == "/etc/dsam-companion/%i.toml" else str(log_root) if a.endswith("/%i") else a
+            for a in argv
+        ]
+        assert "%i" not in " ".join(argv), argv
+        return {"args": argv, "env": env, "cwd": "/", **_as_user(user)}
+
+    out = base / "flight"
+    out.mkdir()
+    out.chmod(0o755)
+    try:
+        code = run_loopback(
+            out_dir=str(out), campaign=CAMPAIGN, clock="realtime", isolated=True, companion=companion, evaluate=False
+        )
+    finally:
+        notify.close()
+    assert code == 0, "the installed service did not fly the campaign to the disarm"
+    assert "READY=1" in notify.messages
+    assert notify.messages.count("WATCHDOG=1") >= 5, notify.messages[:20]
+    runs = sorted(p for p in log_root.iterdir() if p.is_dir())
+    assert runs, "no run directory under the log root"
+    # what the unit asks and an unprivileged user outside systemd may not have: one warning each
+    warnings = _warnings_in_tlog(runs)
+    expected = []
+    if user is not None or os.sched_get_priority_max(os.SCHED_FIFO) > 0:
+        expected.append("FIFO")  # SCHED_FIFO without LimitRTPRIO
+    for needle in expected:
+        hits = [w for w in warnings if needle.lower() in w.lower()]
+        assert len(hits) == 1, (needle, warnings)
