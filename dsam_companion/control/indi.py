@@ -41,15 +41,10 @@ from ..config.vehicle import VehicleParams
 from ..model import dynamics as dyn
 from ..model.kinematics import NQ, kinematics
 from ..model.operands import operand, vcat
+from ..model.state import NX, X_ETA_DOT, X_OMEGA, X_POS, X_QUAT, X_VEL
 
-# Row layout of an NMPC state (4-11): [p_b, v_b, q_b (wxyz), omega_b, eta, eta_dot].
-X_P = slice(0, 3)
-X_V = slice(3, 6)
-X_Q = slice(6, 10)
-X_W = slice(10, 13)
-X_ETA = slice(13, 15)
-X_ETA_DOT = slice(15, 17)
-NX = 17
+# Short names of the NMPC state's rows (4-11; the layout is :mod:`dsam_companion.model.state`'s).
+X_P, X_V, X_Q, X_W = X_POS, X_VEL, X_QUAT, X_OMEGA
 
 
 class _Buffered:

@@ -177,17 +177,9 @@ from ..config.vehicle import VehicleParams
 from ..estimation.lowpass import FilterBank, FilterGroup
 from ..estimation.wrench import WrenchEstimate
 from ..model.rotors import rotor_maps
+from ..model.state import NX, X_ETA, X_ETA_DOT, X_OMEGA, X_POS, X_QUAT, X_VEL, x_from_qv
 from .allocation import AllocationResult, NewtonAllocator
-from .indi import (
-    NX,
-    X_ETA,
-    X_ETA_DOT,
-    X_Q,
-    X_W,
-    EndEffectorOffsetBody,
-    VirtualInputs,
-    virtual_inputs_from_plan,
-)
+from .indi import EndEffectorOffsetBody, VirtualInputs, virtual_inputs_from_plan
 from .inner import InnerStep
 from .tilt import (
     TiltPrioritizedAttitude,
@@ -267,8 +259,7 @@ class ControlInput:
 
     def nmpc_state(self) -> np.ndarray:
         """x0 of the NMPC (4-11): [p_b, v_b, q_b, omega_b, eta, eta_dot] (17,)."""
-        q, v = self.q, self.v
-        return np.concatenate([q[0:3], v[0:3], q[3:7], v[3:6], q[7:9], v[6:8]])
+        return x_from_qv(self.q, self.v)
 
 
 @dataclass(slots=True)
@@ -503,9 +494,9 @@ class Scheme:
         if self.consistent_nmpc_state:
             d = self._dist_tilt
             if d.any():
-                x0[X_Q] = quat_mul(x0[X_Q], quat_from_rotvec(-d))
+                x0[X_QUAT] = quat_mul(x0[X_QUAT], quat_from_rotvec(-d))
             if self._position_arm_correction:
-                x0[13] += self._arm_shift
+                x0[X_ETA.start] += self._arm_shift
         return x0
 
     def _contact_indicator_now(self, ref: Any) -> float:
@@ -580,16 +571,16 @@ class Scheme:
         h = 0.5 * dt_s * dt_s
         vi = self._vi
         out = x.copy()
-        out[0:3] += dt_s * x[3:6]
+        out[X_POS] += dt_s * x[X_VEL]
         out[X_ETA] += dt_s * x[X_ETA_DOT]
         if self.name == "nmpc-ff-cindi":
-            out[0:3] += h * vi.v_dot_world
-            out[3:6] += dt_s * vi.v_dot_world
+            out[X_POS] += h * vi.v_dot_world
+            out[X_VEL] += dt_s * vi.v_dot_world
         if self.name == "nmpc-ff":
-            out[X_Q] = quat_mul(x[X_Q], quat_from_rotvec(dt_s * x[X_W]))
+            out[X_QUAT] = quat_mul(x[X_QUAT], quat_from_rotvec(dt_s * x[X_OMEGA]))
         else:
-            out[X_Q] = quat_mul(x[X_Q], quat_from_rotvec(dt_s * x[X_W] + h * vi.omega_dot_body))
-            out[X_W] += dt_s * vi.omega_dot_body
+            out[X_QUAT] = quat_mul(x[X_QUAT], quat_from_rotvec(dt_s * x[X_OMEGA] + h * vi.omega_dot_body))
+            out[X_OMEGA] += dt_s * vi.omega_dot_body
         return out
 
     def _solve_nmpc(self, t_s: float, inp: ControlInput, tick: int | None = None) -> None:
@@ -648,8 +639,8 @@ class Scheme:
         self._plan_tick = tick  # the tick whose state the plan starts from
         self._vi = virtual_inputs_from_plan(x, self.step_s)
         self._u0 = np.array(plan.u0, dtype=float)
-        self._q_ref = x[1, X_Q].copy()  # q_b^r, omega_b^r: the plan's second state (4-3-3)
-        self._w_ref = x[1, X_W].copy()
+        self._q_ref = x[1, X_QUAT].copy()  # q_b^r, omega_b^r: the plan's second state (4-3-3)
+        self._w_ref = x[1, X_OMEGA].copy()
         w2 = self._u0[0:4] * self._u0[0:4]
         self._thrust_plan = float(self._G1t_thrust @ w2)
         a, sl = self.inner.inputs, self._in_slices  # the plan's part of the inner step's inputs
