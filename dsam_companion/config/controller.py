@@ -9,6 +9,7 @@ acceleration of eq. 4-13.
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
@@ -16,6 +17,35 @@ from typing import ClassVar
 import numpy as np
 
 from .core import Frequency, ParamsBase, load_params, param_error, resolve_param_file, section, spec
+
+
+class SchemeKind(enum.StrEnum):
+    """The control schemes of thesis Chapter 4; the value is the scheme's name."""
+
+    NMPC_FF = "nmpc-ff"  # 4-1: the NMPC's first input, held between solves
+    NMPC_FF_INDI = "nmpc-ff-indi"  # 4-2: attitude INDI on the plan's angular acceleration
+    NMPC_FF_CINDI = "nmpc-ff-cindi"  # 4-3: position INDI -> tilt-prioritised attitude -> attitude INDI
+
+    @classmethod
+    def parse(cls, name: str) -> SchemeKind:
+        """The kind named ``name`` (ValueError for any other name)."""
+        try:
+            return cls(name)
+        except ValueError:
+            raise ValueError(f"unknown scheme {name!r}; choose one of {list(SCHEME_NAMES)}") from None
+
+    @property
+    def has_attitude_indi(self) -> bool:
+        """An attitude INDI and the allocation make the rotor speeds (else the NMPC's u0 does)."""
+        return self is not SchemeKind.NMPC_FF
+
+    @property
+    def has_position_indi(self) -> bool:
+        """A position INDI makes the thrust vector and, through the tilt layer, the attitude."""
+        return self is SchemeKind.NMPC_FF_CINDI
+
+
+SCHEME_NAMES: tuple[str, ...] = tuple(k.value for k in SchemeKind)
 
 
 @dataclass(frozen=True)
@@ -69,7 +99,7 @@ class NmpcParams(ParamsBase):
     )
     weights: NmpcWeights = section()
 
-    SCHEMES: ClassVar[tuple[str, ...]] = ("nmpc-ff", "nmpc-ff-indi", "nmpc-ff-cindi")
+    SCHEMES: ClassVar[tuple[str, ...]] = SCHEME_NAMES
 
     def check(self) -> None:
         names = self.disturbance_model_schemes

@@ -5,15 +5,122 @@ windows. One file per experiment of thesis Chapter 5; sweeps list values for dot
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import ClassVar
 
+from .controller import SCHEME_NAMES, ControllerParams, SchemeKind
 from .core import ParamsBase, load_params, param_error, resolve_param_file, section, spec
 
-SCHEMES = ("nmpc-ff", "nmpc-ff-indi", "nmpc-ff-cindi")
+SCHEMES = SCHEME_NAMES
 TRAJECTORY_KINDS = ("eight", "hover", "surface_writing", "blackboard_line", "fixed_end_effector")
 COUPLING = ("whole-body", "decoupled")
+JOINT_COMMANDS = ("planned_position", "pd_reference")
+SERVO_LEAD_S = 0.04
+"""Default servo lead: the joint goal is the plan's position this far ahead (plus one inner
+period). A Dynamixel-like position servo follows its goal about one position-loop time constant
+late (the SITL's: 1/25 s); fed the plan's current position it runs that much behind the plan, and
+the NMPC, whose arm model 4-13 knows nothing of that, replans around an arm that is always late."""
+
+
+@dataclass(frozen=True)
+class PlanSchedule:
+    """When an NMPC solve runs relative to the tick's command and from which tick its plan is
+    flown (:mod:`dsam_companion.control.schedule`).
+
+    ``after_command``: the NMPC tick's command comes from the plan in use and the solve runs in
+    ``Scheme.finish_tick`` (the real-time iteration's feedback / preparation split; the companion).
+    ``delay_ticks`` = d: the plan is flown from d ticks after the tick whose state it starts from;
+    d > 1 (needs ``after_command``) runs the solve in the background meanwhile.
+    ``wait_for_plan``: a background plan not done when due is waited for (deterministic); False
+    (the companion in real time): it is taken at the first tick that finds it done."""
+
+    after_command: bool = False
+    delay_ticks: int = 1
+    wait_for_plan: bool = True
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "after_command", bool(self.after_command))
+        object.__setattr__(self, "wait_for_plan", bool(self.wait_for_plan))
+        d = self.delay_ticks
+        if not (isinstance(d, int) and not isinstance(d, bool) and d >= 1):
+            raise ValueError(f"delay_ticks must be an integer >= 1, got {d!r}")
+        if d > 1 and not self.after_command:
+            raise ValueError("delay_ticks > 1 needs after_command=True")
+
+    def check(self, controller: ControllerParams) -> None:
+        """ValueError unless the plan is due within one NMPC period."""
+        n = controller.rates.inner_ticks_per_nmpc
+        if self.delay_ticks > n:
+            raise ValueError(f"delay_ticks must be an integer in [1, {n}], got {self.delay_ticks!r}")
+
+
+@dataclass(frozen=True)
+class SchemeVariant:
+    """Everything that selects a variant of a scheme (the thesis's ablations and this
+    implementation's documented departures, ``docs/thesis-deviations.md``), passed whole to
+    ``control.schemes.Scheme`` / ``build_scheme``. An experiment's ``[scheme]`` section gives one
+    (:meth:`SchemeOptions.variant`); the defaults are the tuned configuration.
+
+    * ``coupling``: "whole-body" (4-41, 4-50) or "decoupled" (4-48, 4-54) INDI, both layers.
+    * ``arm_correction`` (NMPC-FF-CINDI): correct the joint goal for the tilt the position INDI
+      adds; False is the ablation.
+    * ``joint_command``: the servo goal, "planned_position" (the plan's joint angle
+      ``servo_lead_s`` ahead) or "pd_reference" (the set point eta_r of the PD arm model 4-13).
+    * ``consistent_nmpc_state`` (NMPC-FF-CINDI): the NMPC plans for the vehicle without the
+      position INDI's disturbance tilt; False is the thesis as printed.
+    * ``disturbance_tilt_time_constant_s``, ``servo_time_constant_s``: first-order lags of that
+      tilt and of the part of the joint correction the servo has realised.
+    * ``disturbance_model``: the NMPC predicts with the estimated external wrench (offset-free
+      NMPC); None: as the controller's ``nmpc.disturbance_model_schemes`` lists.
+    * ``force_in_dynamics`` / ``force_in_cost``: the NMPC's contact-force ablations of 5-1-4
+      (used where ``build_scheme`` builds the NMPC).
+    * ``schedule``: :class:`PlanSchedule`."""
+
+    coupling: str = "whole-body"
+    arm_correction: bool = True
+    joint_command: str = "planned_position"
+    consistent_nmpc_state: bool = True
+    disturbance_tilt_time_constant_s: float = 0.05
+    servo_time_constant_s: float = 0.05
+    servo_lead_s: float = SERVO_LEAD_S
+    disturbance_model: bool | None = None
+    force_in_dynamics: bool = True
+    force_in_cost: bool = True
+    schedule: PlanSchedule = field(default_factory=PlanSchedule)
+
+    def __post_init__(self) -> None:
+        if self.coupling not in COUPLING:
+            raise ValueError(f"unknown coupling {self.coupling!r}; choose one of {list(COUPLING)}")
+        if self.joint_command not in JOINT_COMMANDS:
+            raise ValueError(
+                f"unknown joint_command {self.joint_command!r}; choose one of {list(JOINT_COMMANDS)}"
+            )
+        if not isinstance(self.schedule, PlanSchedule):
+            raise TypeError(f"schedule must be a PlanSchedule, got {type(self.schedule).__name__}")
+        for name in ("arm_correction", "consistent_nmpc_state", "force_in_dynamics", "force_in_cost"):
+            object.__setattr__(self, name, bool(getattr(self, name)))
+        for name in ("disturbance_tilt_time_constant_s", "servo_time_constant_s", "servo_lead_s"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+        if self.disturbance_model is not None:
+            object.__setattr__(self, "disturbance_model", bool(self.disturbance_model))
+
+    def check(self, controller: ControllerParams) -> None:
+        """ValueError unless the variant fits ``controller``'s NMPC horizon and rates."""
+        step_s, n = controller.nmpc.step_s, controller.nmpc.horizon_steps
+        if not 0.0 <= self.servo_lead_s < step_s * (n - 1):
+            raise ValueError(f"servo_lead_s must be in [0, {step_s} * (N - 1)), got {self.servo_lead_s}")
+        self.schedule.check(controller)
+
+    @property
+    def whole_body(self) -> bool:
+        return self.coupling == "whole-body"
+
+    def uses_disturbance_model(self, kind: SchemeKind, controller: ControllerParams) -> bool:
+        """``disturbance_model``, or where it is None whether the controller lists ``kind``."""
+        if self.disturbance_model is None:
+            return kind.value in controller.nmpc.disturbance_model_schemes
+        return self.disturbance_model
 
 
 @dataclass(frozen=True)
@@ -46,6 +153,18 @@ class SchemeOptions(ParamsBase):
         choices=("planned_position", "pd_reference"),
         doc="servo goal: the plan's position or 4-13's eta_r",
     )
+
+    def variant(self) -> SchemeVariant:
+        """These options as the scheme takes them (the rest of :class:`SchemeVariant` at its
+        defaults)."""
+        return SchemeVariant(
+            coupling=self.coupling,
+            arm_correction=self.arm_correction,
+            joint_command=self.joint_command,
+            consistent_nmpc_state=self.consistent_nmpc_state,
+            force_in_dynamics=self.force_in_dynamics,
+            force_in_cost=self.force_in_cost,
+        )
 
 
 @dataclass(frozen=True)

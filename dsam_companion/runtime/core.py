@@ -35,7 +35,7 @@ from ..config.campaign import FailsafeParams, MissionParams, load_campaign
 from ..config.controller import ControllerParams
 from ..config.estimation import EstimationParams
 from ..config.vehicle import VehicleParams
-from ..control.schemes import ControlInput, Scheme, build_scheme
+from ..control.schemes import ControlInput, PlanSchedule, Scheme, SchemeVariant, build_scheme
 from ..estimation.ekf import ErrorStateEkf, MocapUpdate
 from ..model import DSAMModel
 from ..reference import ReferenceTable, min_jerk
@@ -267,10 +267,12 @@ class CompanionCore:
             vehicle,
             controller,
             self.mission,
-            coupling=opt.coupling,
-            nmpc_after_command=opt.nmpc_after_command,
-            nmpc_plan_delay_ticks=opt.nmpc_plan_delay_ticks,
-            nmpc_wait_for_plan=opt.nmpc_wait_for_plan,
+            SchemeVariant(
+                coupling=opt.coupling,
+                schedule=PlanSchedule(
+                    opt.nmpc_after_command, opt.nmpc_plan_delay_ticks, opt.nmpc_wait_for_plan
+                ),
+            ),
             **opt.nmpc_kwargs,
         )
         self._cos_crash = math.cos(math.radians(fs.crash_tilt_deg))

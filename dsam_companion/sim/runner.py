@@ -31,7 +31,7 @@ from ..config.experiment import ExperimentParams
 from ..config.sitl import SitlParams, load_sitl
 from ..config.vehicle import VehicleParams, load_vehicle
 from ..control.nmpc import NmpcReference, StageTable
-from ..control.schemes import ControlInput, Scheme, build_scheme
+from ..control.schemes import ControlInput, Scheme, SchemeVariant, build_scheme
 from ..reference import ReferenceTable, build_reference, trajectories
 from .metrics import DIVERGENCE_EE_ERROR_M, compute_metrics, is_diverged_state, jsonable
 from .record import FlightRecord
@@ -166,15 +166,18 @@ def run_closed_loop(
     from sitl.plant import Plant  # the SITL stands beside the stack
 
     provider = ReferenceProvider(reference, controller.nmpc.horizon_steps, controller.nmpc.step_s)
+    options = dict(scheme_kwargs or {})  # SchemeVariant fields, and optionally "nmpc"
+    nmpc = options.pop("nmpc", None)
+    variant = SchemeVariant(
+        coupling=coupling, force_in_dynamics=force_in_dynamics, force_in_cost=force_in_cost, **options
+    )
     scheme = build_scheme(
         scheme_name,
         vehicle,
         controller,
         provider,
-        coupling=coupling,
-        force_in_dynamics=force_in_dynamics,
-        force_in_cost=force_in_cost,
-        **(scheme_kwargs or {}),
+        variant,
+        nmpc=nmpc,
         **{"deadline_s": math.inf, **(nmpc_kwargs or {})},
     )
     plant = Plant(vehicle, sitl, seed=seed, sample_sensors=False)  # the true state is fed back

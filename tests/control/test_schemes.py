@@ -15,7 +15,16 @@ import pytest
 
 from dsam_companion.config.core import ParameterError, vary
 from dsam_companion.control.indi import X_ETA_DOT, X_V, X_W
-from dsam_companion.control.schemes import COUPLINGS, SCHEME_NAMES, Command, ControlInput, Scheme
+from dsam_companion.control.schemes import (
+    COUPLINGS,
+    SCHEME_NAMES,
+    SERVO_LEAD_S,
+    Command,
+    ControlInput,
+    PlanSchedule,
+    Scheme,
+    SchemeVariant,
+)
 from dsam_companion.control.tilt import eta1_correction
 from dsam_companion.model.model import DSAMModel
 from dsam_companion.model.so3 import quat_to_rot_np
@@ -106,6 +115,7 @@ def make(
     acc=None,
     ref_log=None,
     joint_command="pd_reference",
+    servo_lead_s=0.0,
 ):
     nmpc = StandInNmpc(np.r_[w_hover, ETA], acc)
 
@@ -115,7 +125,14 @@ def make(
         return Ref(x_ref=np.zeros(17))
 
     scheme = Scheme(
-        name, vehicle, controller, nmpc, reference, coupling=coupling, joint_command=joint_command
+        name,
+        vehicle,
+        controller,
+        nmpc,
+        reference,
+        coupling=coupling,
+        joint_command=joint_command,
+        servo_lead_s=servo_lead_s,
     )
     return scheme, nmpc
 
@@ -204,6 +221,23 @@ def test_planned_position_servo_goal_follows_the_plan(name, vehicle, controller,
         else:
             np.testing.assert_allclose(c.joint_positions_rad, expected, atol=1e-12)
         assert abs(c.joint_positions_rad[1] - 0.9) > 0.5
+
+
+def test_servo_lead_moves_the_servo_goal_along_the_plan(vehicle, controller, w_hover):
+    """servo_lead_s: the goal is the plan's joint angle one inner period plus the lead ahead (the
+    default variant's lead, SERVO_LEAD_S = 40 ms, is 0.8 of a 50 ms plan step)."""
+    assert SchemeVariant().servo_lead_s == SERVO_LEAD_S == 0.04
+    scheme, nmpc = make(
+        "nmpc-ff", vehicle, controller, w_hover, joint_command="planned_position", servo_lead_s=SERVO_LEAD_S
+    )
+    inp = hover_input(vehicle, w_hover)
+    x_plan = np.tile(inp.nmpc_state(), (21, 1))
+    step = np.array([0.05, -0.02])
+    x_plan[:, 13:15] += np.arange(21)[:, None] * step
+    nmpc.script[0] = {"x_traj": x_plan}
+    for i, c in enumerate(run(scheme, inp, 5)):  # the first plan's ticks
+        a = (i + 1) / 25.0 + 0.8
+        np.testing.assert_allclose(c.joint_positions_rad, x_plan[0, 13:15] + a * step, atol=1e-12)
 
 
 def test_indi_follows_the_plans_angular_acceleration(vehicle, controller, w_hover):
@@ -375,7 +409,7 @@ def test_nmpc_after_command_defers_the_solve_past_the_tick(name, vehicle, contro
         x_up[:, X_V][:, 2] += np.arange(21) * 0.05 * 1.0  # climbs at 1 m/s^2
         nmpc.script = {1: {"u0": u_b, "x_traj": x_up}}  # the second plan: more rotor speed, climb
         scheme = Scheme(
-            name, vehicle, controller, nmpc, lambda t: Ref(x_ref=np.zeros(17)), nmpc_after_command=True
+            name, vehicle, controller, nmpc, lambda t: Ref(x_ref=np.zeros(17)), schedule=PlanSchedule(True)
         )
         cmds, n_calls = [], []
         for i in range(8):
@@ -422,7 +456,7 @@ def test_plan_delay_flies_the_plan_later_from_a_predicted_state(name, vehicle, c
         return Ref(x_ref=np.zeros(17))
 
     scheme = Scheme(
-        name, vehicle, controller, nmpc, reference, nmpc_after_command=True, nmpc_plan_delay_ticks=2
+        name, vehicle, controller, nmpc, reference, schedule=PlanSchedule(after_command=True, delay_ticks=2)
     )
     cmds = []
     for i in range(9):
@@ -454,10 +488,15 @@ def test_plan_delay_flies_the_plan_later_from_a_predicted_state(name, vehicle, c
         np.testing.assert_allclose(cmds[7].rotor_speeds_rad_s, w_hover * 1.02)
 
 
-def deferred_scheme(name, vehicle, controller, nmpc, **options):
+def deferred_scheme(name, vehicle, controller, nmpc, **schedule):
     """A scheme whose NMPC solves after the command (as the companion's), on a still reference."""
     return Scheme(
-        name, vehicle, controller, nmpc, lambda t: Ref(x_ref=np.zeros(17)), nmpc_after_command=True, **options
+        name,
+        vehicle,
+        controller,
+        nmpc,
+        lambda t: Ref(x_ref=np.zeros(17)),
+        schedule=PlanSchedule(after_command=True, **schedule),
     )
 
 
@@ -467,7 +506,7 @@ def test_skipped_frames_keep_the_nmpc_on_the_frame_clock(delay, vehicle, control
     NMPC period of the frame clock (frames 0, 7, 10, 15), and plan ages count frames."""
     inp = hover_input(vehicle, w_hover)
     nmpc = StandInNmpc(np.r_[w_hover, ETA])
-    scheme = deferred_scheme("nmpc-ff-cindi", vehicle, controller, nmpc, nmpc_plan_delay_ticks=delay)
+    scheme = deferred_scheme("nmpc-ff-cindi", vehicle, controller, nmpc, delay_ticks=delay)
     frames = [f for f in range(17) if f not in (5, 6, 12)]
     solved, ages = [], {}
     for f in frames:
@@ -515,9 +554,7 @@ def test_a_late_background_step_is_waited_for_or_flown_when_done(wait, vehicle, 
     nmpc = SlowJobNmpc(np.r_[w_hover, ETA])
     nmpc.waited = False
     nmpc.script = {1: {"u0": np.r_[w_hover * 1.02, ETA]}}
-    scheme = deferred_scheme(
-        "nmpc-ff", vehicle, controller, nmpc, nmpc_plan_delay_ticks=2, nmpc_wait_for_plan=wait
-    )
+    scheme = deferred_scheme("nmpc-ff", vehicle, controller, nmpc, delay_ticks=2, wait_for_plan=wait)
     rotors = {}
     for f in range(10):
         if f == 9:
@@ -537,12 +574,10 @@ def test_plan_delay_is_validated(vehicle, controller, w_hover):
     nmpc = StandInNmpc(np.r_[w_hover, ETA])
     ref = lambda t: Ref(x_ref=np.zeros(17))  # noqa: E731
     for bad in (0, 6, 1.5):
-        with pytest.raises(ValueError, match="nmpc_plan_delay_ticks"):
-            Scheme(
-                "nmpc-ff", vehicle, controller, nmpc, ref, nmpc_after_command=True, nmpc_plan_delay_ticks=bad
-            )
-    with pytest.raises(ValueError, match="needs nmpc_after_command"):
-        Scheme("nmpc-ff", vehicle, controller, nmpc, ref, nmpc_plan_delay_ticks=2)
+        with pytest.raises(ValueError, match="delay_ticks must be an integer"):
+            Scheme("nmpc-ff", vehicle, controller, nmpc, ref, schedule=PlanSchedule(True, bad))
+    with pytest.raises(ValueError, match="needs after_command"):
+        Scheme("nmpc-ff", vehicle, controller, nmpc, ref, schedule=PlanSchedule(delay_ticks=2))
 
 
 def test_rotor_speeds_are_held_back_by_the_synchronisation_delay(vehicle, controller, w_hover):
