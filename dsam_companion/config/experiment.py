@@ -150,7 +150,7 @@ class SchemeOptions(ParamsBase):
     consistent_nmpc_state: bool = spec("bool", doc="CINDI: NMPC re-solved without the position INDI's tilt")
     joint_command: str = spec(
         "str",
-        choices=("planned_position", "pd_reference"),
+        choices=JOINT_COMMANDS,
         doc="servo goal: the plan's position or 4-13's eta_r",
     )
 

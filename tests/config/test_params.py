@@ -303,3 +303,75 @@ def test_in_memory_variation_is_validated_the_same_way():
 def test_unknown_parameter_set_name_lists_the_available_ones():
     with pytest.raises(ParameterError, match="available: .*sim_nominal"):
         load_vehicle("no_such_vehicle")
+
+
+# ------------------------------------------------------------------------------------------------
+# the scheme's kind and variant
+# ------------------------------------------------------------------------------------------------
+def test_scheme_kind_is_parsed_once_from_the_name_and_says_which_loops_it_has():
+    from dsam_companion.config.controller import SCHEME_NAMES, NmpcParams, SchemeKind
+
+    assert SCHEME_NAMES == ("nmpc-ff", "nmpc-ff-indi", "nmpc-ff-cindi") == NmpcParams.SCHEMES
+    loops = {k.value: (k.has_attitude_indi, k.has_position_indi) for k in SchemeKind}
+    assert loops == {"nmpc-ff": (False, False), "nmpc-ff-indi": (True, False), "nmpc-ff-cindi": (True, True)}
+    assert SchemeKind.parse("nmpc-ff-cindi") is SchemeKind.NMPC_FF_CINDI
+    assert SchemeKind.parse(SchemeKind.NMPC_FF) is SchemeKind.NMPC_FF
+    assert SchemeKind.NMPC_FF_INDI == "nmpc-ff-indi" and f"{SchemeKind.NMPC_FF_INDI}" == "nmpc-ff-indi"
+    with pytest.raises(ValueError, match="unknown scheme 'nmpc-indi'"):
+        SchemeKind.parse("nmpc-indi")
+
+
+def test_scheme_variant_is_validated_and_frozen():
+    from dsam_companion.config.experiment import PlanSchedule, SchemeVariant
+
+    v = SchemeVariant()
+    assert (v.coupling, v.joint_command, v.servo_lead_s, v.disturbance_model) == (
+        "whole-body",
+        "planned_position",
+        0.04,
+        None,
+    )
+    assert v.schedule == PlanSchedule(after_command=False, delay_ticks=1, wait_for_plan=True)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        v.coupling = "decoupled"
+    with pytest.raises(ValueError, match="unknown coupling"):
+        SchemeVariant(coupling="partial")
+    with pytest.raises(ValueError, match="unknown joint_command"):
+        SchemeVariant(joint_command="torque")
+    with pytest.raises(TypeError, match="PlanSchedule"):
+        SchemeVariant(schedule={"after_command": True})
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="delay_ticks must be an integer"):
+            PlanSchedule(after_command=True, delay_ticks=bad)
+    with pytest.raises(ValueError, match="needs after_command"):
+        PlanSchedule(delay_ticks=2)
+    assert SchemeVariant(arm_correction=0, servo_lead_s=0).arm_correction is False
+
+
+def test_scheme_variant_is_checked_against_the_controller():
+    from dsam_companion.config.controller import SchemeKind
+    from dsam_companion.config.experiment import PlanSchedule, SchemeVariant
+
+    c = load_controller("sim")
+    SchemeVariant().check(c)
+    SchemeVariant(schedule=PlanSchedule(True, c.rates.inner_ticks_per_nmpc)).check(c)
+    with pytest.raises(ValueError, match="delay_ticks must be an integer in"):
+        SchemeVariant(schedule=PlanSchedule(True, c.rates.inner_ticks_per_nmpc + 1)).check(c)
+    with pytest.raises(ValueError, match="servo_lead_s"):
+        SchemeVariant(servo_lead_s=c.nmpc.step_s * (c.nmpc.horizon_steps - 1)).check(c)
+    for kind in SchemeKind:
+        listed = kind.value in c.nmpc.disturbance_model_schemes
+        assert SchemeVariant().uses_disturbance_model(kind, c) is listed
+        assert SchemeVariant(disturbance_model=not listed).uses_disturbance_model(kind, c) is not listed
+
+
+def test_an_experiments_scheme_section_gives_the_variant():
+    from dsam_companion.config.experiment import SchemeVariant, load_experiment
+
+    for name in ("eight_disturbed", "ablation_arm_correction", "ablation_coupling"):
+        opts = load_experiment(name).scheme
+        v = opts.variant()
+        assert isinstance(v, SchemeVariant)
+        for field in ("coupling", "arm_correction", "joint_command", "consistent_nmpc_state"):
+            assert getattr(v, field) == getattr(opts, field)
+        assert (v.force_in_dynamics, v.force_in_cost) == (opts.force_in_dynamics, opts.force_in_cost)

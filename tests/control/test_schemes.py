@@ -23,6 +23,7 @@ from dsam_companion.control.schemes import (
     ControlInput,
     PlanSchedule,
     Scheme,
+    SchemeKind,
     SchemeVariant,
 )
 from dsam_companion.control.tilt import eta1_correction
@@ -701,3 +702,20 @@ def test_disturbance_model_needs_a_reference_that_can_carry_it(vehicle, controll
     )
     with pytest.raises(TypeError, match="F_dist"):
         scheme.tick(0.0, hover_input(vehicle, w_hover))
+
+
+def test_the_variant_is_passed_whole_and_the_kind_parsed_once(vehicle, controller, w_hover):
+    v = SchemeVariant(coupling="decoupled", joint_command="pd_reference", schedule=PlanSchedule(True, 2))
+    nmpc = StandInNmpc(np.r_[w_hover, ETA])
+    scheme = Scheme("nmpc-ff-cindi", vehicle, controller, nmpc, lambda t: Ref(np.zeros(17)), v)
+    assert scheme.variant is v and scheme.kind is SchemeKind.NMPC_FF_CINDI and scheme.name == "nmpc-ff-cindi"
+    assert (scheme.coupling, scheme.joint_command) == ("decoupled", "pd_reference")
+    assert scheme.nmpc_after_command and scheme.nmpc_plan_delay_ticks == 2 and scheme.nmpc_wait_for_plan
+    c = scheme.inner.constants
+    assert c is scheme.inner_constants and c.kind is scheme.kind and not c.whole_body
+    assert not c.position_arm_correction  # the PD set point gets 4-62 as printed
+    changed = Scheme(
+        "nmpc-ff", vehicle, controller, nmpc, lambda t: Ref(np.zeros(17)), v, coupling="whole-body"
+    )
+    assert changed.variant == dataclasses.replace(v, coupling="whole-body") and v.coupling == "decoupled"
+    assert not changed.consistent_nmpc_state  # only CINDI has a disturbance tilt to take out
