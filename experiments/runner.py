@@ -31,7 +31,7 @@ from dsam_companion.config.experiment import ExperimentParams
 from dsam_companion.config.sitl import SitlParams, load_sitl
 from dsam_companion.config.vehicle import VehicleParams, load_vehicle
 from dsam_companion.control.nmpc import NmpcReference, StageTable
-from dsam_companion.control.schemes import ControlInput, Scheme, build_scheme
+from dsam_companion.control.schemes import ControlInput, Scheme, SchemeVariant, build_scheme
 from dsam_companion.model.so3 import quat_to_rot_np
 from dsam_companion.model.state import qv_from_x
 from dsam_companion.reference import ReferenceTable, build_reference, trajectories
@@ -169,15 +169,18 @@ def run_closed_loop(
     whether the run diverged (then stopped early) and the scheme. The NMPC's wall-clock deadline
     is off (``deadline_s = inf``) so that results do not depend on the machine's load."""
     provider = ReferenceProvider(reference, controller.nmpc.horizon_steps, controller.nmpc.step_s)
+    options = dict(scheme_kwargs or {})  # SchemeVariant fields, and optionally "nmpc"
+    nmpc = options.pop("nmpc", None)
+    variant = SchemeVariant(
+        coupling=coupling, force_in_dynamics=force_in_dynamics, force_in_cost=force_in_cost, **options
+    )
     scheme = build_scheme(
         scheme_name,
         vehicle,
         controller,
         provider,
-        coupling=coupling,
-        force_in_dynamics=force_in_dynamics,
-        force_in_cost=force_in_cost,
-        **(scheme_kwargs or {}),
+        variant,
+        nmpc=nmpc,
         **{"deadline_s": math.inf, **(nmpc_kwargs or {})},
     )
     plant = Plant(vehicle, sitl, seed=seed, sample_sensors=False)  # the true state is fed back
