@@ -73,9 +73,7 @@ def differences(committed: Path, fresh: Path) -> list[str]:
     out = [f"missing in committed: {p}" for p in sorted(b - a)]
     out += [f"not generated: {p}" for p in sorted(a - b)]
     out += [
-        f"differs: {p}"
-        for p in sorted(a & b)
-        if not filecmp.cmp(committed / p, fresh / p, shallow=False)
+        f"differs: {p}" for p in sorted(a & b) if not filecmp.cmp(committed / p, fresh / p, shallow=False)
     ]
     return out
 

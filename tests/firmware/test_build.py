@@ -42,7 +42,9 @@ def test_a_warning_fails_the_build(tmp_path):
     bad.write_text('#include "fc_core.h"\nint main(void) { int unused; return 0; }\n')
     from .conftest import CFLAGS, INCLUDES
 
-    r = subprocess.run(["gcc", *CFLAGS, *INCLUDES, str(bad), "-o", str(tmp_path / "bad")], capture_output=True)
+    r = subprocess.run(
+        ["gcc", *CFLAGS, *INCLUDES, str(bad), "-o", str(tmp_path / "bad")], capture_output=True
+    )
     assert r.returncode != 0 and b"unused" in r.stderr
 
 
