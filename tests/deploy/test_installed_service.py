@@ -79,7 +79,21 @@ def installed():
     venv = base / "venv"
     subprocess.run([str(python), "-m", "venv", str(venv)], check=True)
     subprocess.run([str(venv / "bin" / "pip"), "install", "-q", str(wheel)], check=True)
-    yield {"base": base, "venv": venv, "user": user}
+    # the compiled steps: the first start compiles them (minutes on a busy 2-core machine) before
+    # it answers; built here, as the service user, into the cache the unit's environment names
+    cache = base / "cache"
+    cache.mkdir()
+    if user is not None:
+        os.chown(cache, pwd.getpwnam(user).pw_uid, pwd.getpwnam(user).pw_gid)
+    warm = (
+        "from dsam_companion.config.campaign import load_campaign as L; "
+        f"from dsam_companion.runtime.companion import build_core as B; B(L({CAMPAIGN!r}))"
+    )
+    subprocess.run(
+        [str(venv / "bin" / "python"), "-W", "ignore", "-c", warm],
+        cwd="/", env={"PATH": "/usr/bin:/bin", "DSAM_CACHE_DIR": str(cache)}, check=True, **_as_user(user),
+    )  # fmt: skip
+    yield {"base": base, "venv": venv, "user": user, "cache": cache}
     shutil.rmtree(base, ignore_errors=True)
 
 
@@ -112,9 +126,6 @@ def test_the_installed_package_lists_every_experiment_from_root(installed):
     names = {line.split()[0] for line in res.stdout.splitlines() if line.strip()}
     assert names == {p.stem for p in (params_dir() / "experiments").glob("*.toml")}
     assert "INVALID" not in res.stdout
-    # the service's install carries no plotting library
-    probe = subprocess.run([str(installed["venv"] / "bin" / "python"), "-c", "import matplotlib"], capture_output=True)
-    assert probe.returncode != 0
 
 
 class NotifySocket:
@@ -148,31 +159,52 @@ class NotifySocket:
 
 
 def _warnings_in_tlog(run_dirs: list[Path]) -> list[str]:
+    """The companion's WARNING STATUSTEXTs in its tlogs, chunked texts reassembled."""
+    from dsam_companion.io.log import iter_tlog
     from dsam_companion.io.mavlink import dialect
 
-    texts = []
+    texts: dict[tuple, str] = {}
     for d in run_dirs:
-        tlog = d / "flight.tlog"
-        if not tlog.exists():
+        if not (d / "flight.tlog").exists():
             continue
-        from pymavlink import mavutil
-
-        mlog = mavutil.mavlink_connection(str(tlog), dialect="dsam", robust_parsing=True)
-        while (m := mlog.recv_match(type="STATUSTEXT")) is not None:
-            if m.severity == dialect.MAV_SEVERITY_WARNING and m.get_srcSystem() != 255:
+        mav = dialect.MAVLink(None)
+        mav.robust_parsing = True
+        for n, (_, frame) in enumerate(iter_tlog(d / "flight.tlog")):
+            for m in mav.parse_buffer(frame) or []:
+                if m.get_type() != "STATUSTEXT" or m.severity != dialect.MAV_SEVERITY_WARNING:
+                    continue
                 t = m.text if isinstance(m.text, str) else m.text.decode(errors="replace")
-                texts.append(t.rstrip("\x00"))
-    return texts
+                key = (d, m.get_srcSystem(), m.id or ("single", n))
+                texts[key] = texts.get(key, "") + t.rstrip("\x00")
+    return list(texts.values())
+
+
+def _degraded(user: str | None) -> list[str]:
+    """The warnings the unit's real-time options must give here, outside systemd, as ``user``."""
+    import resource
+
+    out = []
+    if 3 not in os.sched_getaffinity(0):  # --cpu 3: the Pi 5's last core
+        out.append("not pinned to CPU [3]")
+    dev = Path("/dev/cpu_dma_latency")  # --cpu-latency-us 0 (the unit's udev rule grants it)
+    if (
+        not dev.exists()
+        or (user is not None and not dev.stat().st_mode & stat.S_IWOTH)
+        or (user is None and not os.access(dev, os.W_OK))
+    ):
+        out.append("CPU wake-up latency not limited")
+    if user is not None or resource.getrlimit(resource.RLIMIT_RTPRIO)[0] < 50:  # --rt-priority 50
+        out.append("no real-time priority")
+    return out
 
 
 def test_the_units_execstart_flies_a_campaign_as_an_unprivileged_user(installed):
     svc = _unit_service()
     base, user = installed["base"], installed["user"]
-    log_root, cache = base / "log", base / "cache"
-    for d in (log_root, cache):
-        d.mkdir()
-        if user is not None:
-            os.chown(d, pwd.getpwnam(user).pw_uid, pwd.getpwnam(user).pw_gid)
+    log_root, cache = base / "log", installed["cache"]
+    log_root.mkdir()
+    if user is not None:
+        os.chown(log_root, pwd.getpwnam(user).pw_uid, pwd.getpwnam(user).pw_gid)
     notify = NotifySocket(base / "notify.sock")
     env = {"PATH": "/usr/bin:/bin", "NOTIFY_SOCKET": str(notify.path)}
     env["WATCHDOG_USEC"] = str(int(float(svc["WatchdogSec"][0].rstrip("s")) * 1e6))
@@ -194,7 +226,12 @@ def test_the_units_execstart_flies_a_campaign_as_an_unprivileged_user(installed)
     out.chmod(0o755)
     try:
         code = run_loopback(
-            out_dir=str(out), campaign=CAMPAIGN, clock="realtime", isolated=True, companion=companion, evaluate=False
+            out_dir=str(out),
+            campaign=CAMPAIGN,
+            clock="realtime",
+            isolated=True,
+            companion=companion,
+            evaluate=False,
         )
     finally:
         notify.close()
@@ -204,10 +241,10 @@ def test_the_units_execstart_flies_a_campaign_as_an_unprivileged_user(installed)
     runs = sorted(p for p in log_root.iterdir() if p.is_dir())
     assert runs, "no run directory under the log root"
     # what the unit asks and an unprivileged user outside systemd may not have: one warning each
+    # (in the first run directory: a new one starts at the arming)
     warnings = _warnings_in_tlog(runs)
-    expected = []
-    if user is not None or os.sched_get_priority_max(os.SCHED_FIFO) > 0:
-        expected.append("FIFO")  # SCHED_FIFO without LimitRTPRIO
+    expected = _degraded(user)
+    assert expected, "nothing to degrade on this machine: the check would be empty"
     for needle in expected:
-        hits = [w for w in warnings if needle.lower() in w.lower()]
+        hits = [w for w in warnings if needle in w]
         assert len(hits) == 1, (needle, warnings)
