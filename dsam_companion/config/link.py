@@ -36,6 +36,90 @@ from .core import ParameterError, ParamsBase, load_params, param_error, resolve_
 SERIAL_BAUDS = (57600, 115200, 230400, 460800, 500000, 921600, 1000000, 1500000, 2000000)
 SIGNING_KEY_LEN = 32
 
+# The HEARTBEAT enum names identity.mav_type / identity.autopilot may name: every MAV_TYPE_* and
+# MAV_AUTOPILOT_* constant of the DSAM dialect (io/dialect; tests/io/test_io_layout.py checks
+# that these lists match it). Written out here so that config does not import the io layer.
+MAV_TYPE_NAMES = frozenset(
+    {
+        "MAV_TYPE_ADSB",
+        "MAV_TYPE_AIRSHIP",
+        "MAV_TYPE_ANTENNA_TRACKER",
+        "MAV_TYPE_BATTERY",
+        "MAV_TYPE_CAMERA",
+        "MAV_TYPE_CHARGING_STATION",
+        "MAV_TYPE_COAXIAL",
+        "MAV_TYPE_DECAROTOR",
+        "MAV_TYPE_DODECAROTOR",
+        "MAV_TYPE_ENUM_END",
+        "MAV_TYPE_FIXED_WING",
+        "MAV_TYPE_FLAPPING_WING",
+        "MAV_TYPE_FLARM",
+        "MAV_TYPE_FREE_BALLOON",
+        "MAV_TYPE_GCS",
+        "MAV_TYPE_GENERIC",
+        "MAV_TYPE_GENERIC_MULTIROTOR",
+        "MAV_TYPE_GIMBAL",
+        "MAV_TYPE_GPS",
+        "MAV_TYPE_GRIPPER",
+        "MAV_TYPE_GROUND_QUADRUPED",
+        "MAV_TYPE_GROUND_ROVER",
+        "MAV_TYPE_HELICOPTER",
+        "MAV_TYPE_HEXAROTOR",
+        "MAV_TYPE_ILLUMINATOR",
+        "MAV_TYPE_IMU",
+        "MAV_TYPE_KITE",
+        "MAV_TYPE_LOG",
+        "MAV_TYPE_OCTOROTOR",
+        "MAV_TYPE_ODID",
+        "MAV_TYPE_ONBOARD_CONTROLLER",
+        "MAV_TYPE_OSD",
+        "MAV_TYPE_PARACHUTE",
+        "MAV_TYPE_PARAFOIL",
+        "MAV_TYPE_QUADROTOR",
+        "MAV_TYPE_ROCKET",
+        "MAV_TYPE_SERVO",
+        "MAV_TYPE_SPACECRAFT_ORBITER",
+        "MAV_TYPE_SUBMARINE",
+        "MAV_TYPE_SURFACE_BOAT",
+        "MAV_TYPE_TRICOPTER",
+        "MAV_TYPE_VTOL_DUOROTOR",
+        "MAV_TYPE_VTOL_GYRODYNE",
+        "MAV_TYPE_VTOL_QUADROTOR",
+        "MAV_TYPE_VTOL_RESERVED2",
+        "MAV_TYPE_VTOL_RESERVED3",
+        "MAV_TYPE_VTOL_RESERVED4",
+        "MAV_TYPE_VTOL_RESERVED5",
+        "MAV_TYPE_VTOL_TILTROTOR",
+        "MAV_TYPE_WINCH",
+    }
+)
+MAV_AUTOPILOT_NAMES = frozenset(
+    {
+        "MAV_AUTOPILOT_AEROB",
+        "MAV_AUTOPILOT_AIRRAILS",
+        "MAV_AUTOPILOT_ARDUPILOTMEGA",
+        "MAV_AUTOPILOT_ARMAZILA",
+        "MAV_AUTOPILOT_ASLUAV",
+        "MAV_AUTOPILOT_AUTOQUAD",
+        "MAV_AUTOPILOT_ENUM_END",
+        "MAV_AUTOPILOT_FP",
+        "MAV_AUTOPILOT_GENERIC",
+        "MAV_AUTOPILOT_GENERIC_MISSION_FULL",
+        "MAV_AUTOPILOT_GENERIC_WAYPOINTS_AND_SIMPLE_NAVIGATION_ONLY",
+        "MAV_AUTOPILOT_GENERIC_WAYPOINTS_ONLY",
+        "MAV_AUTOPILOT_INVALID",
+        "MAV_AUTOPILOT_OPENPILOT",
+        "MAV_AUTOPILOT_PPZ",
+        "MAV_AUTOPILOT_PX4",
+        "MAV_AUTOPILOT_REFLEX",
+        "MAV_AUTOPILOT_RESERVED",
+        "MAV_AUTOPILOT_SLUGS",
+        "MAV_AUTOPILOT_SMACCMPILOT",
+        "MAV_AUTOPILOT_SMARTAP",
+        "MAV_AUTOPILOT_UDB",
+    }
+)
+
 
 def _check_host_port(key: str, value: str, allow_empty: bool) -> None:
     if value == "" and allow_empty:
@@ -56,11 +140,12 @@ class IdentityParams(ParamsBase):
     autopilot: str = spec("str", doc="HEARTBEAT autopilot, a MAV_AUTOPILOT enum name")
 
     def check(self) -> None:
-        from ..io.dialect.generated import dsam
-
-        for name, prefix in (("mav_type", "MAV_TYPE_"), ("autopilot", "MAV_AUTOPILOT_")):
+        for name, prefix, known in (
+            ("mav_type", "MAV_TYPE_", MAV_TYPE_NAMES),
+            ("autopilot", "MAV_AUTOPILOT_", MAV_AUTOPILOT_NAMES),
+        ):
             v = getattr(self, name)
-            if not v.startswith(prefix) or not isinstance(getattr(dsam, v, None), int):
+            if v not in known:
                 raise param_error(
                     self.key(name), f"must be a {prefix[:-1]} enum name (e.g. {prefix}GENERIC), got {v!r}"
                 )
