@@ -307,7 +307,7 @@ def test_sigkill_after_the_writes_stopped_loses_nothing(tmp_path: Path) -> None:
 def test_the_writer_never_waits_for_a_slow_fsync(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """A control loop writing its log must not block while the flusher thread fsyncs a slow disk:
     a stale buffer is left for the flusher when the file is busy, and nothing is lost."""
-    import dsam_companion.io.log as log_mod
+    import dsam_companion.io.log.writer as log_mod
 
     real_fsync = log_mod.os.fsync
     fsync_s = 1.0
@@ -404,7 +404,7 @@ def test_a_full_disk_stops_the_log_once_and_never_the_writer(
     disk = tmp_path / "disk"
     with _tmpfs(disk, "256k") as mounted:
         if not mounted:  # no mount here: the same failure, raised by os.write past 256 KiB
-            import dsam_companion.io.log as log_mod
+            import dsam_companion.io.log.writer as log_mod
 
             real_write, written = os.write, [0]
 
@@ -481,7 +481,7 @@ def test_failing_writes_and_fsyncs_stop_the_log_the_flusher_survives(
 ) -> None:
     """EIO from the flusher's write and from its fsync: the log stops with the cause, the
     flusher closes every file and ends without an exception, the writer never sees it."""
-    import dsam_companion.io.log as log_mod
+    import dsam_companion.io.log.writer as log_mod
 
     hook_calls = []
     monkeypatch.setattr(threading, "excepthook", lambda args: hook_calls.append(args))
@@ -525,7 +525,7 @@ def test_a_read_only_log_directory_stops_the_log_at_start(
     disk = tmp_path / "ro"
     with _tmpfs(disk, "64k", "ro") as mounted:
         if not mounted:  # no mount here: the same failure, raised by os.open
-            import dsam_companion.io.log as log_mod
+            import dsam_companion.io.log.writer as log_mod
 
             def ro_open(*a: Any, **k: Any) -> int:
                 raise OSError(errno.EROFS, os.strerror(errno.EROFS))
