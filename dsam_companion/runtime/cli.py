@@ -21,56 +21,27 @@ from pathlib import Path
 
 from ..config.core import ParameterError
 
-OPERATOR = ("arm", "disarm", "takeoff", "start", "land", "abort")
+OPERATOR = ("arm", "disarm", "takeoff", "start", "land", "abort")  # gcs.OPERATOR_COMMANDS
 
 
 def _command_long(name: str):
-    from ..io.mavlink import dialect
+    """The COMMAND_LONG of an operator command (:func:`.gcs.command_long`)."""
+    from .gcs import command_long
 
-    return {
-        "arm": (dialect.MAV_CMD_COMPONENT_ARM_DISARM, [1, 0, 0, 0, 0, 0, 0]),
-        "disarm": (dialect.MAV_CMD_COMPONENT_ARM_DISARM, [0, 0, 0, 0, 0, 0, 0]),
-        "takeoff": (dialect.MAV_CMD_NAV_TAKEOFF, [0] * 7),
-        "start": (dialect.MAV_CMD_MISSION_START, [0] * 7),
-        "land": (dialect.MAV_CMD_NAV_LAND, [0] * 7),
-        "abort": (dialect.MAV_CMD_DO_FLIGHTTERMINATION, [1, 0, 0, 0, 0, 0, 0]),
-    }[name]
+    return command_long(name)
 
 
 def send_operator_command(
     name: str, link_name: str = "gcs_client", timeout_s: float = 2.0
 ) -> tuple[bool, str]:
     """Send one operator command to the companion; (accepted, text of the answer)."""
-    from ..config.link import load_link
-    from ..io.mavlink import MavlinkLink, dialect
+    from .gcs import GroundStation
 
-    link = MavlinkLink(load_link(link_name))
+    station = GroundStation(link_name)
     try:
-        command, params = _command_long(name)
-        peer = link.params.peer
-        link.send_command_long(
-            command, params, target_system=peer.system_id, target_component=peer.component_id
-        )
-        deadline = time.monotonic() + timeout_s
-        texts = []
-        while time.monotonic() < deadline:
-            for m in link.poll():
-                mid = m.get_msgId()
-                if mid == dialect.MAVLINK_MSG_ID_STATUSTEXT:
-                    texts.append(m.text if isinstance(m.text, str) else m.text.decode(errors="replace"))
-                if mid == dialect.MAVLINK_MSG_ID_COMMAND_ACK and m.command == command:
-                    ok = m.result == dialect.MAV_RESULT_ACCEPTED
-                    time.sleep(0.05)
-                    for m2 in link.poll():
-                        if m2.get_msgId() == dialect.MAVLINK_MSG_ID_STATUSTEXT:
-                            texts.append(
-                                m2.text if isinstance(m2.text, str) else m2.text.decode(errors="replace")
-                            )
-                    return ok, "; ".join(t.rstrip("\x00") for t in texts) or ("accepted" if ok else "refused")
-            time.sleep(0.01)
-        return False, f"no answer from the companion within {timeout_s:g} s"
+        return station.command(name, timeout_s)
     finally:
-        link.close()
+        station.close()
 
 
 def cmd_fly(args) -> int:
@@ -84,7 +55,9 @@ def cmd_fly(args) -> int:
 
         log_dir = new_run_dir(Path(args.log_root))
         if campaign.logging.max_total_mb > 0:
-            for gone in prune_log_root(Path(args.log_root), int(campaign.logging.max_total_mb * 1e6), keep=log_dir):
+            for gone in prune_log_root(
+                Path(args.log_root), int(campaign.logging.max_total_mb * 1e6), keep=log_dir
+            ):
                 print(f"dsam-companion: removed old run {gone} (logging.max_total_mb)", file=sys.stderr)
     comp = Companion(
         campaign,
@@ -118,16 +91,16 @@ def cmd_operator(args) -> int:
 
 
 def cmd_status(args) -> int:
-    from ..config.link import load_link
-    from ..io.mavlink import MavlinkLink, dialect
+    from ..io.mavlink import dialect
+    from .gcs import GroundStation
 
-    link = MavlinkLink(load_link(args.link))
+    station = GroundStation(args.link)
     try:
-        link.send_heartbeat()
+        station.link.send_heartbeat()
         end = time.monotonic() + args.seconds
         seen = False
         while time.monotonic() < end:
-            for m in link.poll():
+            for m in station.poll():
                 if m.get_msgId() == dialect.MAVLINK_MSG_ID_HEARTBEAT:
                     seen = True
                     print(
@@ -138,7 +111,7 @@ def cmd_status(args) -> int:
             time.sleep(0.02)
         return 0 if seen else 1
     finally:
-        link.close()
+        station.close()
 
 
 def cmd_loopback(args) -> int:
