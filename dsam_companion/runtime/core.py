@@ -19,19 +19,18 @@ frame comes. ``record_deadline`` feeds the sustained deadline-miss failsafe, ``f
 reports an FC reboot or an unusable link. Mocap poses are aged from their arrival; a pose whose
 capture time is not plausible against its arrival is rejected and counted (``counters``), never
 fused. Every limit comes from the campaign (``CoreOptions.mission`` and ``.failsafe``).
+
+The core's input and output types live in :mod:`.frames` (:class:`FcSample`, the core's
+transport-free view of a sensor frame, and :class:`TickOutput`), its options in :mod:`.options`,
+the deadline window and the NMPC plan monitor in :mod:`.health`; all are importable from here.
 """
 
 from __future__ import annotations
 
-import collections
-import dataclasses
-import functools
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..config.campaign import FailsafeParams, MissionParams, load_campaign
 from ..config.controller import ControllerParams
 from ..config.estimation import EstimationParams
 from ..config.vehicle import VehicleParams
@@ -39,201 +38,31 @@ from ..control.schemes import ControlInput, Scheme, build_scheme
 from ..estimation.ekf import ErrorStateEkf, MocapUpdate
 from ..model import DSAMModel
 from ..reference import ReferenceTable, min_jerk
+from .frames import FcSample, JointTracker, TickOutput
+from .frames import finite as _finite
+from .health import NMPC_CALLS_KEPT, DeadlineWindow, PlanMonitor
 from .mission import Mission, Phase
-from .statemachine import (
-    FLYING,
-    Command,
-    Event,
-    FailsafeTimeouts,
-    Health,
-    Severity,
-    State,
-    StateMachine,
-)
+from .options import DEFAULT_CAMPAIGN, CoreOptions, default_failsafe, default_mission
+from .statemachine import FLYING, Command, Event, Health, Severity, State, StateMachine
 
-DEFAULT_CAMPAIGN = "sitl_eight"  # CoreOptions' defaults: this campaign's mission and failsafe
+__all__ = [
+    "DEFAULT_CAMPAIGN",
+    "NMPC_CALLS_KEPT",
+    "TOUCHDOWN_THRUST_FRACTION",
+    "CompanionCore",
+    "CoreOptions",
+    "FcSample",
+    "JointTracker",
+    "TickOutput",
+    "default_failsafe",
+    "default_mission",
+]
+
 _TAKEN = frozenset(
     {MocapUpdate.ACCEPTED, MocapUpdate.INITIALIZED, MocapUpdate.REANCHORED, MocapUpdate.PENDING}
 )
 TOUCHDOWN_THRUST_FRACTION = 0.8  # of the hover thrust, per rotor: where the spin-down starts
-NMPC_CALLS_KEPT = 1024  # CompanionCore.nmpc_calls_s: the newest plans' call times
-
-
-def _finite(a) -> bool:
-    """Every number of ``a`` is finite (a sum is finite only then, short of overflow; ~5x
-    cheaper than np.all(np.isfinite(a)) for a few numbers)."""
-    return math.isfinite(float(np.add.reduce(np.asarray(a, dtype=float), axis=None)))
-
-
-@dataclass(slots=True)
-class FcSample:
-    """One flight-controller sensor frame in SI units, time on the FC clock (s)."""
-
-    t_s: float
-    gyro_body_rad_s: np.ndarray
-    specific_force_body_mps2: np.ndarray
-    rotor_speed_rad_s: np.ndarray
-    joint_angle_rad: np.ndarray
-    fc_armed: bool | None = None  # the FC's ARMED flag of the frame (None: not known)
-
-
-@dataclass(slots=True)
-class TickOutput:
-    t_s: float
-    state: State
-    rotor_speed_cmd_rad_s: np.ndarray | None  # None: send nothing (the FC's failsafe rules)
-    joint_cmd_rad: np.ndarray | None
-    events: list[Event]
-    q_est: np.ndarray
-    v_est: np.ndarray
-    p_e_ref_world_m: np.ndarray
-    n_e_ref_world: np.ndarray
-    nmpc_ok: bool
-    nmpc_solved: bool
-    f_ext_world_n: np.ndarray
-    diagnostics: object = None  # the scheme's Diagnostics of this tick (None outside flight)
-    # CRASHED: the runtime must force the FC's disarm (COMMAND_LONG ARM_DISARM param2 = 21196);
-    # True on every tick in CRASHED, so a refused or lost disarm is asked again
-    stop_motors: bool = False
-
-
-class JointTracker:
-    """alpha-beta tracker of the joint angles: smooth angle and rate from held encoder values.
-    Critically damped g-h gains for theta = 0.8: alpha = 1 - theta^2, beta = (1 - theta)^2."""
-
-    def __init__(self, alpha: float = 0.36, beta: float = 0.04):
-        self.alpha, self.beta = alpha, beta
-        self.eta = np.zeros(2)
-        self.eta_dot = np.zeros(2)
-        self.t: float | None = None
-
-    def update(self, t_s: float, eta_meas: np.ndarray) -> None:
-        if self.t is None:
-            self.eta = np.array(eta_meas, dtype=float)
-            self.t = t_s
-            return
-        dt = t_s - self.t
-        self.t = t_s
-        if dt <= 0:
-            return
-        pred = self.eta + dt * self.eta_dot
-        r = eta_meas - pred
-        self.eta = pred + self.alpha * r
-        self.eta_dot = self.eta_dot + (self.beta / dt) * r
-
-
-@functools.cache
-def _default_campaign():
-    return load_campaign(DEFAULT_CAMPAIGN)
-
-
-def default_mission() -> MissionParams:
-    """The mission parameters of ``params/campaigns/sitl_eight.toml``."""
-    return _default_campaign().mission
-
-
-def default_failsafe() -> FailsafeParams:
-    """The failsafe parameters of ``params/campaigns/sitl_eight.toml``."""
-    return _default_campaign().failsafe
-
-
-_MISSION_OVERRIDES = (
-    "idle_speed_rad_s",
-    "ground_z_m",
-    "spinup_s",
-    "climb_speed_mps",
-    "land_speed_mps",
-    "landed_height_m",
-    "max_takeoff_offset_m",
-)
-
-
-@dataclass
-class CoreOptions:
-    """How the core flies. ``mission`` and ``failsafe`` are the campaign's sections as loaded
-    (``campaign.mission``, ``campaign.failsafe``): every limit the core uses is read from them,
-    so no field of the campaign can be left behind. Their defaults are the sitl_eight campaign's.
-
-    The flat fields ``idle_speed_rad_s`` ... ``max_takeoff_offset_m`` and ``timeouts`` are
-    optional overrides (None: keep): given, they replace the matching fields of ``mission`` /
-    ``failsafe`` at construction (validated by the parameter rules)."""
-
-    scheme: str = "nmpc-ff-cindi"
-    coupling: str = "whole-body"
-    mission: MissionParams = field(default_factory=default_mission)
-    failsafe: FailsafeParams = field(default_factory=default_failsafe)
-    idle_speed_rad_s: float | None = None
-    ground_z_m: float | None = None  # base CoG height when resting on the landing gear (world z)
-    spinup_s: float | None = None  # take-off: rotors ramp from idle to hover before the climb
-    climb_speed_mps: float | None = None  # take-off: peak climb speed of the min-jerk climb
-    land_speed_mps: float | None = None
-    landed_height_m: float | None = None
-    max_takeoff_offset_m: float | None = None
-    timeouts: FailsafeTimeouts | None = None
-    # the NMPC tick's command goes out before the solve (Scheme.nmpc_after_command): the caller
-    # calls after_command() once the tick's commands are sent
-    nmpc_after_command: bool = True
-    # the tick (after the NMPC tick) whose command is the first from the new plan; > 1: the
-    # compiled step runs on the solver's worker thread meanwhile (Scheme.nmpc_plan_delay_ticks)
-    nmpc_plan_delay_ticks: int = 1
-    # False (the companion in real time): a background step not done when its plan is due is
-    # taken when it is, the tick never waits for it (Scheme.nmpc_wait_for_plan)
-    nmpc_wait_for_plan: bool = True
-    nmpc_kwargs: dict = field(default_factory=dict)
-    # the campaign's [fault_injection] (tests); None: none
-    fault_injection: object = None
-
-    def __post_init__(self) -> None:
-        over = {k: getattr(self, k) for k in _MISSION_OVERRIDES if getattr(self, k) is not None}
-        if over:
-            self.mission = dataclasses.replace(self.mission, **over)
-        if self.timeouts is not None:
-            self.failsafe = dataclasses.replace(self.failsafe, **dataclasses.asdict(self.timeouts))
-
-
-class _DeadlineWindow:
-    """Ticks and deadline misses over the last ``window_s``: a ring of 16 time buckets with
-    running sums (O(1) per record). The fraction is 0 until records span the whole window."""
-
-    N = 16
-
-    def __init__(self, window_s: float):
-        self.width = window_s / self.N
-        self.window_s = window_s
-        self.reset()
-
-    def reset(self) -> None:
-        self.ticks = [0] * self.N
-        self.misses = [0] * self.N
-        self.n_ticks = self.n_misses = 0
-        self.bucket: int | None = None
-        self.t_first = math.nan
-
-    def record(self, t_s: float, missed: bool) -> float:
-        b = math.floor(t_s / self.width)
-        if self.bucket is None or b < self.bucket:  # first record, or the clock went back
-            self.reset()
-            self.bucket = b
-            self.t_first = t_s
-        elif b > self.bucket:
-            for k in range(self.bucket + 1, min(b, self.bucket + self.N) + 1):
-                i = k % self.N
-                self.n_ticks -= self.ticks[i]
-                self.n_misses -= self.misses[i]
-                self.ticks[i] = self.misses[i] = 0
-            self.bucket = b
-        i = b % self.N
-        self.ticks[i] += 1
-        self.n_ticks += 1
-        if missed:
-            self.misses[i] += 1
-            self.n_misses += 1
-        return self.fraction(t_s)
-
-    def fraction(self, t_s: float) -> float:
-        if self.bucket is None or not t_s - self.t_first >= self.window_s or self.n_ticks == 0:
-            return 0.0
-        return self.n_misses / self.n_ticks
+_DeadlineWindow = DeadlineWindow
 
 
 class CompanionCore:
@@ -275,7 +104,7 @@ class CompanionCore:
         )
         self._cos_crash = math.cos(math.radians(fs.crash_tilt_deg))
         self._cos_landed = math.cos(math.radians(m.landed_max_tilt_deg))
-        self._deadlines = _DeadlineWindow(fs.deadline_window_s)
+        self._deadlines = DeadlineWindow(fs.deadline_window_s)
         self._w_hover = self.model.hover_rotor_speeds(np.zeros(2))
         # counted inputs the core did not use as given (mocap_<MocapUpdate> for every pose the
         # estimator was offered; rejected frames)
@@ -290,10 +119,7 @@ class CompanionCore:
         self.dropped_commands = 0
         self.skipped_frames = 0
         self.ticks = 0
-        self._solves_seen = 0
-        self.last_nmpc_solve_s = math.nan  # the solver's wall time for the newest plan
-        # per plan: compiled call wall, CPU (s), the newest NMPC_CALLS_KEPT
-        self.nmpc_calls_s: collections.deque[tuple[float, float]] = collections.deque(maxlen=NMPC_CALLS_KEPT)
+        self.plans = PlanMonitor(lambda t, severity, text: self.sm.report(t, severity, text))
         self._restart_inputs()
         self._prev_state = self.sm.state
 
@@ -308,10 +134,7 @@ class CompanionCore:
         self._fc_armed: bool | None = None
         self._spinup_until = -math.inf
         self._t_takeoff = math.inf  # fault injection counts from the take-off command
-        self._nmpc_bad_since: float | None = None  # first of the NMPC plans failing in a row
-        self._fallbacks = 0  # fallback plans not reported yet
-        self._fallback_text = ""
-        self._next_fallback_report_s = -math.inf
+        self.plans.restart()
         self._nonfinite_injected = False
         self._spinup_from = 0.0
         self._spindown_from = -math.inf
@@ -385,19 +208,10 @@ class CompanionCore:
             if not math.isfinite(t):
                 return []
             h = self.health
-            health = Health(
-                imu_age_s=t - self._t_imu,
-                mocap_age_s=t - self._t_mocap,
-                joints_age_s=t - self._t_joint,
-                estimator_converged=h.estimator_converged if h is not None else False,
-                estimator_diverged=h.estimator_diverged if h is not None else False,
-                tracking_error_m=h.tracking_error_m if h is not None else 0.0,
-                tilt_deg=self._tilt_deg,
-                deadline_miss_fraction=self._miss_fraction,
-                fc_armed=self._fc_armed,
-                nmpc_failing_s=self._nmpc_failing_s(t),
-            )
-            self.health = health
+            if h is None:
+                health = self._health(t, False, False, 0.0)
+            else:
+                health = self._health(t, h.estimator_converged, h.estimator_diverged, h.tracking_error_m)
             self.sm.update(t, health)
             self._on_state_change(t)
             return self._new_events()
@@ -528,47 +342,16 @@ class CompanionCore:
             w = self.model.hover_rotor_speeds(np.zeros(2))
         return w, eta
 
-    def _check_new_plan(self, t_s: float) -> None:
-        """Report a new NMPC plan that is a fallback (solved in the tick or after the command)."""
-        n = self.scheme.n_nmpc_solves
-        if n == self._solves_seen:
-            return
-        self._solves_seen = n
-        plan = self.scheme.plan
-        self.last_nmpc_solve_s = float(getattr(plan, "solve_time_s", math.nan))
-        nmpc = self.scheme.nmpc  # its compiled call: wall and CPU time (the worker's, started)
-        self.nmpc_calls_s.append(
-            (
-                getattr(nmpc, "last_compiled_call_s", math.nan),
-                getattr(nmpc, "last_compiled_call_cpu_s", math.nan),
-            )
-        )
-        if bool(getattr(plan, "ok", False)):
-            if self._nmpc_bad_since is not None:
-                self._nmpc_bad_since = None
-                self._report_fallbacks(t_s, force=True)
-            return
-        if self._nmpc_bad_since is None:
-            self._nmpc_bad_since = t_s
-        self._fallbacks += 1
-        self._fallback_text = (
-            f"{getattr(plan, 'fallback_used', None)} ({getattr(plan, 'status_str', getattr(plan, 'status', None))})"
-        )
-        self._report_fallbacks(t_s)
+    @property
+    def last_nmpc_solve_s(self) -> float:
+        """The solver's wall time for the newest plan (s)."""
+        return self.plans.last_solve_s
 
-    def _nmpc_failing_s(self, t_s: float) -> float:
-        return 0.0 if self._nmpc_bad_since is None else max(t_s - self._nmpc_bad_since, 0.0)
-
-    def _report_fallbacks(self, t_s: float, force: bool = False) -> None:
-        """NMPC fallbacks as one event a second at most (the first at once): a failing solver
-        makes ~100 fallback plans a second, each a STATUSTEXT otherwise."""
-        if not self._fallbacks or (t_s < self._next_fallback_report_s and not force):
-            return
-        n, self._fallbacks = self._fallbacks, 0
-        more = f", {n} fallback plans since the last report" if n > 1 else ""
-        ended = "; plans good again" if force else ""
-        self.sm.report(t_s, Severity.WARNING, f"NMPC fallback: {self._fallback_text}{more}{ended}")
-        self._next_fallback_report_s = t_s + 1.0
+    @property
+    def nmpc_calls_s(self):
+        """Per plan: its compiled call's wall and CPU time (s), the newest ``NMPC_CALLS_KEPT``
+        (a deque the runtime empties)."""
+        return self.plans.calls_s
 
     # -- the tick ---------------------------------------------------------------------------------
     def after_command(self) -> None:
@@ -584,7 +367,7 @@ class CompanionCore:
             # on the same tick made that tick's after-command work, and the next frame's wait,
             # the longest of the loop)
             self.scheme.finish_tick()
-            self._check_new_plan(self._t_last_tick)
+            self.plans.check(self._t_last_tick, self.scheme)
         else:
             self._fuse_mocap()
 
@@ -620,15 +403,18 @@ class CompanionCore:
         """A frame that arrived too late to be ticked on (a newer one is waiting): its IMU sample
         still goes into the estimator, its joints into the tracker; no control, no command.
 
-        The scheme does not see it: its filters and tick clock skip the frame. Measured in process
-        (0.6 m eight, commands one tick late, 20 % of the frames skipped at random), putting
-        skipped frames through the scheme's filters made CINDI worse, 1.0 -> 3.8 cm EE RMSE: a
-        skipped frame holds the last command one period longer, i.e. adds actuation delay, and
-        the rotor-speed history counted in ticks (``filters.rotor_speed_delay_ticks``) then
-        lengthens with it; on the frame clock it does not."""
+        The scheme does not see it: its filters and tick clock skip the frame. A skipped frame
+        holds the last command one period longer, i.e. adds actuation delay; put through the
+        scheme's filters it would also lengthen the rotor-speed history counted in ticks
+        (``filters.rotor_speed_delay_ticks``), which on the frame clock it does not."""
         t = self._frame_time(s)
         if t is None:
             return
+        self._take_frame(t, s)
+        self.skipped_frames += 1
+
+    def _take_frame(self, t: float, s: FcSample) -> None:
+        """A frame's IMU sample into the estimator, its joints into the tracker, its armed flag."""
         if self.ekf.predict(t, s.gyro_body_rad_s, s.specific_force_body_mps2):
             self._t_imu = t
         if _finite(s.joint_angle_rad):
@@ -636,57 +422,53 @@ class CompanionCore:
             self._t_joint = t
         if s.fc_armed is not None:
             self._fc_armed = bool(s.fc_armed)
-        self.skipped_frames += 1
-
-    def _idle_output(self, t: float) -> TickOutput:
-        """No control this frame (a rejected frame time): nothing to send."""
-        q, v = np.r_[np.zeros(3), 1.0, np.zeros(5)], np.zeros(8)
-        if self.ekf.initialized:
-            q, v, _, _ = self._estimate()
-        p_e_ref, n_e_ref = self.mission.ee_reference_now(t)
-        state = self.sm.state
-        return TickOutput(
-            t_s=t,
-            state=state,
-            rotor_speed_cmd_rad_s=np.zeros(4) if state is State.CRASHED else None,
-            joint_cmd_rad=None,
-            events=self._new_events(),
-            q_est=q,
-            v_est=v,
-            p_e_ref_world_m=p_e_ref,
-            n_e_ref_world=n_e_ref,
-            nmpc_ok=False,
-            nmpc_solved=False,
-            f_ext_world_n=np.zeros(3),
-            stop_motors=state is State.CRASHED,
-        )
 
     def tick(self, s: FcSample) -> TickOutput:
+        """One frame: the estimator, the failsafes and the state machine, then the command of
+        the state (see the module doc). A frame whose time is not usable is not ticked on."""
         t = self._frame_time(s)
         if t is None:
             return self._idle_output(self._t_last_tick)
         self.ticks += 1
         self._t_last_tick = t
-        if self.ekf.predict(t, s.gyro_body_rad_s, s.specific_force_body_mps2):
-            self._t_imu = t
+        self._take_frame(t, s)
         if not self._after_done:  # the caller does not call after_command: fuse mocap here
             self._fuse_mocap()
         self._after_done = False
-        if _finite(s.joint_angle_rad):
-            self.joints.update(t, np.asarray(s.joint_angle_rad, dtype=float))
-            self._t_joint = t
         if _finite(s.rotor_speed_rad_s):
             self._last_rotors = np.asarray(s.rotor_speed_rad_s, dtype=float)
-        if s.fc_armed is not None:
-            self._fc_armed = bool(s.fc_armed)
-
         out = self.ekf.output() if self.ekf.initialized else None
+        est = self._estimate(out) if out is not None else None
+        self._evaluate(t, out, est)
+        q, v = (est[0], est[1]) if est is not None else self._rest_estimate()
+        rotor_cmd, joint_cmd, diag = self._command(t, q, v, est)
+        rotor_cmd, joint_cmd = self._checked(t, q, rotor_cmd, joint_cmd)
+        return self._output(t, q, v, rotor_cmd, joint_cmd, diag)
+
+    def _health(self, t: float, converged: bool, diverged: bool, tracking_m: float) -> Health:
+        """The failsafes' inputs at ``t``: the sample ages now, the rest as last evaluated."""
+        self.health = Health(
+            imu_age_s=t - self._t_imu,
+            mocap_age_s=t - self._t_mocap,
+            joints_age_s=t - self._t_joint,
+            estimator_converged=converged,
+            estimator_diverged=diverged,
+            tracking_error_m=tracking_m,
+            tilt_deg=self._tilt_deg,
+            deadline_miss_fraction=self._miss_fraction,
+            fc_armed=self._fc_armed,
+            nmpc_failing_s=self.plans.failing_s(t),
+        )
+        return self.health
+
+    def _evaluate(self, t: float, out, est) -> None:
+        """The tick's health (tilt, landed, tracking error from the estimate) into the state
+        machine, and the mission follows its state."""
         mi = self.options.mission
         landed = False
-        q = v = None
         tracking = 0.0
-        if out is not None:
-            q, v, f_corr, gyro_corr = self._estimate(out)
+        if est is not None:
+            q, v = est[0], est[1]
             qx, qy = float(q[4]), float(q[5])
             cos_tilt = 1.0 - 2.0 * (qx * qx + qy * qy)  # body z . world z
             self._tilt_deg = math.degrees(math.acos(min(1.0, max(-1.0, cos_tilt))))
@@ -697,19 +479,12 @@ class CompanionCore:
             )
             if self.sm.flying:
                 tracking = float(np.linalg.norm(q[0:3] - self.mission.base_reference_now(t)))
-        health = Health(
-            imu_age_s=t - self._t_imu,
-            mocap_age_s=t - self._t_mocap,
-            joints_age_s=t - self._t_joint,
-            estimator_converged=bool(out is not None and out.converged),
-            estimator_diverged=bool(out is not None and not out.healthy) or self._estimator_fault(t),
-            tracking_error_m=tracking,
-            tilt_deg=self._tilt_deg,
-            deadline_miss_fraction=self._miss_fraction,
-            fc_armed=self._fc_armed,
-            nmpc_failing_s=self._nmpc_failing_s(t),
+        health = self._health(
+            t,
+            bool(out is not None and out.converged),
+            bool(out is not None and not out.healthy) or self._estimator_fault(t),
+            tracking,
         )
-        self.health = health
         self.sm.update(
             t,
             health,
@@ -720,43 +495,47 @@ class CompanionCore:
         )
         self._on_state_change(t)
 
-        rotor_cmd = joint_cmd = None
-        diag = None
-        nmpc_ok = nmpc_solved = False
-        f_ext = np.zeros(3)
+    def _command(self, t: float, q: np.ndarray, v: np.ndarray, est):
+        """(rotor command, joint command, the scheme's diagnostics) of the state: idle armed on
+        the ground, the spin-down at touchdown, zero crashed, the scheme in flight (with the
+        spin-up ramp on the ground first); (None, None, None): send nothing."""
+        mi = self.options.mission
         state = self.sm.state
-        if q is None:
-            q, v = np.r_[np.zeros(3), 1.0, np.zeros(5)], np.zeros(8)
         if state is State.ARMED:
-            rotor_cmd = np.full(4, mi.idle_speed_rad_s)
-            joint_cmd = np.clip(q[7:9], self.vehicle.arm.joint_min_rad, self.vehicle.arm.joint_max_rad)
-        elif state is State.TOUCHDOWN:  # min-jerk in thrust from the last command down to idle
+            return np.full(4, mi.idle_speed_rad_s), self._joints_held(q), None
+        if state is State.TOUCHDOWN:  # min-jerk in thrust from the last command down to idle
             a = min_jerk((t - self._spindown_from) / mi.spindown_s)
             w0 = mi.idle_speed_rad_s
             rotor_cmd = np.sqrt(np.maximum(self._spindown_w2 + a * (w0 * w0 - self._spindown_w2), 0.0))
-            joint_cmd = np.clip(q[7:9], self.vehicle.arm.joint_min_rad, self.vehicle.arm.joint_max_rad)
-        elif state is State.CRASHED:
-            rotor_cmd = np.zeros(4)
-        elif self.sm.flying and out is not None:
-            ci = ControlInput(
-                q=q,
-                v=v,
-                specific_force_body_mps2=f_corr,
-                gyro_body_rad_s=gyro_corr,
-                rotor_speeds_rad_s=self._last_rotors,
-            )
-            cmd = self.scheme.tick(t, ci)
-            rotor_cmd, joint_cmd = cmd.rotor_speeds_rad_s, cmd.joint_positions_rad
-            if t < self._spinup_until:  # spin-up on the ground: the scheme runs (filters warm) but
-                # the rotors follow a min-jerk ramp in thrust from idle to the hover speeds
-                a = min_jerk((t - self._spinup_from) / mi.spinup_s)
-                w0 = mi.idle_speed_rad_s
-                rotor_cmd = np.sqrt(w0 * w0 + a * (self._w_hover**2 - w0 * w0))
-                joint_cmd = np.clip(q[7:9], self.vehicle.arm.joint_min_rad, self.vehicle.arm.joint_max_rad)
-            d = diag = cmd.diagnostics
-            nmpc_ok, nmpc_solved = bool(d.nmpc_ok), bool(d.nmpc_solved)
-            f_ext = d.wrench.force_world_n
-            self._check_new_plan(t)
+            return rotor_cmd, self._joints_held(q), None
+        if state is State.CRASHED:
+            return np.zeros(4), None, None
+        if not (self.sm.flying and est is not None):
+            return None, None, None
+        ci = ControlInput(
+            q=q,
+            v=v,
+            specific_force_body_mps2=est[2],
+            gyro_body_rad_s=est[3],
+            rotor_speeds_rad_s=self._last_rotors,
+        )
+        cmd = self.scheme.tick(t, ci)
+        rotor_cmd, joint_cmd = cmd.rotor_speeds_rad_s, cmd.joint_positions_rad
+        if t < self._spinup_until:  # spin-up on the ground: the scheme runs (filters warm) but
+            # the rotors follow a min-jerk ramp in thrust from idle to the hover speeds
+            a = min_jerk((t - self._spinup_from) / mi.spinup_s)
+            w0 = mi.idle_speed_rad_s
+            rotor_cmd = np.sqrt(w0 * w0 + a * (self._w_hover**2 - w0 * w0))
+            joint_cmd = self._joints_held(q)
+        self.plans.check(t, self.scheme)
+        return rotor_cmd, joint_cmd, cmd.diagnostics
+
+    def _joints_held(self, q: np.ndarray) -> np.ndarray:
+        return np.clip(q[7:9], self.vehicle.arm.joint_min_rad, self.vehicle.arm.joint_max_rad)
+
+    def _checked(self, t: float, q: np.ndarray, rotor_cmd, joint_cmd):
+        """The campaign's fault injection, then the last line: a command with a non-finite
+        number is replaced by the hover command for the current joint angles and reported."""
         if self.options.fault_injection is not None and rotor_cmd is not None:
             rotor_cmd = self._inject_faults(t, rotor_cmd)
         if rotor_cmd is not None and not (_finite(rotor_cmd) and (joint_cmd is None or _finite(joint_cmd))):
@@ -765,6 +544,24 @@ class CompanionCore:
             rotor_cmd, joint_cmd = self._safe_command(q)
         if rotor_cmd is not None:
             self._last_cmd = rotor_cmd
+        return rotor_cmd, joint_cmd
+
+    @staticmethod
+    def _rest_estimate() -> tuple[np.ndarray, np.ndarray]:
+        """The (q, v) reported while the estimator has no estimate: at the origin, at rest."""
+        return np.r_[np.zeros(3), 1.0, np.zeros(5)], np.zeros(8)
+
+    def _idle_output(self, t: float) -> TickOutput:
+        """No control this frame (a rejected frame time): nothing to send (zero when crashed)."""
+        q, v = self._estimate()[0:2] if self.ekf.initialized else self._rest_estimate()
+        crashed = self.sm.state is State.CRASHED
+        return self._output(t, q, v, np.zeros(4) if crashed else None, None, None)
+
+    def _output(self, t: float, q, v, rotor_cmd, joint_cmd, diag) -> TickOutput:
+        """The tick's output (the one place it is built): the commands, the events since the
+        last output, the estimate, the mission's end-effector reference at ``t``, the NMPC's
+        flags and force estimate from the scheme's diagnostics (None: not flying)."""
+        state = self.sm.state
         p_e_ref, n_e_ref = self.mission.ee_reference_now(t)
         return TickOutput(
             t_s=t,
@@ -776,9 +573,9 @@ class CompanionCore:
             v_est=v,
             p_e_ref_world_m=p_e_ref,
             n_e_ref_world=n_e_ref,
-            nmpc_ok=nmpc_ok,
-            nmpc_solved=nmpc_solved,
-            f_ext_world_n=f_ext,
+            nmpc_ok=bool(diag.nmpc_ok) if diag is not None else False,
+            nmpc_solved=bool(diag.nmpc_solved) if diag is not None else False,
+            f_ext_world_n=diag.wrench.force_world_n if diag is not None else np.zeros(3),
             diagnostics=diag,
             stop_motors=state is State.CRASHED,
         )

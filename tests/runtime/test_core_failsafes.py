@@ -10,7 +10,8 @@ import math
 import numpy as np
 import pytest
 
-from dsam_companion.config.campaign import FailsafeParams, load_campaign
+from dsam_companion.config.campaign import FailsafeParams, MissionParams, load_campaign
+from dsam_companion.config.core import ParameterError
 from dsam_companion.runtime.core import CoreOptions, FcSample, _DeadlineWindow
 from dsam_companion.runtime.statemachine import (
     Command,
@@ -46,9 +47,14 @@ def test_core_options_carry_every_campaign_failsafe_and_mission_field():
     # the state machine reads the campaign's section itself: every FailsafeTimeouts field exists there
     names = {f.name for f in dataclasses.fields(FailsafeParams)}
     assert {f.name for f in dataclasses.fields(FailsafeTimeouts)} <= names
-    # flat overrides replace single fields and keep the rest
-    opt2 = CoreOptions(mission=camp.mission, failsafe=fs, landed_height_m=0.02)
+    # one home per limit: CoreOptions declares none of the campaign's mission or failsafe fields
+    own = {f.name for f in dataclasses.fields(CoreOptions)}
+    assert not own & (names | {f.name for f in dataclasses.fields(MissionParams)})
+    # one limit changed: the section replaced (validated), the rest kept
+    opt2 = CoreOptions(mission=dataclasses.replace(camp.mission, landed_height_m=0.02), failsafe=fs)
     assert opt2.mission.landed_height_m == 0.02 and opt2.mission.spindown_s == camp.mission.spindown_s
+    with pytest.raises(ParameterError):
+        dataclasses.replace(camp.mission, landed_height_m=-1.0)
 
 
 def test_campaign_failsafe_limits_reach_the_state_machine(setup):

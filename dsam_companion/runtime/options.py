@@ -1,0 +1,57 @@
+"""How the companion core flies (:class:`CoreOptions`): the scheme, the NMPC's schedule and the
+campaign's mission and failsafe sections as they were loaded. Every limit the core uses is read
+from those sections (``CoreOptions.mission``, ``.failsafe``), so no field of the campaign can be
+left behind on the way. To fly with one limit changed, change the section::
+
+    camp = load_campaign("sitl_eight")
+    CoreOptions(mission=camp.mission, failsafe=dataclasses.replace(camp.failsafe, max_tracking_error_m=0.1))
+
+(``dataclasses.replace`` runs the parameter rules on the new value.)
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+
+from ..config.campaign import FailsafeParams, MissionParams, load_campaign
+
+DEFAULT_CAMPAIGN = "sitl_eight"  # CoreOptions' defaults: this campaign's mission and failsafe
+
+
+@functools.cache
+def _default_campaign():
+    return load_campaign(DEFAULT_CAMPAIGN)
+
+
+def default_mission() -> MissionParams:
+    """The mission parameters of ``params/campaigns/sitl_eight.toml``."""
+    return _default_campaign().mission
+
+
+def default_failsafe() -> FailsafeParams:
+    """The failsafe parameters of ``params/campaigns/sitl_eight.toml``."""
+    return _default_campaign().failsafe
+
+
+@dataclass
+class CoreOptions:
+    """How the core flies. ``mission`` and ``failsafe`` are the campaign's sections as loaded
+    (``campaign.mission``, ``campaign.failsafe``); their defaults are the sitl_eight campaign's."""
+
+    scheme: str = "nmpc-ff-cindi"
+    coupling: str = "whole-body"
+    mission: MissionParams = field(default_factory=default_mission)
+    failsafe: FailsafeParams = field(default_factory=default_failsafe)
+    # the NMPC tick's command goes out before the solve (Scheme.nmpc_after_command): the caller
+    # calls after_command() once the tick's commands are sent
+    nmpc_after_command: bool = True
+    # the tick (after the NMPC tick) whose command is the first from the new plan; > 1: the
+    # compiled step runs on the solver's worker thread meanwhile (Scheme.nmpc_plan_delay_ticks)
+    nmpc_plan_delay_ticks: int = 1
+    # False (the companion in real time): a background step not done when its plan is due is
+    # taken when it is, the tick never waits for it (Scheme.nmpc_wait_for_plan)
+    nmpc_wait_for_plan: bool = True
+    nmpc_kwargs: dict = field(default_factory=dict)
+    # the campaign's [fault_injection] (tests); None: none
+    fault_injection: object = None
