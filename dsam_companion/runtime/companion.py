@@ -26,34 +26,20 @@ the reference, the commands, timing; :func:`dsam_companion.io.log.read_structure
 
 from __future__ import annotations
 
-import gc
 import math
 import select
 import signal
 import time
-from collections import deque
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
-
 from ..config.campaign import CampaignParams
-from ..config.controller import load_controller
-from ..config.estimation import load_estimation
 from ..config.link import load_link
 from ..config.mocap import load_mocap
-from ..config.vehicle import load_vehicle
 from ..io import lockstep
-from ..io.log import Field, FlightLog
-from ..io.mavlink import (
-    LinkState,
-    MavlinkLink,
-    controller_status_msg,
-    decode_sensor,
-    dialect,
-)
+from ..io.log import FlightLog
+from ..io.mavlink import LinkState, MavlinkLink, decode_sensor, dialect
 from ..io.mocap import MocapSubscriber
-from ..reference import build_reference, trajectories
 from ..sched import (
     check_cpu_latency_us,
     hold_cpu_wakeup_latency,
@@ -62,195 +48,33 @@ from ..sched import (
     set_thread_policy,
     short_gil_switch,
 )
-from .core import CompanionCore, CoreOptions, FcSample
+from .build import build_core
+from .core import FcSample
 from .fc_clock import FcClockGuard, Verdict
+from .gcs import MAV_CMD_TO_COMMAND
 from .notify import Notifier
-from .statemachine import Command, Severity, State
-from .stats import LatencyHistogram
+from .operator_input import REFUSAL_TEXT_PERIOD_S, OperatorInput
+from .realtime import LoopCollector, TickTiming
+from .statemachine import Severity, State
+from .telemetry import CAUSE_FLAGS, CODE_STATE, STATE_CODE, Telemetry
+from .ticklog import open_channels, write_tick
 
-STATE_CODE = {
-    State.BOOT: dialect.DSAM_COMPANION_STATE_BOOT,
-    State.SENSORS_ALIVE: dialect.DSAM_COMPANION_STATE_SENSORS_ALIVE,
-    State.READY: dialect.DSAM_COMPANION_STATE_ESTIMATOR_CONVERGED,
-    State.ARMED: dialect.DSAM_COMPANION_STATE_ARMED,
-    State.TAKEOFF: dialect.DSAM_COMPANION_STATE_TAKEOFF,
-    State.HOVER: dialect.DSAM_COMPANION_STATE_HOVER,
-    State.TRAJECTORY: dialect.DSAM_COMPANION_STATE_TRAJECTORY,
-    State.HOLD: dialect.DSAM_COMPANION_STATE_FAILSAFE,
-    State.LAND: dialect.DSAM_COMPANION_STATE_LAND,
-    State.DISARMED: dialect.DSAM_COMPANION_STATE_DISARMED,
-    State.FC_FAILSAFE: dialect.DSAM_COMPANION_STATE_FAILSAFE,
-    State.TOUCHDOWN: dialect.DSAM_COMPANION_STATE_TOUCHDOWN,
-    State.CRASHED: dialect.DSAM_COMPANION_STATE_CRASHED,
-}
-CODE_STATE = {v: k for k, v in STATE_CODE.items() if k is not State.HOLD}
+__all__ = [
+    "CAUSE_FLAGS",
+    "CODE_STATE",
+    "MAV_CMD_TO_COMMAND",
+    "REFUSAL_TEXT_PERIOD_S",
+    "STATE_CODE",
+    "Companion",
+    "LoopCollector",
+    "TickTiming",
+    "build_core",
+]
 
-# DSAM_CONTROLLER_STATUS.failsafe_flags of the core's active causes (CompanionCore.active_causes)
-CAUSE_FLAGS = {
-    "mocap_lost": dialect.DSAM_FAILSAFE_FLAGS_MOCAP_LOST,
-    "estimator_diverged": dialect.DSAM_FAILSAFE_FLAGS_ESTIMATOR_DIVERGED,
-    "tracking_error": dialect.DSAM_FAILSAFE_FLAGS_TRACKING_ERROR,
-    "crash": dialect.DSAM_FAILSAFE_FLAGS_CRASH,
-    "deadline_sustained": dialect.DSAM_FAILSAFE_FLAGS_DEADLINE_SUSTAINED,
-    "fc_link": dialect.DSAM_FAILSAFE_FLAGS_LINK_LOST,
-    "nmpc_failure": dialect.DSAM_FAILSAFE_FLAGS_NMPC_FAILURE,
-}
 FORCE_DISARM = 21196  # MAVLink: COMMAND_LONG ARM_DISARM param2 that forces a disarm in flight
 FORCE_DISARM_PERIOD_S = 0.5  # crashed, the FC still armed: the forced disarm is asked again
-REFUSAL_TEXT_PERIOD_S = 1.0  # at most one refusal STATUSTEXT per second (a summary of the others)
 WATCH_AFTER_S = 0.004  # no sensor frame for this long: the failsafes are evaluated on the clock
 LOCKSTEP_SILENCE_S = 2.0  # lockstep: wall time without a frame before the FC link counts as silent
-
-
-class LoopCollector:
-    """Python's cyclic garbage collector run by the control loop at the end of an iteration, when
-    the tick's command is out, instead of automatically at whatever allocation crosses a
-    threshold (that can be inside ``core.tick``, before the command). Measured in process, an
-    8 s flight: 269 automatic young collections of ~0.15 ms (up to 1.2 ms), 24 of the middle
-    generation of ~1.5 ms (up to 8 ms) and 3 full ones of 27-55 ms, each landing in whichever tick
-    allocated the object that crossed the threshold.
-
-    Between :meth:`start` and :meth:`stop`: the start-up heap is frozen out of the collector,
-    automatic collection is off, and :meth:`step` collects the young generation once ``gen0`` objects are pending (Python's
-    default threshold), the middle one after ``gen1`` young collections; the oldest generation
-    (what survived two collections since the freeze) only while not flying. :meth:`stop`
-    restores automatic collection."""
-
-    def __init__(self, gen0: int = 700, gen1: int = 10, gen2: int = 10):
-        self.gen0, self.gen1, self.gen2 = gen0, gen1, gen2
-        self.collections = [0, 0, 0]
-        self._was_enabled = True
-
-    def start(self) -> None:
-        gc.collect()
-        gc.freeze()
-        self._was_enabled = gc.isenabled()
-        gc.disable()
-
-    def stop(self) -> None:
-        if self._was_enabled:
-            gc.enable()
-
-    def step(self, flying: bool) -> None:
-        c0, c1, c2 = gc.get_count()
-        if c2 >= self.gen2 and not flying:
-            gen = 2
-        elif c1 >= self.gen1:
-            gen = 1
-        elif c0 >= self.gen0:
-            gen = 0
-        else:
-            return
-        gc.collect(gen)
-        self.collections[gen] += 1
-
-
-# Operator commands as standard MAVLink COMMAND_LONGs (the companion never kills motors in flight)
-MAV_CMD_TO_COMMAND = {
-    dialect.MAV_CMD_NAV_TAKEOFF: Command.TAKEOFF,
-    dialect.MAV_CMD_MISSION_START: Command.START,
-    dialect.MAV_CMD_NAV_LAND: Command.LAND,
-    dialect.MAV_CMD_DO_FLIGHTTERMINATION: Command.ABORT,  # abort = land now (documented)
-}
-
-
-def build_core(
-    campaign: CampaignParams, nmpc_kwargs: dict | None = None, *, wait_for_plan: bool = True
-) -> CompanionCore:
-    vehicle = load_vehicle(campaign.vehicle)
-    controller = load_controller(campaign.controller)
-    estimation = load_estimation(campaign.estimation)
-    fn = getattr(trajectories, campaign.trajectory.kind)
-    traj = fn(**campaign.trajectory.args)
-    table = build_reference(
-        traj,
-        vehicle,
-        campaign.trajectory.duration_s,
-        transition_width_m=controller.contact.transition_width_m,
-        arm_model_gains=(controller.arm_model.kp_arm_per_s2, controller.arm_model.kd_arm_per_s),
-    )
-    options = CoreOptions(
-        scheme=campaign.scheme,
-        coupling=campaign.coupling,
-        mission=campaign.mission,  # the sections as loaded: no limit can be left behind
-        failsafe=campaign.failsafe,
-        nmpc_plan_delay_ticks=campaign.schedule.nmpc_plan_delay_ticks,
-        nmpc_wait_for_plan=wait_for_plan,
-        nmpc_kwargs=dict(nmpc_kwargs or {}),
-        fault_injection=campaign.fault_injection if campaign.fault_injection.any else None,
-    )
-    return CompanionCore(vehicle, controller, estimation, table, options)
-
-
-@dataclass
-class TickTiming:
-    """Tick latency (frame arrived -> rotor command written) and deadline misses; a frame that
-    was skipped because a newer one was already waiting counts as a miss too. Fixed-size: the
-    latencies and the NMPC call times go into histograms (:class:`~.stats.LatencyHistogram`),
-    so a service left running all day keeps the same memory."""
-
-    latency: LatencyHistogram = field(default_factory=LatencyHistogram)
-    misses: int = 0
-    skipped: int = 0
-    frames_before_loop: int = 0  # real time: queued while the process started (not misses)
-    # in flight: the control thread's CPU time and the frames it handled (ticked or skipped)
-    flight_cpu_s: float = 0.0
-    flight_frames: int = 0
-    nmpc_wall: LatencyHistogram = field(default_factory=LatencyHistogram)
-    nmpc_cpu: LatencyHistogram = field(default_factory=LatencyHistogram)
-
-    def add(self, dt_s: float, deadline_s: float) -> bool:
-        """Count one tick; True if it missed its deadline."""
-        self.latency.add(dt_s)
-        missed = dt_s > deadline_s
-        if missed:
-            self.misses += 1
-        return missed
-
-    def add_nmpc_call(self, wall_s: float, cpu_s: float) -> None:
-        if math.isfinite(wall_s) and math.isfinite(cpu_s):
-            self.nmpc_wall.add(wall_s)
-            self.nmpc_cpu.add(cpu_s)
-
-    def summary(self, deadlines: bool = True) -> dict[str, float]:
-        """``deadlines=False`` (lockstep: simulated time, no wall-clock deadline): the latency
-        figures without the miss counts."""
-        h = self.latency
-        if h.count == 0:
-            return {"ticks": 0}
-        out = {
-            "ticks": int(h.count),
-            "latency_median_ms": h.quantile(0.5) * 1e3,
-            "latency_p99_ms": h.quantile(0.99) * 1e3,
-            "latency_max_ms": h.max_s * 1e3,
-        }
-        if deadlines:
-            out["deadline_misses"] = int(self.misses)
-            out["deadline_miss_fraction"] = float(self.misses / (h.count + self.skipped))
-        out["skipped_frames"] = int(self.skipped)
-        out["frames_before_loop"] = int(self.frames_before_loop)
-        return {**out, **self._cpu_summary()}
-
-    def _cpu_summary(self) -> dict[str, float]:
-        """Where the CPU goes: the control thread's CPU time per frame in flight (against the
-        2 ms period), the NMPC's compiled call, wall and CPU (more wall than CPU: its thread
-        waited for a processor)."""
-        out = {}
-        if self.flight_frames:
-            out["control_cpu_per_frame_ms"] = self.flight_cpu_s / self.flight_frames * 1e3
-        if self.nmpc_wall.count:
-            out["nmpc_call_wall_median_ms"] = self.nmpc_wall.quantile(0.5) * 1e3
-            out["nmpc_call_wall_p99_ms"] = self.nmpc_wall.quantile(0.99) * 1e3
-            out["nmpc_call_cpu_median_ms"] = self.nmpc_cpu.quantile(0.5) * 1e3
-        return out
-
-
-def _num(x) -> float:
-    return math.nan if x is None else float(x)
-
-
-def _vec3(x) -> np.ndarray:
-    return np.full(3, math.nan) if x is None else np.asarray(x, dtype=float)
 
 
 class Companion:
@@ -296,15 +120,7 @@ class Companion:
             # simulated time: the NMPC's wall-clock deadline means nothing (and would make the
             # run depend on the machine's load); in real time it stays one NMPC period
             self.core.scheme.nmpc.deadline_s = math.inf
-        self.fc = MavlinkLink(load_link(campaign.fc_link), tlog=self.log.tlog)
-        self.gcs = (
-            MavlinkLink(load_link(campaign.gcs_link), tlog=self.log.tlog) if campaign.gcs_link else None
-        )
-        # the receiver's arrival clock (its staleness and capture-time checks): the wall clock in
-        # real time; in lockstep the FC's (simulated) clock, which may run faster or slower
-        self.mocap = MocapSubscriber(
-            load_mocap(campaign.mocap), clock=(lambda: self._t_fc) if lockstep_mode else time.monotonic
-        )
+        self._connect(campaign, lockstep_mode)
         fs = campaign.failsafe
         self.fc_clock = FcClockGuard(frame_period_s=fs.deadline_s)
         self.timing = TickTiming()
@@ -312,9 +128,6 @@ class Companion:
         self._last_frame_mono: float | None = None  # when the last accepted sensor frame was read
         self._last_out = None  # the last tick's commands (a lockstep re-sent frame gets them again)
         self._next_force_disarm_t = math.inf  # crashed: when the forced disarm is asked again
-        self._refusals = 0  # operator commands refused since the last refusal STATUSTEXT
-        self._refusal_text = ""
-        self._next_refusal_text_s = -math.inf
         self._error_text_next_s = -math.inf
         self._idle_log_period_s = 1.0 / lg.idle_tick_rate_hz
         self._next_idle_log_t = -math.inf
@@ -325,12 +138,38 @@ class Companion:
         self._flew = False
         self._t_fc = 0.0
         self._open_channels()
-        self.event_texts: deque[tuple[float, int, str]] = deque(maxlen=1024)  # the newest (all: tlog)
-        rate = campaign.telemetry.status_rate_hz
-        self._status_period_s = 1.0 / rate if rate > 0 else None
-        self._next_status_t = -math.inf
-        self._dropped_reported = 0
         self._set_heartbeat(State.BOOT)
+
+    def _connect(self, campaign: CampaignParams, lockstep_mode: bool) -> None:
+        """The FC and ground-station links, the mocap receiver, and what goes out on them and
+        comes in from the operator."""
+        self.fc = MavlinkLink(load_link(campaign.fc_link), tlog=self.log.tlog)
+        self.gcs = (
+            MavlinkLink(load_link(campaign.gcs_link), tlog=self.log.tlog) if campaign.gcs_link else None
+        )
+        # the receiver's arrival clock (its staleness and capture-time checks): the wall clock in
+        # real time; in lockstep the FC's (simulated) clock, which may run faster or slower
+        self.mocap = MocapSubscriber(
+            load_mocap(campaign.mocap), clock=(lambda: self._t_fc) if lockstep_mode else time.monotonic
+        )
+        self.telemetry = Telemetry(
+            self.fc,
+            self.gcs,
+            status_rate_hz=campaign.telemetry.status_rate_hz,
+            deadline_s=campaign.failsafe.deadline_s,
+            lockstep=lockstep_mode,
+        )
+        self.event_texts = self.telemetry.event_texts  # the newest (all: the tlog)
+        self.operator = (
+            OperatorInput(
+                self.gcs,
+                lambda cmd: self.core.command(self._t_fc, cmd),
+                lambda text, severity: self._statustext(text, severity, gcs_only=True),
+                self._after_state_change,
+            )
+            if self.gcs is not None
+            else None
+        )
 
     def _open_log(self, run_dir: Path) -> FlightLog:
         lg = self.campaign.logging
@@ -342,33 +181,8 @@ class Companion:
         )
 
     def _open_channels(self) -> None:
-        self._ch_tick = self.log.channel(
-            "tick",
-            [
-                Field("t_fc_s", "s"),
-                Field("state", "enum DSAM_COMPANION_STATE"),
-                Field("latency_s", "s, frame arrived -> rotor command written"),
-                Field("queued_s", "s, frame arrived -> the loop read it (busy before)"),
-                Field("core_tick_s", "s, core.tick: estimator, state machine, mission, scheme"),
-                Field("after_command_s", "s, after the command: the deferred NMPC solve"),
-                Field("p_b_est_world_m", "m", (3,)),
-                Field("q_IB_est_wxyz", "", (4,)),
-                Field("eta_est_rad", "rad", (2,)),
-                Field("v_b_est_world_mps", "m/s", (3,)),
-                Field("p_e_ref_world_m", "m", (3,)),
-                Field("n_e_ref_world", "", (3,)),
-                Field("rotor_cmd_rad_s", "rad/s", (4,)),
-                Field("joint_cmd_rad", "rad", (2,)),
-                Field("nmpc_ok", "bool"),
-                Field("nmpc_solved", "bool, an NMPC tick (its solve runs after the command)"),
-                Field("f_ext_est_world_n", "N", (3,)),
-                Field("thrust_cmd_n", "N, body-z thrust asked of the allocation (NaN: none)"),
-                Field("torque_cmd_body_nm", "N m, body torque asked of the allocation", (3,)),
-                Field("specific_force_body_mps2", "m/s^2, as received", (3,)),
-                Field("rotor_speed_rad_s", "rad/s, telemetry as received", (4,)),
-            ],
-        )
-        self._ch_event = self.log.channel("events", [Field("t_fc_s", "s"), Field("severity", "MAV_SEVERITY")])
+        self._ch_tick, self._ch_event = open_channels(self.log)
+        self.telemetry.events = self._ch_event
 
     def _new_flight_log(self) -> None:
         """Arming under a log root: the run so far is closed and the flight gets a directory of
@@ -398,70 +212,23 @@ class Companion:
         self._log_problem = reason
 
     def _set_heartbeat(self, state: State) -> None:
-        flying = state in (State.TAKEOFF, State.HOVER, State.TRAJECTORY, State.HOLD, State.LAND, State.TOUCHDOWN)
-        armed = flying or state is State.ARMED
-        base = dialect.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
-            dialect.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
-        )
-        # STANDBY from the start: the process is up and ticks every frame (the SITL's lockstep
-        # handshake waits for a heartbeat that is no longer MAV_STATE_BOOT)
-        if state is State.CRASHED:
-            status = dialect.MAV_STATE_EMERGENCY
-        elif state in (State.HOLD, State.FC_FAILSAFE):
-            status = dialect.MAV_STATE_CRITICAL
-        elif armed:
-            status = dialect.MAV_STATE_ACTIVE
-        else:
-            status = dialect.MAV_STATE_STANDBY
-        for link in (self.fc, self.gcs):
-            if link is not None:
-                link.set_heartbeat_status(base, STATE_CODE[state], status)
+        self.telemetry.heartbeat(state)
 
     def _statustext(self, text: str, severity: int, *, gcs_only: bool = False) -> None:
-        """An event to the logs and as STATUSTEXT to both links (``gcs_only``: the operator's
-        business, e.g. a refused command, stays off the flight controller's UART)."""
-        self.event_texts.append((self._t_fc, int(severity), text))
-        self._ch_event.write(t_fc_s=self._t_fc, severity=float(severity))
-        for link in (self.gcs,) if gcs_only else (self.fc, self.gcs):
-            if link is not None:
-                link.send_statustext(text[:200], severity)
+        """An event to the logs and as STATUSTEXT (:meth:`.telemetry.Telemetry.statustext`)."""
+        self.telemetry.statustext(self._t_fc, text, severity, gcs_only=gcs_only)
 
     def _status(self, out, latency_s: float) -> None:
         """DSAM_CONTROLLER_STATUS at ``telemetry.status_rate_hz`` (FC clock), to both links.
         ``out`` is the tick's output, None when the failsafes ran on the clock (no frame)."""
-        if self._status_period_s is None or self._t_fc < self._next_status_t:
+        if not self.telemetry.status_due(self._t_fc):
             return
-        self._next_status_t = self._t_fc + self._status_period_s
         flags = 0
-        for cause in self.core.active_causes():
-            flags |= CAUSE_FLAGS.get(cause, 0)
         if self.fc.state is LinkState.LOST:
             flags |= dialect.DSAM_FAILSAFE_FLAGS_LINK_LOST
         if self.fc_clock.counters.resets:
             flags |= dialect.DSAM_FAILSAFE_FLAGS_FC_CLOCK_RESET
-        if out is not None and out.diagnostics is not None and not out.nmpc_ok:
-            flags |= dialect.DSAM_FAILSAFE_FLAGS_NMPC_FAILURE
-        if not self.lockstep and latency_s > self.campaign.failsafe.deadline_s:
-            flags |= dialect.DSAM_FAILSAFE_FLAGS_DEADLINE_OVERRUN  # no wall-clock deadline in lockstep
-        if self.core.dropped_commands > self._dropped_reported:
-            self._dropped_reported = self.core.dropped_commands
-            flags |= dialect.DSAM_FAILSAFE_FLAGS_NONFINITE_COMMAND
-        ee_err = math.nan
-        if out is not None and self.core.sm.flying and self.core.ekf.initialized:
-            p_e, _ = self.core.model.ee_pose(out.q_est)
-            ee_err = float(np.linalg.norm(np.asarray(p_e) - out.p_e_ref_world_m))
-        msg = controller_status_msg(
-            int(self._t_fc * 1e3),
-            STATE_CODE[self.core.sm.state],
-            flags,
-            ee_err,
-            latency_s * 1e3,
-            self.core.last_nmpc_solve_s * 1e3,
-            0 if self.lockstep else self.timing.misses,
-        )
-        for link in (self.fc, self.gcs):
-            if link is not None:
-                link.send(msg)
+        self.telemetry.status(self._t_fc, self.core, out, latency_s, flags=flags, misses=self.timing.misses)
 
     def request_stop(self, *_args) -> None:
         self._stop = True
@@ -488,60 +255,15 @@ class Companion:
             time.sleep(0.0002)
 
     def _handle_gcs(self, msgs) -> None:
-        """Operator commands (the link returns only frames of allowlisted ground stations). Each
-        is acknowledged; accepted ones are reported at once, refusals at most once per
-        ``REFUSAL_TEXT_PERIOD_S`` (a summary with the newest reason): a flood of refused
-        commands costs one STATUSTEXT a second, on the ground-station link only."""
-        for m in msgs:
-            if m.get_msgId() != dialect.MAVLINK_MSG_ID_COMMAND_LONG:
-                continue
-            if m.target_system not in (0, self.gcs.params.identity.system_id):
-                continue
-            cmd = None
-            if m.command == dialect.MAV_CMD_COMPONENT_ARM_DISARM:
-                cmd = Command.ARM if m.param1 >= 0.5 else Command.DISARM
-            else:
-                cmd = MAV_CMD_TO_COMMAND.get(m.command)
-            if cmd is None:
-                self._ack(m, dialect.MAV_RESULT_UNSUPPORTED)
-                self._refused(f"command {m.command} not supported")
-                continue
-            ok, why = self.core.command(self._t_fc, cmd)
-            self._ack(m, dialect.MAV_RESULT_ACCEPTED if ok else dialect.MAV_RESULT_DENIED)
-            if ok:
-                self._statustext("accepted: " + why, Severity.INFO, gcs_only=True)
-            else:
-                self._refused(why)
-            self._after_state_change()
-        self._flush_refusals()
-
-    def _refused(self, why: str) -> None:
-        self._refusals += 1
-        self._refusal_text = why
-
-    def _flush_refusals(self) -> None:
-        now = time.monotonic()
-        if not self._refusals or now < self._next_refusal_text_s:
-            return
-        n, self._refusals = self._refusals, 0
-        more = f" ({n} commands refused in the last {REFUSAL_TEXT_PERIOD_S:g} s)" if n > 1 else ""
-        self._statustext("refused: " + self._refusal_text + more, Severity.WARNING, gcs_only=True)
-        self._next_refusal_text_s = now + REFUSAL_TEXT_PERIOD_S
-
-    def _ack(self, m, result: int) -> None:
-        self.gcs.send_command_ack(
-            m.command, result, target_system=m.get_srcSystem(), target_component=m.get_srcComponent()
-        )
+        """Operator commands from the ground-station link (:class:`.operator_input.OperatorInput`)."""
+        self.operator.handle(msgs)
 
     def _after_state_change(self) -> None:
         new = self.core.sm.state
         if new is self._state:
             return
         old, self._state = self._state, new
-        self._set_heartbeat(new)
-        for link in (self.fc, self.gcs):  # a state change is announced at once, not at the next 1 Hz beat
-            if link is not None:
-                link.send_heartbeat()
+        self.telemetry.heartbeat(new, announce=True)  # at once, not at the next 1 Hz beat
         if new is State.ARMED:
             if self.log_root is not None:
                 self._new_flight_log()
@@ -576,14 +298,7 @@ class Companion:
 
     # -- the tick ---------------------------------------------------------------------------------
     def _sample(self, s, t_s: float) -> FcSample:
-        return FcSample(
-            t_s,
-            s.gyro_body_rad_s,
-            s.specific_force_body_m_s2,
-            s.rotor_speed_rad_s,
-            s.joint_angle_rad,
-            fc_armed=bool(s.status_flags & dialect.DSAM_SENSOR_FLAGS_ARMED),
-        )
+        return FcSample.from_sensor(s, t_s, bool(s.status_flags & dialect.DSAM_SENSOR_FLAGS_ARMED))
 
     def _clock_verdict(self, s, t_read: float) -> tuple[Verdict, float]:
         """The FC clock guard's verdict on a frame (see :mod:`.fc_clock`) and its core time (s).
@@ -665,7 +380,11 @@ class Companion:
             self._send_commands(out, s.sample_time_us)
             self._last_out = out
             self._after_state_change()
-            if out.stop_motors and s.status_flags & dialect.DSAM_SENSOR_FLAGS_ARMED and t >= self._next_force_disarm_t:
+            if (
+                out.stop_motors
+                and s.status_flags & dialect.DSAM_SENSOR_FLAGS_ARMED
+                and t >= self._next_force_disarm_t
+            ):
                 # crashed and the FC still armed: the forced disarm is asked again (it may be lost)
                 self._force_disarm(t)
             if self.lockstep:
@@ -686,30 +405,15 @@ class Companion:
             if t < self._next_idle_log_t:  # on the ground, not armed: the tick log at a lower rate
                 return
             self._next_idle_log_t = t + self._idle_log_period_s
-        self._ch_tick.write(
-            t_fc_s=t,
-            state=float(STATE_CODE[out.state]),
+        write_tick(
+            self._ch_tick,
+            t,
+            out,
+            s,
             latency_s=latency,
             queued_s=max(t_read - t_recv, 0.0),
             core_tick_s=t_ticked - t_tick,
-            after_command_s=t_after - t_sent,
-            p_b_est_world_m=out.q_est[0:3],
-            q_IB_est_wxyz=out.q_est[3:7],
-            eta_est_rad=out.q_est[7:9],
-            v_b_est_world_mps=out.v_est[0:3],
-            p_e_ref_world_m=out.p_e_ref_world_m,
-            n_e_ref_world=out.n_e_ref_world,
-            rotor_cmd_rad_s=out.rotor_speed_cmd_rad_s
-            if out.rotor_speed_cmd_rad_s is not None
-            else np.zeros(4),
-            joint_cmd_rad=out.joint_cmd_rad if out.joint_cmd_rad is not None else np.zeros(2),
-            nmpc_ok=float(out.nmpc_ok),
-            nmpc_solved=float(out.nmpc_solved),
-            f_ext_est_world_n=out.f_ext_world_n,
-            thrust_cmd_n=_num(getattr(out.diagnostics, "thrust_cmd_n", None)),
-            torque_cmd_body_nm=_vec3(getattr(out.diagnostics, "torque_cmd_body_nm", None)),
-            specific_force_body_mps2=s.specific_force_body_m_s2,
-            rotor_speed_rad_s=s.rotor_speed_rad_s,
+            after_s=t_after - t_sent,
         )
 
     def _collect_nmpc_calls(self) -> None:
@@ -757,18 +461,15 @@ class Companion:
                     Severity.ERROR,
                 )
 
-    def run(
-        self,
-        *,
-        max_duration_s: float = math.inf,
-        exit_when_disarmed: bool = True,
-        idle_exit_s: float = math.inf,
-    ) -> int:
-        # Python's real-time hygiene for the control loop: the start-up heap (casadi, numpy, the
-        # model, the reference table) is frozen out of the cyclic garbage collector, which runs
-        # only at the end of a loop iteration (LoopCollector); and another Python thread (the
-        # log flusher; the Zenoh subscriber and the NMPC worker run no Python) holding the GIL
-        # must hand it over after sched.GIL_SWITCH_INTERVAL_S instead of Python's default 5 ms.
+    def _enter_real_time(self):
+        """Python's real-time hygiene for the control loop: the start-up heap (casadi, numpy, the
+        model, the reference table) is frozen out of the cyclic garbage collector, which runs
+        only at the end of a loop iteration (LoopCollector); and another Python thread (the
+        log flusher; the Zenoh subscriber and the NMPC worker run no Python) holding the GIL
+        must hand it over after sched.GIL_SWITCH_INTERVAL_S instead of Python's default 5 ms.
+        Then the CPU pinning, the wake-up latency request and the scheduling policy (each
+        problem reported, none fatal), and the signals that stop the loop. Returns the
+        collector and the held latency request (None: none)."""
         collector = LoopCollector()
         collector.start()
         short_gil_switch()
@@ -781,6 +482,18 @@ class Companion:
                 signal.signal(sig, self.request_stop)
             except ValueError:  # not the main thread (tests)
                 pass
+        return collector, latency
+
+    def run(
+        self,
+        *,
+        max_duration_s: float = math.inf,
+        exit_when_disarmed: bool = True,
+        idle_exit_s: float = math.inf,
+    ) -> int:
+        """The control loop (see the class doc); the exit code: 0, or 3 when the FC link was
+        silent for ``idle_exit_s``."""
+        collector, latency = self._enter_real_time()
         self._set_heartbeat(State.BOOT)
         self.notifier.ready("companion up, waiting for sensors")
         t_start = time.monotonic()
@@ -804,47 +517,17 @@ class Companion:
                     continue
                 t_read = time.monotonic()
                 cpu0 = time.thread_time()
-                msgs = self.fc.poll(service=False)  # heartbeat/TIMESYNC after the command
-                # latency counts from the frame's arrival (the kernel's receive timestamp of the
-                # batch's first datagram): time spent queued while we were busy is counted
-                t_rx = self.fc.rx_time_monotonic_s
-                t_recv = t_read if t_rx is None else min(t_rx, t_read)
-                if msgs:
+                heard, n_sensors = self._read_fc(t_read)
+                if heard:
                     t_last_fc = t_read
-                # In real time a late companion ticks only on the newest frame of a batch (the
-                # older ones still feed the estimator): commands never queue up behind a backlog.
-                # In lockstep every frame is ticked and acknowledged.
-                sensors = [
-                    i for i, m in enumerate(msgs) if m.get_msgId() == dialect.MAVLINK_MSG_ID_DSAM_SENSOR
-                ]
-                newest = sensors[-1] if sensors else -1
-                for i, m in enumerate(msgs):
-                    mid = m.get_msgId()
-                    if mid == dialect.MAVLINK_MSG_ID_DSAM_SENSOR:
-                        if self.lockstep or i == newest:
-                            self._on_sensor(m, t_recv, t_read)
-                        else:
-                            self._absorb(m, t_read)
-                    elif mid == dialect.MAVLINK_MSG_ID_NAMED_VALUE_INT:
-                        p = lockstep.parse(m)
-                        if p is not None and p[0] == "mocap":
-                            self._announced_mocap = p[1]
-                self.fc.service()
-                if not sensors:
-                    self._watch(time.monotonic())
-                if self.gcs is not None:
-                    try:
-                        self._handle_gcs(self.gcs.poll())
-                    except Exception as exc:  # noqa: BLE001 - a ground station never ends the loop
-                        self.tick_errors += 1
-                        self._statustext(f"ground-station input failed: {exc}", Severity.ERROR)
+                self._read_gcs()
                 self._report_log_problem()
                 self.notifier.watchdog()
                 flying = self.core.sm.flying
                 collector.step(flying)
-                if flying and sensors:
+                if flying and n_sensors:
                     self.timing.flight_cpu_s += time.thread_time() - cpu0
-                    self.timing.flight_frames += len(sensors)
+                    self.timing.flight_frames += n_sensors
                 if exit_when_disarmed and self._flew and self.core.sm.state is State.DISARMED:
                     break
         finally:
@@ -854,6 +537,44 @@ class Companion:
             self.notifier.stopping()
             self.close()
         return code
+
+    def _read_fc(self, t_read: float) -> tuple[bool, int]:
+        """One loop iteration's FC-link frames: (any frame came, sensor frames among them).
+
+        In real time a late companion ticks only on the newest frame of a batch (the older ones
+        still feed the estimator): commands never queue up behind a backlog. In lockstep every
+        frame is ticked and acknowledged. Without a sensor frame the failsafes run on the clock."""
+        msgs = self.fc.poll(service=False)  # heartbeat/TIMESYNC after the command
+        # latency counts from the frame's arrival (the kernel's receive timestamp of the
+        # batch's first datagram): time spent queued while we were busy is counted
+        t_rx = self.fc.rx_time_monotonic_s
+        t_recv = t_read if t_rx is None else min(t_rx, t_read)
+        sensors = [i for i, m in enumerate(msgs) if m.get_msgId() == dialect.MAVLINK_MSG_ID_DSAM_SENSOR]
+        newest = sensors[-1] if sensors else -1
+        for i, m in enumerate(msgs):
+            mid = m.get_msgId()
+            if mid == dialect.MAVLINK_MSG_ID_DSAM_SENSOR:
+                if self.lockstep or i == newest:
+                    self._on_sensor(m, t_recv, t_read)
+                else:
+                    self._absorb(m, t_read)
+            elif mid == dialect.MAVLINK_MSG_ID_NAMED_VALUE_INT:
+                p = lockstep.parse(m)
+                if p is not None and p[0] == "mocap":
+                    self._announced_mocap = p[1]
+        self.fc.service()
+        if not sensors:
+            self._watch(time.monotonic())
+        return bool(msgs), len(sensors)
+
+    def _read_gcs(self) -> None:
+        if self.gcs is None:
+            return
+        try:
+            self._handle_gcs(self.gcs.poll())
+        except Exception as exc:  # noqa: BLE001 - a ground station never ends the loop
+            self.tick_errors += 1
+            self._statustext(f"ground-station input failed: {exc}", Severity.ERROR)
 
     def close(self) -> None:
         for closer in (

@@ -55,3 +55,20 @@ class CoreOptions:
     nmpc_kwargs: dict = field(default_factory=dict)
     # the campaign's [fault_injection] (tests); None: none
     fault_injection: object = None
+
+    @classmethod
+    def from_campaign(
+        cls, campaign, *, nmpc_kwargs: dict | None = None, wait_for_plan: bool = True
+    ) -> CoreOptions:
+        """The options a campaign (``CampaignParams``) flies with: its scheme, coupling, mission
+        and failsafe sections as loaded, its NMPC schedule and its fault injection (if any)."""
+        return cls(
+            scheme=campaign.scheme,
+            coupling=campaign.coupling,
+            mission=campaign.mission,
+            failsafe=campaign.failsafe,
+            nmpc_plan_delay_ticks=campaign.schedule.nmpc_plan_delay_ticks,
+            nmpc_wait_for_plan=wait_for_plan,
+            nmpc_kwargs=dict(nmpc_kwargs or {}),
+            fault_injection=campaign.fault_injection if campaign.fault_injection.any else None,
+        )

@@ -84,7 +84,15 @@ ARMED_STATES = COMMANDING | {State.FC_FAILSAFE}
 _LINK_NEEDED = FLYING | {State.ARMED, State.TOUCHDOWN}
 
 CAUSES = frozenset(
-    {"mocap_lost", "estimator_diverged", "tracking_error", "crash", "deadline_sustained", "fc_link", "nmpc_failure"}
+    {
+        "mocap_lost",
+        "estimator_diverged",
+        "tracking_error",
+        "crash",
+        "deadline_sustained",
+        "fc_link",
+        "nmpc_failure",
+    }
 )
 
 
@@ -320,24 +328,7 @@ class StateMachine:
         ``spun_down``: in TOUCHDOWN, the rotors are at idle -> DISARMED."""
         s = self.state
         to = self.timeouts
-        if s in FLYING or s is State.TOUCHDOWN:
-            if h.tilt_deg > to.crash_tilt_deg:
-                self._go(
-                    t_s,
-                    State.CRASHED,
-                    Severity.EMERGENCY,
-                    f"tilt {h.tilt_deg:.0f} deg beyond {to.crash_tilt_deg:g} deg: crash, motors stopped",
-                    "crash",
-                )
-                return self.state
-        if s in _LINK_NEEDED and h.imu_age_s > to.imu_timeout_s:
-            self._go(
-                t_s,
-                State.FC_FAILSAFE,
-                Severity.CRITICAL,
-                f"IMU lost for {h.imu_age_s:.3f} s: commands stopped, flight controller failsafe",
-                "fc_link",
-            )
+        if self._crashed_or_link_lost(t_s, h):
             return self.state
         if s is State.FC_FAILSAFE:
             if h.fc_armed is False and h.imu_age_s <= to.imu_timeout_s:
@@ -386,6 +377,31 @@ class StateMachine:
         elif s is State.TOUCHDOWN and spun_down:
             self._go(t_s, State.DISARMED, Severity.NOTICE, "landed: rotors at idle, disarmed")
         return self.state
+
+    def _crashed_or_link_lost(self, t_s: float, h: Health) -> bool:
+        """The failsafes before all others: a crash (tilt) in flight or at touchdown, then the
+        IMU stream lost while the link is needed. True when one fired."""
+        s = self.state
+        to = self.timeouts
+        if (s in FLYING or s is State.TOUCHDOWN) and h.tilt_deg > to.crash_tilt_deg:
+            self._go(
+                t_s,
+                State.CRASHED,
+                Severity.EMERGENCY,
+                f"tilt {h.tilt_deg:.0f} deg beyond {to.crash_tilt_deg:g} deg: crash, motors stopped",
+                "crash",
+            )
+            return True
+        if s in _LINK_NEEDED and h.imu_age_s > to.imu_timeout_s:
+            self._go(
+                t_s,
+                State.FC_FAILSAFE,
+                Severity.CRITICAL,
+                f"IMU lost for {h.imu_age_s:.3f} s: commands stopped, flight controller failsafe",
+                "fc_link",
+            )
+            return True
+        return False
 
     def _land_cause(self, h: Health) -> tuple[str, str] | None:
         """The first failsafe in ``h`` that lands a flying vehicle, as (cause, text), or None."""

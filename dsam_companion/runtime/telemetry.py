@@ -1,12 +1,18 @@
-"""What the companion tells the flight controller and the ground stations about itself: its
-state in the heartbeat (``custom_mode``: DSAM_COMPANION_STATE; base mode and system status),
-the failsafe causes as DSAM_CONTROLLER_STATUS.failsafe_flags, and the tables that map them.
-The ground-station side (:mod:`.gcs`) reads the same tables back.
+"""What the companion tells the flight controller and the ground stations about itself
+(:class:`Telemetry`): its state in the heartbeat (``custom_mode``: DSAM_COMPANION_STATE; base
+mode and system status), its events as STATUSTEXT, and DSAM_CONTROLLER_STATUS at
+``telemetry.status_rate_hz`` with the failsafe causes in force as ``failsafe_flags``; and the
+tables that map them. The ground-station side (:mod:`.gcs`) reads the same tables back.
 """
 
 from __future__ import annotations
 
-from ..io.mavlink import dialect
+import math
+from collections import deque
+
+import numpy as np
+
+from ..io.mavlink import controller_status_msg, dialect
 from .statemachine import State
 
 STATE_CODE = {
@@ -66,3 +72,77 @@ def mode_name(custom_mode: int) -> str | None:
     if entry is None or entry.name.endswith("_ENUM_END"):
         return None
     return entry.name.removeprefix("DSAM_COMPANION_STATE_")
+
+
+class Telemetry:
+    """The companion's voice on the FC link ``fc`` and the ground-station link ``gcs`` (None:
+    none). ``events`` (a log channel, set by the runtime with each log it opens) records each
+    STATUSTEXT's time and severity; ``event_texts`` keeps the newest 1024 texts (all: the tlog).
+    In ``lockstep`` (simulated time) there is no wall-clock deadline: no overrun flag and no
+    miss count in the status."""
+
+    def __init__(self, fc, gcs, *, status_rate_hz: float, deadline_s: float, lockstep: bool):
+        self.fc, self.gcs = fc, gcs
+        self.deadline_s, self.lockstep = deadline_s, lockstep
+        self.events = None
+        self.event_texts: deque[tuple[float, int, str]] = deque(maxlen=1024)
+        self._status_period_s = 1.0 / status_rate_hz if status_rate_hz > 0 else None
+        self._next_status_t = -math.inf
+        self._dropped_reported = 0
+
+    def _links(self, gcs_only: bool = False) -> list:
+        return [link for link in ((self.gcs,) if gcs_only else (self.fc, self.gcs)) if link is not None]
+
+    def heartbeat(self, state: State, *, announce: bool = False) -> None:
+        """The heartbeat of ``state`` on both links; ``announce``: sent at once (a state change),
+        not only at the next 1 Hz beat."""
+        mode = heartbeat_mode(state)
+        for link in self._links():
+            link.set_heartbeat_status(*mode)
+        if announce:
+            for link in self._links():
+                link.send_heartbeat()
+
+    def statustext(self, t_fc: float, text: str, severity: int, *, gcs_only: bool = False) -> None:
+        """An event to the logs and as STATUSTEXT to both links (``gcs_only``: the operator's
+        business, e.g. a refused command, stays off the flight controller's UART)."""
+        self.event_texts.append((t_fc, int(severity), text))
+        if self.events is not None:
+            self.events.write(t_fc_s=t_fc, severity=float(severity))
+        for link in self._links(gcs_only):
+            link.send_statustext(text[:200], severity)
+
+    def status_due(self, t_fc: float) -> bool:
+        return self._status_period_s is not None and t_fc >= self._next_status_t
+
+    def status(self, t_fc: float, core, out, latency_s: float, *, flags: int = 0, misses: int = 0) -> None:
+        """DSAM_CONTROLLER_STATUS to both links, if due at ``t_fc`` (FC clock). ``out`` is the
+        tick's output, None when the failsafes ran on the clock (no frame); ``flags``: the
+        runtime's own failsafe flags (link lost, FC clock reset); ``misses``: deadline misses."""
+        if not self.status_due(t_fc):
+            return
+        self._next_status_t = t_fc + self._status_period_s
+        for cause in core.active_causes():
+            flags |= CAUSE_FLAGS.get(cause, 0)
+        if out is not None and out.diagnostics is not None and not out.nmpc_ok:
+            flags |= dialect.DSAM_FAILSAFE_FLAGS_NMPC_FAILURE
+        if not self.lockstep and latency_s > self.deadline_s:
+            flags |= dialect.DSAM_FAILSAFE_FLAGS_DEADLINE_OVERRUN
+        if core.dropped_commands > self._dropped_reported:
+            self._dropped_reported = core.dropped_commands
+            flags |= dialect.DSAM_FAILSAFE_FLAGS_NONFINITE_COMMAND
+        ee_err = math.nan
+        if out is not None and core.sm.flying and core.ekf.initialized:
+            p_e, _ = core.model.ee_pose(out.q_est)
+            ee_err = float(np.linalg.norm(np.asarray(p_e) - out.p_e_ref_world_m))
+        msg = controller_status_msg(
+            int(t_fc * 1e3),
+            STATE_CODE[core.sm.state],
+            flags,
+            ee_err,
+            latency_s * 1e3,
+            core.last_nmpc_solve_s * 1e3,
+            0 if self.lockstep else misses,
+        )
+        for link in self._links():
+            link.send(msg)
