@@ -29,62 +29,13 @@ from pathlib import Path
 import numpy as np
 
 from dsam_companion.config.campaign import load_campaign
-from dsam_companion.config.link import load_link
 from dsam_companion.io.log import read_structured_log
-from dsam_companion.io.mavlink import MavlinkLink, dialect
-from dsam_companion.runtime.cli import _command_long
-from dsam_companion.runtime.companion import CODE_STATE
+from dsam_companion.runtime.gcs import GroundStation
 from dsam_companion.runtime.statemachine import State
 from dsam_companion.sched import pin_process
 
-
-class Operator:
-    """The ground station of the loopback flight (COMMAND_LONGs, reads the heartbeat)."""
-
-    def __init__(self, link_name: str = "gcs_client"):
-        self.link = MavlinkLink(load_link(link_name))
-        self.state: State | None = None
-        self.texts: list[str] = []
-        self.heartbeats = 0
-        # (monotonic receive time, state) of every companion heartbeat, (time, text) of every text
-        self.heartbeat_log: list[tuple[float, State | None]] = []
-        self.text_log: list[tuple[float, str]] = []
-
-    def poll(self) -> None:
-        now = time.monotonic()
-        for m in self.link.poll():
-            mid = m.get_msgId()
-            if (
-                mid == dialect.MAVLINK_MSG_ID_HEARTBEAT
-                and m.get_srcComponent() == self.link.params.peer.component_id
-            ):
-                self.heartbeats += 1
-                self.state = CODE_STATE.get(m.custom_mode, self.state)
-                self.heartbeat_log.append((now, CODE_STATE.get(m.custom_mode)))
-            elif mid == dialect.MAVLINK_MSG_ID_STATUSTEXT:
-                t = m.text if isinstance(m.text, str) else m.text.decode(errors="replace")
-                t = t.rstrip("\x00")
-                self.texts.append(t)
-                self.text_log.append((now, t))
-
-    def send(self, name: str) -> None:
-        command, params = _command_long(name)
-        peer = self.link.params.peer
-        self.link.send_command_long(
-            command, params, target_system=peer.system_id, target_component=peer.component_id
-        )
-
-    def wait_for(self, states: set[State], timeout_s: float, alive) -> State | None:
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end and alive():
-            self.poll()
-            if self.state in states:
-                return self.state
-            time.sleep(0.01)
-        return None
-
-    def close(self) -> None:
-        self.link.close()
+# the loopback's operator is the project's ground station
+Operator = GroundStation
 
 
 def _start_pose(campaign) -> tuple[float, float, float, float]:

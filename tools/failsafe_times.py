@@ -35,8 +35,6 @@ import argparse
 import json
 import math
 import os
-import re
-import select
 import signal
 import subprocess
 import sys
@@ -55,9 +53,9 @@ from dsam_companion.config.campaign import load_campaign  # noqa: E402
 from dsam_companion.config.sitl import load_sitl, write_fault_overlay  # noqa: E402
 from dsam_companion.io.log import iter_tlog, read_structured_log  # noqa: E402
 from dsam_companion.io.mavlink import dialect  # noqa: E402
-from dsam_companion.runtime.companion import CODE_STATE  # noqa: E402
+from dsam_companion.runtime.gcs import GroundStation  # noqa: E402
 from dsam_companion.runtime.statemachine import State  # noqa: E402
-from experiments.loopback import Operator, _start_pose, isolated_params  # noqa: E402
+from experiments.loopback import _start_pose, isolated_params  # noqa: E402
 
 CAMPAIGN = "sitl_eight_short"
 TICK_S = 0.002  # one DSAM_SENSOR frame period (500 Hz)
@@ -80,104 +78,10 @@ TAKEOFF_SIM_S = 9.0  # the take-off command goes at this simulated time: the SIT
 TRACKING_LIMIT_M = 0.10
 RT_PRIORITY = 10  # SCHED_FIFO where the user may (as test_link_loss.py); ignored otherwise
 
-_TRANSITION = re.compile(r"^(\w+) -> (\w+):")
-
-
-@dataclass
-class Received:
-    t_unix: float
-    kind: str  # "text", "state" (heartbeat custom_mode changed), "status" (DSAM_CONTROLLER_STATUS)
-    value: object
-
-
-class Station(Operator):
-    """The ground station: :class:`~experiments.loopback.Operator` that records the
-    receive time of everything (kernel receive time of the batch's first datagram, unix clock),
-    reassembles chunked STATUSTEXTs (the first chunk's time is the text's), and tracks the
-    companion's FC clock from DSAM_CONTROLLER_STATUS.time_boot_ms."""
-
-    def __init__(self, link_name: str):
-        super().__init__(link_name)
-        self.log: list[Received] = []
-        self.sent: list[tuple[float, str]] = []
-        self.sim_s = -math.inf  # the newest DSAM_CONTROLLER_STATUS time (FC = simulated clock)
-        self._chunks: dict[int, list] = {}
-
-    def send(self, name: str) -> float:
-        t = time.time()
-        super().send(name)
-        self.sent.append((t, name))
-        return t
-
-    def poll(self) -> None:
-        msgs = self.link.poll()
-        if not msgs:
-            return
-        now_u, now_m = time.time(), time.monotonic()
-        rx = getattr(self.link.transport, "rx_time_monotonic_s", None)
-        t = now_u if rx is None else now_u - max(0.0, now_m - rx)
-        for m in msgs:
-            mid = m.get_msgId()
-            if mid == dialect.MAVLINK_MSG_ID_HEARTBEAT:
-                if m.get_srcComponent() != self.link.params.peer.component_id:
-                    continue
-                self.heartbeats += 1
-                st = CODE_STATE.get(m.custom_mode, self.state)
-                if st is not self.state:
-                    self.log.append(Received(t, "state", st))
-                self.state = st
-            elif mid == dialect.MAVLINK_MSG_ID_STATUSTEXT:
-                raw = m.text if isinstance(m.text, bytes) else m.text.encode()
-                raw = raw.rstrip(b"\x00")
-                tid, seq = int(getattr(m, "id", 0)), int(getattr(m, "chunk_seq", 0))
-                if tid == 0:
-                    self._text(t, raw.decode(errors="replace"), m.severity)
-                    continue
-                # a chunked text is logged at its first chunk's time and completed as the
-                # others come (a lost last chunk leaves it partial, not missing)
-                if seq == 0 or tid not in self._chunks:
-                    self._chunks[tid] = self._text(t, "", m.severity)
-                entry = self._chunks[tid]
-                entry.value = (entry.value[0], entry.value[1] + raw.decode(errors="replace"))
-            elif mid == dialect.MAVLINK_MSG_ID_DSAM_CONTROLLER_STATUS:
-                self.sim_s = max(self.sim_s, m.time_boot_ms * 1e-3)
-                self.log.append(Received(t, "status", (m.time_boot_ms * 1e-3, m.state, m.failsafe_flags)))
-
-    def _text(self, t: float, text: str, severity: int) -> Received:
-        r = Received(t, "text", (int(severity), text))
-        self.log.append(r)
-        return r
-
-    @property
-    def all_texts(self) -> list[str]:
-        return [r.value[1] for r in self.log if r.kind == "text"]
-
-    def pump(self, timeout_s: float, until=None, alive=None) -> bool:
-        """Receive for up to ``timeout_s`` (select on the socket, no sleeping past a datagram);
-        True as soon as ``until()`` holds."""
-        end = time.monotonic() + timeout_s
-        fd = self.link.transport.fileno()
-        while True:
-            self.poll()
-            if until is not None and until():
-                return True
-            if alive is not None and not alive():
-                return False
-            left = end - time.monotonic()
-            if left <= 0:
-                return False
-            select.select([fd], [], [], min(left, 0.02))
-
-    # -- what was received ------------------------------------------------------------------------
-    def transitions(self) -> list[tuple[float, str, str, str]]:
-        """(receive time, from, to, text) of every state-change STATUSTEXT."""
-        out = []
-        for r in self.log:
-            if r.kind == "text":
-                mt = _TRANSITION.match(r.value[1])
-                if mt:
-                    out.append((r.t_unix, mt.group(1), mt.group(2), r.value[1]))
-        return out
+class Station(GroundStation):
+    """The ground station (:class:`~dsam_companion.runtime.gcs.GroundStation`: receive times,
+    chunked texts reassembled, the companion's FC clock from DSAM_CONTROLLER_STATUS) with the
+    lookups the measurements need."""
 
     def first_transition(self, to: str, after: float = -math.inf, frm: str | None = None):
         for t, a, b, text in self.transitions():
@@ -196,9 +100,6 @@ class Station(Operator):
             if r.kind == "status" and r.value[2] & flag and r.t_unix >= after:
                 return r.t_unix
         return None
-
-    def seen(self, to: str) -> bool:
-        return any(b == to for _, _, b, _ in self.transitions())
 
 
 def sim_to_unix(sitl_dir: Path) -> tuple[np.ndarray, np.ndarray]:

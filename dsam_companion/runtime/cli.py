@@ -23,13 +23,6 @@ from ..config.core import ParameterError
 OPERATOR = ("arm", "disarm", "takeoff", "start", "land", "abort")  # gcs.OPERATOR_COMMANDS
 
 
-def _command_long(name: str):
-    """The COMMAND_LONG of an operator command (:func:`.gcs.command_long`)."""
-    from .gcs import command_long
-
-    return command_long(name)
-
-
 def send_operator_command(
     name: str, link_name: str = "gcs_client", timeout_s: float = 2.0
 ) -> tuple[bool, str]:
