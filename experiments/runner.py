@@ -307,24 +307,33 @@ def run_experiment(
         wall_time_s=wall,
     )
     metrics = {"experiment": exp.name, "scheme": scheme_name, **metrics}
-    out = None
-    if out_dir is not None:
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        rec.meta.update(
-            experiment=exp.name,
-            scheme=scheme_name,
-            vehicle=exp.vehicle,
-            controller=exp.controller,
-            sitl=exp.sitl,
-        )
-        rec.save(out / "record.npz")
-        (out / "metrics.json").write_text(json.dumps(jsonable(metrics), indent=2) + "\n")
-        if plots:
-            from .plots import plot_all
-
-            plot_all([(scheme_name, arrays)], out / "figures", speed_max_rad_s=vehicle.rotors.speed_max_rad_s)
+    out = (
+        None if out_dir is None else _write_run(Path(out_dir), exp, scheme_name, rec, metrics, plots, vehicle)
+    )
     return RunResult(scheme_name, metrics, arrays, out, [])
+
+
+def _write_run(
+    out: Path, exp: ExperimentParams, scheme_name: str, rec, metrics: dict, plots: bool, vehicle
+) -> Path:
+    """record.npz, metrics.json and (``plots``) the figures of one run into ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    rec.meta.update(
+        experiment=exp.name,
+        scheme=scheme_name,
+        vehicle=exp.vehicle,
+        controller=exp.controller,
+        sitl=exp.sitl,
+    )
+    rec.save(out / "record.npz")
+    (out / "metrics.json").write_text(json.dumps(jsonable(metrics), indent=2) + "\n")
+    if plots:
+        from .plots import plot_all
+
+        plot_all(
+            [(scheme_name, rec.arrays())], out / "figures", speed_max_rad_s=vehicle.rotors.speed_max_rad_s
+        )
+    return out
 
 
 __all__ = [

@@ -67,13 +67,17 @@ def _stats(ts_s: list[float]) -> str:
     return f"median {np.median(a):7.1f} us   p95 {np.percentile(a, 95):7.1f} us   (n={a.size})"
 
 
-def main(argv=None) -> int:
+def _parse_args(argv=None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ticks", type=int, default=5000)
     ap.add_argument("--controller", default="sim")
     ap.add_argument("--vehicle", default="sim_nominal")
     ap.add_argument("--seed", type=int, default=0)
-    args = ap.parse_args(argv)
+    return ap.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = _parse_args(argv)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ParameterWarning)
         vehicle = load_vehicle(args.vehicle)

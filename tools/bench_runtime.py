@@ -30,7 +30,7 @@ import tempfile
 from pathlib import Path
 
 
-def main() -> int:
+def _parse_args(argv=None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--campaign", default="sitl_eight_short")
     ap.add_argument("--out", default=None)
@@ -67,7 +67,11 @@ def main() -> int:
         action="store_true",
         help="with --pin: alternate pinned and unpinned flights, back to back",
     )
-    args = ap.parse_args()
+    return ap.parse_args(argv)
+
+
+def main() -> int:
+    args = _parse_args()
     latency_us = args.cpu_latency_us
     from experiments.loopback import run_loopback
 

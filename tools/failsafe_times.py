@@ -405,7 +405,6 @@ def flight_hold_land_nmpc_crash(
                      "torque_pulse_at_s": t_pulse, "torque_pulse_duration_s": 0.1},
         fault_injection={"nmpc_failure_after_takeoff_s": nmpc_after_s},
     )  # fmt: skip
-    fs = f.campaign.failsafe
     t_takeoff = None
     try:
         f.start()
@@ -438,6 +437,13 @@ def flight_hold_land_nmpc_crash(
         fallbacks = [r.t_unix for r in st.log if r.kind == "text" and "NMPC fallback" in r.value[1]]
         if len(fallbacks) > 1:
             res.checks["nmpc_fallback_texts_per_s"] = (len(fallbacks) - 1) / (fallbacks[-1] - fallbacks[0])
+    _crash_rows(res, f, t_pulse)
+    return res
+
+
+def _crash_rows(res: FlightResult, f: Flight, t_pulse: float) -> None:
+    """The crash's row and checks, timed by the SITL's truth log (the tilt passing the limit)."""
+    fs, st = f.campaign.failsafe, f.station
     try:
         logs = f.logs()
         truth, fc = logs["truth"], logs["fc"]
@@ -469,7 +475,6 @@ def flight_hold_land_nmpc_crash(
         res.checks["fc_failsafe_ever"] = bool(np.any(fc["failsafe"] > 0))
     except (OSError, KeyError, ValueError) as exc:
         res.problems.append(f"SITL log: {exc}")
-    return res
 
 
 def flight_nan_tracking_link(
@@ -525,6 +530,22 @@ def flight_nan_tracking_link(
         res.checks["nonfinite_flag"] = (
             st.first_flag(dialect.DSAM_FAILSAFE_FLAGS_NONFINITE_COMMAND, after=u - 0.5) is not None
         )
+    _tracking_rows(res, f, t_pulse)
+    if t_kill is not None:
+        hit = st.first_transition("fc_failsafe", after=t_kill - 0.5)
+        res.rows.append(Row(
+            "FC link lost (SITL SIGKILLed)", "FC_FAILSAFE (STATUSTEXT)", fs.imu_timeout_s + WATCH_S + OUTSIDE_S,
+            "imu_timeout_s + watch period", _since(hit, t_kill)))  # fmt: skip
+        res.checks["link_flag"] = (
+            st.first_flag(dialect.DSAM_FAILSAFE_FLAGS_LINK_LOST, after=t_kill) is not None
+        )
+    return res
+
+
+def _tracking_rows(res: FlightResult, f: Flight, t_pulse: float) -> None:
+    """The tracking failsafe's row and checks, timed by the SITL's truth log (the base passing
+    the limit from where it hovered before the pulse)."""
+    fs, st = f.campaign.failsafe, f.station
     try:
         logs = f.logs()
         truth, fc = logs["truth"], logs["fc"]
@@ -548,15 +569,6 @@ def flight_nan_tracking_link(
             res.problems.append(f"the force pulse moved the base only {d[tt >= t_pulse].max():.2f} m")
     except (OSError, KeyError, ValueError) as exc:
         res.problems.append(f"SITL log: {exc}")
-    if t_kill is not None:
-        hit = st.first_transition("fc_failsafe", after=t_kill - 0.5)
-        res.rows.append(Row(
-            "FC link lost (SITL SIGKILLed)", "FC_FAILSAFE (STATUSTEXT)", fs.imu_timeout_s + WATCH_S + OUTSIDE_S,
-            "imu_timeout_s + watch period", _since(hit, t_kill)))  # fmt: skip
-        res.checks["link_flag"] = (
-            st.first_flag(dialect.DSAM_FAILSAFE_FLAGS_LINK_LOST, after=t_kill) is not None
-        )
-    return res
 
 
 def flight_estimator(out: Path, unhealthy_after_s: float = 5.0) -> FlightResult:

@@ -79,13 +79,17 @@ class Sampler(threading.Thread):
         self.join(self.period_s + 5)
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parse_args(argv=None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--minutes", type=float, default=60.0, help="hover time (default %(default)s)")
-    ap.add_argument("--window-min", type=float, default=5.0, help="report window, minutes (default %(default)s)")
+    ap.add_argument(
+        "--window-min", type=float, default=5.0, help="report window, minutes (default %(default)s)"
+    )
     ap.add_argument("--sample-s", type=float, default=10.0, help="RSS / log size sampling period, s")
     ap.add_argument("--rss-mb", type=float, default=5.0, help="RSS growth allowed after minute 1, MB")
-    ap.add_argument("--miss-limit", type=float, default=0.01, help="deadline-miss fraction allowed per window")
+    ap.add_argument(
+        "--miss-limit", type=float, default=0.01, help="deadline-miss fraction allowed per window"
+    )
     ap.add_argument("--log-limit-mb", type=float, default=1000.0, help="companion log directory limit, MB")
     ap.add_argument("--campaign", default="sitl_eight_short")
     ap.add_argument("--rt-priority", type=int, default=0, help="SCHED_FIFO of both processes (0: off)")
@@ -93,6 +97,11 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if not (args.minutes > 0 and args.window_min > 0 and args.sample_s > 0):
         ap.error("--minutes, --window-min and --sample-s must be > 0")
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parse_args(argv)
     out = Path(args.out or f"runs/soak/{time.strftime('%Y%m%dT%H%M%S')}")
     hover_s = args.minutes * 60.0
     f = AttackedFlight(out, args.campaign, "realtime", rt_priority=args.rt_priority,
@@ -150,10 +159,14 @@ def main(argv: list[str] | None = None) -> int:
         else:
             d_comp = d_sitl = math.nan
         log_mb = float(s[(t_s < b), 3].max()) if len(s) and np.any(t_s < b) else math.nan
-        print(f"{a / 60:>5.1f}-{b / 60:<8.1f} {lat.size:>8} {miss:>9.2%} {d_comp:>12.2f} {d_sitl:>12.2f} {log_mb:>8.1f}")
+        print(
+            f"{a / 60:>5.1f}-{b / 60:<8.1f} {lat.size:>8} {miss:>9.2%} {d_comp:>12.2f} {d_sitl:>12.2f} {log_mb:>8.1f}"
+        )
         if not (miss < args.miss_limit):
             ok = False
-        if (math.isfinite(d_comp) and d_comp > args.rss_mb) or (math.isfinite(d_sitl) and d_sitl > args.rss_mb):
+        if (math.isfinite(d_comp) and d_comp > args.rss_mb) or (
+            math.isfinite(d_sitl) and d_sitl > args.rss_mb
+        ):
             ok = False
         if math.isfinite(log_mb) and log_mb > args.log_limit_mb:
             ok = False

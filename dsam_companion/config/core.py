@@ -141,95 +141,100 @@ class Spec:
 
     def coerce(self, value: Any, key: str) -> Any:
         """Check ``value`` against this spec and return it in canonical form."""
-        k = self.kind
-        if k == "bool":
-            if not isinstance(value, (bool, np.bool_)):
-                raise param_error(key, f"must be a boolean (true/false), got {type(value).__name__}")
-            return bool(value)
-        if k == "str":
-            if not isinstance(value, str):
-                raise param_error(key, f"must be a string, got {type(value).__name__}")
-            if self.choices is not None and value not in self.choices:
-                raise param_error(key, f"must be one of {list(self.choices)}, got {value!r}")
-            return value
-        if k == "table":
-            # a free-form table of scalars / arrays / strings (e.g. keyword arguments); the owning
-            # section's check() validates its keys against what consumes them
-            if not isinstance(value, Mapping):
-                raise param_error(key, "must be a table")
-            out = {}
-            for name, item in value.items():
-                if isinstance(item, Mapping):
-                    raise param_error(f"{key}.{name}", "nested tables are not allowed here")
-                if isinstance(item, float) and not math.isfinite(item):
-                    raise param_error(f"{key}.{name}", f"must be finite, got {item}")
-                if (
-                    isinstance(item, list)
-                    and item
-                    and (all(isinstance(x, str) for x in item) or all(isinstance(x, bool) for x in item))
-                ):
-                    item = tuple(item)
-                elif isinstance(item, list):
-                    arr = _as_float_array(item, f"{key}.{name}") if item else np.zeros(0)
-                    if not np.all(np.isfinite(arr)):
-                        raise param_error(f"{key}.{name}", "every element must be finite")
-                    item = tuple(arr.tolist())
-                out[name] = item
-            return dict(out)
-        if k == "str_list":
-            if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
-                raise param_error(key, "must be a list of strings")
-            return tuple(value)
-        if k == "int":
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-                raise param_error(key, f"must be an integer, got {type(value).__name__}")
-            self._check_range(np.asarray(value), key)
-            if self.choices is not None and int(value) not in self.choices:
-                raise param_error(key, f"must be one of {list(self.choices)}, got {value}")
-            return int(value)
-        if k == "float":
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-                raise param_error(key, f"must be a number{self._unit()}, got {type(value).__name__}")
-            v = float(value)
-            if not math.isfinite(v):
-                raise param_error(key, f"must be finite, got {v}")
-            self._check_range(np.asarray(v), key)
-            if self.choices is not None and v not in self.choices:
-                raise param_error(key, f"must be one of {list(self.choices)}, got {v:g}")
-            return v
-        if k == "array":
-            arr = _as_float_array(value, key)
-            if self.shape is not None and arr.shape != self.shape:
-                raise param_error(key, f"must have shape {_shape(self.shape)}, got {_shape(arr.shape)}")
-            if not np.all(np.isfinite(arr)):
-                raise param_error(key, "every element must be finite")
-            self._check_range(arr, key)
-            if self.choices is not None and not np.all(np.isin(arr, self.choices)):
-                raise param_error(key, f"every element must be one of {list(self.choices)}")
-            arr = arr.copy()
-            arr.setflags(write=False)
-            return arr
-        if k == "frequency":
-            if isinstance(value, Frequency):
-                val, unit = value.value, value.unit
-            elif isinstance(value, Mapping) and set(value) == {"value", "unit"}:
-                val, unit = value["value"], value["unit"]
-            else:
-                raise param_error(
-                    key,
-                    'must be a frequency with its unit, e.g. { value = 60.0, unit = "rad/s" } or unit = "Hz"',
-                )
-            if unit not in Frequency.UNITS:
-                raise param_error(key, f"unit must be one of {list(Frequency.UNITS)}, got {unit!r}")
+        method = getattr(self, f"_coerce_{self.kind}", None)
+        if method is None:
+            raise AssertionError(f"unknown spec kind {self.kind}")
+        return method(value, key)
+
+    def _coerce_bool(self, value: Any, key: str) -> bool:
+        if not isinstance(value, (bool, np.bool_)):
+            raise param_error(key, f"must be a boolean (true/false), got {type(value).__name__}")
+        return bool(value)
+
+    def _coerce_str(self, value: Any, key: str) -> str:
+        if not isinstance(value, str):
+            raise param_error(key, f"must be a string, got {type(value).__name__}")
+        if self.choices is not None and value not in self.choices:
+            raise param_error(key, f"must be one of {list(self.choices)}, got {value!r}")
+        return value
+
+    def _coerce_table(self, value: Any, key: str) -> dict:
+        # a free-form table of scalars / arrays / strings (e.g. keyword arguments); the owning
+        # section's check() validates its keys against what consumes them
+        if not isinstance(value, Mapping):
+            raise param_error(key, "must be a table")
+        out = {}
+        for name, item in value.items():
+            if isinstance(item, Mapping):
+                raise param_error(f"{key}.{name}", "nested tables are not allowed here")
+            if isinstance(item, float) and not math.isfinite(item):
+                raise param_error(f"{key}.{name}", f"must be finite, got {item}")
             if (
-                isinstance(val, bool)
-                or not isinstance(val, (int, float))
-                or not math.isfinite(val)
-                or val <= 0
+                isinstance(item, list)
+                and item
+                and (all(isinstance(x, str) for x in item) or all(isinstance(x, bool) for x in item))
             ):
-                raise param_error(key, f"value must be a finite number > 0, got {val!r}")
-            return Frequency(float(val), unit)
-        raise AssertionError(f"unknown spec kind {k}")
+                item = tuple(item)
+            elif isinstance(item, list):
+                arr = _as_float_array(item, f"{key}.{name}") if item else np.zeros(0)
+                if not np.all(np.isfinite(arr)):
+                    raise param_error(f"{key}.{name}", "every element must be finite")
+                item = tuple(arr.tolist())
+            out[name] = item
+        return dict(out)
+
+    def _coerce_str_list(self, value: Any, key: str) -> tuple:
+        if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+            raise param_error(key, "must be a list of strings")
+        return tuple(value)
+
+    def _coerce_int(self, value: Any, key: str) -> int:
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+            raise param_error(key, f"must be an integer, got {type(value).__name__}")
+        self._check_range(np.asarray(value), key)
+        if self.choices is not None and int(value) not in self.choices:
+            raise param_error(key, f"must be one of {list(self.choices)}, got {value}")
+        return int(value)
+
+    def _coerce_float(self, value: Any, key: str) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+            raise param_error(key, f"must be a number{self._unit()}, got {type(value).__name__}")
+        v = float(value)
+        if not math.isfinite(v):
+            raise param_error(key, f"must be finite, got {v}")
+        self._check_range(np.asarray(v), key)
+        if self.choices is not None and v not in self.choices:
+            raise param_error(key, f"must be one of {list(self.choices)}, got {v:g}")
+        return v
+
+    def _coerce_array(self, value: Any, key: str) -> np.ndarray:
+        arr = _as_float_array(value, key)
+        if self.shape is not None and arr.shape != self.shape:
+            raise param_error(key, f"must have shape {_shape(self.shape)}, got {_shape(arr.shape)}")
+        if not np.all(np.isfinite(arr)):
+            raise param_error(key, "every element must be finite")
+        self._check_range(arr, key)
+        if self.choices is not None and not np.all(np.isin(arr, self.choices)):
+            raise param_error(key, f"every element must be one of {list(self.choices)}")
+        arr = arr.copy()
+        arr.setflags(write=False)
+        return arr
+
+    def _coerce_frequency(self, value: Any, key: str) -> Frequency:
+        if isinstance(value, Frequency):
+            val, unit = value.value, value.unit
+        elif isinstance(value, Mapping) and set(value) == {"value", "unit"}:
+            val, unit = value["value"], value["unit"]
+        else:
+            raise param_error(
+                key,
+                'must be a frequency with its unit, e.g. { value = 60.0, unit = "rad/s" } or unit = "Hz"',
+            )
+        if unit not in Frequency.UNITS:
+            raise param_error(key, f"unit must be one of {list(Frequency.UNITS)}, got {unit!r}")
+        if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val) or val <= 0:
+            raise param_error(key, f"value must be a finite number > 0, got {val!r}")
+        return Frequency(float(val), unit)
 
 
 def spec(kind: str, **kw: Any) -> Any:

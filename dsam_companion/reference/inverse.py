@@ -200,24 +200,9 @@ def _vee(S: np.ndarray) -> np.ndarray:
     )
 
 
-def build_reference(
-    trajectory: Trajectory,
-    vehicle: VehicleParams,
-    duration_s: float,
-    *,
-    dt_s: float = 0.005,
-    transition_width_m: float = 0.01,
-    arm_model_gains: tuple[float, float] | None = None,
-    iterations: int = 5,
-    smoothing_hz: float = 2.0,
-    model: DSAMModel | None = None,
-) -> ReferenceTable:
-    """Sample ``trajectory`` on [0, duration_s] and solve for the full-state reference."""
-    if duration_s <= 0 or dt_s <= 0:
-        raise ValueError("duration_s and dt_s must be positive")
-    model = model or DSAMModel(vehicle)
-    K = int(round(duration_s / dt_s)) + 1
-    t = dt_s * np.arange(K)
+def _sample_targets(trajectory: Trajectory, t: np.ndarray, transition_width_m: float) -> dict:
+    """The task of ``trajectory`` at every time of ``t``: EE position and direction, the joint
+    angle it asks (NaN: free), the contact surface and the reference force on it, the yaw."""
     targets = [trajectory(float(tk)) for tk in t]
     p_e = np.array([g.p_e_world_m for g in targets])
     n_e = np.array([g.n_e_world for g in targets])
@@ -225,7 +210,7 @@ def build_reference(
     f_n = np.array([g.f_n_ref_n for g in targets])
     p_c = np.array([g.p_c_world_m for g in targets])
     e_n = np.array([g.e_n_world for g in targets])
-    psi = np.empty(K)
+    psi = np.empty(len(t))
     for k, g in enumerate(targets):
         horiz = np.hypot(g.n_e_world[0], g.n_e_world[1])
         psi[k] = np.arctan2(g.n_e_world[1], g.n_e_world[0]) if horiz > 1e-3 else g.psi_rad
@@ -233,7 +218,14 @@ def build_reference(
     d_pen_ref = np.einsum("ij,ij->i", p_c - p_e, e_n)
     i_c = np.array([float(contact_indicator(d, transition_width_m)) for d in d_pen_ref])
     f_ref = (i_c * f_n)[:, None] * e_n
+    return dict(p_e=p_e, n_e=n_e, eta1=eta1, f_n=f_n, p_c=p_c, e_n=e_n, psi=psi, i_c=i_c, f_ref=f_ref)
 
+
+def _base_motion(tg: dict, vehicle: VehicleParams, dt_s: float, iterations: int, smoothing_hz: float):
+    """The base attitude R (K, 3, 3), position p_b and joint angle eta1 that put the EE on the
+    task while the rotors' thrust balances the composite CoG's motion and the contact force."""
+    p_e, n_e, eta1, psi, f_ref = tg["p_e"], tg["n_e"], tg["eta1"], tg["psi"], tg["f_ref"]
+    K = len(p_e)
     arm = vehicle.arm
     m_b, m_a = vehicle.base.mass_kg, arm.mass_kg
     m = m_b + m_a
@@ -269,6 +261,47 @@ def build_reference(
     eta1 = eta1_from_direction(R)
     r_be, _ = arm_offsets(eta1)
     p_b = p_e - np.einsum("kij,kj->ki", R, r_be)
+    return R, p_b, eta1
+
+
+def _rotor_references(model: DSAMModel, vehicle: VehicleParams, q_v_vdot, R, f_ref) -> np.ndarray:
+    """(K, 4) rotor speeds of the reference's inverse dynamics, within the rotors' range."""
+    rotors = model.rotors
+    w_lo, w_hi = vehicle.rotors.speed_min_rad_s, vehicle.rotors.speed_max_rad_s
+    p_b, quat, eta, v_b, omega, eta_dot, a_b, omega_dot, eta_ddot = q_v_vdot
+    w = np.empty((len(p_b), 4))
+    for k in range(len(p_b)):
+        q = np.r_[p_b[k], quat[k], eta[k]]
+        v = np.r_[v_b[k], omega[k], eta_dot[k]]
+        vdot = np.r_[a_b[k], omega_dot[k], eta_ddot[k]]
+        J = model.ee_jacobian(q)
+        gen = model.mass_matrix(q) @ vdot + model.bias(q, v) - J[:3].T @ f_ref[k]
+        force_body_z = (R[k].T @ gen[:3])[2]
+        w2 = rotors.speeds_squared_for(gen[3:6], force_body_z)
+        w[k] = np.sqrt(np.clip(w2, w_lo**2, w_hi**2))
+    return w
+
+
+def build_reference(
+    trajectory: Trajectory,
+    vehicle: VehicleParams,
+    duration_s: float,
+    *,
+    dt_s: float = 0.005,
+    transition_width_m: float = 0.01,
+    arm_model_gains: tuple[float, float] | None = None,
+    iterations: int = 5,
+    smoothing_hz: float = 2.0,
+    model: DSAMModel | None = None,
+) -> ReferenceTable:
+    """Sample ``trajectory`` on [0, duration_s] and solve for the full-state reference."""
+    if duration_s <= 0 or dt_s <= 0:
+        raise ValueError("duration_s and dt_s must be positive")
+    model = model or DSAMModel(vehicle)
+    K = int(round(duration_s / dt_s)) + 1
+    t = dt_s * np.arange(K)
+    tg = _sample_targets(trajectory, t, transition_width_m)
+    R, p_b, eta1 = _base_motion(tg, vehicle, dt_s, iterations, smoothing_hz)
     v_b = np.gradient(p_b, dt_s, axis=0)
     a_b = np.gradient(v_b, dt_s, axis=0)
     R_dot = np.gradient(R, dt_s, axis=0)
@@ -282,24 +315,15 @@ def build_reference(
         if quat[k] @ quat[k - 1] < 0:
             quat[k] = -quat[k]
     x_ref = np.c_[p_b, v_b, quat, omega, eta, eta_dot]
-
-    # rotor-speed references from the reference's inverse dynamics
-    rotors = model.rotors
-    w_lo, w_hi = vehicle.rotors.speed_min_rad_s, vehicle.rotors.speed_max_rad_s
+    f_ref = tg["f_ref"]
     u_ref = np.empty((K, 6))
-    for k in range(K):
-        q = np.r_[p_b[k], quat[k], eta[k]]
-        v = np.r_[v_b[k], omega[k], eta_dot[k]]
-        vdot = np.r_[a_b[k], omega_dot[k], eta_ddot[k]]
-        J = model.ee_jacobian(q)
-        gen = model.mass_matrix(q) @ vdot + model.bias(q, v) - J[:3].T @ f_ref[k]
-        force_body_z = (R[k].T @ gen[:3])[2]
-        w2 = rotors.speeds_squared_for(gen[3:6], force_body_z)
-        u_ref[k, :4] = np.sqrt(np.clip(w2, w_lo**2, w_hi**2))
-        u_ref[k, 4:] = eta[k]
+    motion = (p_b, quat, eta, v_b, omega, eta_dot, a_b, omega_dot, eta_ddot)
+    u_ref[:, :4] = _rotor_references(model, vehicle, motion, R, f_ref)
+    u_ref[:, 4:] = eta
     if arm_model_gains is not None:  # the PD set point (4-13) that produces the reference motion
         kp, kd = arm_model_gains
         u_ref[:, 4:] = eta + (eta_ddot + kd * eta_dot) / kp
+    p_e, n_e, f_n, i_c, p_c, e_n = (tg[k] for k in ("p_e", "n_e", "f_n", "i_c", "p_c", "e_n"))
     return ReferenceTable(
         t_s=t,
         x_ref=x_ref,
