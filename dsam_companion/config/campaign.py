@@ -211,12 +211,20 @@ class FaultInjectionParams(ParamsBase):
 class CampaignParams(ParamsBase):
     name: str = spec("str")
     description: str = spec("str")
-    vehicle: str = spec("str", doc="params/vehicle/")
-    controller: str = spec("str", doc="params/controller/")
-    estimation: str = spec("str", doc="params/estimation/")
-    fc_link: str = spec("str", doc="params/link/: the flight controller")
-    gcs_link: str = spec("str", doc="params/link/: ground stations ('' = none)")
-    mocap: str = spec("str", doc="params/mocap/")
+    vehicle: str = spec("str", ref="vehicle", doc="a vehicle set: a name, or a path relative to this file")
+    controller: str = spec(
+        "str", ref="controller", doc="a controller set: a name, or a path relative to this file"
+    )
+    estimation: str = spec(
+        "str", ref="estimation", doc="a estimation set: a name, or a path relative to this file"
+    )
+    fc_link: str = spec(
+        "str", ref="link", doc="the flight controller's link set (a name, or a path relative to this file)"
+    )
+    gcs_link: str = spec(
+        "str", ref="link", doc="the ground stations' link set ('' = none; a name or a relative path)"
+    )
+    mocap: str = spec("str", ref="mocap", doc="a mocap set: a name, or a path relative to this file")
     scheme: str = spec("str", choices=SCHEMES)
     coupling: str = spec("str", choices=COUPLING)
     trajectory: MissionTrajectory = section()

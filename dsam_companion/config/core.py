@@ -109,6 +109,9 @@ class Spec:
     choices: tuple[Any, ...] | None = None
     unit: str = ""
     doc: str = ""
+    # the kind of parameter set a "str" value names ("vehicle", "link", ...): a name, or a path;
+    # a relative path is relative to the file that set it (load_params anchors it there)
+    ref: str = ""
 
     def describe_range(self) -> str:
         parts = []
@@ -481,9 +484,35 @@ def _source_for(key: str, loaded: LoadedToml) -> Path:
     return loaded.chain[-1]
 
 
+def _is_path(value: str) -> bool:
+    return value.endswith(".toml") or "/" in value
+
+
+def _anchor_refs(cls: type, data: Any, loaded: LoadedToml, prefix: str = "") -> None:
+    """Every relative path among the values that name parameter sets (``spec(..., ref=...)``)
+    made absolute against the directory of the file that set it, in place."""
+    if not isinstance(data, dict):
+        return
+    for f in fields(cls):
+        if f.name not in data:
+            continue
+        key = _join(prefix, f.name)
+        if "section" in f.metadata:
+            _anchor_refs(_field_type(cls, f), data[f.name], loaded, key)
+            continue
+        sp = f.metadata.get("spec")
+        value = data[f.name]
+        if sp is not None and sp.ref and isinstance(value, str) and _is_path(value):
+            p = Path(value).expanduser()
+            if not p.is_absolute():
+                data[f.name] = str(_source_for(key, loaded).parent / p)
+
+
 def load_params(cls: type[T], path: str | Path) -> T:
-    """Load, layer and validate ``path`` into ``cls``. Raises :class:`ParameterError`."""
+    """Load, layer and validate ``path`` into ``cls``. Raises :class:`ParameterError`. A value
+    naming another parameter set by a relative path is relative to the file that set it."""
     loaded = read_toml_layered(path)
+    _anchor_refs(cls, loaded.data, loaded)
     top = loaded.chain[-1]
     token = _current_file.set(str(top))
     try:

@@ -180,9 +180,15 @@ class MetricOptions(ParamsBase):
 class ExperimentParams(ParamsBase):
     name: str = spec("str")
     description: str = spec("str", doc="one line, shown by `dsam-sim list`")
-    vehicle: str = spec("str", doc="the controller's vehicle model (params/vehicle/)")
-    controller: str = spec("str", doc="controller tuning (params/controller/)")
-    sitl: str = spec("str", doc="plant world, sensors and mismatch (params/sitl/)")
+    vehicle: str = spec(
+        "str", ref="vehicle", doc="the controller's vehicle model (a name, or a path relative to this file)"
+    )
+    controller: str = spec(
+        "str", ref="controller", doc="controller tuning (a name, or a path relative to this file)"
+    )
+    sitl: str = spec(
+        "str", ref="sitl", doc="plant world, sensors and mismatch (a name, or a path relative to this file)"
+    )
     duration_s: float = spec("float", gt=0.0, le=600.0, unit="s")
     default_scheme: str = spec("str", choices=SCHEMES)
     seed: int = spec("int", ge=0)

@@ -65,3 +65,25 @@ def test_no_sets_at_all_is_one_clear_error(tmp_path, monkeypatch, capsys):
         resolve_param_file("vehicle", "sim_nominal")
     assert sim_cli.main(["list"]) == 2
     assert "no experiments in" in capsys.readouterr().err
+
+
+def test_paths_inside_a_file_are_relative_to_that_file(tmp_path, monkeypatch):
+    from dsam_companion.config.campaign import load_campaign
+    from dsam_companion.config.vehicle import load_vehicle
+
+    shipped = params_dir() / "campaigns" / "sitl_eight.toml"
+    base_dir, lab = tmp_path / "base", tmp_path / "lab"
+    (base_dir / "vehicles").mkdir(parents=True)
+    lab.mkdir()
+    (base_dir / "vehicles" / "mine.toml").write_text(
+        f'extends = "{params_dir() / "vehicle" / "sim_nominal.toml"}"\nname = "mine"\n'
+    )
+    # the base sets the vehicle by a path relative to itself; the leaf, elsewhere, extends it
+    (base_dir / "campaign.toml").write_text(f'extends = "{shipped}"\nvehicle = "vehicles/mine.toml"\n')
+    (lab / "flight.toml").write_text('extends = "../base/campaign.toml"\nname = "lab flight"\n')
+    monkeypatch.chdir("/")
+    camp = load_campaign(lab / "flight.toml")
+    assert Path(camp.vehicle) == base_dir / "vehicles" / "mine.toml"
+    assert load_vehicle(camp.vehicle).name == "mine"
+    # a name stays a name (looked up on the search path), an absolute path stays as it is
+    assert load_campaign(shipped).vehicle == "sim_nominal"
