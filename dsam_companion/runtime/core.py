@@ -565,6 +565,7 @@ class CompanionCore:
         flags and force estimate from the scheme's diagnostics (None: not flying)."""
         state = self.sm.state
         p_e_ref, n_e_ref = self.mission.ee_reference_now(t)
+        f_n_ref, contact_ref = self.mission.contact_reference_now(t)
         return TickOutput(
             t_s=t,
             state=state,
@@ -575,6 +576,8 @@ class CompanionCore:
             v_est=v,
             p_e_ref_world_m=p_e_ref,
             n_e_ref_world=n_e_ref,
+            f_n_ref_n=f_n_ref,
+            contact_indicator_ref=contact_ref,
             nmpc_ok=bool(diag.nmpc_ok) if diag is not None else False,
             nmpc_solved=bool(diag.nmpc_solved) if diag is not None else False,
             f_ext_world_n=diag.wrench.force_world_n if diag is not None else np.zeros(3),

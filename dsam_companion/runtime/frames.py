@@ -55,6 +55,8 @@ class TickOutput:
     v_est: np.ndarray
     p_e_ref_world_m: np.ndarray
     n_e_ref_world: np.ndarray
+    f_n_ref_n: float  # the reference normal force on the surface, N (0 outside contact)
+    contact_indicator_ref: float  # 0..1: the reference expects contact
     nmpc_ok: bool
     nmpc_solved: bool
     f_ext_world_n: np.ndarray

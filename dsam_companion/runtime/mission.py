@@ -197,6 +197,14 @@ class Mission:
         offset, n_e = self._ee_offset(self._x_hold)
         return self.base_reference_now(t_s) + offset, n_e
 
+    def contact_reference_now(self, t_s: float) -> tuple[float, float]:
+        """(reference normal force magnitude N, contact indicator 0..1) at t: the trajectory's
+        task during the trajectory phase, no contact outside it."""
+        if self.phase is Phase.TRAJECTORY:
+            task = self.table.task_at(t_s - self.t_phase_s)
+            return float(task.f_n_ref_n), float(task.contact_indicator)
+        return 0.0, 0.0
+
     def _ee_offset(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(p_E - p_b (world, m), the EE direction n_E) of a state (17,): they depend on its
         attitude and joint angles only (cached for the last ones: hover and the vertical phases
