@@ -51,11 +51,20 @@ def _fmt(value, scale) -> str:
 
 
 def markdown_table(rows: list[tuple[str, dict]], first_col: str) -> str:
+    """One row per run. A diverged run's errors were taken over the record up to its
+    divergence, so they are not shown: its cells say "diverged", and no table can rank it above
+    a run that flew the whole experiment."""
     head = f"| {first_col} | " + " | ".join(t for _, t, _ in TABLE_KEYS) + " |"
     sep = "|" + "---|" * (len(TABLE_KEYS) + 1)
     lines = [head, sep]
     for label, m in rows:
-        lines.append(f"| {label} | " + " | ".join(_fmt(m.get(k), s) for k, _, s in TABLE_KEYS) + " |")
+        cells = []
+        for k, _, scale in TABLE_KEYS:
+            if m.get("diverged") and k not in ("diverged", "wall_time_s"):
+                cells.append("diverged")
+            else:
+                cells.append(_fmt(m.get(k), scale))
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 

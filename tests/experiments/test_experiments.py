@@ -56,3 +56,15 @@ def test_run_writes_record_metrics_and_figures(tmp_path):
     assert (tmp_path / "record.npz").stat().st_size > 0
     assert len(list((tmp_path / "figures").glob("*.png"))) >= 5
     assert res.metrics["sim_time_s"] == pytest.approx(2.0, abs=0.01)
+
+
+def test_a_diverged_run_shows_no_error_figures():
+    from experiments.cli import markdown_table
+
+    ok = {"ee_pos_rmse_m": 0.05, "diverged": False, "wall_time_s": 3.0}
+    bad = {"ee_pos_rmse_m": 0.001, "diverged": True, "wall_time_s": 1.0}
+    table = markdown_table([("survivor", ok), ("diverged early", bad)], "scheme")
+    survivor, diverged = table.splitlines()[2:4]
+    assert "5.00" in survivor and "diverged" not in survivor.split("|")[2]
+    assert "0.10" not in diverged and diverged.split("|")[2].strip() == "diverged"
+    assert diverged.split("|")[-3].strip() == "yes"  # the diverged column itself
