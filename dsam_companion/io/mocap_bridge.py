@@ -125,7 +125,9 @@ class FrameTransform:
     def apply(self, pose: BodyPose) -> tuple[np.ndarray, np.ndarray]:
         """(p_world_m, q_wxyz = q_IB, unit) of one arena pose (its quaternion normalised)."""
         p = self.p_world_arena_m + self.R_world_arena @ pose.p_arena_m
-        q = quat_mul_wxyz(quat_mul_wxyz(self.q_world_arena_wxyz, pose.q_arena_wxyz), self.q_bodymocap_body_wxyz)
+        q = quat_mul_wxyz(
+            quat_mul_wxyz(self.q_world_arena_wxyz, pose.q_arena_wxyz), self.q_bodymocap_body_wxyz
+        )
         q = q / math.sqrt(float(q @ q))
         return p, (q if q[0] >= 0.0 else -q)  # one hemisphere: w >= 0
 
@@ -181,6 +183,7 @@ class _SdNotify:
         if self._addr is not None:
             try:
                 self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+                self._sock.setblocking(False)  # a full notify queue drops a message, never blocks the loop
             except OSError:
                 self._sock = None
 
