@@ -24,8 +24,9 @@ import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from dsam_companion.config.core import ParameterError, available_param_sets, params_dirs
+from dsam_companion.config.core import ParameterError
 from dsam_companion.config.experiment import SCHEMES, load_experiment
+from dsam_companion.config.search import available_param_sets, params_dirs
 
 from .runner import apply_case, case_label, run_experiment, sweep_cases
 

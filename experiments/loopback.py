@@ -62,7 +62,7 @@ def isolated_params(out: Path, campaign: str) -> tuple[str, str, str, str]:
     link, mocap and GCS-client files."""
     import socket
 
-    from dsam_companion.config.core import params_dir, resolve_param_file
+    from dsam_companion.config.search import params_dir, resolve_param_file
 
     d = out / "params"
     d.mkdir(parents=True, exist_ok=True)

@@ -34,9 +34,10 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from dsam_companion.config.core import ParameterWarning, params_dir  # noqa: E402
+from dsam_companion.config.core import ParameterWarning  # noqa: E402
 from dsam_companion.config.link import load_link  # noqa: E402
 from dsam_companion.config.mocap import load_mocap  # noqa: E402
+from dsam_companion.config.search import params_dir  # noqa: E402
 from dsam_companion.config.sitl import load_sitl  # noqa: E402
 from dsam_companion.config.vehicle import load_vehicle  # noqa: E402
 

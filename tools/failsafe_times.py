@@ -78,6 +78,7 @@ TAKEOFF_SIM_S = 9.0  # the take-off command goes at this simulated time: the SIT
 TRACKING_LIMIT_M = 0.10
 RT_PRIORITY = 10  # SCHED_FIFO where the user may (as test_link_loss.py); ignored otherwise
 
+
 class Station(GroundStation):
     """The ground station (:class:`~dsam_companion.runtime.gcs.GroundStation`: receive times,
     chunked texts reassembled, the companion's FC clock from DSAM_CONTROLLER_STATUS) with the
@@ -606,7 +607,12 @@ def flight_estimator(out: Path, unhealthy_after_s: float = 5.0) -> FlightResult:
     return res
 
 
-FLIGHTS = {1: flight_mocap_abort, 2: flight_hold_land_nmpc_crash, 3: flight_nan_tracking_link, 4: flight_estimator}
+FLIGHTS = {
+    1: flight_mocap_abort,
+    2: flight_hold_land_nmpc_crash,
+    3: flight_nan_tracking_link,
+    4: flight_estimator,
+}
 
 NOT_MEASURED: list[tuple[str, str]] = []  # (cause, why) of a failsafe no flight here can cause
 
@@ -628,7 +634,9 @@ def table(rows: list[Row]) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default=None, help="run directory (default: a temporary one)")
-    ap.add_argument("--flights", default=",".join(str(k) for k in FLIGHTS), help="which flights (default %(default)s)")
+    ap.add_argument(
+        "--flights", default=",".join(str(k) for k in FLIGHTS), help="which flights (default %(default)s)"
+    )
     ap.add_argument("--json", default=None, help="also write the rows and checks here")
     a = ap.parse_args(argv)
     out = Path(a.out) if a.out else Path(tempfile.mkdtemp(prefix="failsafe_times_"))

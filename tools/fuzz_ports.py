@@ -178,7 +178,9 @@ def run_case(case: str, out: Path, scale: float, flood_s: float, rt_priority: in
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--cases", default=",".join(CASES), help="comma-separated, of: " + ", ".join(CASES))
-    ap.add_argument("--scale", type=float, default=1.0, help="multiply every count (default 1: the full counts)")
+    ap.add_argument(
+        "--scale", type=float, default=1.0, help="multiply every count (default 1: the full counts)"
+    )
     ap.add_argument("--flood-s", type=float, default=30.0, help="seconds of the 1000/s command flood")
     ap.add_argument("--out", default=None, help="run directory (default: a temporary one)")
     ap.add_argument("--rt-priority", type=int, default=0, help="SCHED_FIFO of both processes (0: off)")

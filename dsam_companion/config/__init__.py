@@ -1,16 +1,8 @@
 """Typed, validated parameter sets loaded from ``params/*.toml`` (see :mod:`.core`)."""
 
 from .controller import ControllerParams, load_controller
-from .core import (
-    Frequency,
-    ParameterError,
-    ParameterWarning,
-    ParamsBase,
-    load_params,
-    params_dir,
-    resolve_param_file,
-    vary,
-)
+from .core import Frequency, ParameterError, ParameterWarning, ParamsBase, load_params, vary
+from .search import params_dir, resolve_param_file
 from .vehicle import ArmParams, BaseParams, RotorParams, VehicleParams, load_vehicle
 
 __all__ = [

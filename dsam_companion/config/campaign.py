@@ -11,8 +11,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
 
-from .core import ParamsBase, load_params, param_error, resolve_param_file, section, spec
+from .core import ParamsBase, load_params, param_error, section, spec
 from .experiment import COUPLING, SCHEMES, TRAJECTORY_KINDS
+from .search import resolve_param_file
 
 
 @dataclass(frozen=True)

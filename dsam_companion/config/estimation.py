@@ -16,7 +16,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from .core import ParamsBase, load_params, param_error, resolve_param_file, section, spec
+from .core import ParamsBase, load_params, param_error, section, spec
+from .search import resolve_param_file
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,8 @@ from pathlib import Path
 from typing import ClassVar
 
 from .controller import SCHEME_NAMES, ControllerParams, SchemeKind
-from .core import ParamsBase, load_params, param_error, resolve_param_file, section, spec
+from .core import ParamsBase, load_params, param_error, section, spec
+from .search import resolve_param_file
 
 SCHEMES = SCHEME_NAMES
 TRAJECTORY_KINDS = ("eight", "hover", "surface_writing", "blackboard_line", "fixed_end_effector")

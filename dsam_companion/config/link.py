@@ -31,7 +31,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from .core import ParameterError, ParamsBase, load_params, param_error, resolve_param_file, section, spec
+from .core import ParameterError, ParamsBase, load_params, param_error, section, spec
+from .search import resolve_param_file
 
 SERIAL_BAUDS = (57600, 115200, 230400, 460800, 500000, 921600, 1000000, 1500000, 2000000)
 SIGNING_KEY_LEN = 32

@@ -24,11 +24,10 @@ from .core import (
     load_params,
     param_error,
     param_warning,
-    params_dir,
-    resolve_param_file,
     section,
     spec,
 )
+from .search import params_dir, resolve_param_file
 
 # <proto>/<address>[?metadata][#config]; protocols Zenoh 1.x ships for our use.
 _ENDPOINT_RE = re.compile(r"^(tcp|udp|tls|quic|unixsock-stream|ws)/[^\s/][^\s]*$")

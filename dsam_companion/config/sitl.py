@@ -27,15 +27,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .core import (
-    ParameterError,
-    ParamsBase,
-    load_params,
-    param_error,
-    resolve_param_file,
-    section,
-    spec,
-)
+from .core import ParameterError, ParamsBase, load_params, param_error, section, spec
+from .search import resolve_param_file
 from .sitl_world import (  # noqa: F401  (the world's sections, importable from here as before)
     DisturbanceParams,
     ForcePulseParams,

@@ -23,7 +23,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from .core import ParamsBase, load_params, param_error, param_warning, resolve_param_file, section, spec
+from .core import ParamsBase, load_params, param_error, param_warning, section, spec
+from .search import resolve_param_file
 
 
 def _check_inertia(key: str, inertia: np.ndarray) -> None:

@@ -45,7 +45,9 @@ def _check_flight(r: FlightResult, attackers, t_flood: tuple[float, float]) -> N
             failed.append(f"{a.name} sent nothing")
         if a.received_frames:
             failed.append(f"{a.name} received {a.received_by_name}")
-    assert not failed, "\n".join(failed) + f"\n--- companion ---\n{r.companion_tail}\n--- sitl ---\n{r.sitl_tail}"
+    assert not failed, (
+        "\n".join(failed) + f"\n--- companion ---\n{r.companion_tail}\n--- sitl ---\n{r.sitl_tail}"
+    )
 
 
 def test_flight_under_junk_foreign_frames_and_a_command_flood(tmp_path):

@@ -228,7 +228,9 @@ def test_udp_attacker_counts_frames_sent_back_to_it():
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rx.bind(("127.0.0.1", 0))
     rx.settimeout(2.0)
-    att = adv.UdpAttacker(rx.getsockname(), 20.0, adv.RandomDatagrams(max_len=10), seed=0, max_count=20, max_s=5.0)
+    att = adv.UdpAttacker(
+        rx.getsockname(), 20.0, adv.RandomDatagrams(max_len=10), seed=0, max_count=20, max_s=5.0
+    )
     try:
         att.start()
         rx.recv(64)
@@ -249,7 +251,7 @@ def test_zenoh_attacker_reaches_the_subscriber_and_observes_the_genuine_stream(t
 
     port = _free_port(socket.SOCK_STREAM)
     f = tmp_path / "mocap.toml"
-    from dsam_companion.config.core import params_dir
+    from dsam_companion.config.search import params_dir
 
     f.write_text(
         f'extends = "{params_dir().resolve() / "mocap" / "default.toml"}"\n'

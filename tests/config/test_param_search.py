@@ -7,8 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from dsam_companion.config import core
-from dsam_companion.config.core import ParameterError, available_param_sets, params_dir, resolve_param_file
+from dsam_companion.config import search
+from dsam_companion.config.core import ParameterError
+from dsam_companion.config.search import available_param_sets, params_dir, resolve_param_file
 from experiments import cli as sim_cli
 
 
@@ -32,8 +33,8 @@ def test_env_then_site_then_shipped(tmp_path, monkeypatch):
     shadowed = _write(site, "vehicle", "sim_nominal")
     env1.mkdir()
     monkeypatch.setenv("DSAM_PARAMS_DIR", f"{env1}:{env2}")
-    monkeypatch.setattr(core, "SITE_PARAMS_DIR", site)
-    assert core.params_dirs() == [env1, env2, site, params_dir()]
+    monkeypatch.setattr(search, "SITE_PARAMS_DIR", site)
+    assert search.params_dirs() == [env1, env2, site, params_dir()]
     assert resolve_param_file("vehicle", "sim_nominal") == mine
     assert resolve_param_file("vehicle", "lab_frame") == only_site
     assert resolve_param_file("controller", "sim") == params_dir() / "controller" / "sim.toml"
@@ -43,8 +44,8 @@ def test_env_then_site_then_shipped(tmp_path, monkeypatch):
 
 def test_a_missing_site_directory_is_left_out(tmp_path, monkeypatch):
     monkeypatch.delenv("DSAM_PARAMS_DIR", raising=False)
-    monkeypatch.setattr(core, "SITE_PARAMS_DIR", tmp_path / "absent")
-    assert core.params_dirs() == [params_dir()]
+    monkeypatch.setattr(search, "SITE_PARAMS_DIR", tmp_path / "absent")
+    assert search.params_dirs() == [params_dir()]
 
 
 def test_an_unknown_name_lists_what_there_is(monkeypatch):
@@ -57,8 +58,8 @@ def test_an_unknown_name_lists_what_there_is(monkeypatch):
 
 def test_no_sets_at_all_is_one_clear_error(tmp_path, monkeypatch, capsys):
     monkeypatch.delenv("DSAM_PARAMS_DIR", raising=False)
-    monkeypatch.setattr(core, "SITE_PARAMS_DIR", tmp_path / "absent")
-    monkeypatch.setattr(core, "params_dir", lambda: tmp_path / "empty")
+    monkeypatch.setattr(search, "SITE_PARAMS_DIR", tmp_path / "absent")
+    monkeypatch.setattr(search, "params_dir", lambda: tmp_path / "empty")
     with pytest.raises(
         ParameterError, match="no vehicle parameter sets at all in .*installation is incomplete"
     ):

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 
-from dsam_companion.config.core import params_dir
+from dsam_companion.config.search import params_dir
 from experiments.loopback import run_loopback
 
 ROOT = Path(__file__).resolve().parents[2]

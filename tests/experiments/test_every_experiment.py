@@ -11,8 +11,8 @@ import json
 import numpy as np
 import pytest
 
-from dsam_companion.config.core import params_dir
 from dsam_companion.config.experiment import load_experiment
+from dsam_companion.config.search import params_dir
 from experiments.runner import apply_case, case_label, run_experiment, sweep_cases
 
 SHORT_S = 0.2

@@ -8,8 +8,9 @@ import json
 
 import pytest
 
-from dsam_companion.config.core import ParameterError, params_dir
+from dsam_companion.config.core import ParameterError
 from dsam_companion.config.experiment import load_experiment
+from dsam_companion.config.search import params_dir
 from experiments.cli import main as dsam_sim
 from experiments.runner import apply_case, make_trajectory, run_experiment, sweep_cases
 from tests.experiments.test_every_experiment import METRIC_KEYS

@@ -15,8 +15,9 @@ import motioncapture
 import numpy as np
 import pytest
 
-from dsam_companion.config.core import ParameterError, ParameterWarning, params_dir, vary
+from dsam_companion.config.core import ParameterError, ParameterWarning, vary
 from dsam_companion.config.mocap import MocapBridgeSetup, load_mocap_bridge
+from dsam_companion.config.search import params_dir
 from dsam_companion.io import mocap_bridge
 from dsam_companion.io.mocap import MocapSubscriber
 from dsam_companion.io.mocap_bridge import FrameTransform, MocapBridge, quat_mul_wxyz, quat_to_rot

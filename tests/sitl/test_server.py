@@ -18,9 +18,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dsam_companion.config.core import ParameterWarning, params_dir
+from dsam_companion.config.core import ParameterWarning
 from dsam_companion.config.link import load_link
 from dsam_companion.config.mocap import load_mocap
+from dsam_companion.config.search import params_dir
 from dsam_companion.config.sitl import load_sitl
 from dsam_companion.config.vehicle import load_vehicle
 from dsam_companion.io.log import iter_tlog, read_structured_log

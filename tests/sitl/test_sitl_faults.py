@@ -14,7 +14,8 @@ import warnings
 import numpy as np
 import pytest
 
-from dsam_companion.config.core import ParameterError, ParameterWarning, params_dir
+from dsam_companion.config.core import ParameterError, ParameterWarning
+from dsam_companion.config.search import params_dir
 from dsam_companion.config.sitl import MOCAP_FUTURE_STAMP_OFFSET_S, load_sitl, write_fault_overlay
 from dsam_companion.config.vehicle import load_vehicle
 from dsam_companion.io.mavlink import MavlinkCodec, dialect, rotor_speed_cmd

@@ -7,7 +7,8 @@ import tomllib
 
 import pytest
 
-from dsam_companion.config.core import ParameterError, load_params, params_dir, vary
+from dsam_companion.config.core import ParameterError, load_params, vary
+from dsam_companion.config.search import params_dir
 from dsam_companion.config.sitl import SitlParams, SurfaceParams, load_sitl
 
 PRESETS = sorted(p.stem for p in (params_dir() / "sitl").glob("*.toml"))
