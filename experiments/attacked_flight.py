@@ -217,13 +217,15 @@ class AttackedFlight:
             got = self.op.wait_for({State.DISARMED}, 120.0, self.alive)
             if got is None:
                 # it may disarm and exit between two heartbeats: a clean exit after LAND is a
-                # completed flight (whether its heartbeat said DISARMED is in result.states)
+                # completed flight (whether its heartbeat said DISARMED is in result.states),
+                # whether or not the lockstep SITL has ended on the companion's silence since (a
+                # SITL gone first would have left the companion in FC_FAILSAFE, not exiting 0)
                 try:
                     rc = self.comp.wait(timeout=1.0)
                 except subprocess.TimeoutExpired:
                     rc = None
                 landing = {State.LAND, getattr(State, "TOUCHDOWN", State.LAND)}
-                if rc != 0 or self.op.state not in landing or self.sitl.poll() is not None:
+                if rc != 0 or self.op.state not in landing:
                     self._need({State.DISARMED}, 0.0, "DISARMED")
             r.alive_to_the_end = self.sitl.poll() is None
             r.completed = True

@@ -26,6 +26,11 @@ import pytest
 from dsam_companion.config.search import params_dir
 from experiments.loopback import run_loopback
 
+# real-time flights share one test worker (pyproject: --dist loadgroup): on a 2-core machine two
+# of them at once, beside the other worker's tests, starve each other's control loops
+pytestmark = pytest.mark.xdist_group("realtime")
+
+
 ROOT = Path(__file__).resolve().parents[2]
 UNIT = ROOT / "deploy" / "dsam-companion@.service"
 VENV_IN_UNIT = "/opt/dsam-companion/venv"

@@ -37,6 +37,11 @@ import pytest
 
 from dsam_companion.runtime.statemachine import State
 
+# real-time flights share one test worker (pyproject: --dist loadgroup): on a 2-core machine two
+# of them at once, beside the other worker's tests, starve each other's control loops
+pytestmark = pytest.mark.xdist_group("realtime")
+
+
 _PATH = Path(__file__).resolve().parents[2] / "tools" / "failsafe_times.py"
 _spec = importlib.util.spec_from_file_location("failsafe_times", _PATH)
 ft = importlib.util.module_from_spec(_spec)

@@ -10,11 +10,17 @@ import sys
 import time
 
 import numpy as np
+import pytest
 
 from dsam_companion.config.campaign import load_campaign
 from dsam_companion.io.log import read_structured_log
 from dsam_companion.runtime.statemachine import State
 from experiments.loopback import Operator, _start_pose, isolated_params
+
+# real-time flights share one test worker (pyproject: --dist loadgroup): on a 2-core machine two
+# of them at once, beside the other worker's tests, starve each other's control loops
+pytestmark = pytest.mark.xdist_group("realtime")
+
 
 # Both processes run SCHED_FIFO where the user may (as the service runs the companion; the SITL
 # stands in for the flight controller's own processor), so that the real-time flight does not
