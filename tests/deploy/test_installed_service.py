@@ -107,19 +107,24 @@ def _as_user(user: str | None) -> dict:
     return {} if user is None else {"user": user, "group": pwd.getpwnam(user).pw_gid}
 
 
-def test_systemd_verifies_the_unit(installed):
+@pytest.mark.parametrize(
+    ("unit_file", "instance"),
+    [(UNIT, CAMPAIGN), (ROOT / "deploy" / "dsam-mocap-bridge@.service", "vicon")],
+    ids=["companion", "mocap-bridge"],
+)
+def test_systemd_verifies_the_unit(installed, unit_file, instance):
     tool = shutil.which("systemd-analyze")
     if tool is None:
-        pytest.skip("systemd-analyze is not on this machine: the unit file is not verified here")
+        pytest.skip("systemd-analyze is not on this machine: the unit files are not verified here")
     d = installed["base"] / "units"
     d.mkdir(exist_ok=True)
-    text = UNIT.read_text().replace(VENV_IN_UNIT, str(installed["venv"]))
-    unit = d / f"dsam-companion@{CAMPAIGN}.service"
+    text = unit_file.read_text().replace(VENV_IN_UNIT, str(installed["venv"]))
+    unit = d / unit_file.name.replace("@.", f"@{instance}.")
     unit.write_text(text)
     res = subprocess.run([tool, "verify", str(unit)], capture_output=True, text=True)
     assert res.returncode == 0, res.stdout + res.stderr
     # and the tool does fail on a unit whose ExecStart is not there (the check is real)
-    unit.write_text(UNIT.read_text())
+    unit.write_text(unit_file.read_text())
     assert subprocess.run([tool, "verify", str(unit)], capture_output=True).returncode != 0
 
 
