@@ -113,7 +113,7 @@ class FakeCompanion:
         log = self.log
         log.sample_time_us.append(s.sample_time_us)
         log.flags.append(s.status_flags)
-        log.specific_force.append(s.specific_force_body_m_s2)
+        log.specific_force.append(s.specific_force_body_mps2)
         log.rotor_speed.append(s.rotor_speed_rad_s)
         log.mocap_frame_at_tick.append(newest_mocap_frame(self.sub))
         log.mocap_announced_at_tick.append(self.announced)

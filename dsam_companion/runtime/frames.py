@@ -40,7 +40,7 @@ class FcSample:
         """The core's frame of a decoded DSAM_SENSOR (``io.mavlink.SensorSample``) whose time the
         runtime has put on the core's clock (``t_s``) and whose status flags say ``armed``."""
         return cls(
-            t_s, s.gyro_body_rad_s, s.specific_force_body_m_s2, s.rotor_speed_rad_s, s.joint_angle_rad, armed
+            t_s, s.gyro_body_rad_s, s.specific_force_body_mps2, s.rotor_speed_rad_s, s.joint_angle_rad, armed
         )
 
 

@@ -81,6 +81,6 @@ def write_tick(
         f_ext_est_world_n=out.f_ext_world_n,
         thrust_cmd_n=_num(getattr(out.diagnostics, "thrust_cmd_n", None)),
         torque_cmd_body_nm=_vec3(getattr(out.diagnostics, "torque_cmd_body_nm", None)),
-        specific_force_body_mps2=s.specific_force_body_m_s2,
+        specific_force_body_mps2=s.specific_force_body_mps2,
         rotor_speed_rad_s=s.rotor_speed_rad_s,
     )

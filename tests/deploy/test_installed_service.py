@@ -3,7 +3,7 @@ venv outside it (no extras: what the Pi needs), the unit file checked by systemd
 the unit's ``ExecStart`` (paths substituted) flying a short SITL campaign from ``/`` as an
 unprivileged user, with systemd's notify socket and watchdog played by this test.
 
-Slow (a wheel build and a venv install, then a real-time flight): about 3-4 minutes.
+Slow (a wheel build and a venv install, then the flight): one to four minutes, by the state of the pip cache.
 """
 
 from __future__ import annotations
@@ -260,20 +260,17 @@ def test_the_units_execstart_flies_a_campaign_as_an_unprivileged_user(installed)
         env[key] = str(cache) if key == "DSAM_CACHE_DIR" else value
 
     def companion(campaign_file: str) -> dict:
-        # Without real-time priority (an unprivileged user outside systemd, where the limits
-        # cannot be given), on a test machine loaded by other tests, the control loop misses
-        # deadlines the Pi's isolated core would not: this flight lifts the sustained-miss landing
-        # alone (max_deadline_miss_fraction = 1); every other failsafe stays as the campaign sets it.
-        lifted = Path(campaign_file).with_name("campaign_service.toml")
-        lifted.write_text(f'extends = "{campaign_file}"\n[failsafe]\nmax_deadline_miss_fraction = 1.0\n')
-        campaign_file = str(lifted)
         argv = shlex.split(svc["ExecStart"][0].replace(VENV_IN_UNIT, str(installed["venv"])))
         argv = [
             campaign_file if a == "/etc/dsam-companion/%i.toml" else str(log_root) if a.endswith("/%i") else a
             for a in argv
         ]
         assert "%i" not in " ".join(argv), argv
-        return {"args": argv, "env": env, "cwd": "/", **_as_user(user)}
+        # + --lockstep: an unprivileged service outside systemd gets no real-time priority here,
+        # and on a test machine shared with other tests a real-time flight would fly the load
+        # (late ticks, then the deadline landing, or worse); the SITL's lockstep clock makes the
+        # flight independent of it. Everything else is the unit's command line as it stands.
+        return {"args": [*argv, "--lockstep"], "env": env, "cwd": "/", **_as_user(user)}
 
     out = base / "flight"
     out.mkdir()
@@ -281,10 +278,9 @@ def test_the_units_execstart_flies_a_campaign_as_an_unprivileged_user(installed)
     try:
         with unit_limits(svc):
             expected = _degraded(user)
-            # the SITL stands in for the flight controller's own processor: SCHED_FIFO where allowed
             code = run_loopback(
-                out_dir=str(out), campaign=CAMPAIGN, clock="realtime", isolated=True, companion=companion,
-                evaluate=False, rt_priority=10,
+                out_dir=str(out), campaign=CAMPAIGN, clock="lockstep", isolated=True, companion=companion,
+                evaluate=False,
             )  # fmt: skip
     finally:
         notify.close()

@@ -239,7 +239,7 @@ def test_si_helpers_round_trip_within_wire_resolution(w_rad_s: list[float], q_ra
     assert np.allclose(jc.joint_pos_rad, q_rad, rtol=1e-6, atol=1e-7)
     s = decode_sensor(_roundtrip(sensor_msg(7, [0.1, -0.2, 0.3], [0.0, 0.1, 9.81], w_rad_s, q_rad, 5)))
     assert np.all(np.abs(s.rotor_speed_rad_s - np.array(w_rad_s)) <= 0.05 + 1e-9)
-    assert np.allclose(s.specific_force_body_m_s2, [0.0, 0.1, 9.81], rtol=1e-6)
+    assert np.allclose(s.specific_force_body_mps2, [0.0, 0.1, 9.81], rtol=1e-6)
     cs = _roundtrip(controller_status_msg(10, 6, 3, 0.01, 0.5, 3.0, 2))
     assert (cs.state, cs.failsafe_flags, cs.deadline_misses) == (6, 3, 2)
 

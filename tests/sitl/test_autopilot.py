@@ -238,7 +238,7 @@ def test_sensor_frames_rate_units_and_flags(nominal):
     )
     assert np.all(flags[10:] == 0)
     # at rest on the floor: specific force = R^T (0, 0, g) + accelerometer bias, gyro = bias
-    f = np.array([s.specific_force_body_m_s2 for _, s in r.frames[250:]])
+    f = np.array([s.specific_force_body_mps2 for _, s in r.frames[250:]])
     g = np.array([s.gyro_body_rad_s for _, s in r.frames[250:]])
     q = p.state.q
     w_, x_, y_, z_ = q[3:7]
@@ -262,7 +262,7 @@ def test_sensor_frames_rate_units_and_flags(nominal):
 def test_latest_imu_output_passes_one_sample_through(nominal):
     p, fc = make(nominal, seed=4, **{"flight_controller.imu_output": "latest"})
     r = Runner(fc).run(0.6)
-    f = np.array([s.specific_force_body_m_s2 for _, s in r.frames[50:]])
+    f = np.array([s.specific_force_body_mps2 for _, s in r.frames[50:]])
     assert np.std(f[:, 2]) == pytest.approx(p.params.imu.accel_noise_std_mps2, rel=0.2)
 
 
@@ -271,7 +271,7 @@ def test_saturation_flags_clip_the_values(nominal):
     r = Runner(fc).run(0.05)
     s = r.frames[-1][1]
     assert s.status_flags & dialect.DSAM_SENSOR_FLAGS_ACCEL_SATURATED
-    assert s.specific_force_body_m_s2[2] == pytest.approx(5.0)
+    assert s.specific_force_body_mps2[2] == pytest.approx(5.0)
 
 
 def test_command_timeout_triggers_the_failsafe_flag_and_statustext(nominal):

@@ -90,7 +90,7 @@ def joint_position_cmd(
 def sensor_msg(
     sample_time_us: int,
     gyro_body_rad_s: Any,
-    specific_force_body_m_s2: Any,
+    specific_force_body_mps2: Any,
     rotor_speed_rad_s: Any,
     joint_angle_rad: Any,
     status_flags: int = 0,
@@ -107,7 +107,7 @@ def sensor_msg(
     return dialect.MAVLink_dsam_sensor_message(
         int(sample_time_us) % UINT32_WRAP,
         _finite("gyro_body_rad_s", gyro_body_rad_s, 3),
-        _finite("specific_force_body_m_s2", specific_force_body_m_s2, 3),
+        _finite("specific_force_body_mps2", specific_force_body_mps2, 3),
         wire_w,
         _finite("joint_angle_rad", joint_angle_rad, 2),
         int(status_flags),
@@ -140,7 +140,7 @@ class SensorSample:
 
     sample_time_us: int  # flight controller clock, wraps at 2^32 (see SampleTimeUnwrapper)
     gyro_body_rad_s: np.ndarray  # (3,)
-    specific_force_body_m_s2: np.ndarray  # (3,)
+    specific_force_body_mps2: np.ndarray  # (3,); the wire field is specific_force_body_m_s2 (dsam.xml)
     rotor_speed_rad_s: np.ndarray  # (4,), NaN where the FC reported 'invalid'
     joint_angle_rad: np.ndarray  # (2,)
     status_flags: int

@@ -110,7 +110,7 @@ class _Sender:
         self,
         sample_time_us: int,
         gyro_body_rad_s: Any,
-        specific_force_body_m_s2: Any,
+        specific_force_body_mps2: Any,
         rotor_speed_rad_s: Any,
         joint_angle_rad: Any,
         status_flags: int = 0,
@@ -120,7 +120,7 @@ class _Sender:
             sensor_msg(
                 sample_time_us,
                 gyro_body_rad_s,
-                specific_force_body_m_s2,
+                specific_force_body_mps2,
                 rotor_speed_rad_s,
                 joint_angle_rad,
                 status_flags,
