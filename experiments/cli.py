@@ -172,12 +172,14 @@ def cmd_loopback(args) -> int:
 
 
 def _add_loopback(sub) -> None:
-    from dsam_companion.runtime.cli import CPU_LATENCY_HELP, microseconds_arg
+    from dsam_companion.runtime.cli import CPU_LATENCY_HELP, microseconds_arg, output_dir_arg
 
     lb = sub.add_parser(
         "loopback", help="the main job: SITL + companion loopback flight, logs, metrics, plots"
     )
-    lb.add_argument("--out", default="runs/loopback", help="output directory (default %(default)s)")
+    lb.add_argument(
+        "--out", default="runs/loopback", type=output_dir_arg, help="output directory (default %(default)s)"
+    )
     lb.add_argument("--campaign", default="sitl_eight", help="campaign name or file (default %(default)s)")
     lb.add_argument("--sitl", default="ground", help="SITL parameter set (default %(default)s)")
     lb.add_argument(
@@ -207,6 +209,8 @@ def _add_loopback(sub) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from dsam_companion.runtime.cli import output_dir_arg
+
     if hasattr(signal, "SIGPIPE"):  # `dsam-sim list | head`: end quietly, as a Unix tool does
         signal.signal(signal.SIGPIPE, signal.SIG_DFL)
     parser = argparse.ArgumentParser(
@@ -217,13 +221,17 @@ def main(argv: list[str] | None = None) -> int:
     p_run = sub.add_parser("run", help="run one experiment (all its sweep cases)")
     p_run.add_argument("experiment")
     p_run.add_argument("--controller", choices=SCHEMES, help="scheme (default: the experiment's)")
-    p_run.add_argument("--out", required=True)
-    p_run.add_argument("--jobs", type=int, default=None, help="parallel processes for sweeps")
+    p_run.add_argument("--out", required=True, type=output_dir_arg, help="output directory (created)")
+    p_run.add_argument(
+        "--jobs", type=int, default=None, help="parallel processes for sweeps (default: the CPUs)"
+    )
     p_run.add_argument("--quiet", action="store_true", help="no progress bar")
     p_cmp = sub.add_parser("compare", help="run the three schemes and compare them")
     p_cmp.add_argument("experiment")
-    p_cmp.add_argument("--out", required=True)
-    p_cmp.add_argument("--jobs", type=int, default=None)
+    p_cmp.add_argument("--out", required=True, type=output_dir_arg, help="output directory (created)")
+    p_cmp.add_argument(
+        "--jobs", type=int, default=None, help="parallel processes (default: the CPUs, at most 3)"
+    )
     _add_loopback(sub)
     args = parser.parse_args(argv)
     try:

@@ -76,8 +76,24 @@ def cmd_fly(args) -> int:
     return code
 
 
+def _endpoint(link_name: str) -> str:
+    """Where a ground-station link file sends (for messages): its remote address or device."""
+    from ..config.link import load_link
+
+    t = load_link(link_name).transport
+    if t.kind == "serial":
+        return t.serial_device
+    return f"udp {t.udp_remote}" if t.udp_remote else f"udp {t.udp_local} (listening)"
+
+
 def cmd_operator(args) -> int:
     ok, text = send_operator_command(args.cmd, args.link, args.timeout)
+    if not ok and text.startswith("no answer"):
+        print(
+            f"dsam-companion: {args.cmd}: {text} at {_endpoint(args.link)} (link {args.link})",
+            file=sys.stderr,
+        )
+        return 1
     print(("accepted: " if ok else "refused: ") + text)
     return 0 if ok else 1
 
@@ -85,6 +101,7 @@ def cmd_operator(args) -> int:
 def cmd_status(args) -> int:
     from ..io.mavlink import dialect
     from .gcs import GroundStation
+    from .telemetry import mode_name
 
     station = GroundStation(args.link)
     try:
@@ -96,11 +113,18 @@ def cmd_status(args) -> int:
                 if m.get_msgId() == dialect.MAVLINK_MSG_ID_HEARTBEAT:
                     seen = True
                     print(
-                        f"HEARTBEAT sys {m.get_srcSystem()} comp {m.get_srcComponent()} custom_mode {m.custom_mode} status {m.system_status}"
+                        f"HEARTBEAT sys {m.get_srcSystem()} comp {m.get_srcComponent()} state "
+                        f"{mode_name(m.custom_mode) or m.custom_mode} status {m.system_status}"
                     )
                 elif m.get_msgId() == dialect.MAVLINK_MSG_ID_STATUSTEXT:
                     print(f"STATUSTEXT [{m.severity}] {m.text}")
             time.sleep(0.02)
+        if not seen:
+            print(
+                f"dsam-companion: no heartbeat from the companion at {_endpoint(args.link)} (link {args.link}) "
+                f"within {args.seconds:g} s",
+                file=sys.stderr,
+            )
         return 0 if seen else 1
     finally:
         station.close()
@@ -114,9 +138,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("fly", help="run the companion")
     p.add_argument("--campaign", required=True, help="params/campaigns/<name>.toml or a path")
     where = p.add_mutually_exclusive_group(required=True)
-    where.add_argument("--log-dir", help="write this run's logs into this directory")
+    where.add_argument("--log-dir", type=output_dir_arg, help="write this run's logs into this directory")
     where.add_argument(
         "--log-root",
+        type=output_dir_arg,
         help="write each run, and each flight (from its arming), into a new ROOT/<UTC time> directory "
         "and delete the oldest beyond the campaign's logging.max_total_mb (the service)",
     )
@@ -138,12 +163,53 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stay", action="store_true", help="keep running after landing")
     for name in OPERATOR:
         q = sub.add_parser(name, help=f"operator command: {name}")
-        q.add_argument("--link", default="gcs_client")
-        q.add_argument("--timeout", type=float, default=2.0)
+        q.add_argument("--link", default="gcs_client", help=LINK_HELP)
+        q.add_argument(
+            "--timeout",
+            type=positive_seconds_arg,
+            default=2.0,
+            help="wait this long for the ACK, s (default %(default)s)",
+        )
     s = sub.add_parser("status", help="print the companion's heartbeats and status texts")
-    s.add_argument("--link", default="gcs_client")
-    s.add_argument("--seconds", type=float, default=3.0)
+    s.add_argument("--link", default="gcs_client", help=LINK_HELP)
+    s.add_argument(
+        "--seconds", type=positive_seconds_arg, default=3.0, help="listen this long, s (default %(default)s)"
+    )
     return parser
+
+
+LINK_HELP = "the ground station's link set: a name or a file (default %(default)s)"
+
+
+def positive_seconds_arg(text: str) -> float:
+    """argparse type of a duration in seconds: a finite number > 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        v = float("nan")
+    if not (v > 0 and v != float("inf")):
+        raise argparse.ArgumentTypeError(f"a finite number of seconds > 0 is needed, got {text!r}")
+    return v
+
+
+def output_dir_arg(text: str) -> str:
+    """argparse type of an output directory: an existing directory, or one that can be created
+    (checked before anything is flown, so that no run is lost to a bad path)."""
+    import os
+
+    p = Path(text)
+    if p.exists():
+        if not p.is_dir():
+            raise argparse.ArgumentTypeError(f"{text} exists and is not a directory")
+        if not os.access(p, os.W_OK | os.X_OK):
+            raise argparse.ArgumentTypeError(f"{text} is not writable")
+        return text
+    parent = p.absolute().parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise argparse.ArgumentTypeError(f"cannot create {text}: {parent} is not a writable directory")
+    return text
 
 
 def microseconds_arg(text: str) -> int:
