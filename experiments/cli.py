@@ -70,8 +70,8 @@ def markdown_table(rows: list[tuple[str, dict]], first_col: str) -> str:
 
 
 def _run_case(args: tuple) -> dict:
-    name, case, scheme, out, progress = args
-    exp = apply_case(load_experiment(name), case)
+    source, case, scheme, out, progress = args  # source: the experiment file
+    exp = apply_case(load_experiment(source), case)
     res = run_experiment(exp, scheme, out_dir=out, progress=progress)
     return res.metrics
 
@@ -103,7 +103,7 @@ def cmd_run(args) -> int:
         res = run_experiment(exp, scheme, out_dir=out, progress=not args.quiet)
         print(json.dumps(res.metrics, indent=2, default=str))
         return 0
-    jobs = [(exp.name, c, scheme, out / (case_label(c) or "case"), False) for c in cases]
+    jobs = [(exp.source, c, scheme, out / (case_label(c) or "case"), False) for c in cases]
     results = _parallel(jobs, args.jobs)
     rows = [(case_label(c), m) for c, m in zip(cases, results, strict=True)]
     (out / "sweep.md").write_text(
@@ -122,7 +122,7 @@ def cmd_compare(args) -> int:
             file=sys.stderr,
         )
         return 2
-    jobs = [(exp.name, {}, s, out / s, False) for s in SCHEMES]
+    jobs = [(exp.source, {}, s, out / s, False) for s in SCHEMES]
     results = _parallel(jobs, args.jobs)
     rows = list(zip(SCHEMES, results, strict=True))
     table = markdown_table(rows, "scheme")

@@ -69,3 +69,17 @@ def test_a_diverged_run_shows_no_error_figures():
     assert "5.00" in survivor and "diverged" not in survivor.split("|")[2]
     assert "0.10" not in diverged and diverged.split("|")[2].strip() == "diverged"
     assert diverged.split("|")[-3].strip() == "yes"  # the diverged column itself
+
+
+def test_an_experiment_file_outside_the_shipped_sets_runs_in_worker_processes(tmp_path):
+    """compare/run with a path: the parallel workers load the same file, not a name."""
+    from experiments.cli import _parallel
+
+    f = tmp_path / "mine.toml"
+    f.write_text(
+        f'extends = "{params_dir() / "experiments" / "hover_disturbed.toml"}"\nname = "mine"\nduration_s = 3.0\n'
+    )
+    exp = load_experiment(f)
+    jobs = [(exp.source, {}, s, tmp_path / s, False) for s in ("nmpc-ff", "nmpc-ff-cindi")]
+    results = _parallel(jobs, 2)
+    assert [m["experiment"] for m in results] == ["mine", "mine"]
