@@ -78,8 +78,18 @@ def installed():
     base = Path(tempfile.mkdtemp(prefix="dsam-installed-", dir="/tmp"))
     base.chmod(0o755)
     wheels = base / "wheel"
+    # from a clean copy of the sources: a build/ left in the checkout by an earlier build would
+    # put files into the wheel that the sources no longer have
+    src = base / "src"
+    shutil.copytree(
+        ROOT,
+        src,
+        ignore=shutil.ignore_patterns(
+            ".git", ".venv", "build", "dist", "*.egg-info", "runs", "__pycache__", ".*_cache"
+        ),
+    )
     subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(wheels), str(ROOT)], check=True
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(wheels), str(src)], check=True
     )
     (wheel,) = wheels.glob("dsam_companion-*.whl")
     venv = base / "venv"
