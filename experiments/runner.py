@@ -16,7 +16,6 @@ import inspect
 import itertools
 import json
 import math
-import sys
 import time
 import warnings
 from dataclasses import dataclass
@@ -128,25 +127,31 @@ class ReferenceProvider:
 
 
 class Progress:
+    """A progress bar over simulated seconds (tqdm on stderr; off when stderr is not a terminal,
+    so a log file gets no carriage-return frames). ``close(t_s)`` leaves it at the time flown."""
+
     def __init__(self, total_s: float, label: str, enabled: bool):
         self.total = total_s
-        self.label = label
-        self.enabled = enabled and total_s >= 5.0
-        self._last = -1
+        self._bar = None
+        self._shown = 0.0
+        if enabled and total_s >= 5.0:
+            from tqdm import tqdm
+
+            self._bar = tqdm(
+                total=round(total_s, 3), desc=label, unit="s", disable=None, leave=True,
+                bar_format="{desc} {bar} {n:.1f}/{total:.1f} s simulated [{elapsed}<{remaining}]",
+            )  # fmt: skip
 
     def update(self, t_s: float) -> None:
-        if not self.enabled:
-            return
-        pct = int(100 * t_s / self.total)
-        if pct // 5 != self._last // 5:
-            self._last = pct
-            bar = "#" * (pct // 5) + "." * (20 - pct // 5)
-            sys.stderr.write(f"\r{self.label} [{bar}] {pct:3d}% ({t_s:5.1f}/{self.total:.1f} s)")
-            sys.stderr.flush()
+        if self._bar is not None and t_s - self._shown >= 0.01 * self.total:
+            self._bar.update(round(t_s - self._shown, 3))
+            self._shown = t_s
 
-    def close(self) -> None:
-        if self.enabled:
-            sys.stderr.write("\n")
+    def close(self, t_s: float | None = None) -> None:
+        if self._bar is not None:
+            if t_s is not None and t_s > self._shown:
+                self._bar.update(round(t_s - self._shown, 3))
+            self._bar.close()
 
 
 def run_closed_loop(
@@ -213,8 +218,9 @@ def run_closed_loop(
         progress.update(t)
         return cmd.rotor_speeds_rad_s, cmd.joint_positions_rad
 
-    diverged = fly(plant, step, n_ticks, dt) < n_ticks
-    progress.close()
+    flown = fly(plant, step, n_ticks, dt)
+    diverged = flown < n_ticks
+    progress.close(flown * dt)
     return rec, diverged, scheme
 
 

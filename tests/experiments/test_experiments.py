@@ -83,3 +83,17 @@ def test_an_experiment_file_outside_the_shipped_sets_runs_in_worker_processes(tm
     jobs = [(exp.source, {}, s, tmp_path / s, False) for s in ("nmpc-ff", "nmpc-ff-cindi")]
     results = _parallel(jobs, 2)
     assert [m["experiment"] for m in results] == ["mine", "mine"]
+
+
+def test_the_progress_bar_writes_nothing_into_a_file(tmp_path, monkeypatch):
+    import io
+
+    from experiments.runner import Progress
+
+    err = io.StringIO()  # not a terminal, as a redirected stderr
+    monkeypatch.setattr("sys.stderr", err)
+    p = Progress(10.0, "eight", True)
+    for k in range(1, 101):
+        p.update(0.1 * k)
+    p.close(10.0)
+    assert "\r" not in err.getvalue() and "eight" not in err.getvalue()
