@@ -16,7 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dsam_companion.runtime.core import CompanionCore, FcSample, TickOutput
+from dsam_companion.io.mavlink import SensorSample
+from dsam_companion.runtime.core import CompanionCore, TickOutput
 from dsam_companion.runtime.statemachine import Command, State
 from sitl.run import fly
 
@@ -83,7 +84,7 @@ def fly_core(
         while todo and todo[0][0] <= t:
             _, cmd = todo.pop(0)
             core.command(t, cmd)
-        out = core.tick(FcSample(t, gyro, f, rotors, joints))
+        out = core.tick(SensorSample.at(t, gyro, f, rotors, joints))
         core.after_command()  # as the runtime: after the commands are out
         flight.outputs += 1
         if out.state is not last[0]:

@@ -49,7 +49,6 @@ from ..sched import (
     short_gil_switch,
 )
 from .build import build_core
-from .core import FcSample
 from .fc_clock import FcClockGuard, Verdict
 from .gcs import MAV_CMD_TO_COMMAND
 from .notify import Notifier
@@ -297,8 +296,10 @@ class Companion:
                     self.timing.frames_before_loop += 1
 
     # -- the tick ---------------------------------------------------------------------------------
-    def _sample(self, s, t_s: float) -> FcSample:
-        return FcSample.from_sensor(s, t_s, bool(s.status_flags & dialect.DSAM_SENSOR_FLAGS_ARMED))
+    def _sample(self, s, t_s: float):
+        """The decoded frame on the core's clock (``t_s``, checked by the FC clock guard)."""
+        s.t_s = t_s
+        return s
 
     def _clock_verdict(self, s, t_read: float) -> tuple[Verdict, float]:
         """The FC clock guard's verdict on a frame (see :mod:`.fc_clock`) and its core time (s).

@@ -20,8 +20,8 @@ reports an FC reboot or an unusable link. Mocap poses are aged from their arriva
 capture time is not plausible against its arrival is rejected and counted (``counters``), never
 fused. Every limit comes from the campaign (``CoreOptions.mission`` and ``.failsafe``).
 
-The core's input and output types live in :mod:`.frames` (:class:`FcSample`, the core's
-transport-free view of a sensor frame, and :class:`TickOutput`), its options in :mod:`.options`,
+The core's input is the one FC frame type, :class:`~dsam_companion.io.mavlink.SensorSample`
+(its ``t_s`` on the core's clock); its output :class:`TickOutput` (:mod:`.frames`), its options in :mod:`.options`,
 the deadline window and the NMPC plan monitor in :mod:`.health`; all are importable from here.
 """
 
@@ -36,9 +36,10 @@ from ..config.estimation import EstimationParams
 from ..config.vehicle import VehicleParams
 from ..control.schemes import ControlInput, PlanSchedule, Scheme, SchemeVariant, build_scheme
 from ..estimation.ekf import ErrorStateEkf, MocapUpdate
+from ..io.mavlink import SensorSample
 from ..model import DSAMModel
 from ..reference import ReferenceTable, min_jerk
-from .frames import FcSample, JointTracker, TickOutput
+from .frames import JointTracker, TickOutput
 from .frames import finite as _finite
 from .health import NMPC_CALLS_KEPT, DeadlineWindow, PlanMonitor
 from .mission import Mission, Phase
@@ -51,7 +52,7 @@ __all__ = [
     "TOUCHDOWN_THRUST_FRACTION",
     "CompanionCore",
     "CoreOptions",
-    "FcSample",
+    "SensorSample",
     "JointTracker",
     "TickOutput",
     "default_failsafe",
@@ -388,7 +389,7 @@ class CompanionCore:
                 self._t_mocap = ta
         self._mocap.clear()
 
-    def _frame_time(self, s: FcSample) -> float | None:
+    def _frame_time(self, s: SensorSample) -> float | None:
         """The frame's time, or None (counted) when it is not finite or not after the last
         tick's: such a frame is not ticked on (the runtime reports a reset FC clock as a link
         fault)."""
@@ -401,7 +402,7 @@ class CompanionCore:
             return None
         return t
 
-    def absorb(self, s: FcSample) -> None:
+    def absorb(self, s: SensorSample) -> None:
         """A frame that arrived too late to be ticked on (a newer one is waiting): its IMU sample
         still goes into the estimator, its joints into the tracker; no control, no command.
 
@@ -415,7 +416,7 @@ class CompanionCore:
         self._take_frame(t, s)
         self.skipped_frames += 1
 
-    def _take_frame(self, t: float, s: FcSample) -> None:
+    def _take_frame(self, t: float, s: SensorSample) -> None:
         """A frame's IMU sample into the estimator, its joints into the tracker, its armed flag."""
         if self.ekf.predict(t, s.gyro_body_rad_s, s.specific_force_body_mps2):
             self._t_imu = t
@@ -425,7 +426,7 @@ class CompanionCore:
         if s.fc_armed is not None:
             self._fc_armed = bool(s.fc_armed)
 
-    def tick(self, s: FcSample) -> TickOutput:
+    def tick(self, s: SensorSample) -> TickOutput:
         """One frame: the estimator, the failsafes and the state machine, then the command of
         the state (see the module doc). A frame whose time is not usable is not ticked on."""
         t = self._frame_time(s)

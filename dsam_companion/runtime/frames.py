@@ -1,11 +1,9 @@
-"""What goes into the companion core and what comes out of one tick, transport-free.
+"""What comes out of one tick of the companion core, transport-free.
 
-:class:`FcSample` is the core's view of one flight-controller sensor frame: SI units, its time
-already on the core's FC clock in seconds (the runtime unwraps and checks the frame's
-microsecond stamp first, :mod:`.fc_clock`), the FC's armed flag as a bool. The runtime builds it
-from the decoded MAVLink frame (:meth:`FcSample.from_sensor`); in-process callers (the SITL
-loop, tests) build it directly. :class:`TickOutput` is what the core asks the runtime to send
-and log after the frame.
+The core's input is the one FC frame type, :class:`~dsam_companion.io.mavlink.SensorSample`
+(SI units; its ``t_s`` on the core's FC clock, set by the runtime after :mod:`.fc_clock` checked
+the stamp; in-process callers build it with ``SensorSample.at``). :class:`TickOutput` is what
+the core asks the runtime to send and log after the frame.
 """
 
 from __future__ import annotations
@@ -22,26 +20,6 @@ def finite(a) -> bool:
     """Every number of ``a`` is finite (a sum is finite only then, short of overflow; ~5x
     cheaper than np.all(np.isfinite(a)) for a few numbers)."""
     return math.isfinite(float(np.add.reduce(np.asarray(a, dtype=float), axis=None)))
-
-
-@dataclass(slots=True)
-class FcSample:
-    """One flight-controller sensor frame in SI units, time on the FC clock (s)."""
-
-    t_s: float
-    gyro_body_rad_s: np.ndarray
-    specific_force_body_mps2: np.ndarray
-    rotor_speed_rad_s: np.ndarray
-    joint_angle_rad: np.ndarray
-    fc_armed: bool | None = None  # the FC's ARMED flag of the frame (None: not known)
-
-    @classmethod
-    def from_sensor(cls, s, t_s: float, armed: bool | None) -> FcSample:
-        """The core's frame of a decoded DSAM_SENSOR (``io.mavlink.SensorSample``) whose time the
-        runtime has put on the core's clock (``t_s``) and whose status flags say ``armed``."""
-        return cls(
-            t_s, s.gyro_body_rad_s, s.specific_force_body_mps2, s.rotor_speed_rad_s, s.joint_angle_rad, armed
-        )
 
 
 @dataclass(slots=True)

@@ -12,7 +12,8 @@ import pytest
 
 from dsam_companion.config.campaign import FailsafeParams, MissionParams, load_campaign
 from dsam_companion.config.core import ParameterError
-from dsam_companion.runtime.core import CoreOptions, FcSample, _DeadlineWindow
+from dsam_companion.io.mavlink import SensorSample
+from dsam_companion.runtime.core import CoreOptions, _DeadlineWindow
 from dsam_companion.runtime.statemachine import (
     Command,
     FailsafeTimeouts,
@@ -74,7 +75,7 @@ class Pose:
 
 def test_implausible_mocap_times_are_rejected_and_counted(setup):
     core, _ = make(setup)
-    core.tick(FcSample(1.0, np.zeros(3), np.array([0, 0, 9.81]), np.zeros(4), np.zeros(2)))
+    core.tick(SensorSample.at(1.0, np.zeros(3), np.array([0, 0, 9.81]), np.zeros(4), np.zeros(2)))
     core.on_mocap(Pose(1000.0), t_arrival_s=1.0)  # +999 s: future
     core.on_mocap(Pose(1.01), t_arrival_s=1.0)  # 10 ms in the future (limit 5 ms)
     core.on_mocap(Pose(0.70), t_arrival_s=1.0)  # 300 ms old (limit 250 ms)
@@ -121,7 +122,7 @@ def test_a_future_stamped_pose_does_not_blind_the_mocap_failsafe(setup):
 # -- the clock: FC link lost --------------------------------------------------------------------
 def frame(t, armed=None, plant=None):
     eta = np.zeros(2) if plant is None else plant.state.q[7:9]
-    return FcSample(t, np.zeros(3), np.array([0.0, 0.0, 9.81]), np.zeros(4), eta, fc_armed=armed)
+    return SensorSample.at(t, np.zeros(3), np.array([0.0, 0.0, 9.81]), np.zeros(4), eta, fc_armed=armed)
 
 
 def test_watch_without_frames_hands_over_to_the_fc_within_the_imu_timeout(setup):

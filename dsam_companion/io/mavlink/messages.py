@@ -134,9 +134,13 @@ def controller_status_msg(
     )
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class SensorSample:
-    """A decoded DSAM_SENSOR frame in SI units (body frame B, FLU)."""
+    """One flight-controller sensor frame (DSAM_SENSOR) in SI units, body frame B (FLU): the one
+    FC frame type, from the wire to the companion core. ``sample_time_us`` and ``status_flags``
+    are the frame's own; ``t_s`` is its time on the core's FC clock in seconds (the runtime
+    unwraps and checks the stamp, :mod:`dsam_companion.runtime.fc_clock`, and sets it; NaN until
+    then), ``fc_armed`` the FC's ARMED flag (None: not known, e.g. an in-process frame)."""
 
     sample_time_us: int  # flight controller clock, wraps at 2^32 (see SampleTimeUnwrapper)
     gyro_body_rad_s: np.ndarray  # (3,)
@@ -144,6 +148,18 @@ class SensorSample:
     rotor_speed_rad_s: np.ndarray  # (4,), NaN where the FC reported 'invalid'
     joint_angle_rad: np.ndarray  # (2,)
     status_flags: int
+    t_s: float = math.nan
+    fc_armed: bool | None = None
+
+    @classmethod
+    def at(cls, t_s: float, gyro_body_rad_s, specific_force_body_mps2, rotor_speed_rad_s, joint_angle_rad,
+           fc_armed: bool | None = None) -> SensorSample:  # fmt: skip
+        """A frame already on the core's clock at ``t_s`` (in-process callers: the SITL loop,
+        tests); its stamp is ``t_s`` in microseconds, its status flags say ``fc_armed``."""
+        flags = dialect.DSAM_SENSOR_FLAGS_ARMED if fc_armed else 0
+        stamp = int(round(t_s * 1e6)) % UINT32_WRAP
+        return cls(stamp, gyro_body_rad_s, specific_force_body_mps2, rotor_speed_rad_s, joint_angle_rad, flags,
+                   t_s, fc_armed)  # fmt: skip
 
 
 def decode_sensor(msg: MAVLink_message) -> SensorSample:
@@ -154,6 +170,8 @@ def decode_sensor(msg: MAVLink_message) -> SensorSample:
         decirad_s_to_rad_s(msg.rotor_speed_decirad_s),
         np.array(msg.joint_angle_rad, dtype=float),
         msg.status_flags,
+        math.nan,
+        bool(msg.status_flags & dialect.DSAM_SENSOR_FLAGS_ARMED),
     )
 
 
