@@ -13,7 +13,7 @@ the scheduler gave to other processes on this shared machine):
 * predict + update  the sum of both on a tick that has a pose (what the control loop pays then)
 * output            ``output()`` (copies for the controller)
 
-The companion receives the IMU at 500 Hz over MAVLink (issue 6's sensor frame), the default
+The companion receives the IMU at 500 Hz over MAVLink, the default
 here; ``--imu-rate 1000`` is the SITL's raw IMU rate. A reference line (a 15 x 15 matrix
 product, about 1 us on an idle core) and the load average, printed for every run, show how
 loaded the machine was; ``--repeat N`` runs each mode N times (the machine is shared: compare

@@ -13,7 +13,7 @@ Latency, two figures per pose (time.monotonic, one host):
   rounding (+-0.5 us).
 Lost: frames from the first one received to the last one published that never arrived.
 
-Target (docs, issue 16): bridge latency <= 0.5 ms median. Exit 1 if a target is missed (median
+Target: bridge latency <= 0.5 ms median. Exit 1 if a target is missed (median
 over 0.5 ms, or a pose lost).
 
     python tools/bench_mocap_bridge.py [--duration-s 60] [--cases mock synthetic300]

@@ -36,7 +36,7 @@ parameter file:
     e_u = (omega_p - omega_p,r) / rotor_speed_cost_scale_rad_s (4-27; the scale is a documented
         parameter assumption: the thesis does not give the unit of Q_u);
     e_eta_ddot = eta_ddot(x, u) - eta_ddot(x_r, u_r): the modelled joint acceleration of 4-13
-        (the tables' Q_eta_ddot; SEED_NOTES), relative to that of the reference (zero for a
+        (the tables' Q_eta_ddot; docs/thesis-deviations.md), relative to that of the reference (zero for a
         stationary reference whose eta_r equals its eta);
     e_f = ||F_c,cost|| - ||F_ref|| (4-28) with F_c,cost of 4-6 built from the CURRENT force
         estimate F_hat (one 3-vector per solve) and the indicator i_c of 4-8 evaluated on the
