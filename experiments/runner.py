@@ -314,15 +314,18 @@ def run_experiment(
     )
     metrics = {"experiment": exp.name, "scheme": scheme_name, **metrics}
     out = (
-        None if out_dir is None else _write_run(Path(out_dir), exp, scheme_name, rec, metrics, plots, vehicle)
+        None
+        if out_dir is None
+        else _write_run(Path(out_dir), exp, scheme_name, rec, arrays, metrics, plots, vehicle)
     )
     return RunResult(scheme_name, metrics, arrays, out, [])
 
 
 def _write_run(
-    out: Path, exp: ExperimentParams, scheme_name: str, rec, metrics: dict, plots: bool, vehicle
+    out: Path, exp: ExperimentParams, scheme_name: str, rec, arrays, metrics: dict, plots: bool, vehicle
 ) -> Path:
-    """record.npz, metrics.json and (``plots``) the figures of one run into ``out``."""
+    """record.npz, metrics.json and (``plots``) the figures of one run into ``out``; ``arrays``
+    is ``rec.arrays()``, already built for the metrics."""
     out.mkdir(parents=True, exist_ok=True)
     rec.meta.update(
         experiment=exp.name,
@@ -336,9 +339,7 @@ def _write_run(
     if plots:
         from .plots import plot_all
 
-        plot_all(
-            [(scheme_name, rec.arrays())], out / "figures", speed_max_rad_s=vehicle.rotors.speed_max_rad_s
-        )
+        plot_all([(scheme_name, arrays)], out / "figures", speed_max_rad_s=vehicle.rotors.speed_max_rad_s)
     return out
 
 
