@@ -26,10 +26,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
-
 from dsam_companion.config.campaign import load_campaign
-from dsam_companion.io.log import read_structured_log
 from dsam_companion.runtime.gcs import GroundStation
 from dsam_companion.runtime.statemachine import State
 from dsam_companion.sched import pin_process
@@ -247,67 +244,16 @@ def _parse_timing(text: str) -> dict:
 
 
 def write_results(out: Path, camp, timing: dict, wall_s: float) -> dict:
-    """Align the SITL's truth with the companion's ticks, compute metrics, write record and plots."""
-    from dsam_companion.config.vehicle import load_vehicle
-    from dsam_companion.model import DSAMModel
-    from dsam_companion.runtime.companion import STATE_CODE
+    """Align the SITL's truth with the companion's ticks, compute metrics, write record and plots
+    (:func:`experiments.review.evaluate_flight`, which ``dsam-companion review`` uses too); the
+    companion's own timing summary joins the metrics as ``tick_*``."""
+    from .review import evaluate_flight
 
-    from .metrics import compute_metrics, jsonable
-    from .plots import plot_all
-
-    vehicle = load_vehicle(camp.vehicle)
-    model = DSAMModel(vehicle)
-    truth = read_structured_log(out / "sitl")["truth"]
-    tick = read_structured_log(out / "companion")["tick"]
-    t = tick["t_fc_s"]
-    tt = truth["t_s"]
-    q = np.column_stack([np.interp(t, tt, truth["q"][:, i]) for i in range(9)])
-    q[:, 3:7] /= np.linalg.norm(q[:, 3:7], axis=1, keepdims=True)
-    p_e = np.empty((len(t), 3))
-    n_e = np.empty((len(t), 3))
-    for k in range(len(t)):
-        p, R = model.ee_pose(q[k])
-        p_e[k], n_e[k] = p, R[:, 0]
-
-    def interp(name, width):
-        return np.column_stack([np.interp(t, tt, truth[name][:, i]) for i in range(width)])
-
-    record = {
-        "t_s": t,
-        "p_b_world_m": q[:, 0:3],
-        "q_IB_wxyz": q[:, 3:7],
-        "eta_rad": q[:, 7:9],
-        "p_e_world_m": p_e,
-        "n_e_world": n_e,
-        "p_e_ref_world_m": tick["p_e_ref_world_m"],
-        "n_e_ref_world": tick["n_e_ref_world"],
-        "f_n_ref_n": tick["f_n_ref_n"],
-        "contact_indicator_ref": tick["contact_indicator_ref"],
-        "f_normal_world_n": interp("contact_normal_force_world_n", 3),
-        "f_friction_world_n": interp("contact_friction_force_world_n", 3),
-        "f_disturbance_world_n": interp("disturbance_force_world_n", 3),
-        "rotor_cmd_rad_s": tick["rotor_cmd_rad_s"],
-        "rotor_speed_rad_s": interp("rotor_speed_rad_s", 4),
-        "joint_cmd_rad": tick["joint_cmd_rad"],
-        "nmpc_ok": tick["nmpc_ok"],
-        "f_ext_est_world_n": tick["f_ext_est_world_n"],
-        "state": tick["state"],
-    }
-    np.savez_compressed(out / "record.npz", **record)
-    traj = tick["state"] == float(STATE_CODE[State.TRAJECTORY])
-    if not np.any(traj):
-        raise ValueError("the flight has no trajectory phase")
-    sel = {k: v[traj] for k, v in record.items()}
-
-    m = compute_metrics(
-        sel,
-        speed_min_rad_s=vehicle.rotors.speed_min_rad_s,
-        speed_max_rad_s=vehicle.rotors.speed_max_rad_s,
-        wall_time_s=wall_s,
+    return evaluate_flight(
+        out,
+        camp,
+        out / "companion",
+        out / "sitl",
+        extra={f"tick_{k}": v for k, v in timing.items()},
+        wall_s=wall_s,
     )
-    m = {"campaign": camp.name, "scheme": camp.scheme, **m, **{f"tick_{k}": v for k, v in timing.items()}}
-    m["sim_time_s"] = float(t[-1] - t[0])
-    m = jsonable(m)
-    (out / "metrics.json").write_text(json.dumps(m, indent=2) + "\n")
-    plot_all([(camp.scheme, record)], out / "figures", speed_max_rad_s=vehicle.rotors.speed_max_rad_s)
-    return m
