@@ -3,11 +3,16 @@
     dsam-companion fly --campaign NAME --log-dir DIR [--lockstep] [--rt-priority N]
     dsam-companion arm | disarm | takeoff | start | land | abort  [--link gcs_client]
     dsam-companion status [--seconds S]
+    dsam-companion export LOGDIR --mcap [--out FILE]
+    dsam-companion review LOGDIR [--campaign NAME] [--truth SITL_LOGDIR] [--out DIR]
 
 ``fly`` runs the companion (the systemd service runs exactly this). The operator commands send a
 MAVLink COMMAND_LONG to the companion's ground-station endpoint and print its COMMAND_ACK (exit
 0 when accepted, 1 when refused or unanswered). ``status`` prints the companion's heartbeats
-and status texts. (The SITL loopback flight, the README's main job, is ``dsam-sim loopback``:
+and status texts. ``export --mcap`` writes a flight's logs as one MCAP file (Foxglove; needs the
+``[log]`` extra). ``review`` (the record, metrics and figures of a flight from its logs) comes
+from the experiments through the ``dsam_companion.commands`` entry point and needs the ``[sim]``
+extra. (The SITL loopback flight, the README's main job, is ``dsam-sim loopback``:
 it lives with the experiments, outside the flight package.)
 """
 
@@ -130,6 +135,50 @@ def cmd_status(args) -> int:
         station.close()
 
 
+def cmd_export(args) -> int:
+    from ..io.log.mcap_export import ExportError, export_mcap
+
+    if not args.mcap:
+        print("dsam-companion export: say the format: --mcap (the only one)", file=sys.stderr)
+        return 2
+    try:
+        path, counts = export_mcap(args.log_dir, args.out)
+    except (ExportError, ImportError, OSError) as exc:
+        print(f"dsam-companion export: {exc}", file=sys.stderr)
+        return 2
+    print(f"{path}: {sum(counts.values())} messages on {len(counts)} channels")
+    return 0
+
+
+def _add_export(sub) -> None:
+    p = sub.add_parser("export", help="a flight's logs (tlog, structured, truth) as one MCAP file")
+    p.add_argument("log_dir", metavar="LOGDIR", help="a run directory (fly --log-dir) or a loopback run")
+    p.add_argument("--mcap", action="store_true", help="write MCAP (Foxglove and the mcap tools)")
+    p.add_argument("--out", default=None, help="the MCAP file (default LOGDIR/flight.mcap)")
+    p.set_defaults(run=cmd_export)
+
+
+COMMANDS_GROUP = "dsam_companion.commands"  # entry points: name = "module:register(subparsers)"
+
+
+def _add_plugins(sub) -> None:
+    """Subcommands other installed packages provide (the experiments' ``review``), found by
+    entry point without importing them here; one that cannot load says why when called."""
+    from importlib.metadata import entry_points
+
+    for ep in entry_points(group=COMMANDS_GROUP):
+        try:
+            ep.load()(sub)
+        except ImportError as exc:
+            reason = f"dsam-companion {ep.name}: not available in this installation ({exc})"
+            sub.add_parser(ep.name, help="(not available)").set_defaults(run=lambda _a, r=reason: _refuse(r))
+
+
+def _refuse(reason: str) -> int:
+    print(reason, file=sys.stderr)
+    return 2
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="dsam-companion", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -175,6 +224,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--seconds", type=positive_seconds_arg, default=3.0, help="listen this long, s (default %(default)s)"
     )
+    _add_export(sub)
+    _add_plugins(sub)
     return parser
 
 
@@ -233,6 +284,8 @@ CPU_LATENCY_HELP = (
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        if hasattr(args, "run"):
+            return args.run(args)
         if args.cmd == "fly":
             return cmd_fly(args)
         if args.cmd in OPERATOR:
