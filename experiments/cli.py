@@ -3,12 +3,15 @@
     dsam-sim list
     dsam-sim run EXPERIMENT [--controller SCHEME] --out DIR
     dsam-sim compare EXPERIMENT --out DIR [--jobs N]
+    dsam-sim compare FLIGHT_DIR FLIGHT_DIR ... --out DIR
     dsam-sim loopback [--out DIR] [--clock lockstep|realtime] [--campaign NAME] ...
 
 ``run`` writes DIR/record.npz (the flight record), DIR/metrics.json and DIR/figures/*.png; an
 experiment with a sweep runs every case (in parallel processes) into DIR/<case>/ and writes
 DIR/sweep.md. ``compare`` runs the three schemes and writes DIR/<scheme>/..., DIR/comparison.md
-(a Markdown table of the metrics) and overlay figures in DIR/figures/. ``loopback`` is the main
+(a Markdown table of the metrics) and overlay figures in DIR/figures/; given flight directories
+(a loopback run, a ``dsam-sim run`` output, a ``dsam-companion review``), it puts their metrics
+side by side in DIR/comparison.md and overlays their figures. ``loopback`` is the main
 job: the SITL and the companion as two processes on loopback (MAVLink over UDP, mocap over
 Zenoh) fly the campaign's trajectory and write the logs, metrics and plots into DIR.
 """
@@ -114,7 +117,12 @@ def cmd_run(args) -> int:
 
 
 def cmd_compare(args) -> int:
-    exp = load_experiment(args.experiment)
+    if all(Path(a).is_dir() for a in args.experiment):  # flights' directories: side by side
+        return cmd_compare_flights(args.experiment, args.out)
+    if len(args.experiment) != 1:
+        print("dsam-sim compare: one experiment, or several existing flight directories", file=sys.stderr)
+        return 2
+    exp = load_experiment(args.experiment[0])
     out = Path(args.out)
     if exp.sweep:
         print(
@@ -133,6 +141,17 @@ def cmd_compare(args) -> int:
     records = [(s, load_record(out / s / "record.npz")) for s in SCHEMES]
     plot_all(records, out / "figures")
     print(table)
+    return 0
+
+
+def cmd_compare_flights(dirs: list[str], out: str) -> int:
+    from .review import ReviewError, compare_flights
+
+    try:
+        print(compare_flights(dirs, out))
+    except (ReviewError, OSError, KeyError, ValueError) as exc:
+        print(f"dsam-sim compare: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 
@@ -226,8 +245,12 @@ def main(argv: list[str] | None = None) -> int:
         "--jobs", type=int, default=None, help="parallel processes for sweeps (default: the CPUs)"
     )
     p_run.add_argument("--quiet", action="store_true", help="no progress bar")
-    p_cmp = sub.add_parser("compare", help="run the three schemes and compare them")
-    p_cmp.add_argument("experiment")
+    p_cmp = sub.add_parser(
+        "compare", help="run the three schemes and compare them, or compare flown flights: DIR DIR ..."
+    )
+    p_cmp.add_argument(
+        "experiment", nargs="+", help="an experiment, or flight directories (metrics.json + record.npz)"
+    )
     p_cmp.add_argument("--out", required=True, type=output_dir_arg, help="output directory (created)")
     p_cmp.add_argument(
         "--jobs", type=int, default=None, help="parallel processes (default: the CPUs, at most 3)"

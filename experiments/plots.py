@@ -42,6 +42,22 @@ WINDOW_COLOR = "tab:green"
 CONTACT_INDICATOR_MIN = 0.99  # as experiments.metrics: the reference expects contact
 
 
+def _styled(runs) -> list[tuple[str, dict, dict]]:
+    """``(label, record, line style)`` per run: one run a thin line; several runs wide and light
+    first, thinner and dashed later, so that flights on top of each other stay distinguishable."""
+    n = len(runs)
+    out = []
+    for i, ((label, rec), c) in enumerate(zip(runs, COLORS * (1 + n // len(COLORS)), strict=False)):
+        if n == 1:
+            style = {"color": c, "lw": 0.9}
+        else:
+            lw = 2.6 - 1.7 * i / (n - 1)
+            ls = ["-", (0, (5, 2)), (0, (3, 1, 1, 1)), (0, (1, 1))][min(i, 3)] if i else "-"
+            style = {"color": c, "lw": lw, "ls": ls, "alpha": 0.55 if i == 0 else 0.95}
+        out.append((label, rec, style))
+    return out
+
+
 def _runs(records) -> list[tuple[str, dict]]:
     if isinstance(records, dict):
         return [("flight", records)]
@@ -183,9 +199,9 @@ def plot_ee_path_3d(records, path: Path, surfaces=None) -> Path:
     runs = _runs(records)
     ref = runs[0][1]["p_e_ref_world_m"]
     ax.plot(ref[:, 0], ref[:, 1], ref[:, 2], "k--", lw=1.2, label="reference")
-    for (label, rec), c in zip(runs, COLORS, strict=False):
+    for label, rec, style in _styled(runs):
         p = rec["p_e_world_m"]
-        ax.plot(p[:, 0], p[:, 1], p[:, 2], color=c, lw=1.0, label=label)
+        ax.plot(p[:, 0], p[:, 1], p[:, 2], **style, label=label)
     pts = np.vstack([ref] + [r["p_e_world_m"] for _, r in runs])
     pts = pts[np.all(np.isfinite(pts), axis=1)]
     title = "End-effector path (world), equal axis scales"
@@ -193,7 +209,9 @@ def plot_ee_path_3d(records, path: Path, surfaces=None) -> Path:
         _draw_plane_3d(ax, s, pts)
         off = reference_offset_m(runs[0][1], s)
         if off is not None:
-            title += f"\nreference {100 * abs(off):.1f} cm {'behind' if off < 0 else 'in front of'} the surface"
+            title += (
+                f"\nreference {100 * abs(off):.1f} cm {'behind' if off < 0 else 'in front of'} the surface"
+            )
     _set_equal_3d(ax, pts)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
@@ -206,10 +224,10 @@ def plot_ee_path_3d(records, path: Path, surfaces=None) -> Path:
 def plot_position_errors(records, path: Path, metric_window_s=None) -> Path:
     fig, axes = plt.subplots(3, 1, sharex=True, figsize=(8, 6.5))
     runs = _runs(records)
-    for (label, rec), c in zip(runs, COLORS, strict=False):
+    for label, rec, style in _styled(runs):
         e = rec["p_e_world_m"] - rec["p_e_ref_world_m"]
         for i, ax in enumerate(axes):
-            ax.plot(rec["t_s"], 100 * e[:, i], color=c, lw=0.9, label=label)
+            ax.plot(rec["t_s"], 100 * e[:, i], **style, label=label)
     _mark_time_axes(axes, runs[0][1], metric_window_s)
     for ax, name in zip(axes, "xyz", strict=True):
         ax.set_ylabel(f"e_{name} [cm]")
@@ -223,12 +241,12 @@ def plot_position_errors(records, path: Path, metric_window_s=None) -> Path:
 def plot_abs_errors(records, path: Path, metric_window_s=None) -> Path:
     fig, axes = plt.subplots(2, 1, sharex=True, figsize=(8, 5))
     runs = _runs(records)
-    for (label, rec), c in zip(runs, COLORS, strict=False):
+    for label, rec, style in _styled(runs):
         e = np.linalg.norm(rec["p_e_world_m"] - rec["p_e_ref_world_m"], axis=1)
         cosang = np.einsum("ij,ij->i", rec["n_e_world"], rec["n_e_ref_world"])
         phi = np.degrees(np.arccos(np.clip(cosang, -1, 1)))
-        axes[0].plot(rec["t_s"], 100 * e, color=c, lw=0.9, label=label)
-        axes[1].plot(rec["t_s"], phi, color=c, lw=0.9, label=label)
+        axes[0].plot(rec["t_s"], 100 * e, **style, label=label)
+        axes[1].plot(rec["t_s"], phi, **style, label=label)
     _mark_time_axes(axes, runs[0][1], metric_window_s)
     axes[0].set_ylabel("||e|| [cm]")
     axes[1].set_ylabel("phi_err [deg]")
@@ -245,13 +263,9 @@ def plot_contact_forces(records, path: Path, metric_window_s=None) -> Path:
     runs = _runs(records)
     r0 = runs[0][1]
     axes[0].plot(r0["t_s"], r0["f_n_ref_n"] * r0["contact_indicator_ref"], "k--", lw=1.0, label="reference")
-    for (label, rec), c in zip(runs, COLORS, strict=False):
-        axes[0].plot(
-            rec["t_s"], np.linalg.norm(rec["f_normal_world_n"], axis=1), color=c, lw=0.9, label=label
-        )
-        axes[1].plot(
-            rec["t_s"], np.linalg.norm(rec["f_friction_world_n"], axis=1), color=c, lw=0.9, label=label
-        )
+    for label, rec, style in _styled(runs):
+        axes[0].plot(rec["t_s"], np.linalg.norm(rec["f_normal_world_n"], axis=1), **style, label=label)
+        axes[1].plot(rec["t_s"], np.linalg.norm(rec["f_friction_world_n"], axis=1), **style, label=label)
     _mark_time_axes(axes, r0, metric_window_s)
     axes[0].set_ylabel("|F_n| [N]")
     axes[1].set_ylabel("|F_f| [N]")
@@ -275,8 +289,8 @@ def plot_surface_distance(records, path: Path, surface, metric_window_s=None) ->
     for ax in axes:
         ax.axhline(0.0, color="0.3", lw=2.0, label="surface")
         ax.plot(r0["t_s"], 100 * (r0["p_e_ref_world_m"] - p) @ n, "k--", lw=1.0, label="reference")
-        for (label, rec), c in zip(runs, COLORS, strict=False):
-            ax.plot(rec["t_s"], 100 * (rec["p_e_world_m"] - p) @ n, color=c, lw=0.9, label=label)
+        for label, rec, style in _styled(runs):
+            ax.plot(rec["t_s"], 100 * (rec["p_e_world_m"] - p) @ n, **style, label=label)
         ax.set_ylabel("distance [cm]")
         ax.grid(alpha=0.3)
     _mark_time_axes(axes, r0, metric_window_s)
@@ -391,7 +405,9 @@ def plot_all(
         plot_ee_path_3d(records, out_dir / f"{prefix}ee_path_3d.png", surfaces),
         plot_position_errors(records, out_dir / f"{prefix}ee_position_errors.png", w),
         plot_abs_errors(records, out_dir / f"{prefix}ee_abs_errors.png", w),
-        plot_rotor_speeds(records, out_dir / f"{prefix}rotor_speeds.png", speed_max_rad_s, speed_min_rad_s, w),
+        plot_rotor_speeds(
+            records, out_dir / f"{prefix}rotor_speeds.png", speed_max_rad_s, speed_min_rad_s, w
+        ),
         plot_joints(records, out_dir / f"{prefix}joint_angles.png", w),
     ]
     runs = _runs(records)

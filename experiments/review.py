@@ -59,10 +59,19 @@ def find_logs(log_dir: Path, truth_dir: Path | None = None) -> tuple[Path, Path 
     return comp, (Path(truth_dir) if truth_dir is not None else None)
 
 
+def _no_estimate_codes() -> list[float]:
+    """State codes before the estimator has converged (the estimate is not yet a pose)."""
+    from dsam_companion.runtime.statemachine import State
+    from dsam_companion.runtime.telemetry import STATE_CODE
+
+    return [float(STATE_CODE[s]) for s in (State.BOOT, State.SENSORS_ALIVE)]
+
+
 def flight_record(model, tick: np.ndarray, truth: np.ndarray | None) -> dict[str, np.ndarray]:
     """The flight record on the companion's ticks: the SITL's truth interpolated at each tick's
     FC time, or (``truth`` None) the companion's estimate; references and commands from the
-    tick log. Quaternions [w, x, y, z]."""
+    tick log. Quaternions [w, x, y, z]. Without truth, the ticks before the estimator converged
+(BOOT, SENSORS_ALIVE) have no pose: NaN."""
     t = tick["t_fc_s"]
     if truth is not None:
         tt = truth["t_s"]
@@ -79,13 +88,14 @@ def flight_record(model, tick: np.ndarray, truth: np.ndarray | None) -> dict[str
         rotor_speed = interp("rotor_speed_rad_s", 4)
     else:
         q = np.column_stack([tick["p_b_est_world_m"], tick["q_IB_est_wxyz"], tick["eta_est_rad"]])
+        q[np.isin(tick["state"], _no_estimate_codes())] = np.nan  # not converged yet: no estimate
         unknown = np.full((len(t), 3), np.nan)
         forces = dict.fromkeys(("f_normal_world_n", "f_friction_world_n", "f_disturbance_world_n"), unknown)
         rotor_speed = tick["rotor_speed_rad_s"]
     q[:, 3:7] /= np.linalg.norm(q[:, 3:7], axis=1, keepdims=True)
-    p_e = np.empty((len(t), 3))
-    n_e = np.empty((len(t), 3))
-    for k in range(len(t)):
+    p_e = np.full((len(t), 3), np.nan)
+    n_e = np.full((len(t), 3), np.nan)
+    for k in np.flatnonzero(np.all(np.isfinite(q), axis=1)):
         p, R = model.ee_pose(q[k])
         p_e[k], n_e[k] = p, R[:, 0]
     return {
@@ -172,7 +182,9 @@ def log_latency(companion_dir: Path) -> dict:
     }
 
 
-def review(log_dir: str | Path, *, campaign: str | None = None, truth_dir=None, out=None) -> tuple[Path, dict]:
+def review(
+    log_dir: str | Path, *, campaign: str | None = None, truth_dir=None, out=None
+) -> tuple[Path, dict]:
     """Review one flight (see the module doc); returns the output directory and the metrics."""
     from dsam_companion.config.campaign import load_campaign
 
@@ -181,7 +193,9 @@ def review(log_dir: str | Path, *, campaign: str | None = None, truth_dir=None, 
     if campaign is None:
         own = log_dir / "params" / "campaign.toml"
         if not own.is_file():
-            raise ReviewError(f"{log_dir}: which campaign flew it? give --campaign NAME (no params/campaign.toml)")
+            raise ReviewError(
+                f"{log_dir}: which campaign flew it? give --campaign NAME (no params/campaign.toml)"
+            )
         campaign = str(own)
     camp = load_campaign(campaign)
     out_dir = Path(out) if out is not None else log_dir / "review"
@@ -213,15 +227,72 @@ def _one_line(exc: Exception) -> str:
     return " ".join(text.split())
 
 
+def flight_results(d: Path) -> Path:
+    """The directory holding a flight's ``metrics.json`` and ``record.npz``: ``d`` itself (a
+    loopback run, a ``dsam-sim run`` output, a review) or ``d/review``."""
+    for c in (d, d / "review"):
+        if (c / "metrics.json").is_file() and (c / "record.npz").is_file():
+            return c
+    raise ReviewError(f"{d}: no metrics.json and record.npz here nor in review/ (dsam-companion review {d})")
+
+
+def compare_flights(dirs: list[str | Path], out: str | Path) -> str:
+    """``dsam-sim compare DIR DIR ...``: each flight's metrics side by side in
+    ``out/comparison.md`` (one row per flight, with where its metrics come from) and the figures
+    overlaid in ``out/figures/`` (each flight on its own time axis; the shading and phases are
+    the first flight's). Returns the Markdown."""
+    from .cli import markdown_table
+    from .plots import plot_all
+    from .record import load_record
+
+    found = [flight_results(Path(d)) for d in dirs]  # every directory checked before writing
+    labels = _labels([Path(d) for d in dirs])
+    rows, records = [], []
+    for label, d in zip(labels, found, strict=True):
+        m = json.loads((d / "metrics.json").read_text())
+        rows.append((label, m))
+        records.append((label, load_record(d / "record.npz")))
+    lines = [f"- {label}: `{d}`, {m.get('campaign') or m.get('experiment', '?')}, {m.get('scheme', '?')}, "
+             f"metrics from the {m.get('source', 'truth')}" for (label, m), d in zip(rows, found, strict=True)]  # fmt: skip
+    text = "# Flights compared\n\n" + "\n".join(lines) + "\n\n" + markdown_table(rows, "flight")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "comparison.md").write_text(text)
+    plot_all(records, out / "figures")
+    return text
+
+
+def _labels(dirs: list[Path]) -> list[str]:
+    """Short unique labels: the directory names, with their parents where names repeat."""
+    labels = [d.resolve().name for d in dirs]
+    if len(set(labels)) < len(labels):
+        labels = [f"{d.resolve().parent.name}/{d.resolve().name}" for d in dirs]
+    if len(set(labels)) < len(labels):
+        labels = [f"{i + 1}: {lab}" for i, lab in enumerate(labels)]
+    return labels
+
+
 def register(sub) -> None:
     """Add ``review`` to ``dsam-companion``'s subcommands (the ``dsam_companion.commands``
     entry point: the flight package's CLI finds it without importing this package)."""
     p = sub.add_parser("review", help="record, metrics and figures of a flight from its logs")
-    p.add_argument("log_dir", metavar="LOGDIR", help="a loopback run directory or a companion run (fly --log-dir)")
-    p.add_argument("--campaign", default=None, help="the campaign flown (default: LOGDIR/params/campaign.toml)")
+    p.add_argument(
+        "log_dir", metavar="LOGDIR", help="a loopback run directory or a companion run (fly --log-dir)"
+    )
+    p.add_argument(
+        "--campaign", default=None, help="the campaign flown (default: LOGDIR/params/campaign.toml)"
+    )
     p.add_argument("--truth", default=None, metavar="SITL_LOGDIR", help="the dsam-sitl --log-dir beside it")
     p.add_argument("--out", default=None, help="output directory (default LOGDIR/review)")
     p.set_defaults(run=cmd_review)
 
 
-__all__ = ["ReviewError", "evaluate_flight", "find_logs", "flight_record", "register", "review"]
+__all__ = [
+    "ReviewError",
+    "compare_flights",
+    "evaluate_flight",
+    "find_logs",
+    "flight_record",
+    "register",
+    "review",
+]
