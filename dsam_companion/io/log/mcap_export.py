@@ -119,62 +119,64 @@ def tlog_messages(tlog: Path) -> Iterator[tuple[str, int, dict]]:
         yield name, int(t_us) * 1000, body
 
 
-def fc_to_unix_s(tlog: Path | None):
-    """A function FC time (s) -> Unix time (s) from a tlog's DSAM_SENSOR frames (their
-    ``sample_time_us`` against their tlog time, piecewise linear; slope 1 beyond the ends), or
-    None when the tlog has none."""
+def fc_to_unix_ns(tlog: Path | None):
+    """A function FC time (s, array) -> Unix time (ns, int64 array) from a tlog's DSAM_SENSOR
+    frames (their ``sample_time_us`` against their tlog time, piecewise linear, made
+    non-decreasing; slope 1 beyond the ends), or None when the tlog has fewer than two."""
     if tlog is None or not tlog.is_file():
         return None
     dsam, mav = _dialect()
-    fc, unix = [], []
+    fc_us, unix_us = [], []
     for t_us, frame in iter_tlog(tlog):
-        if len(frame) > 9 and frame[0] == 0xFD:
-            mid = frame[7] | frame[8] << 8 | frame[9] << 16
-            if mid != dsam.MAVLINK_MSG_ID_DSAM_SENSOR:
-                continue
-            try:
-                m = mav.decode(bytearray(frame))
-            except (dsam.MAVError, *_DECODE_ERRORS):  # a frame the dialect refuses carries no time
-                continue
-            fc.append(m.sample_time_us * 1e-6)
-            unix.append(t_us * 1e-6)
-    if len(fc) < 2:
+        if len(frame) < 10 or frame[0] != 0xFD:
+            continue
+        if frame[7] | frame[8] << 8 | frame[9] << 16 != dsam.MAVLINK_MSG_ID_DSAM_SENSOR:
+            continue
+        try:
+            m = mav.decode(bytearray(frame))
+        except (dsam.MAVError, *_DECODE_ERRORS):  # a frame the dialect refuses carries no time
+            continue
+        fc_us.append(m.sample_time_us)
+        unix_us.append(t_us)
+    if len(fc_us) < 2:
         return None
-    fc_a = np.unwrap(np.asarray(fc), period=2**32 * 1e-6)
-    order = np.argsort(fc_a, kind="stable")
-    xp = fc_a[order]
-    fp = np.maximum.accumulate(np.asarray(unix)[order])
+    base_us = int(unix_us[0])
+    fc = np.unwrap(np.asarray(fc_us, dtype=float), period=float(2**32))
+    order = np.argsort(fc, kind="stable")
+    xp = fc[order]
+    fp = np.maximum.accumulate(np.asarray(unix_us, dtype=np.int64)[order] - base_us).astype(float)
 
     def convert(t_s: np.ndarray) -> np.ndarray:
-        t = np.asarray(t_s, float)
-        out = np.interp(t, xp, fp)
-        out = np.where(t < xp[0], fp[0] + (t - xp[0]), out)
-        return np.where(t > xp[-1], fp[-1] + (t - xp[-1]), out)
+        t = np.asarray(t_s, float) * 1e6
+        rel = np.interp(t, xp, fp)
+        rel = np.where(t < xp[0], fp[0] + (t - xp[0]), rel)
+        rel = np.where(t > xp[-1], fp[-1] + (t - xp[-1]), rel)
+        return base_us * 1000 + np.round(rel * 1000).astype(np.int64)
 
     return convert
 
 
-def structured_messages(path: Path, to_unix) -> tuple[str, list[tuple[int, dict]]]:
+def structured_messages(path: Path, to_unix_ns) -> tuple[str, list[tuple[int, dict]]]:
     """``(channel name, [(log time ns, JSON dict)])`` of one ``.dslog`` file."""
     header = read_channel_header(path)
     data = read_channel(path)
     names = data.dtype.names
     t_name = next((n for n in ("t_fc_s", "t_s") if n in names), None)
+    created_ns = int(round(header["created_unix_s"] * 1e9))
     if t_name is None or len(data) == 0:
-        t_unix = header["created_unix_s"] + np.zeros(len(data))
-    elif to_unix is not None:
-        t_unix = to_unix(data[t_name])
+        t_ns = np.full(len(data), created_ns, dtype=np.int64)
+    elif to_unix_ns is not None:
+        t_ns = to_unix_ns(data[t_name])
     else:
-        t_unix = header["created_unix_s"] + (data[t_name] - data[t_name][0])
+        t_ns = created_ns + np.round((data[t_name] - data[t_name][0]) * 1e9).astype(np.int64)
     cols = {}
     for n in names:
-        col = data[n].astype(float) if data[n].dtype.kind in "fc" else data[n]
-        vals = col.tolist()
-        if col.dtype.kind == "f" and not np.all(np.isfinite(col)):
+        vals = data[n].tolist()
+        if data[n].dtype.kind == "f" and not np.all(np.isfinite(data[n])):
             vals = _clean(vals)
         cols[n] = vals
     rows = [{n: cols[n][i] for n in names} for i in range(len(data))]
-    return header["channel"], list(zip((int(round(t * 1e9)) for t in t_unix), rows, strict=True))
+    return header["channel"], list(zip(t_ns.tolist(), rows, strict=True))
 
 
 def collect(log_dir: str | Path) -> dict[str, list[tuple[int, dict]]]:
@@ -183,12 +185,13 @@ def collect(log_dir: str | Path) -> dict[str, list[tuple[int, dict]]]:
     topics: dict[str, list[tuple[int, dict]]] = {}
     parts = log_parts(log_dir)
     tlogs = {name: d / "flight.tlog" for name, d in parts if (d / "flight.tlog").is_file()}
-    fallback = next((fc_to_unix_s(p) for p in tlogs.values()), None)
+    clocks = {name: fc_to_unix_ns(p) for name, p in tlogs.items()}
+    fallback = next((c for c in clocks.values() if c is not None), None)
     for name, d in parts:
         if name in tlogs:
             for msg_name, t_ns, body in tlog_messages(tlogs[name]):
                 topics.setdefault(f"/{name}/mavlink/{msg_name}", []).append((t_ns, body))
-        to_unix = fc_to_unix_s(tlogs.get(name)) or fallback
+        to_unix = clocks.get(name) or fallback
         for p in sorted((d / "structured").glob("*.dslog")):
             ch, msgs = structured_messages(p, to_unix)
             topics.setdefault(f"/{name}/{ch}", []).extend(msgs)
@@ -232,4 +235,4 @@ def export_mcap(log_dir: str | Path, out: str | Path | None = None) -> tuple[Pat
     return out, {k: len(v) for k, v in topics.items()}
 
 
-__all__ = ["MISSING_EXTRA", "ExportError", "collect", "export_mcap", "fc_to_unix_s", "log_parts"]
+__all__ = ["MISSING_EXTRA", "ExportError", "collect", "export_mcap", "fc_to_unix_ns", "log_parts"]
