@@ -148,7 +148,7 @@ def cmd_compare_flights(dirs: list[str], out: str) -> int:
     from .review import ReviewError, compare_flights
 
     try:
-        print(compare_flights(dirs, out))
+        print(compare_flights(dirs, out, markdown_table))
     except (ReviewError, OSError, KeyError, ValueError) as exc:
         print(f"dsam-sim compare: {exc}", file=sys.stderr)
         return 2

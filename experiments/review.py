@@ -69,9 +69,9 @@ def _no_estimate_codes() -> list[float]:
 
 def flight_record(model, tick: np.ndarray, truth: np.ndarray | None) -> dict[str, np.ndarray]:
     """The flight record on the companion's ticks: the SITL's truth interpolated at each tick's
-    FC time, or (``truth`` None) the companion's estimate; references and commands from the
-    tick log. Quaternions [w, x, y, z]. Without truth, the ticks before the estimator converged
-(BOOT, SENSORS_ALIVE) have no pose: NaN."""
+        FC time, or (``truth`` None) the companion's estimate; references and commands from the
+        tick log. Quaternions [w, x, y, z]. Without truth, the ticks before the estimator converged
+    (BOOT, SENSORS_ALIVE) have no pose: NaN."""
     t = tick["t_fc_s"]
     if truth is not None:
         tt = truth["t_s"]
@@ -236,12 +236,12 @@ def flight_results(d: Path) -> Path:
     raise ReviewError(f"{d}: no metrics.json and record.npz here nor in review/ (dsam-companion review {d})")
 
 
-def compare_flights(dirs: list[str | Path], out: str | Path) -> str:
+def compare_flights(dirs: list[str | Path], out: str | Path, table) -> str:
     """``dsam-sim compare DIR DIR ...``: each flight's metrics side by side in
     ``out/comparison.md`` (one row per flight, with where its metrics come from) and the figures
     overlaid in ``out/figures/`` (each flight on its own time axis; the shading and phases are
-    the first flight's). Returns the Markdown."""
-    from .cli import markdown_table
+    the first flight's). ``table(rows, first column)``: the Markdown table of ``[(label,
+    metrics)]`` (``dsam-sim``'s, as for its other comparisons). Returns the Markdown."""
     from .plots import plot_all
     from .record import load_record
 
@@ -254,7 +254,7 @@ def compare_flights(dirs: list[str | Path], out: str | Path) -> str:
         records.append((label, load_record(d / "record.npz")))
     lines = [f"- {label}: `{d}`, {m.get('campaign') or m.get('experiment', '?')}, {m.get('scheme', '?')}, "
              f"metrics from the {m.get('source', 'truth')}" for (label, m), d in zip(rows, found, strict=True)]  # fmt: skip
-    text = "# Flights compared\n\n" + "\n".join(lines) + "\n\n" + markdown_table(rows, "flight")
+    text = "# Flights compared\n\n" + "\n".join(lines) + "\n\n" + table(rows, "flight")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "comparison.md").write_text(text)
