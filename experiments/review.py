@@ -167,7 +167,8 @@ def evaluate_flight(
 
 
 def log_latency(companion_dir: Path) -> dict:
-    """Tick latency from the companion's tick log (the ticks logged: every tick in flight)."""
+    """Tick latency from the companion's tick log (every tick armed and in flight; on the ground
+    the ticks at `logging.idle_tick_rate_hz`)."""
     from dsam_companion.io.log import read_structured_log
 
     lat = read_structured_log(companion_dir)["tick"]["latency_s"]
