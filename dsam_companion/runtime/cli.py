@@ -163,15 +163,17 @@ COMMANDS_GROUP = "dsam_companion.commands"  # entry points: name = "module:regis
 
 def _add_plugins(sub) -> None:
     """Subcommands other installed packages provide (the experiments' ``review``), found by
-    entry point without importing them here; one that cannot load says why when called."""
+    entry point without importing them here; one that cannot load or register says why when
+    called (whatever it raises: a broken add-on never stops ``fly``)."""
     from importlib.metadata import entry_points
 
     for ep in entry_points(group=COMMANDS_GROUP):
         try:
             ep.load()(sub)
-        except ImportError as exc:
+        except Exception as exc:  # noqa: BLE001 - see the docstring
             reason = f"dsam-companion {ep.name}: not available in this installation ({exc})"
-            sub.add_parser(ep.name, help="(not available)").set_defaults(run=lambda _a, r=reason: _refuse(r))
+            p = sub.choices.get(ep.name) or sub.add_parser(ep.name, help="(not available)")
+            p.set_defaults(run=lambda _a, r=reason: _refuse(r))
 
 
 def _refuse(reason: str) -> int:

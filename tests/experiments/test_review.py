@@ -245,3 +245,23 @@ def test_compare_flight_directories_side_by_side(flight, tmp_path):
     bad = _run("dsam-sim", "compare", str(flight), str(tmp_path / "cmp"), "--out", str(tmp_path / "x"))
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "x").exists()
+
+
+def test_a_broken_add_on_command_never_stops_the_companion_cli(monkeypatch, capsys):
+    """An entry point of the dsam_companion.commands group that fails to load: ``fly`` and the
+    rest still parse, the broken command says why in one line."""
+    from dsam_companion.runtime import cli
+
+    class Broken:
+        name = "review"
+
+        def load(self):
+            raise RuntimeError("boom")
+
+    monkeypatch.setattr("importlib.metadata.entry_points", lambda group: [Broken()])
+    args = cli.build_parser().parse_args(["fly", "--campaign", "x", "--log-dir", str(Path.cwd())])
+    assert args.cmd == "fly"
+    assert cli.main(["review"]) == 2
+    assert (
+        capsys.readouterr().err.strip() == "dsam-companion review: not available in this installation (boom)"
+    )
