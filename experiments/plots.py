@@ -221,7 +221,7 @@ def plot_ee_path_3d(records, path: Path, surfaces=None) -> Path:
     return _save(fig, path)
 
 
-def plot_position_errors(records, path: Path, metric_window_s=None) -> Path:
+def plot_position_errors(records, path: Path, metric_window_s=None, note: str | None = None) -> Path:
     fig, axes = plt.subplots(3, 1, sharex=True, figsize=(8, 6.5))
     runs = _runs(records)
     for label, rec, style in _styled(runs):
@@ -234,11 +234,11 @@ def plot_position_errors(records, path: Path, metric_window_s=None) -> Path:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8, loc="upper right")
     axes[-1].set_xlabel("t [s]")
-    fig.suptitle("End-effector position error p_e - p_e,ref (world)")
+    fig.suptitle("End-effector position error p_e - p_e,ref (world)" + (f"\n{note}" if note else ""))
     return _save(fig, path)
 
 
-def plot_abs_errors(records, path: Path, metric_window_s=None) -> Path:
+def plot_abs_errors(records, path: Path, metric_window_s=None, note: str | None = None) -> Path:
     fig, axes = plt.subplots(2, 1, sharex=True, figsize=(8, 5))
     runs = _runs(records)
     for label, rec, style in _styled(runs):
@@ -254,7 +254,7 @@ def plot_abs_errors(records, path: Path, metric_window_s=None) -> Path:
     for ax in axes:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8, loc="upper right")
-    fig.suptitle("Absolute end-effector position and direction error")
+    fig.suptitle("Absolute end-effector position and direction error" + (f"\n{note}" if note else ""))
     return _save(fig, path)
 
 
@@ -401,22 +401,28 @@ def plot_all(
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     w = metric_window_s
+    runs = _runs(records)
+    found = _surfaces_for(runs, surfaces)
+    note = None
+    if found and (off := reference_offset_m(runs[0][1], found[0])) is not None:
+        side = "behind" if off < 0 else "in front of"
+        note = (
+            f"in contact the reference sits {100 * abs(off):.1f} cm {side} the surface (surface_distance.png)"
+        )
     paths = [
         plot_ee_path_3d(records, out_dir / f"{prefix}ee_path_3d.png", surfaces),
-        plot_position_errors(records, out_dir / f"{prefix}ee_position_errors.png", w),
-        plot_abs_errors(records, out_dir / f"{prefix}ee_abs_errors.png", w),
+        plot_position_errors(records, out_dir / f"{prefix}ee_position_errors.png", w, note),
+        plot_abs_errors(records, out_dir / f"{prefix}ee_abs_errors.png", w, note),
         plot_rotor_speeds(
             records, out_dir / f"{prefix}rotor_speeds.png", speed_max_rad_s, speed_min_rad_s, w
         ),
         plot_joints(records, out_dir / f"{prefix}joint_angles.png", w),
     ]
-    runs = _runs(records)
     if any(
         np.any(np.nan_to_num(np.linalg.norm(r["f_normal_world_n"], axis=1)) > 0) or np.any(r["f_n_ref_n"] > 0)
         for _, r in runs
     ):
         paths.append(plot_contact_forces(records, out_dir / f"{prefix}contact_forces.png", w))
-    found = _surfaces_for(runs, surfaces)
     if found:
         paths.append(plot_surface_distance(records, out_dir / f"{prefix}surface_distance.png", found[0], w))
     return paths

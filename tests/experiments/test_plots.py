@@ -159,6 +159,8 @@ def test_writing_plots_draw_the_surface_and_the_reference_offset(figures, tmp_pa
         assert np.nanmean(ref.get_ydata()) == pytest.approx(-1.0)  # cm
     notes = [t.get_text() for t in fig.axes[1].texts]
     assert any(t.startswith("reference 1.0 cm behind the surface") for t in notes)
+    for name in ("ee_position_errors.png", "ee_abs_errors.png"):
+        assert "reference sits 1.0 cm behind the surface" in figures[name]._suptitle.get_text()
 
 
 def test_no_surface_without_contact(tmp_path):
