@@ -158,6 +158,7 @@ class Companion:
             deadline_s=campaign.failsafe.deadline_s,
             lockstep=lockstep_mode,
         )
+        self.telemetry.causes = self.core.active_causes  # the events log's failsafe causes
         self.event_texts = self.telemetry.event_texts  # the newest (all: the tlog)
         self.operator = (
             OperatorInput(

@@ -74,6 +74,18 @@ def mode_name(custom_mode: int) -> str | None:
     return entry.name.removeprefix("DSAM_COMPANION_STATE_")
 
 
+EVENT_TEXT_BYTES = 200  # the ``events`` log keeps a text's first 200 bytes (a STATUSTEXT's most)
+
+
+def encode_event_text(text: str) -> np.ndarray:
+    """``text`` as the ``events`` log channel stores it: UTF-8 cut at ``EVENT_TEXT_BYTES``
+    (never inside a character), zero-padded."""
+    raw = text.encode("utf-8")[:EVENT_TEXT_BYTES].decode("utf-8", errors="ignore").encode("utf-8")
+    out = np.zeros(EVENT_TEXT_BYTES, dtype=np.uint8)
+    out[: len(raw)] = np.frombuffer(raw, dtype=np.uint8)
+    return out
+
+
 class Telemetry:
     """The companion's voice on the FC link ``fc`` and the ground-station link ``gcs`` (None:
     none). ``events`` (a log channel, set by the runtime with each log it opens) records each
@@ -85,6 +97,8 @@ class Telemetry:
         self.fc, self.gcs = fc, gcs
         self.deadline_s, self.lockstep = deadline_s, lockstep
         self.events = None
+        self.causes = None  # () -> the names of the failsafe causes in force (CAUSE_FLAGS keys)
+        self._state = State.BOOT
         self.event_texts: deque[tuple[float, int, str]] = deque(maxlen=1024)
         self._status_period_s = 1.0 / status_rate_hz if status_rate_hz > 0 else None
         self._next_status_t = -math.inf
@@ -97,6 +111,7 @@ class Telemetry:
         """The heartbeat of ``state`` on both links; ``announce``: sent at once (a state change),
         not only at the next 1 Hz beat."""
         mode = heartbeat_mode(state)
+        self._state = state
         for link in self._links():
             link.set_heartbeat_status(*mode)
         if announce:
@@ -108,9 +123,22 @@ class Telemetry:
         business, e.g. a refused command, stays off the flight controller's UART)."""
         self.event_texts.append((t_fc, int(severity), text))
         if self.events is not None:
-            self.events.write(t_fc_s=t_fc, severity=float(severity))
+            self.events.write(
+                t_fc_s=t_fc,
+                severity=float(severity),
+                state=STATE_CODE[self._state],
+                failsafe_flags=self._cause_flags(),
+                text=encode_event_text(text),
+            )
         for link in self._links(gcs_only):
             link.send_statustext(text[:200], severity)
+
+    def _cause_flags(self) -> int:
+        flags = 0
+        if self.causes is not None:
+            for cause in self.causes():
+                flags |= CAUSE_FLAGS.get(cause, 0)
+        return flags
 
     def status_due(self, t_fc: float) -> bool:
         return self._status_period_s is not None and t_fc >= self._next_status_t

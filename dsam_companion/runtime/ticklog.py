@@ -1,7 +1,10 @@
 """The companion's structured log channels (``structured/`` of a run directory, read with
 :func:`dsam_companion.io.log.read_structured_log`): ``tick``, one record per tick (every tick
 armed and in flight, ``logging.idle_tick_rate_hz`` on the ground), and ``events``, one record
-per STATUSTEXT the companion sent (its text is in the tlog).
+per STATUSTEXT the companion sent: its FC time, severity, the companion's state, the failsafe
+causes in force (``DSAM_FAILSAFE_FLAGS`` bits, as in DSAM_CONTROLLER_STATUS) and the text
+(UTF-8, at most ``EVENT_TEXT_BYTES``; a state change reads "from -> to: why"). Read them back
+with :func:`read_events`.
 """
 
 from __future__ import annotations
@@ -11,7 +14,7 @@ import math
 import numpy as np
 
 from ..io.log import Field, FlightLog
-from .telemetry import STATE_CODE
+from .telemetry import EVENT_TEXT_BYTES, STATE_CODE
 
 TICK_FIELDS = [
     Field("t_fc_s", "s"),
@@ -38,7 +41,34 @@ TICK_FIELDS = [
     Field("specific_force_body_mps2", "m/s^2, as received", (3,)),
     Field("rotor_speed_rad_s", "rad/s, telemetry as received", (4,)),
 ]
-EVENT_FIELDS = [Field("t_fc_s", "s"), Field("severity", "MAV_SEVERITY")]
+EVENT_FIELDS = [
+    Field("t_fc_s", "s"),
+    Field("severity", "MAV_SEVERITY"),
+    Field("state", "enum DSAM_COMPANION_STATE, when the text was sent", (), "i2"),
+    Field("failsafe_flags", "DSAM_FAILSAFE_FLAGS of the causes in force", (), "u4"),
+    Field("text", "UTF-8, zero-padded", (EVENT_TEXT_BYTES,), "u1"),
+]
+
+
+def read_events(run_dir) -> list[dict]:
+    """The ``events`` of a run directory as dicts: ``t_fc_s``, ``severity``, ``state`` (its
+    name, e.g. "HOVER"), ``failsafe_flags`` and ``text``."""
+    from ..io.log import read_structured_log
+    from .telemetry import mode_name
+
+    rows = read_structured_log(run_dir).get("events")
+    if rows is None:
+        return []
+    return [
+        {
+            "t_fc_s": float(r["t_fc_s"]),
+            "severity": int(r["severity"]),
+            "state": mode_name(int(r["state"])),
+            "failsafe_flags": int(r["failsafe_flags"]),
+            "text": bytes(r["text"]).rstrip(b"\x00").decode("utf-8", errors="replace"),
+        }
+        for r in rows
+    ]
 
 
 def open_channels(log: FlightLog):
