@@ -30,6 +30,7 @@ from dsam_companion.config.search import available_param_sets, params_dirs
 
 from .runner import apply_case, case_label, run_experiment, sweep_cases
 
+EXPERIMENT_HELP = "an experiment's name (dsam-sim list) or its parameter file"
 TABLE_KEYS = (
     ("ee_pos_rmse_m", "EE pos RMSE [cm]", 100.0),
     ("ee_pos_max_m", "EE pos max [cm]", 100.0),
@@ -139,11 +140,38 @@ def cmd_compare(args) -> int:
 def _parallel(jobs: list[tuple], n_jobs: int | None) -> list[dict]:
     n = n_jobs or min(len(jobs), os.cpu_count() or 1)
     if n <= 1 or len(jobs) == 1:
-        return [_run_case(j) for j in jobs]
+        return _with_progress(jobs)
     # warm the compiled-NMPC cache once so the workers do not all compile it at the same time
     _warm_cache(jobs[0])
     with ProcessPoolExecutor(max_workers=n) as pool:
-        return list(pool.map(_run_case, jobs))
+        return _with_progress(jobs, pool)
+
+
+def _with_progress(jobs: list[tuple], pool=None) -> list[dict]:
+    """The jobs' metrics in order, run in ``pool`` (None: here, one after the other); progress
+    (simulated seconds of the finished runs, to 100 %) on stderr as each finishes."""
+    from concurrent.futures import as_completed
+
+    from .runner import Progress
+
+    def duration_s(i: int) -> float:
+        return apply_case(load_experiment(jobs[i][0]), jobs[i][1]).duration_s
+
+    if pool is None:
+        finished = ((i, _run_case(j)) for i, j in enumerate(jobs))
+    else:
+        futures = {pool.submit(_run_case, j): i for i, j in enumerate(jobs)}
+        finished = ((futures[f], f.result()) for f in as_completed(futures))
+    progress = Progress(
+        sum(duration_s(i) for i in range(len(jobs))), f"{len(jobs)} runs", True, min_total=0.0
+    )
+    done, results = 0.0, [{}] * len(jobs)
+    for i, metrics in finished:
+        results[i] = metrics
+        done += duration_s(i)
+        progress.update(done)
+    progress.close(done)
+    return results
 
 
 def _warm_cache(job: tuple) -> None:
@@ -196,7 +224,8 @@ def _add_loopback(sub) -> None:
         "--rt-priority",
         type=int,
         default=0,
-        help="SCHED_FIFO priority of the companion's control loop and the SITL's emulator (0: off)",
+        help="SCHED_FIFO priority of the companion's control loop and the SITL's emulator (0: off; "
+        "default %(default)s)",
     )
     lb.add_argument(
         "--pin",
@@ -209,17 +238,17 @@ def _add_loopback(sub) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from dsam_companion.runtime.cli import output_dir_arg
+    from dsam_companion.runtime.cli import ArgumentParser, output_dir_arg
 
     if hasattr(signal, "SIGPIPE"):  # `dsam-sim list | head`: end quietly, as a Unix tool does
         signal.signal(signal.SIGPIPE, signal.SIG_DFL)
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="dsam-sim", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     sub = parser.add_subparsers(dest="cmd", required=True)
     sub.add_parser("list", help="the experiments with a one-line description each")
     p_run = sub.add_parser("run", help="run one experiment (all its sweep cases)")
-    p_run.add_argument("experiment")
+    p_run.add_argument("experiment", help=EXPERIMENT_HELP)
     p_run.add_argument("--controller", choices=SCHEMES, help="scheme (default: the experiment's)")
     p_run.add_argument("--out", required=True, type=output_dir_arg, help="output directory (created)")
     p_run.add_argument(
@@ -227,7 +256,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     p_run.add_argument("--quiet", action="store_true", help="no progress bar")
     p_cmp = sub.add_parser("compare", help="run the three schemes and compare them")
-    p_cmp.add_argument("experiment")
+    p_cmp.add_argument("experiment", help=EXPERIMENT_HELP)
     p_cmp.add_argument("--out", required=True, type=output_dir_arg, help="output directory (created)")
     p_cmp.add_argument(
         "--jobs", type=int, default=None, help="parallel processes (default: the CPUs, at most 3)"

@@ -16,6 +16,7 @@ import inspect
 import itertools
 import json
 import math
+import sys
 import time
 import warnings
 from dataclasses import dataclass
@@ -127,31 +128,53 @@ class ReferenceProvider:
 
 
 class Progress:
-    """A progress bar over simulated seconds (tqdm on stderr; off when stderr is not a terminal,
-    so a log file gets no carriage-return frames). ``close(t_s)`` leaves it at the time flown."""
+    """Progress over simulated seconds (or another ``unit``) on stderr, to 100 %: a tqdm bar on a
+    terminal; elsewhere (a log file, a pipe) a plain line at every 10 % and one at the end, so
+    a file gets no carriage-return frames. ``close(t)`` ends it at ``t`` (the run may end
+    before or after ``total_s``: the total becomes ``t``, so it ends at 100 %)."""
 
-    def __init__(self, total_s: float, label: str, enabled: bool):
+    def __init__(
+        self, total_s: float, label: str, enabled: bool, *, unit: str = "s simulated", min_total: float = 5.0
+    ):
         self.total = total_s
+        self.label, self.unit = label, unit
         self._bar = None
         self._shown = 0.0
-        if enabled and total_s >= 5.0:
+        self._plain = False
+        self._next_line = 0.1 * total_s
+        if not enabled or total_s < min_total:  # a short run needs none
+            return
+        if sys.stderr.isatty():
             from tqdm import tqdm
 
             self._bar = tqdm(
-                total=round(total_s, 3), desc=label, unit="s", disable=None, leave=True,
-                bar_format="{desc} {bar} {n:.1f}/{total:.1f} s simulated [{elapsed}<{remaining}]",
+                total=round(total_s, 3), desc=label, unit="s", leave=True,
+                bar_format="{desc} {bar} {n:.1f}/{total:.1f} " + unit + " [{elapsed}<{remaining}]",
             )  # fmt: skip
+        else:
+            self._plain = True
+
+    def _line(self, t_s: float, total_s: float) -> None:
+        pct = 100.0 * t_s / total_s if total_s > 0 else 100.0
+        print(f"{self.label}: {t_s:.1f}/{total_s:.1f} {self.unit} ({pct:.0f} %)", file=sys.stderr, flush=True)
 
     def update(self, t_s: float) -> None:
         if self._bar is not None and t_s - self._shown >= 0.01 * self.total:
-            self._bar.update(round(t_s - self._shown, 3))
-            self._shown = t_s
+            self._bar.update(round(min(t_s, self.total) - self._shown, 3))
+            self._shown = min(t_s, self.total)
+        elif self._plain and t_s >= self._next_line and t_s < self.total:
+            self._line(t_s, self.total)
+            self._next_line = (int(10 * t_s / self.total) + 1) * 0.1 * self.total
 
     def close(self, t_s: float | None = None) -> None:
+        t_s = self._shown if t_s is None else t_s
         if self._bar is not None:
-            if t_s is not None and t_s > self._shown:
-                self._bar.update(round(t_s - self._shown, 3))
+            self._bar.total = round(max(t_s, self._shown), 3)
+            self._bar.update(round(max(t_s - self._shown, 0.0), 3))
             self._bar.close()
+        elif self._plain:
+            self._line(t_s, t_s)
+        self._bar, self._plain = None, False
 
 
 def run_closed_loop(

@@ -14,6 +14,7 @@ it lives with the experiments, outside the flight package.)
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -41,25 +42,41 @@ def cmd_fly(args) -> int:
     from .companion import Companion
 
     campaign = load_campaign(args.campaign)
+    # a start refused after this (a bad vehicle file, a port in use) leaves no directory behind
+    first_new = _first_missing(Path(args.log_root if args.log_root is not None else args.log_dir))
     log_dir = args.log_dir
-    if args.log_root is not None:  # the service: one run directory per start, old runs pruned
-        from ..io.log import new_run_dir, prune_log_root
+    before = set() if first_new is not None or log_dir is None else set(Path(log_dir).iterdir())
+    try:
+        if args.log_root is not None:  # the service: one run directory per start
+            from ..io.log import new_run_dir
 
-        log_dir = new_run_dir(Path(args.log_root))
-        if campaign.logging.max_total_mb > 0:
-            for gone in prune_log_root(
-                Path(args.log_root), int(campaign.logging.max_total_mb * 1e6), keep=log_dir
-            ):
-                print(f"dsam-companion: removed old run {gone} (logging.max_total_mb)", file=sys.stderr)
-    comp = Companion(
-        campaign,
-        log_dir,
-        lockstep_mode=args.lockstep,
-        rt_priority=args.rt_priority,
-        cpu=args.cpu,
-        cpu_latency_us=args.cpu_latency_us,
-        log_root=args.log_root,
-    )
+            log_dir = new_run_dir(Path(args.log_root))
+        comp = Companion(
+            campaign,
+            log_dir,
+            lockstep_mode=args.lockstep,
+            rt_priority=args.rt_priority,
+            cpu=args.cpu,
+            cpu_latency_us=args.cpu_latency_us,
+            log_root=args.log_root,
+        )
+    except BaseException:
+        if first_new is not None:
+            shutil.rmtree(first_new, ignore_errors=True)
+        elif args.log_root is not None:
+            if log_dir is not None:
+                shutil.rmtree(log_dir, ignore_errors=True)
+        else:  # an existing --log-dir: what this start wrote into it
+            for p in set(Path(log_dir).iterdir()) - before:
+                shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+        raise
+    if args.log_root is not None and campaign.logging.max_total_mb > 0:  # old runs pruned
+        from ..io.log import prune_log_root
+
+        for gone in prune_log_root(
+            Path(args.log_root), int(campaign.logging.max_total_mb * 1e6), keep=log_dir
+        ):
+            print(f"dsam-companion: removed old run {gone} (logging.max_total_mb)", file=sys.stderr)
     code = comp.run(
         max_duration_s=args.max_duration,
         exit_when_disarmed=not args.stay,
@@ -74,6 +91,16 @@ def cmd_fly(args) -> int:
     }
     print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in summary.items()))
     return code
+
+
+def _first_missing(path: Path) -> Path | None:
+    """The outermost directory of ``path`` that does not exist yet (None: it exists)."""
+    path = path.absolute()
+    if path.exists():
+        return None
+    while not path.parent.exists():
+        path = path.parent
+    return path
 
 
 def _endpoint(link_name: str) -> str:
@@ -130,8 +157,17 @@ def cmd_status(args) -> int:
         station.close()
 
 
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse's parser with a refusal in one line on stderr, ``prog: error: what (see prog
+    --help)``, exit status 2 (argparse's own prints the whole usage first). Its subcommands'
+    parsers are of this class too."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="dsam-companion", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     sub = parser.add_subparsers(dest="cmd", required=True)
@@ -147,18 +183,27 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--lockstep", action="store_true", help="the SITL's lockstep protocol (deterministic)")
     p.add_argument(
-        "--rt-priority", type=int, default=0, help="SCHED_FIFO priority of the control loop (0: off)"
+        "--rt-priority",
+        type=int,
+        default=0,
+        help="SCHED_FIFO priority of the control loop (0: off; default %(default)s)",
     )
     p.add_argument(
         "--cpu",
         type=int,
         default=None,
-        help="pin the control thread to this CPU (the NMPC worker thread then runs on the others)",
+        help="pin the control thread to this CPU (the NMPC worker thread then runs on the others; "
+        "default: not pinned)",
     )
     p.add_argument("--cpu-latency-us", type=microseconds_arg, default=None, help=CPU_LATENCY_HELP)
-    p.add_argument("--max-duration", type=float, default=float("inf"), help="wall-clock limit, s")
     p.add_argument(
-        "--idle-exit", type=float, default=float("inf"), help="exit when the FC is silent this long, s"
+        "--max-duration", type=float, default=float("inf"), help="wall-clock limit, s (default: none)"
+    )
+    p.add_argument(
+        "--idle-exit",
+        type=float,
+        default=float("inf"),
+        help="exit when the FC is silent this long, s (default: never)",
     )
     p.add_argument("--stay", action="store_true", help="keep running after landing")
     for name in OPERATOR:
@@ -240,6 +285,9 @@ def main(argv: list[str] | None = None) -> int:
         return cmd_status(args)
     except ParameterError as exc:
         print(f"dsam-companion: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a port in use, a device missing: refused, nothing left behind
+        print(f"dsam-companion: error: {exc}", file=sys.stderr)
         return 2
 
 
