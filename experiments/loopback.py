@@ -19,16 +19,20 @@ from __future__ import annotations
 import json
 import math
 import os
+import select
 import signal
 import subprocess
 import sys
 import time
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from dsam_companion.config.campaign import load_campaign
+from dsam_companion.config.core import ParameterWarning
+from dsam_companion.config.vehicle import shown_warnings_env
 from dsam_companion.io.log import read_structured_log
 from dsam_companion.runtime.gcs import GroundStation
 from dsam_companion.runtime.statemachine import State
@@ -131,6 +135,7 @@ def run_loopback(
     keyword arguments with ``args``; e.g. an installed service's ``ExecStart``), ``evaluate``:
     write the record, metrics and plots (needs the companion's logs in ``out_dir/companion``).
     Returns 0 when the flight was flown to the disarm."""
+    load_campaign(campaign)  # a bad name or file is refused before anything is created
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     sitl_link, mocap_params, client = "sitl_udp", None, "gcs_client"
@@ -156,25 +161,30 @@ def run_loopback(
     else:
         comp_kw = companion(campaign)
     print(f"loopback: SITL ({clock}) and companion ({camp.scheme}) on 127.0.0.1; logs in {out}", flush=True)
-    sitl = subprocess.Popen(sitl_cmd, env=dict(os.environ))
-    comp = subprocess.Popen(**{"env": dict(os.environ), **comp_kw}, stdout=subprocess.PIPE, text=True)
+    lockstep = clock == "lockstep"  # the SITL's operator barrier on its stdin and stdout
+    barrier = {"stdin": subprocess.PIPE, "stdout": subprocess.PIPE} if lockstep else {}
+    env = {**os.environ, **shown_warnings_env(camp.vehicle)}  # the vehicle's warnings: shown here, once
+    sitl = subprocess.Popen(sitl_cmd + ["--operator-barrier"] * lockstep, env=env, **barrier)
+    comp = subprocess.Popen(**{"env": env, **comp_kw}, stdout=subprocess.PIPE, text=True)
     if pinned:  # this driver (the operator) keeps off the control thread's CPU too, until
         pin_process(cpus[:-1])  # the flight ends (a caller may fly again: the full set back)
-    op = Operator(client)
-    t0 = time.monotonic()
+    op, t0 = Operator(client), time.monotonic()
     try:
         code = fly_mission(
-            op, camp, lambda: comp.poll() is None and sitl.poll() is None, lambda: comp.poll() is not None
-        )
+            op, camp, lambda: comp.poll() is None and sitl.poll() is None, lambda: comp.poll() is not None,
+            SimClock(sitl) if lockstep else None,
+        )  # fmt: skip
     finally:
         if pinned:
             pin_process(cpus)
         op.close()
-        comp_out = _stop(comp, sitl)
+        comp_out = _stop(comp, sitl)  # a held SITL is stopped where it is held: the same end every run
     if not evaluate:
         return code
     try:
-        metrics = write_results(out, camp, _parse_timing(comp_out or ""), time.monotonic() - t0)
+        with warnings.catch_warnings():  # the vehicle's warnings were shown at the start
+            warnings.simplefilter("ignore", ParameterWarning)
+            metrics = write_results(out, camp, _parse_timing(comp_out or ""), time.monotonic() - t0)
     except (OSError, KeyError, ValueError) as exc:
         print(f"loopback: could not evaluate the flight: {exc}", file=sys.stderr)
         return code or 1
@@ -182,38 +192,169 @@ def run_loopback(
     return code
 
 
-def fly_mission(op: Operator, camp, alive: Callable[[], bool], exited: Callable[[], bool]) -> int:
-    """The operator's part: arm when READY, take off, start the trajectory in hover, land when it
-    is done, wait for the disarm (or the companion's exit after it). 0 when all of it happened,
-    1 (and why, on stderr) otherwise."""
+def fly_mission(
+    op: Operator, camp, alive: Callable[[], bool], exited: Callable[[], bool], clock: SimClock | None = None
+) -> int:
+    """The operator's part: arm when READY, take off, start the trajectory 1 s into the hover,
+    land 0.5 s after it is done, wait for the disarm (or the companion's exit after it). With
+    ``clock`` (lockstep) every wait and pause is in simulated time and every command is given
+    while the simulation is held, so it acts at the same tick in every run; without, on the
+    wall clock. 0 when all of it happened, 1 (and why, on stderr) otherwise."""
+    from .runner import Progress
+
+    # progress over simulated time (the SITL's held time, or the companion's status): take-off,
+    # hover and landing take about 15 s besides the trajectory; it ends at 100 % either way
+    progress = Progress(camp.trajectory.duration_s + 15.0, "loopback", True)
+    pace = _WallPace(op, alive, progress) if clock is None else _SimPace(op, alive, clock, progress)
     try:
+        if clock is not None and not clock.start(alive):
+            raise RuntimeError("the lockstep SITL did not start with the companion")
         for states, timeout, cmd in (
             ({State.READY}, 60.0, "arm"),
             ({State.ARMED}, 10.0, "takeoff"),
             ({State.HOVER}, 60.0, None),
         ):
-            if op.wait_for(states, timeout, alive) is None:
+            if pace.wait_for(states, timeout) is None:
                 raise RuntimeError(
                     f"the companion did not reach {[s.value for s in states]} (now {op.state})"
                 )
             if cmd:
-                op.send(cmd)
-        time.sleep(1.0)
-        op.send("start")
-        if op.wait_for({State.TRAJECTORY}, 10.0, alive) is None:
+                pace.send(cmd)
+        pace.sleep(1.0)
+        pace.send("start")
+        if pace.wait_for({State.TRAJECTORY}, 10.0) is None:
             raise RuntimeError("the trajectory did not start")
         print("loopback: flying the trajectory", flush=True)
-        if op.wait_for({State.HOVER}, camp.trajectory.duration_s * 20 + 60, alive) is None:
+        if pace.wait_for({State.HOVER}, camp.trajectory.duration_s * 20 + 60) is None:
             raise RuntimeError(f"the trajectory did not complete (state {op.state})")
-        time.sleep(0.5)
-        op.send("land")
-        if op.wait_for({State.DISARMED}, 120.0, alive) is None and not exited():
+        pace.sleep(0.5)
+        pace.send("land")
+        if pace.wait_for({State.DISARMED}, 120.0) is None and not exited():
             raise RuntimeError(f"the vehicle did not land (state {op.state})")
         print("loopback: landed and disarmed", flush=True)
         return 0
     except RuntimeError as exc:
         print(f"loopback: {exc}", file=sys.stderr, flush=True)
         return 1
+    finally:
+        progress.close(pace.t_s())
+
+
+class SimClock:
+    """The operator's side of the lockstep SITL's barrier (``dsam-sitl --operator-barrier``,
+    :class:`sitl.server.OperatorBarrier`): ``advance(dt)`` lets the simulation run ``dt``
+    simulated seconds and returns once it is held again; ``t_s`` is the time it is held at.
+    The SITL's stdin and stdout are the barrier's pipes."""
+
+    STEP_S = 0.05  # the operator looks at the companion every 50 ms of simulated time
+
+    def __init__(self, sitl: subprocess.Popen, wall_timeout_s: float = 120.0):
+        self._sitl = sitl
+        self._timeout_s = wall_timeout_s
+        self._buf = b""
+        self.t_s = math.nan
+
+    def _held(self, alive: Callable[[], bool]) -> bool:
+        """Read up to the SITL's next ``held`` line; False if it ended or ``alive()`` failed."""
+        fd = self._sitl.stdout.fileno()
+        end = time.monotonic() + self._timeout_s
+        while b"\n" not in self._buf:
+            if not alive() or time.monotonic() > end:
+                return False
+            if select.select([fd], [], [], 0.1)[0]:
+                chunk = os.read(fd, 4096)
+                if not chunk:
+                    return False
+                self._buf += chunk
+        line, self._buf = self._buf.split(b"\n", 1)
+        word, _, value = line.decode(errors="replace").partition(" ")
+        if word != "held":
+            return self._held(alive)
+        self.t_s = int(value) * 1e-6
+        return True
+
+    def start(self, alive: Callable[[], bool]) -> bool:
+        """Wait for the first hold (after the SITL's handshake with the companion, at t = 0)."""
+        return self._held(alive)
+
+    def advance(self, alive: Callable[[], bool], dt_s: float = STEP_S) -> bool:
+        try:
+            self._sitl.stdin.write(f"run {round(self.t_s * 1e6) + round(dt_s * 1e6)}\n".encode())
+            self._sitl.stdin.flush()
+        except (BrokenPipeError, ValueError):
+            return False
+        return self._held(alive)
+
+
+class _WallPace:
+    """The operator's waits and commands on the wall clock (real time)."""
+
+    def __init__(self, op: Operator, alive: Callable[[], bool], progress):
+        self.op, self.alive, self.progress = op, alive, progress
+
+    def t_s(self) -> float:
+        return max(self.op.sim_s, 0.0)
+
+    def wait_for(self, states: set[State], timeout_s: float) -> State | None:
+        end = time.monotonic() + timeout_s
+        while True:
+            left = end - time.monotonic()
+            st = self.op.wait_for(states, min(0.5, max(left, 0.0)), self.alive)
+            self.progress.update(self.t_s())
+            if st is not None or left <= 0 or not self.alive():
+                return st
+
+    def sleep(self, s: float) -> None:
+        time.sleep(s)
+
+    def send(self, name: str) -> None:
+        self.op.send(name)
+
+
+class _SimPace:
+    """The operator's waits and commands in simulated time (lockstep): the companion's state is
+    read while the simulation is held, every ``SimClock.STEP_S``; a command is sent while it is
+    held and acknowledged before it runs on."""
+
+    def __init__(self, op: Operator, alive: Callable[[], bool], clock: SimClock, progress):
+        self.op, self.alive, self.clock, self.progress = op, alive, clock, progress
+
+    def t_s(self) -> float:
+        return self.clock.t_s if self.clock.t_s == self.clock.t_s else 0.0  # NaN before the start
+
+    def _advance(self, dt_s: float = SimClock.STEP_S) -> bool:
+        ok = self.clock.advance(self.alive, dt_s)
+        self.op.poll()  # what the companion said meanwhile (nothing queues up in front of an ACK)
+        self.progress.update(self.clock.t_s)
+        return ok
+
+    def wait_for(self, states: set[State], timeout_s: float) -> State | None:
+        end_s = self.clock.t_s + timeout_s
+        while True:
+            self.op.poll()
+            if self.op.state in states:
+                return self.op.state
+            if self.clock.t_s >= end_s or not self._advance():
+                return None
+
+    def sleep(self, s: float) -> None:
+        end_s = self.clock.t_s + s
+        while self.clock.t_s < end_s - 1e-9:
+            if not self._advance(min(SimClock.STEP_S, end_s - self.clock.t_s)):
+                return
+
+    def send(self, name: str) -> None:
+        """The command, acknowledged (accepted or refused) while the simulation is held; asked
+        again if no ACK came (an accepted command asked again is refused: it acts once)."""
+        for _ in range(3):
+            ok, text = self.op.command(name, timeout_s=5.0)
+            if ok or not text.startswith("no answer"):
+                return
+        st = self.op.link.stats
+        raise RuntimeError(
+            f"{name}: {text} (ground-station link: {st.parser}, shed {st.shed_datagrams}, "
+            f"foreign address {st.foreign_address}, foreign source {st.foreign_source})"
+        )
 
 
 def _stop(comp: subprocess.Popen, sitl: subprocess.Popen) -> str:
@@ -230,6 +371,11 @@ def _stop(comp: subprocess.Popen, sitl: subprocess.Popen) -> str:
             sitl.wait(timeout=20)
         except subprocess.TimeoutExpired:
             sitl.kill()
+    if sitl.stdin is not None:  # the operator barrier's pipe
+        try:
+            sitl.stdin.close()
+        except BrokenPipeError:
+            pass
     return comp_out or ""
 
 

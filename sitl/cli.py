@@ -100,7 +100,8 @@ def _add_setup_arguments(ap: argparse.ArgumentParser) -> None:
         type=lambda s: _floats(s, 4, "--start"),
         default=None,
         metavar="X,Y,Z,YAW",
-        help="initial base position (m, world) and heading (rad); see the module doc for ground/air",
+        help="initial base position (m, world) and heading (rad); see the module doc for ground/air "
+        "(default: on the floor at the origin, heading 0)",
     )
     ap.add_argument(
         "--start-joints",
@@ -147,14 +148,20 @@ def _add_timing_arguments(ap: argparse.ArgumentParser) -> None:
         "--rt-priority",
         type=int,
         default=0,
-        help="SCHED_FIFO priority of the emulator's loop (0: off); it stands in for the flight "
-        "controller's own processor, so a benchmark may keep other load off it",
+        help="SCHED_FIFO priority of the emulator's loop (0: off; default %(default)s); it stands in "
+        "for the flight controller's own processor, so a benchmark may keep other load off it",
     )
     ap.add_argument(
         "--cpus",
         type=_cpu_set,
         default=None,
         help="comma-separated CPUs the emulator's loop runs on (e.g. '0'; default: any)",
+    )
+    ap.add_argument(
+        "--operator-barrier",
+        action="store_true",
+        help="lockstep: hold the simulation at the times an operator releases it to ('run T_US' "
+        "lines on stdin; 'held T_US' on stdout), so its commands act at simulated times",
     )
     ap.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
 
@@ -212,9 +219,13 @@ def _load_parameters(args):
 
 
 def _server_options(args):
-    from .server import ServerOptions
+    from .server import OperatorBarrier, ServerOptions
 
+    barrier = None
+    if args.operator_barrier and args.clock == "lockstep":
+        barrier = OperatorBarrier(sys.stdin.fileno(), sys.stdout.fileno(), args.lockstep_timeout)
     return ServerOptions(
+        barrier=barrier,
         clock=args.clock,
         duration_s=args.duration,
         lockstep_timeout_s=args.lockstep_timeout,

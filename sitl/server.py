@@ -26,6 +26,9 @@ Clock modes
     frame) is sent again, same ``sample_time_us`` and announcement, new MAVLink sequence
     number, until ``lockstep_timeout_s``; counted in ``lockstep_resends``. The companion
     answers a re-sent frame it has already ticked with the same ACK without ticking again.
+    With ``barrier`` (:class:`OperatorBarrier`) the simulation also stops at the simulated
+    times an operator releases it to, so that a ground station's commands act at simulated
+    times too.
 
 Mocap
     Every mocap sample the plant's mocap model delivers (``t_arrival_s`` reached in simulated
@@ -48,6 +51,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import select
 import time
 from collections import deque
@@ -151,6 +155,9 @@ class ServerOptions:
     wait_for_companion: bool = False  # realtime: hold t = 0 until the handshake
     require_mocap_subscriber: bool = True  # the handshake waits for a Zenoh subscriber
     lockstep_resend_s: float = 0.25  # wall clock: re-send a frame whose LS_ACK has not come
+    # lockstep: an operator barrier (:class:`OperatorBarrier`): the simulation stops at the
+    # times the operator releases it to, until it releases it further (None: no barrier)
+    barrier: Any = None
 
     def __post_init__(self) -> None:
         if self.clock not in ("realtime", "lockstep"):
@@ -224,6 +231,63 @@ def _percentiles(values: _Recent) -> dict[str, float]:
         "max": float(a.max()),
         "n": int(a.size),
     }
+
+
+class OperatorBarrier:
+    """Lockstep: the operator's barrier, so that a ground station's commands act at simulated
+    times and the run stays deterministic. The operator writes ``run <t_us>`` lines on
+    ``read_fd``: the simulation advances while its time is below ``t_us`` (at frame boundaries:
+    every sensor frame before it is acknowledged first), then it stops and the SITL writes
+    ``held <t_us>`` (its simulated time, microseconds) on ``write_fd`` and waits for the next
+    ``run``. While it is held the companion has answered every frame and sees none: what the
+    operator sends it then (a COMMAND_LONG, acknowledged before the next ``run``) acts between
+    the same two ticks in every run. ``dsam-sitl --operator-barrier`` uses stdin and stdout.
+
+    The end of ``read_fd`` (the operator gone) releases the simulation for good; no ``run``
+    within ``timeout_s`` of wall time ends the run (:class:`LockstepTimeout`)."""
+
+    def __init__(self, read_fd: int, write_fd: int, timeout_s: float = 30.0):
+        self.read_fd, self.write_fd, self.timeout_s = read_fd, write_fd, timeout_s
+        self.release_us = 0  # the simulation may run while its time is below this
+        self.holds = 0
+        self._open = True
+        self._buf = b""
+
+    def hold(self, t_s: float, stopped) -> bool:
+        """Called before each step at simulated time ``t_s``: returns at once while released,
+        else reports the hold and waits for a release. False when ``stopped()`` came first."""
+        t_us = round(t_s * 1e6)
+        if not self._open or t_us < self.release_us:
+            return True
+        self.holds += 1
+        os.write(self.write_fd, f"held {t_us}\n".encode())
+        deadline = time.monotonic() + self.timeout_s
+        while self._open and t_us >= self.release_us:
+            if stopped():
+                return False
+            if time.monotonic() > deadline:
+                raise LockstepTimeout(
+                    f"lockstep: the operator did not release the simulation held at t = {t_s:.3f} s "
+                    f"within {self.timeout_s:g} s"
+                )
+            if select.select([self.read_fd], [], [], 0.2)[0]:
+                self._read()
+        return True
+
+    def _read(self) -> None:
+        chunk = os.read(self.read_fd, 4096)
+        if not chunk:
+            self._open = False
+            return
+        self._buf += chunk
+        *lines, self._buf = self._buf.split(b"\n")
+        for line in lines:
+            word, _, value = line.decode(errors="replace").strip().partition(" ")
+            if word == "run":
+                try:
+                    self.release_us = max(self.release_us, int(value))
+                except ValueError:
+                    pass  # not a release: ignored
 
 
 class SitlServer:
@@ -468,7 +532,10 @@ class SitlServer:
     def _run_lockstep(self) -> str:
         self._handshake()
         self._t_wall0 = time.monotonic()
+        barrier = self.options.barrier
         while not self._stop and not self._done:
+            if barrier is not None and not barrier.hold(self.plant.t_s, lambda: self._stop):
+                break
             out = self._step()
             if out.sample_time_us is not None and not self._wait_ack(out.sample_time_us):
                 break
@@ -575,6 +642,7 @@ class SitlServer:
 __all__ = [
     "ConnectTimeout",
     "LockstepTimeout",
+    "OperatorBarrier",
     "RunSummary",
     "ServerOptions",
     "SitlServer",

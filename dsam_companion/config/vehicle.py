@@ -17,13 +17,17 @@ of tilting for heading authority — see the vehicle files' assumptions.)
 
 from __future__ import annotations
 
+import json
+import os
+import re
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
 
-from .core import ParamsBase, load_params, param_error, param_warning, section, spec
+from .core import ParameterWarning, ParamsBase, load_params, param_error, param_warning, section, spec
 from .search import resolve_param_file
 
 
@@ -139,6 +143,39 @@ class VehicleParams(ParamsBase):
             )
 
 
+# The vehicle warnings a parent process has shown already (JSON list of their texts): a command
+# that starts other processes which load the same vehicle (``dsam-sim loopback``: the SITL and
+# the companion) passes them on (:func:`shown_warnings_env`), so the user reads each warning once.
+SHOWN_WARNINGS_ENV = "DSAM_SHOWN_PARAMETER_WARNINGS"
+
+
+def _inherited_warnings() -> set[str]:
+    try:
+        return {str(t) for t in json.loads(os.environ.get(SHOWN_WARNINGS_ENV, "[]"))}
+    except (ValueError, TypeError):
+        return set()
+
+
+def shown_warnings_env(name_or_path: str | Path) -> dict[str, str]:
+    """The environment entry for a child process that loads vehicle ``name_or_path`` after this
+    process has (its warnings shown here): the child does not issue them again. Use as
+    ``env={**os.environ, **shown_warnings_env(vehicle)}``."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        load_params(VehicleParams, resolve_param_file("vehicle", name_or_path))
+    texts = {str(w.message) for w in caught if isinstance(w.message, ParameterWarning)}
+    return {SHOWN_WARNINGS_ENV: json.dumps(sorted(texts | _inherited_warnings()))}
+
+
 def load_vehicle(name_or_path: str | Path) -> VehicleParams:
-    """Load ``params/vehicle/<name>.toml`` (or a path)."""
-    return load_params(VehicleParams, resolve_param_file("vehicle", name_or_path))
+    """Load ``params/vehicle/<name>.toml`` (or a path). Its :class:`ParameterWarning`\\ s are
+    issued (by :func:`load_params`) unless the parent process has shown them already (see
+    :func:`shown_warnings_env`)."""
+    path = resolve_param_file("vehicle", name_or_path)
+    inherited = _inherited_warnings()
+    if not inherited:
+        return load_params(VehicleParams, path)
+    with warnings.catch_warnings():
+        for text in inherited:
+            warnings.filterwarnings("ignore", message=re.escape(text) + "$", category=ParameterWarning)
+        return load_params(VehicleParams, path)

@@ -69,7 +69,13 @@ makes arrival stamps deterministic too. Heartbeats and TIMESYNC may keep running
 clock: the SITL's simulation does not depend on them.
 
 Operator commands sent by a third party (a ground station) arrive at wall-clock moments and
-are applied at whichever tick they arrive; they are the one input that is not deterministic.
+are applied at whichever tick they arrive, unless the operator uses the SITL's *operator
+barrier* (``dsam-sitl --operator-barrier``, ``sitl.server.OperatorBarrier``; ``dsam-sim
+loopback`` does): the operator releases the simulation to a simulated time (``run <t_us>`` on
+the SITL's stdin), the SITL runs to it, acknowledged frame by frame as above, and stops
+(``held <t_us>`` on its stdout); the operator reads the companion's state and sends its
+commands while nothing ticks, waits for their COMMAND_ACK, and releases it further. Every
+command then acts between the same two ticks in every run, and the whole run is deterministic.
 
 Real-time mode uses none of this: no LS_MOCAP is sent and LS_ACK is ignored.
 

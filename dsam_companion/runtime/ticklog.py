@@ -1,7 +1,9 @@
 """The companion's structured log channels (``structured/`` of a run directory, read with
 :func:`dsam_companion.io.log.read_structured_log`): ``tick``, one record per tick (every tick
 armed and in flight, ``logging.idle_tick_rate_hz`` on the ground), and ``events``, one record
-per STATUSTEXT the companion sent: its FC time, severity, the companion's state, the failsafe
+per STATUSTEXT the companion sent: its FC time, severity, the companion's state when it was
+sent (a tick's texts go out after its last state change: "ready -> armed" of a tick that also
+took off is logged in TAKEOFF; the text names both states), the failsafe
 causes in force (``DSAM_FAILSAFE_FLAGS`` bits, as in DSAM_CONTROLLER_STATUS) and the text
 (UTF-8, at most ``EVENT_TEXT_BYTES``; a state change reads "from -> to: why"). Read them back
 with :func:`read_events`.
