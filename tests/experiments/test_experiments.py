@@ -85,7 +85,7 @@ def test_an_experiment_file_outside_the_shipped_sets_runs_in_worker_processes(tm
     assert [m["experiment"] for m in results] == ["mine", "mine"]
 
 
-def test_the_progress_bar_writes_nothing_into_a_file(tmp_path, monkeypatch):
+def test_the_progress_bar_writes_plain_lines_into_a_file(tmp_path, monkeypatch):
     import io
 
     from experiments.runner import Progress
@@ -96,4 +96,8 @@ def test_the_progress_bar_writes_nothing_into_a_file(tmp_path, monkeypatch):
     for k in range(1, 101):
         p.update(0.1 * k)
     p.close(10.0)
-    assert "\r" not in err.getvalue() and "eight" not in err.getvalue()
+    lines = err.getvalue().splitlines()
+    assert "\r" not in err.getvalue()
+    assert lines[0] == "eight: 1.0/10.0 s simulated (10 %)"
+    assert lines[-1] == "eight: 10.0/10.0 s simulated (100 %)"
+    assert len(lines) == 10  # 10 .. 90 %, then the end
