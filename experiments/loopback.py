@@ -313,8 +313,9 @@ class _WallPace:
 
 class _SimPace:
     """The operator's waits and commands in simulated time (lockstep): the companion's state is
-    read while the simulation is held, every ``SimClock.STEP_S``; a command is sent while it is
-    held and acknowledged before it runs on."""
+    read while the simulation is held, every ``SimClock.STEP_S`` (every wait looks again after
+    one more step: no command is given in the instant of the previous one, so each state lasts
+    at least one look); a command is sent while it is held and acknowledged before it runs on."""
 
     def __init__(self, op: Operator, alive: Callable[[], bool], clock: SimClock, progress):
         self.op, self.alive, self.clock, self.progress = op, alive, clock, progress
@@ -330,12 +331,12 @@ class _SimPace:
 
     def wait_for(self, states: set[State], timeout_s: float) -> State | None:
         end_s = self.clock.t_s + timeout_s
-        while True:
-            self.op.poll()
+        while self._advance():  # the operator's next look: it reacts one look after a command
             if self.op.state in states:
                 return self.op.state
-            if self.clock.t_s >= end_s or not self._advance():
+            if self.clock.t_s >= end_s:
                 return None
+        return None
 
     def sleep(self, s: float) -> None:
         end_s = self.clock.t_s + s
