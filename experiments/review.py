@@ -283,7 +283,12 @@ def register(sub) -> None:
     p.add_argument(
         "--campaign", default=None, help="the campaign flown (default: LOGDIR/params/campaign.toml)"
     )
-    p.add_argument("--truth", default=None, metavar="SITL_LOGDIR", help="the dsam-sitl --log-dir beside it")
+    p.add_argument(
+        "--truth",
+        default=None,
+        metavar="SITL_LOGDIR",
+        help="the dsam-sitl --log-dir beside it (default: LOGDIR/sitl when present, else none)",
+    )
     p.add_argument("--out", default=None, help="output directory (default LOGDIR/review)")
     p.set_defaults(run=cmd_review)
 
