@@ -16,6 +16,24 @@
  *   --sink N        wire test: receive until N DSAM rotor/joint commands were decoded (or
  *                   --duration-s); a HEARTBEAT after every --batch of them releases the peer's
  *                   next batch; prints an FNV-1a 64 hash of the decoded command fields.
+ *   --plant H:P     fly against an outside plant (sitl/plant_server.py, `dsam-sitl --fc external`)
+ *                   instead of the simplest one: real time at --rate-hz, each tick sends the
+ *                   motor commands and the joint goal to the plant, which steps one frame and
+ *                   answers with its samples (IMU mean of the frame, rotor telemetry, encoders,
+ *                   their sample times: the plant's simulated clock is the FC clock); fc_land
+ *                   flies the LAND failsafe (fc_land.c, the emulator's landing controller).
+ *                   The datagrams (little endian, both sides' packing is in plant_encode /
+ *                   plant_decode here and in sitl/plant_server.py):
+ *                     command "DPC1" seq:u32 rotor_cmd_rad_s:f32[4] joint_goal_rad:f32[2]
+ *                             goal_new:u8 armed:u8 failsafe:u8 pad:u8                  (36 B)
+ *                     sample  "DPS1" seq:u32 imu_time_us:u64 gyro_rad_s:f32[3]
+ *                             specific_force_mps2:f32[3] rotor_speed_rad_s:f32[4]
+ *                             joint_angle_rad:f32[2] rotor_time_us:u64 joint_time_us:u64
+ *                             rotor_valid:u8 joint_valid:u8 pad:u16                    (84 B)
+ *                   A command without its sample within 50 ms is sent again (same seq: the
+ *                   plant answers a repeated seq without stepping); a tick more than 20 ms late
+ *                   is slipped (the plant's clock continues from where it is).
+ * --rt-priority N: SCHED_FIFO at N (0: off; a warning on stderr if refused), as the SITL's loop.
  * With --key-hex (64 hex digits) frames are signed and only signed commands are accepted.
  * At exit one JSON line of counters goes to stdout.
  */
@@ -25,6 +43,7 @@
 #include <math.h>
 #include <netinet/in.h>
 #include <poll.h>
+#include <sched.h>
 #include <signal.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -35,6 +54,7 @@
 
 #include "dxl.h"
 #include "fc_core.h"
+#include "fc_land.h"
 
 typedef struct {
     int fd;
@@ -185,13 +205,146 @@ static int wait_readable(int fd, int timeout_ms)
     return poll(&p, 1, timeout_ms);
 }
 
+/* -- an outside plant over UDP (see --plant) ------------------------------------------- */
+#define PLANT_CMD_LEN 36
+#define PLANT_SAMPLE_LEN 84
+
+typedef struct {
+    int fd;
+    struct sockaddr_in addr;
+    uint32_t seq;
+    unsigned long exchanges, resends, slips, bad_samples;
+} plant_link_t;
+
+static void put_f32(uint8_t *b, size_t *o, float v) { memcpy(b + *o, &v, 4); *o += 4; }
+static void put_u32(uint8_t *b, size_t *o, uint32_t v) { memcpy(b + *o, &v, 4); *o += 4; }
+static float get_f32(const uint8_t *b, size_t *o) { float v; memcpy(&v, b + *o, 4); *o += 4; return v; }
+static uint32_t get_u32(const uint8_t *b, size_t *o) { uint32_t v; memcpy(&v, b + *o, 4); *o += 4; return v; }
+static uint64_t get_u64(const uint8_t *b, size_t *o) { uint64_t v; memcpy(&v, b + *o, 8); *o += 8; return v; }
+
+/* (the host is little endian: x86-64, aarch64) */
+static size_t plant_encode(uint8_t b[PLANT_CMD_LEN], uint32_t seq, const fc_t *fc, int goal_new)
+{
+    size_t o = 0;
+    memcpy(b, "DPC1", 4);
+    o = 4;
+    put_u32(b, &o, seq);
+    for (int i = 0; i < 4; i++) put_f32(b, &o, fc->rotor_cmd_rad_s[i]);
+    for (int j = 0; j < 2; j++) put_f32(b, &o, fc->joint_goal_rad[j]);
+    b[o++] = (uint8_t)(goal_new != 0);
+    b[o++] = (uint8_t)(fc->armed != 0);
+    b[o++] = (uint8_t)(fc->failsafe != 0);
+    b[o++] = 0;
+    return o;
+}
+
+static int plant_decode(const uint8_t *b, size_t n, uint32_t *seq, fc_sensors_t *s)
+{
+    if (n != PLANT_SAMPLE_LEN || memcmp(b, "DPS1", 4)) return -1;
+    size_t o = 4;
+    memset(s, 0, sizeof(*s));
+    *seq = get_u32(b, &o);
+    s->imu_time_us = get_u64(b, &o);
+    for (int i = 0; i < 3; i++) s->gyro_rad_s[i] = get_f32(b, &o);
+    for (int i = 0; i < 3; i++) s->specific_force_mps2[i] = get_f32(b, &o);
+    for (int i = 0; i < 4; i++) s->rotor_speed_rad_s[i] = get_f32(b, &o);
+    for (int j = 0; j < 2; j++) s->joint_angle_rad[j] = get_f32(b, &o);
+    s->rotor_time_us = get_u64(b, &o);
+    s->joint_time_us = get_u64(b, &o);
+    s->rotor_valid = b[o++];
+    s->joint_valid = b[o++];
+    return 0;
+}
+
+/* One exchange: the commands out, the plant's sample for them back (the companion's datagrams
+ * are handled meanwhile at the FC time now_us). 0, or -1 if the plant did not answer for 5 s. */
+static int plant_exchange(plant_link_t *pl, int fd, fc_t *fc, uint64_t now_us, int goal_new,
+                          unsigned long *datagrams, fc_sensors_t *s)
+{
+    uint8_t cmd[PLANT_CMD_LEN], buf[256];
+    size_t n = plant_encode(cmd, pl->seq, fc, goal_new);
+    uint64_t t0 = mono_us(), resend_at = t0 + 50000u;
+    if (sendto(pl->fd, cmd, n, 0, (const struct sockaddr *)&pl->addr, sizeof(pl->addr)) != (ssize_t)n) return -1;
+    while (!g_stop) {
+        struct pollfd p[2] = {{pl->fd, POLLIN, 0}, {fd, POLLIN, 0}};
+        uint64_t now = mono_us();
+        if (now >= resend_at) {
+            if (now - t0 > 5000000u) return -1;
+            sendto(pl->fd, cmd, n, 0, (const struct sockaddr *)&pl->addr, sizeof(pl->addr));
+            pl->resends++;
+            resend_at = now + 50000u;
+        }
+        if (poll(p, 2, (int)((resend_at - now + 999u) / 1000u)) <= 0) continue;
+        if (p[1].revents & POLLIN) drain(fd, fc, now_us, datagrams);
+        if (!(p[0].revents & POLLIN)) continue;
+        ssize_t k;
+        while ((k = recv(pl->fd, buf, sizeof(buf), MSG_DONTWAIT)) > 0) {
+            uint32_t seq;
+            if (plant_decode(buf, (size_t)k, &seq, s)) {
+                pl->bad_samples++;
+            } else if (seq == pl->seq) {
+                pl->seq++;
+                pl->exchanges++;
+                return 0;
+            }
+        }
+    }
+    return -1;
+}
+
+/* Real time against the outside plant until the deadline; fc_land flies the LAND failsafe. */
+static int run_plant(const char *plant_addr, int fd, fc_t *fc, double rate_hz, uint64_t deadline,
+                     unsigned long *datagrams, unsigned long *ticks, plant_link_t *pl)
+{
+    static fc_land_t land;
+    fc_land_config_t lc;
+    fc_land_config_default(&lc);
+    fc_land_init(&land, &lc);
+    if (fc->cfg.failsafe_action == FC_FAILSAFE_LAND) fc_set_land_controller(fc, fc_land_control, &land);
+    if (parse_addr(plant_addr, &pl->addr)) {
+        fprintf(stderr, "fc_host: bad --plant address %s\n", plant_addr);
+        return 2;
+    }
+    pl->fd = socket(AF_INET, SOCK_DGRAM, 0);
+    if (pl->fd < 0) return 1;
+    uint64_t period = (uint64_t)(1e6 / rate_hz), next = mono_us(), t_us = 0;
+    while (!g_stop && mono_us() < deadline) {
+        uint64_t now = mono_us();
+        if (now < next) {
+            wait_readable(fd, (int)((next - now + 999u) / 1000u));
+            drain(fd, fc, t_us, datagrams);
+            continue;
+        }
+        if (now > next + 20000u) { /* descheduled: slip instead of a burst of ticks */
+            next = now;
+            pl->slips++;
+        }
+        next += period;
+        int goal_new = fc->joint_goal_new;
+        fc->joint_goal_new = 0;
+        fc_sensors_t s;
+        if (plant_exchange(pl, fd, fc, t_us, goal_new, datagrams, &s)) {
+            if (!g_stop) fprintf(stderr, "fc_host: the plant at %s does not answer\n", plant_addr);
+            break;
+        }
+        (*ticks)++;
+        t_us = s.imu_time_us;
+        fc_land_imu(&land, t_us, s.gyro_rad_s, s.specific_force_mps2, fc->armed, fc->failsafe);
+        if (s.joint_valid) fc_land_joints(&land, s.joint_angle_rad);
+        fc_step(fc, t_us, &s);
+    }
+    close(pl->fd);
+    return 0;
+}
+
 int main(int argc, char **argv)
 {
     const char *local = "127.0.0.1:14560", *remote = "127.0.0.1:14561", *key_hex = NULL;
     double duration_s = 10.0, rate_hz = 500.0;
     unsigned long stream_n = 0, sink_n = 0, batch = 200;
     unsigned long long t0_us = 0;
-    const char *failsafe = "land";
+    const char *failsafe = "land", *plant_addr = NULL;
+    int rt_priority = 0;
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i], *v = i + 1 < argc ? argv[i + 1] : NULL;
         if (!v) { fprintf(stderr, "fc_host: %s needs a value\n", a); return 2; }
@@ -205,6 +358,8 @@ int main(int argc, char **argv)
         else if (!strcmp(a, "--t0-us")) t0_us = strtoull(v, NULL, 10);
         else if (!strcmp(a, "--key-hex")) key_hex = v;
         else if (!strcmp(a, "--failsafe")) failsafe = v;
+        else if (!strcmp(a, "--plant")) plant_addr = v;
+        else if (!strcmp(a, "--rt-priority")) rt_priority = atoi(v);
         else { fprintf(stderr, "fc_host: unknown option %s\n", a); return 2; }
         i++;
     }
@@ -221,6 +376,12 @@ int main(int argc, char **argv)
     if (u.fd < 0 || bind(u.fd, (struct sockaddr *)&la, sizeof(la)) != 0) {
         fprintf(stderr, "fc_host: cannot bind %s: %s\n", local, strerror(errno));
         return 1;
+    }
+    if (rt_priority > 0) {
+        struct sched_param sp = {0};
+        sp.sched_priority = rt_priority;
+        if (sched_setscheduler(0, SCHED_FIFO, &sp) != 0)
+            fprintf(stderr, "fc_host: SCHED_FIFO %d refused (%s): running unprioritised\n", rt_priority, strerror(errno));
     }
     signal(SIGINT, on_signal);
     signal(SIGTERM, on_signal);
@@ -245,7 +406,11 @@ int main(int argc, char **argv)
 
     unsigned long datagrams = 0, ticks = 0, dxl_bytes = 0, streamed = 0;
     uint64_t start = mono_us(), deadline = start + (uint64_t)(duration_s * 1e6);
-    if (stream_n) {
+    plant_link_t pl = {0};
+    if (plant_addr) {
+        int rc = run_plant(plant_addr, u.fd, &fc, rate_hz, deadline, &datagrams, &ticks, &pl);
+        if (rc) return rc;
+    } else if (stream_n) {
         /* wait for the peer's first datagram, then send batch after batch */
         while (!g_stop && streamed < stream_n && mono_us() < deadline) {
             if (wait_readable(u.fd, 100) <= 0) continue;
@@ -303,11 +468,13 @@ int main(int argc, char **argv)
            "\"hash\": \"%016llx\", \"ticks\": %lu, \"dxl_bytes\": %lu, \"armed\": %d, "
            "\"rotor_cmds_applied\": %u, \"rotor_cmds_stale\": %u, \"rotor_cmds_ignored\": %u, "
            "\"joint_cmds_applied\": %u, \"failsafes\": %u, \"arms\": %u, \"disarms\": %u, "
-           "\"timesync_answered\": %u}\n",
+           "\"timesync_answered\": %u, \"failsafe_landings\": %u, \"failsafe_cuts\": %u, "
+           "\"plant_exchanges\": %lu, \"plant_resends\": %lu, \"plant_slips\": %lu, \"plant_bad_samples\": %lu}\n",
            datagrams, st->frames_ok, st->bad_crc, st->bad_signature, st->mavlink1_ignored, st->frames_sent, u.sent,
            u.send_errors, streamed, t.rotor, t.joint, t.other, (unsigned long long)t.hash, ticks, dxl_bytes, fc.armed,
            st->rotor_cmds_applied, st->rotor_cmds_stale, st->rotor_cmds_ignored, st->joint_cmds_applied,
-           st->failsafes, st->arms, st->disarms, st->timesync_answered);
+           st->failsafes, st->arms, st->disarms, st->timesync_answered, st->failsafe_landings, st->failsafe_cuts,
+           pl.exchanges, pl.resends, pl.slips, pl.bad_samples);
     close(u.fd);
     return 0;
 }

@@ -15,8 +15,9 @@ CFLAGS = ["-Wall", "-Wextra", "-Werror", "-std=c99", "-O2"]
 INCLUDES = ["-I", str(FW / "include"), "-isystem", str(FW / "mavlink")]
 PROGRAMS = {
     "test_fc_core": ["test/test_fc_core.c", "src/fc_core.c"],
-    "fc_host": ["host/fc_host.c", "src/fc_core.c", "src/dxl.c"],
+    "fc_host": ["host/fc_host.c", "src/fc_core.c", "src/dxl.c", "src/fc_land.c"],
     "dxl_tool": ["test/dxl_tool.c", "src/dxl.c"],
+    "land_tool": ["test/land_tool.c", "src/fc_land.c"],
 }
 
 
