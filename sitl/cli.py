@@ -66,7 +66,26 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_setup_arguments(ap)
     _add_timing_arguments(ap)
+    _add_external_fc_arguments(ap)
     return ap
+
+
+def _add_external_fc_arguments(ap: argparse.ArgumentParser) -> None:
+    """An outside flight controller instead of the emulator (``sitl/plant_server.py``)."""
+    ap.add_argument(
+        "--fc",
+        choices=("emulator", "external"),
+        default="emulator",
+        help="emulator: the SITL's flight-controller emulator speaks MAVLink with the companion; "
+        "external: only the plant and the mocap, for an outside flight controller (the C "
+        "reference's fc_host --plant) on --plant-port (default %(default)s)",
+    )
+    ap.add_argument(
+        "--plant-port",
+        type=int,
+        default=14590,
+        help="--fc external: the plant's UDP port on 127.0.0.1 (default %(default)s)",
+    )
 
 
 def _add_setup_arguments(ap: argparse.ArgumentParser) -> None:
@@ -320,6 +339,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"dsam-sitl: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     plant.reset(q0, omega_rotor0=w0)
+    if args.fc == "external":
+        return _main_external(args, plant, in_air, mocap_params, say)
     fc = FlightController(
         plant, system_id=link_params.identity.system_id, component_id=link_params.identity.component_id
     )
@@ -360,6 +381,59 @@ def main(argv: list[str] | None = None) -> int:
         f"{summary.slips} slips; failsafes {summary.fc.get('failsafes', 0)}"
     )
     return EXIT_TIMEOUT if summary.exit_reason in ("lockstep_timeout", "connect_timeout") else EXIT_OK
+
+
+def _main_external(args, plant, in_air, mocap_params, say) -> int:
+    """``--fc external``: the plant and its mocap behind :mod:`sitl.plant_server`."""
+    from dsam_companion.io.log import FlightLog
+    from dsam_companion.io.mocap import MocapPublisher
+
+    from .plant_server import PlantServer, open_socket
+
+    if in_air:
+        print("dsam-sitl: error: --fc external starts on the ground (the outside FC arms)", file=sys.stderr)
+        return EXIT_USAGE
+    if args.clock != "realtime":
+        print(
+            "dsam-sitl: error: --fc external runs at the outside FC's pace (--clock realtime)",
+            file=sys.stderr,
+        )
+        return EXIT_USAGE
+    try:
+        sock = open_socket(args.plant_port)
+    except OSError as exc:
+        print(f"dsam-sitl: error: --plant-port {args.plant_port}: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    run_dir = (
+        Path(args.log_dir)
+        if args.log_dir
+        else Path("runs") / "sitl" / time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+    )
+    log = FlightLog(run_dir)
+    server = PlantServer(plant, sock, MocapPublisher(mocap_params), log, args.duration)
+    say(f"plant for an outside FC on udp 127.0.0.1:{sock.getsockname()[1]}, mocap {mocap_params.key_expr}")
+
+    def on_signal(signum, frame) -> None:
+        server.request_stop()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    from dsam_companion.sched import pin_process, set_thread_policy
+
+    for problem in ([] if args.cpus is None else pin_process(args.cpus)) + set_thread_policy(
+        args.rt_priority
+    ):
+        say(problem)
+    summary = None
+    try:
+        summary = server.run()
+    finally:
+        server.close(summary)
+        for s, h in old.items():
+            signal.signal(s, h)
+    say(
+        f"t = {summary['sim_time_s']:.3f} s, {summary['frames']} frames, {summary['mocap_published']} mocap poses"
+    )
+    return EXIT_OK
 
 
 if __name__ == "__main__":
