@@ -81,10 +81,19 @@ def _add_external_fc_arguments(ap: argparse.ArgumentParser) -> None:
         "reference's fc_host --plant) on --plant-port (default %(default)s)",
     )
     ap.add_argument(
+        "--mocap-arena",
+        default=None,
+        metavar="BRIDGE_FILE",
+        help="send the mocap as a motion-capture system streams it (arena frame, the body's own "
+        "axes of the bridge file's [frame]) to its [capture] options.port, for dsam-mocap-bridge "
+        "--config BRIDGE_FILE, instead of publishing the companion's poses (real time only)",
+    )
+    ap.add_argument(
         "--plant-port",
         type=int,
         default=14590,
-        help="--fc external: the plant's UDP port on 127.0.0.1 (default %(default)s)",
+        help="--fc external: the plant's UDP port on 127.0.0.1 (0: a free one; the port is in "
+        'the {"ready": true, "plant_port": P} line on stdout once bound; default %(default)s)',
     )
 
 
@@ -255,17 +264,35 @@ def _open_transports(args, plant, log, link_params, mocap_params):
     link = None
     try:
         link = MavlinkLink(link_params, clock_ns=lambda: round(plant.t_s * 1e9), tlog=log.tlog)
-        publisher = (
-            lossless_mocap_publisher(mocap_params)
-            if args.clock == "lockstep"
-            else MocapPublisher(mocap_params)
-        )
+        if args.mocap_arena:
+            publisher = _arena_publisher(args)
+        elif args.clock == "lockstep":
+            publisher = lossless_mocap_publisher(mocap_params)
+        else:
+            publisher = MocapPublisher(mocap_params)
     except (OSError, ParameterError):
         if link is not None:
             link.close()
         log.close()
         raise
     return link, publisher
+
+
+def _arena_publisher(args):
+    """``--mocap-arena``: the arena stream for the bridge (:mod:`sitl.arena_stream`)."""
+    from dsam_companion.config.core import ParameterError
+    from dsam_companion.config.mocap import load_mocap_bridge
+
+    from .arena_stream import ArenaStreamPublisher
+
+    if args.clock != "realtime":
+        raise ParameterError(
+            "--mocap-arena: the bridge renumbers the frames; lockstep needs --clock realtime"
+        )
+    try:
+        return ArenaStreamPublisher(load_mocap_bridge(args.mocap_arena))
+    except ValueError as exc:
+        raise ParameterError(str(exc)) from None
 
 
 def _meta(args, argv, vehicle, sitl, link_params, mocap_params, q0, w0, in_air) -> dict:
@@ -411,7 +438,9 @@ def _main_external(args, plant, in_air, mocap_params, say) -> int:
     )
     log = FlightLog(run_dir)
     server = PlantServer(plant, sock, MocapPublisher(mocap_params), log, args.duration)
-    say(f"plant for an outside FC on udp 127.0.0.1:{sock.getsockname()[1]}, mocap {mocap_params.key_expr}")
+    port = sock.getsockname()[1]
+    say(f"plant for an outside FC on udp 127.0.0.1:{port}, mocap {mocap_params.key_expr}")
+    print(json.dumps({"ready": True, "plant_port": port}), flush=True)  # the FC may connect now
 
     def on_signal(signum, frame) -> None:
         server.request_stop()

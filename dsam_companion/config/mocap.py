@@ -164,7 +164,8 @@ MOTIONCAPTURE_BACKENDS = (
     "motionanalysis",
     "fzmotion",
 )
-BRIDGE_BACKENDS = (*MOTIONCAPTURE_BACKENDS, "synthetic")
+# "sitl": the SITL's arena stream (dsam-sitl --mocap-arena), options = { port = N }
+BRIDGE_BACKENDS = (*MOTIONCAPTURE_BACKENDS, "synthetic", "sitl")
 # Axis conventions of an arena (and of a rigid body's local axes), see MocapBridgeFrameParams.
 AXIS_CONVENTIONS = ("z_up", "y_up")
 
@@ -203,6 +204,12 @@ class MocapBridgeSourceParams(ParamsBase):
                 raise param_error(f"{self.key('options')}.{k}", "must be a string, number or boolean")
         if self.backend == "synthetic" and self.options:
             raise param_error(self.key("options"), "the synthetic source takes no options; leave it empty")
+        if self.backend == "sitl":
+            port = self.options.get("port")
+            if isinstance(port, bool) or not isinstance(port, int) or not 0 < port < 65536:
+                raise param_error(
+                    f"{self.key('options')}.port", f"the arena stream's UDP port, 1..65535 (got {port!r})"
+                )
         if self.backend == "mock":
             f = self.options.get("frequency", 100)  # motioncapture's default for the mock
             if isinstance(f, bool) or not isinstance(f, int) or f <= 0:

@@ -64,7 +64,14 @@ from ..config.mocap import (
     load_mocap_bridge,
 )
 from .mocap import encode_pose, key_expr_for, zenoh_config
-from .mocap_sources import BodyPose, MotionCaptureSource, PoseSource, SourceFrame, SyntheticSource
+from .mocap_sources import (
+    ArenaStreamSource,
+    BodyPose,
+    MotionCaptureSource,
+    PoseSource,
+    SourceFrame,
+    SyntheticSource,
+)
 
 log = logging.getLogger("dsam_companion.mocap_bridge")
 
@@ -242,9 +249,12 @@ class MocapBridge:
         """Whether every subject's key has a matching subscriber."""
         return all(p.matching_status.matching for p in self._pubs.values())
 
-    def step(self) -> SourceFrame:
-        """Take one frame from the source and publish every mapped subject."""
+    def step(self) -> SourceFrame | None:
+        """Take one frame from the source and publish every mapped subject (None: the source
+        had none within its poll interval)."""
         frame = self.source.next_frame()
+        if frame is None:  # none within the source's poll interval
+            return None
         st = self.stats
         n = self._frame
         self._frame = n + 1
@@ -310,9 +320,9 @@ class MocapBridge:
         period = self.setup.bridge.stats_period_s
         next_log = self._clock() + period
         while not stop.is_set() and (max_frames is None or self.stats.frames < max_frames):
-            self.step()
+            frame = self.step()
             now = self._clock()
-            if notifier is not None:
+            if notifier is not None and frame is not None:  # only frames feed the watchdog
                 notifier.watchdog(now)
             if now >= next_log:
                 self.log_stats(now)
@@ -341,6 +351,8 @@ def open_source(setup: MocapBridgeSetup) -> PoseSource:
     bodies = list(setup.bridge.subjects)
     if src.backend == "synthetic":
         return SyntheticSource(src.rate_hz, bodies)
+    if src.backend == "sitl":
+        return ArenaStreamSource(int(src.options["port"]), src.rate_hz, src.capture_latency_s, bodies)
     assert src.backend in MOTIONCAPTURE_BACKENDS
     return MotionCaptureSource(src.backend, src.options, src.rate_hz, src.capture_latency_s, bodies)
 

@@ -29,6 +29,11 @@ Quaternions are [w, x, y, z] (Hamilton) here as everywhere in the project.
   to delivery latency: its vendor figure, or measured once, e.g. with an LED in view).
   Frames the system skipped are inferred from delivery intervals over 1.5 nominal periods.
 
+:class:`ArenaStreamSource` receives the SITL's mocap as a motion-capture system streams it
+(``dsam-sitl --mocap-arena BRIDGE_FILE``): raw poses in the arena frame with the rigid bodies'
+own axes, one UDP datagram per frame (:func:`encode_arena_frame`), for a loopback that flies
+through the bridge's whole path (arena axes, subject mapping, capture-time estimate).
+
 :class:`SyntheticSource` produces poses for named bodies on a fixed-rate grid (tests,
 benchmarks, a loopback without hardware), each a known function of the frame number
 (:func:`synthetic_body_pose`), optionally with bodies lost on a schedule.
@@ -37,6 +42,9 @@ benchmarks, a loopback without hardware), each a known function of the frame num
 from __future__ import annotations
 
 import math
+import select
+import socket
+import struct
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
@@ -68,8 +76,9 @@ class SourceFrame:
 class PoseSource(Protocol):
     rate_hz: float
 
-    def next_frame(self) -> SourceFrame:
-        """Block until the next frame and return it."""
+    def next_frame(self) -> SourceFrame | None:
+        """Block until the next frame and return it (None: none within the source's poll
+        interval; the bridge looks at its stop flag and asks again)."""
         ...
 
     def close(self) -> None: ...
@@ -191,3 +200,111 @@ class SyntheticSource:
 
     def close(self) -> None:
         pass
+
+
+# --------------------------------------------------------------------------------------------
+# The SITL's arena stream
+# --------------------------------------------------------------------------------------------
+ARENA_MAGIC = b"DAR1"
+_ARENA_HEAD = struct.Struct("<4sQQB")  # magic, frame number, capture time (us, sender's clock), bodies
+_ARENA_BODY = struct.Struct("<3f4f")  # p_arena_m (3), q_arena_wxyz (4), after the name
+ARENA_MAX_DATAGRAM = 1400
+
+
+def encode_arena_frame(frame_number: int, t_capture_us: int, bodies: Mapping[str, BodyPose]) -> bytes:
+    """One arena-stream datagram (little endian): ``"DAR1"``, frame number u64, capture time u64
+    (microseconds on the sender's clock: informational, the bridge estimates capture times on its
+    own clock as for any system), body count u8, then per visible body its name (u8 length, UTF-8)
+    and p_arena_m f32[3], q_arena_wxyz f32[4] (the body's own axes -> arena). A lost body is left
+    out, as motion-capture systems do."""
+    parts = [_ARENA_HEAD.pack(ARENA_MAGIC, frame_number, t_capture_us, len(bodies))]
+    for name, pose in bodies.items():
+        raw = name.encode("utf-8")
+        if not 0 < len(raw) < 256:
+            raise ValueError(f"body name {name!r} must be 1..255 bytes of UTF-8")
+        parts.append(bytes((len(raw),)) + raw + _ARENA_BODY.pack(*pose.p_arena_m, *pose.q_arena_wxyz))
+    data = b"".join(parts)
+    if len(data) > ARENA_MAX_DATAGRAM:
+        raise ValueError(f"{len(bodies)} bodies do not fit one {ARENA_MAX_DATAGRAM}-byte datagram")
+    return data
+
+
+def decode_arena_frame(data: bytes) -> tuple[int, int, dict[str, BodyPose]] | None:
+    """(frame number, capture time us, bodies) of a datagram, or None if it is not one."""
+    try:
+        magic, n, t_us, count = _ARENA_HEAD.unpack_from(data, 0)
+        if magic != ARENA_MAGIC:
+            return None
+        o = _ARENA_HEAD.size
+        bodies = {}
+        for _ in range(count):
+            k = data[o]
+            name = data[o + 1 : o + 1 + k].decode("utf-8")
+            o += 1 + k
+            v = _ARENA_BODY.unpack_from(data, o)
+            o += _ARENA_BODY.size
+            bodies[name] = BodyPose(np.array(v[0:3], dtype=float), np.array(v[3:7], dtype=float))
+    except (struct.error, IndexError, UnicodeDecodeError):
+        return None
+    return (n, t_us, bodies) if o == len(data) else None
+
+
+class ArenaStreamSource:
+    """The SITL's arena stream on UDP ``host:port`` (see :func:`encode_arena_frame`).
+
+    Capture time: delivery (``clock``) minus ``capture_latency_s``, as for a ``motioncapture``
+    backend; frames the stream skipped are counted from its frame numbers; undecodable
+    datagrams are counted in ``malformed`` and dropped. Without a datagram for ``poll_s``,
+    :meth:`next_frame` returns None."""
+
+    def __init__(
+        self,
+        port: int,
+        rate_hz: float,
+        capture_latency_s: float,
+        bodies: Iterable[str] | None = None,
+        host: str = "127.0.0.1",
+        clock: Callable[[], float] = time.monotonic,
+        poll_s: float = 0.5,
+    ):
+        self.rate_hz = float(rate_hz)
+        self.capture_latency_s = float(capture_latency_s)
+        self._bodies = None if bodies is None else frozenset(bodies)
+        self._clock = clock
+        self._poll_s = float(poll_s)
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self._sock.bind((host, int(port)))
+        except OSError:
+            self._sock.close()
+            raise
+        self._sock.setblocking(False)
+        self._last_number: int | None = None
+        self.malformed = 0
+
+    def next_frame(self) -> SourceFrame | None:
+        deadline = self._clock() + self._poll_s
+        while True:
+            wait = deadline - self._clock()
+            if wait <= 0.0 or not select.select([self._sock], [], [], wait)[0]:
+                return None
+            try:
+                data = self._sock.recv(ARENA_MAX_DATAGRAM + 1)
+            except BlockingIOError:
+                continue
+            t = self._clock()
+            got = decode_arena_frame(data)
+            if got is None:
+                self.malformed += 1
+                continue
+            n, _t_us, bodies = got
+            if self._bodies is not None:
+                bodies = {k: v for k, v in bodies.items() if k in self._bodies}
+            skipped = 0
+            if self._last_number is not None and n > self._last_number + 1:
+                skipped = n - self._last_number - 1
+            self._last_number = n
+            return SourceFrame(t, t - self.capture_latency_s, n, skipped, bodies)
+
+    def close(self) -> None:
+        self._sock.close()

@@ -30,8 +30,9 @@
  *                             specific_force_mps2:f32[3] rotor_speed_rad_s:f32[4]
  *                             joint_angle_rad:f32[2] rotor_time_us:u64 joint_time_us:u64
  *                             rotor_valid:u8 joint_valid:u8 pad:u16                    (84 B)
- *                   A command without its sample within 50 ms is sent again (same seq: the
- *                   plant answers a repeated seq without stepping); a tick more than 20 ms late
+ *                   A command without its sample within 10 ms is sent again (same seq: the
+ *                   plant answers a repeated seq without stepping; the first one until the plant
+ *                   is up, later ones for 5 s, then fc_host ends); a tick more than 20 ms late
  *                   is slipped (the plant's clock continues from where it is).
  * --rt-priority N: SCHED_FIFO at N (0: off; a warning on stderr if refused), as the SITL's loop.
  * With --key-hex (64 hex digits) frames are signed and only signed commands are accepted.
@@ -263,16 +264,16 @@ static int plant_exchange(plant_link_t *pl, int fd, fc_t *fc, uint64_t now_us, i
 {
     uint8_t cmd[PLANT_CMD_LEN], buf[256];
     size_t n = plant_encode(cmd, pl->seq, fc, goal_new);
-    uint64_t t0 = mono_us(), resend_at = t0 + 50000u;
+    uint64_t t0 = mono_us(), resend_at = t0 + 10000u;
     if (sendto(pl->fd, cmd, n, 0, (const struct sockaddr *)&pl->addr, sizeof(pl->addr)) != (ssize_t)n) return -1;
     while (!g_stop) {
         struct pollfd p[2] = {{pl->fd, POLLIN, 0}, {fd, POLLIN, 0}};
         uint64_t now = mono_us();
         if (now >= resend_at) {
-            if (now - t0 > 5000000u) return -1;
+            if (pl->exchanges && now - t0 > 5000000u) return -1; /* the first answer: no limit */
             sendto(pl->fd, cmd, n, 0, (const struct sockaddr *)&pl->addr, sizeof(pl->addr));
             pl->resends++;
-            resend_at = now + 50000u;
+            resend_at = now + 10000u;
         }
         if (poll(p, 2, (int)((resend_at - now + 999u) / 1000u)) <= 0) continue;
         if (p[1].revents & POLLIN) drain(fd, fc, now_us, datagrams);

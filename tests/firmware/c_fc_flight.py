@@ -14,7 +14,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -31,12 +30,6 @@ from experiments.loopback import Operator, _start_pose, isolated_params  # noqa:
 
 CAMPAIGN = "sitl_eight_short"
 RT_PRIORITY = 10  # SCHED_FIFO for the three loops where the user may (as tools/failsafe_times.py)
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @dataclass
@@ -60,7 +53,7 @@ class CFlight:
         self.campaign = load_campaign(self.campaign_file)
         t = load_link(sitl_link).transport
         self.fc_local, self.fc_remote = t.udp_local, t.udp_remote
-        self.plant_port = free_udp_port()
+        self.plant_port = 0  # the plant binds a free one and says which
         self.sitl_dir, self.comp_dir = self.out / "sitl", self.out / "companion"
         self.op: Operator | None = None
 
@@ -72,8 +65,11 @@ class CFlight:
              "--vehicle", self.campaign.vehicle, "--mocap", self.mocap_file, f"--start={x},{y},{z},{yaw}",
              "--log-dir", str(self.sitl_dir), "--quiet", "--duration", str(self.max_s),
              "--rt-priority", str(RT_PRIORITY)],
-            env=env, cwd=ROOT, stdout=subprocess.DEVNULL,
+            env=env, cwd=ROOT, stdout=subprocess.PIPE, text=True,
         )  # fmt: skip
+        ready = json.loads(self.procs["plant"].stdout.readline())
+        assert ready["ready"], ready
+        self.plant_port = ready["plant_port"]
         self.procs["fc"] = subprocess.Popen(
             [str(self.fc_host), "--plant", f"127.0.0.1:{self.plant_port}", "--local", self.fc_local,
              "--remote", self.fc_remote, "--duration-s", str(self.max_s), "--rt-priority", str(RT_PRIORITY)],
