@@ -58,8 +58,20 @@ class CFlight:
         self.op: Operator | None = None
 
     def start(self) -> None:
+        """The companion first (until its ground-station heartbeat: its loop reads the FC link),
+        then the plant, then the FC: no backlog of FC frames waits for a companion still
+        importing (it would read it as a clock jump)."""
         x, y, z, yaw = _start_pose(self.campaign)
         py, env = sys.executable, dict(os.environ)
+        self.procs["comp"] = subprocess.Popen(
+            [py, "-m", "dsam_companion.runtime.cli", "fly", "--campaign", self.campaign_file,
+             "--log-dir", str(self.comp_dir), "--max-duration", str(self.max_s), "--idle-exit", "60",
+             "--rt-priority", str(RT_PRIORITY)],
+            env=env, cwd=ROOT, stdout=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        self.op = Operator(self.client)
+        if not self.op.pump(120.0, lambda: self.op.heartbeats > 0, self.alive):
+            raise RuntimeError("no heartbeat from the companion")
         self.procs["plant"] = subprocess.Popen(
             [py, "-m", "sitl.cli", "--fc", "external", "--plant-port", str(self.plant_port),
              "--vehicle", self.campaign.vehicle, "--mocap", self.mocap_file, f"--start={x},{y},{z},{yaw}",
@@ -76,13 +88,6 @@ class CFlight:
             stdout=subprocess.PIPE, text=True,
         )  # fmt: skip
         assert json.loads(self.procs["fc"].stdout.readline()) == {"ready": True}
-        self.procs["comp"] = subprocess.Popen(
-            [py, "-m", "dsam_companion.runtime.cli", "fly", "--campaign", self.campaign_file,
-             "--log-dir", str(self.comp_dir), "--max-duration", str(self.max_s), "--idle-exit", "20",
-             "--rt-priority", str(RT_PRIORITY)],
-            env=env, cwd=ROOT, stdout=subprocess.PIPE, text=True,
-        )  # fmt: skip
-        self.op = Operator(self.client)
 
     def alive(self) -> bool:
         return all(p.poll() is None for p in self.procs.values())
