@@ -52,6 +52,17 @@ def _free_udp_port() -> int:
         return s.getsockname()[1]
 
 
+def _rt_prefix() -> list[str]:
+    """``chrt -f RT_PRIORITY`` where the user may: the bridge stands in for the mocap service
+    beside a SCHED_FIFO companion and SITL; time-shared, a loaded machine's real-time processes
+    can starve it for hundreds of milliseconds (a mocap loss the test did not cause)."""
+    try:
+        ok = subprocess.run(["chrt", "-f", str(RT_PRIORITY), "true"], capture_output=True).returncode == 0
+    except OSError:
+        ok = False
+    return ["chrt", "-f", str(RT_PRIORITY)] if ok else []
+
+
 def _bridge_file(d: Path, mocap_link: str, port: int) -> str:
     shipped = resolve_param_file("mocap", "bridge_sitl").resolve()
     f = d / "bridge.toml"
@@ -108,7 +119,7 @@ def _fly_through_bridge(out: Path) -> tuple[int, dict, dict, str]:
     x, y, z, yaw = _start_pose(camp)
     py, env = sys.executable, dict(os.environ)
     bridge = subprocess.Popen(
-        [py, "-m", "dsam_companion.io.mocap_bridge", "--config", bridge_file],
+        [*_rt_prefix(), py, "-m", "dsam_companion.io.mocap_bridge", "--config", bridge_file],
         env=env, cwd=ROOT, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     sitl = subprocess.Popen(
