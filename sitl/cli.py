@@ -86,7 +86,8 @@ def _add_external_fc_arguments(ap: argparse.ArgumentParser) -> None:
         metavar="BRIDGE_FILE",
         help="send the mocap as a motion-capture system streams it (arena frame, the body's own "
         "axes of the bridge file's [frame]) to its [capture] options.port, for dsam-mocap-bridge "
-        "--config BRIDGE_FILE, instead of publishing the companion's poses (real time only)",
+        "--config BRIDGE_FILE, instead of publishing the companion's poses (with --clock lockstep "
+        "add --no-mocap-wait: the subscriber is the bridge's business)",
     )
     ap.add_argument(
         "--plant-port",
@@ -285,10 +286,6 @@ def _arena_publisher(args):
 
     from .arena_stream import ArenaStreamPublisher
 
-    if args.clock != "realtime":
-        raise ParameterError(
-            "--mocap-arena: the bridge renumbers the frames; lockstep needs --clock realtime"
-        )
     try:
         return ArenaStreamPublisher(load_mocap_bridge(args.mocap_arena))
     except ValueError as exc:

@@ -9,8 +9,10 @@ the link file the bridge file names.
 
 What is published
 -----------------
-- Frame number: the bridge's own count of source frames, from 0 at every start (the
-  ``motioncapture`` binding has none); the subscriber treats a jump back as a restart.
+- Frame number: the source's own where it has one (the synthetic source's count, the SITL's
+  arena stream: a lockstep SITL announces its frames by these numbers), else the bridge's own
+  count of source frames, from 0 at every start (the ``motioncapture`` binding has none); the
+  subscriber treats a jump back as a restart.
 - Capture time: the source's estimate (delivery time on ``time.monotonic`` minus
   ``capture_latency_s``, see :mod:`~dsam_companion.io.mocap_sources`), integer microseconds.
   On the host of the companion this is the clock its subscriber stamps arrivals with, so
@@ -256,8 +258,8 @@ class MocapBridge:
         if frame is None:  # none within the source's poll interval
             return None
         st = self.stats
-        n = self._frame
-        self._frame = n + 1
+        n = self._frame if frame.frame_number is None else frame.frame_number
+        self._frame += 1
         st.frames += 1
         st.window_frames += 1
         st.skipped += frame.skipped

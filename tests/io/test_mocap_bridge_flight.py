@@ -4,9 +4,12 @@ The SITL sends its mocap as a motion-capture system would (``dsam-sitl --mocap-a
 ``sitl/arena_stream.py``: Y-up arena and body axes, the arena yawed 30 deg and shifted,
 ``params/mocap/bridge_sitl.toml``), ``dsam-mocap-bridge`` turns the stream back into the
 companion's Zenoh poses (arena -> world axes, subject -> key, capture time estimated from the
-delivery), and the companion flies ``sitl_eight_short_bridge`` on them (capture times from the
-arrival, as on the vehicle behind a bridge). The same campaign on the direct path (the SITL's
-own Zenoh poses on the FC clock) is flown back to back as the reference.
+delivery, the stream's frame numbers kept), and the companion flies ``sitl_eight_short_bridge``
+on them (capture times from the arrival, as on the vehicle behind a bridge). Lockstep: the SITL
+announces each pose by its frame number and the companion waits for it, so the flight does not
+depend on the machine's load (``_fly_through_bridge(out, "realtime")`` flies it in real time).
+The same campaign on the direct path (the SITL's own Zenoh poses on the FC clock) is flown back
+to back as the reference.
 """
 
 from __future__ import annotations
@@ -22,7 +25,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from dsam_companion.config.campaign import load_campaign
 from dsam_companion.config.mocap import load_mocap_bridge
@@ -111,8 +113,9 @@ _STATS = re.compile(
 )
 
 
-def _fly_through_bridge(out: Path) -> tuple[int, dict, dict, str]:
-    """The bridge flight: (mission code, metrics, SITL summary, the bridge's stderr)."""
+def _fly_through_bridge(out: Path, clock: str = "realtime") -> tuple[int, dict, dict, str]:
+    """The bridge flight: (mission code, metrics, SITL summary, the bridge's stderr). In
+    lockstep the SITL announces each pose by its frame number, which the bridge keeps."""
     camp_file, sitl_link, mocap_file, client = isolated_params(out, "sitl_eight_short_bridge")
     bridge_file = _bridge_file(out / "params", mocap_file, _free_udp_port())
     camp = load_campaign(camp_file)
@@ -123,14 +126,16 @@ def _fly_through_bridge(out: Path) -> tuple[int, dict, dict, str]:
         env=env, cwd=ROOT, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     sitl = subprocess.Popen(
-        [py, "-m", "sitl.cli", "--clock", "realtime", "--vehicle", camp.vehicle, "--link", sitl_link,
+        [py, "-m", "sitl.cli", "--clock", clock, "--vehicle", camp.vehicle, "--link", sitl_link,
          "--mocap", mocap_file, "--mocap-arena", bridge_file, f"--start={x},{y},{z},{yaw}",
-         "--log-dir", str(out / "sitl"), "--quiet", "--duration", "150", "--rt-priority", str(RT_PRIORITY)],
+         "--log-dir", str(out / "sitl"), "--quiet", "--duration", "150", "--rt-priority", str(RT_PRIORITY)]
+        + (["--no-mocap-wait"] if clock == "lockstep" else []),
         env=env, cwd=ROOT,
     )  # fmt: skip
     comp = subprocess.Popen(
         [py, "-m", "dsam_companion.runtime.cli", "fly", "--campaign", camp_file, "--log-dir",
-         str(out / "companion"), "--idle-exit", "20", "--rt-priority", str(RT_PRIORITY)],
+         str(out / "companion"), "--idle-exit", "20", "--rt-priority", str(RT_PRIORITY)]
+        + (["--lockstep"] if clock == "lockstep" else []),
         env=env, cwd=ROOT, stdout=subprocess.PIPE, text=True,
     )  # fmt: skip
     op = Operator(client)
@@ -159,17 +164,15 @@ def _fly_through_bridge(out: Path) -> tuple[int, dict, dict, str]:
     return code, metrics, summary, bridge_err
 
 
-@pytest.mark.xdist_group("realtime")
 def test_a_loopback_flight_whose_mocap_comes_through_the_bridge(tmp_path):
-    code, m_bridge, sitl, bridge_err = _fly_through_bridge(tmp_path / "bridge")
+    code, m_bridge, sitl, bridge_err = _fly_through_bridge(tmp_path / "bridge", "lockstep")
     assert code == 0, bridge_err[-2000:]
     assert run_loopback(
-        out_dir=str(tmp_path / "direct"), campaign="sitl_eight_short", clock="realtime", isolated=True,
-        rt_priority=RT_PRIORITY,
+        out_dir=str(tmp_path / "direct"), campaign="sitl_eight_short", clock="lockstep", isolated=True
     ) == 0  # fmt: skip
     m_direct = json.loads((tmp_path / "direct" / "metrics.json").read_text())
     assert not m_bridge["diverged"] and not m_direct["diverged"]
-    # the bridge's path adds a capture-time estimate and ~1 ms: within 1 cm of the direct path
+    # the bridge's path stamps the poses from their arrival: within 1 cm of the direct path
     assert m_bridge["ee_pos_rmse_m"] < m_direct["ee_pos_rmse_m"] + 0.01, (m_bridge, m_direct)
     # the bridge's counters: every frame the SITL sent was published, none lost or invalid
     stats = _STATS.findall(bridge_err)
