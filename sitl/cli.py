@@ -87,7 +87,7 @@ def _add_external_fc_arguments(ap: argparse.ArgumentParser) -> None:
         help="send the mocap as a motion-capture system streams it (arena frame, the body's own "
         "axes of the bridge file's [frame]) to its [capture] options.port, for dsam-mocap-bridge "
         "--config BRIDGE_FILE, instead of publishing the companion's poses (with --clock lockstep "
-        "add --no-mocap-wait: the subscriber is the bridge's business)",
+        "add --no-mocap-wait: the subscriber is the bridge's business; default: none, the poses go to the companion)",
     )
     ap.add_argument(
         "--plant-port",
