@@ -102,6 +102,37 @@ class EkfHealthParams(ParamsBase):
     max_position_std_m: float = spec(
         "float", gt=0.0, unit="m", doc="a position std above this (or any NaN) marks the estimate unhealthy"
     )
+    nis_window_poses: int = spec(
+        "int", ge=10, le=10000, doc="poses in the window of the NIS consistency test and the rejection rate"
+    )
+    nis_confidence: float = spec(
+        "float",
+        gt=0.5,
+        lt=1.0,
+        doc="the window's mean NIS above the chi-square (6 N dof) quantile at this confidence, divided by N: "
+        "the filter is inconsistent",
+    )
+    max_rejected_fraction: float = spec(
+        "float", gt=0.0, lt=1.0, doc="more of the window's poses rejected than this: the filter is inconsistent"
+    )
+    warn_to_hold_s: float = spec(
+        "float", gt=0.0, le=60.0, unit="s", doc="inconsistent this long (after the warning): hold"
+    )
+    hold_to_land_s: float = spec(
+        "float", gt=0.0, le=60.0, unit="s", doc="still inconsistent this long after the hold began: land"
+    )
+
+
+@dataclass(frozen=True)
+class EkfAdaptationParams(ParamsBase):
+    """The mocap noise estimated online by covariance matching of the innovations (see
+    :mod:`dsam_companion.estimation.ekf_health`); the ``[mocap]`` stds are its floor."""
+
+    _section: ClassVar[str] = "adaptation"
+    enabled: bool = spec("bool", doc="estimate the mocap noise online (false: the [mocap] stds are used as they are)")
+    window_poses: int = spec("int", ge=10, le=10000, doc="poses in the covariance-matching window")
+    min_std_scale: float = spec("float", ge=0.1, le=1.0, doc="the adapted std is at least this times the [mocap] std")
+    max_std_scale: float = spec("float", ge=1.0, le=1000.0, doc="the adapted std is at most this times the [mocap] std")
 
 
 @dataclass(frozen=True)
@@ -114,6 +145,7 @@ class EstimationParams(ParamsBase):
     buffer: EkfBufferParams = section()
     initial: EkfInitialParams = section()
     health: EkfHealthParams = section()
+    adaptation: EkfAdaptationParams = section()
 
     @property
     def process_noise_density(self) -> np.ndarray:

@@ -24,8 +24,8 @@ gain for carrying an update forward come from one Cholesky factorisation of S
 
 Latency and the ring buffer: see :mod:`.ekf_buffer`.
 
-A fixed mocap calibration offset (q_m = q_IB ⊗ q_off, SITL ``physical_like``) is not estimated:
-the filter then tracks the mocap's body frame and, in hover, absorbs g x offset into b_a.
+A mocap orientation offset is not estimated (``dsam-companion calibrate-mocap`` measures it, the
+core removes it). Consistency and the adapted mocap noise: ``monitor`` (:mod:`.ekf_health`).
 
 Dropouts: without poses the filter runs on the IMU alone, the covariance grows, and ``stale`` is
 set once no pose captured within ``mocap.stale_after_s`` was accepted. Outliers: a pose whose
@@ -48,6 +48,7 @@ from filterpy.kalman import KalmanFilter
 from ..codegen import FastFunction
 from ..config.estimation import EstimationParams
 from .ekf_buffer import DelayBuffer
+from .ekf_health import InnovationMonitor
 from .ekf_math import (  # noqa: F401 - the model's names are part of this module's API
     MEASUREMENT_JACOBIAN,
     P_,
@@ -67,6 +68,7 @@ from .ekf_math import (  # noqa: F401 - the model's names are part of this modul
 )
 
 _step = step  # the name the compiled-path tests import
+_D6 = np.arange(6)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -84,6 +86,9 @@ class MocapUpdate(StrEnum):
     OUT_OF_ORDER = "out_of_order"
     INVALID = "invalid"
     OCCLUDED = "occluded"
+
+
+_JUDGED = frozenset({MocapUpdate.ACCEPTED, MocapUpdate.GATED, MocapUpdate.REANCHORED})
 
 
 @dataclass
@@ -152,6 +157,7 @@ class ErrorStateEkf(DelayBuffer):
         kf.R = np.diag([m.position_std_m**2] * 3 + [m.attitude_std_rad**2] * 3)
         self._R = kf.R.copy()
         self.kf = kf
+        self._r_last, self._hph_last = np.zeros(6), np.zeros(6)  # the newest pose's r, diag(H P H^T)
         # Discrete process noise Qd(dt) = [dt, dt^2, dt^3] @ _Q123. Two cached Qd(dt): the regular
         # IMU period stays cached while the odd partial steps to capture times use the other entry
         # (most recently used first). Entries [dt, Qd, Qd flat].
@@ -199,6 +205,7 @@ class ErrorStateEkf(DelayBuffer):
         self._consecutive_rejections = 0
         self.last_mahalanobis2 = math.nan
         self.counters = EkfCounters()
+        self.monitor = InnovationMonitor(self.params.health, self.params.adaptation, np.diag(self._R))
 
     def _init_scratch(self) -> None:
         """Scratch for the delayed update: state and covariance at the capture time, the partial
@@ -385,7 +392,6 @@ class ErrorStateEkf(DelayBuffer):
     # -- internals ------------------------------------------------------------------------------
     def _count_mocap(self, res: MocapUpdate) -> None:
         self.counters.mocap[res] += 1  # a StrEnum member is its value as a key
-
     def _qd(self, dt: float) -> np.ndarray:
         c = self._qcache
         tol = 1e-12 * dt
@@ -488,6 +494,18 @@ class ErrorStateEkf(DelayBuffer):
         self._posterior(self._n_x, self._n_P, r)
 
     def _apply_delayed(self, tc: float, p: np.ndarray, q: np.ndarray) -> MocapUpdate:
+        """The pose at tc fused (or gated, or re-anchored), then judged by the innovation
+        monitor, whose adapted mocap noise becomes R for the next pose (see :mod:`.ekf_health`)."""
+        res = self._fuse_delayed(tc, p, q)
+        if res in _JUDGED:
+            d2 = self.last_mahalanobis2
+            ok = math.isfinite(d2)
+            if (R := self.monitor.pose(tc, res.value, d2, self._r_last if ok else None, self._hph_last)) is not None:
+                self._R[_D6, _D6] = R
+                self.kf.R[_D6, _D6] = R
+        return res
+
+    def _fuse_delayed(self, tc: float, p: np.ndarray, q: np.ndarray) -> MocapUpdate:
         base, nxt = self._scan(tc)
         if base is None and self._count == self._N:
             return MocapUpdate.TOO_OLD  # the buffer no longer reaches back to tc
@@ -520,6 +538,8 @@ class ErrorStateEkf(DelayBuffer):
             P[:] = P0
         K, U, d2 = innovation_gain(x, P, p, q, self._R, self._Bt, self._S)
         self.last_mahalanobis2 = d2
+        self._r_last[:] = self._Bt[15]
+        np.subtract(self._S.diagonal(), self._R.diagonal(), out=self._hph_last)
         if d2 <= self._chi2:
             self._consecutive_rejections = 0
             r = self._Bt[15].copy()

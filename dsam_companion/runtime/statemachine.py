@@ -31,6 +31,12 @@ runtime's watch period):
   else -> LAND (CRITICAL) ``hold_timeout_s`` after the hold began (+ one tick or watch);
 - estimator diverged -> LAND (CRITICAL), at the first tick that reports it; operator ABORT ->
   LAND at the command;
+- estimator inconsistent (its innovation monitor's level, :mod:`dsam_companion.estimation.ekf_health`:
+  windowed NIS, rejected and re-anchored poses): WARN -> an event (WARNING) with the counts and
+  the ``estimator_inconsistent`` flag, in any state; not READY to arm while it lasts; HOLD (it
+  lasted ``health.warn_to_hold_s``) in flight -> HOLD (hover where the estimate is), back to
+  HOVER once consistent; LAND (``health.hold_to_land_s`` more) -> LAND (CRITICAL). Each at the
+  first tick that reports the level;
 - base farther than ``max_tracking_error_m`` from the mission reference in flight (the vehicle
   does not follow: a failed take-off, an actuator fault, a flight controller that took over)
   -> LAND (CRITICAL), at the first tick that shows it;
@@ -52,6 +58,8 @@ import collections
 import enum
 import itertools
 from dataclasses import dataclass, field
+
+from ..estimation.ekf_health import HealthLevel
 
 
 class State(enum.Enum):
@@ -92,6 +100,7 @@ CAUSES = frozenset(
         "deadline_sustained",
         "fc_link",
         "nmpc_failure",
+        "estimator_inconsistent",
     }
 )
 
@@ -136,6 +145,8 @@ class Health:
     deadline_miss_fraction: float = 0.0  # of the ticks over the last deadline_window_s
     fc_armed: bool | None = None  # the flight controller's own armed flag (None: not known)
     nmpc_failing_s: float = 0.0  # since the first of the NMPC plans that failed in a row (0: ok)
+    estimator_level: HealthLevel = HealthLevel.OK  # the estimator's innovation monitor
+    estimator_text: str = ""  # its reason and counts (set when the level is above OK)
 
 
 @dataclass(frozen=True)
@@ -165,6 +176,7 @@ class StateMachine:
     entered_s: float = 0.0
     cause: str | None = None  # the failsafe that put the machine in its state (one of CAUSES)
     _hold_since_s: float | None = None
+    _estimator_level: HealthLevel = HealthLevel.OK  # the level last reported
 
     # -- helpers ------------------------------------------------------------------------------
     def _event(self, ev: Event) -> None:
@@ -238,6 +250,8 @@ class StateMachine:
                 out.add("nmpc_failure")
         if h.estimator_diverged and s in ARMED_STATES:
             out.add("estimator_diverged")
+        if h.estimator_level > HealthLevel.OK:
+            out.add("estimator_inconsistent")
         return out
 
     # -- operator -----------------------------------------------------------------------------
@@ -334,6 +348,7 @@ class StateMachine:
             if h.fc_armed is False and h.imu_age_s <= to.imu_timeout_s:
                 self._go(t_s, State.DISARMED, Severity.NOTICE, "flight controller landed and disarmed")
             return self.state
+        self._estimator_report(t_s, h)
         if s in _LANDABLE:
             why = self._land_cause(h)
             if why is not None:
@@ -344,10 +359,15 @@ class StateMachine:
         elif s is State.SENSORS_ALIVE:
             if not self._sensors_alive(h):
                 self._go(t_s, State.BOOT, Severity.WARNING, "a sensor went quiet before arming")
-            elif h.estimator_converged:
+            elif h.estimator_converged and h.estimator_level is HealthLevel.OK:
                 self._go(t_s, State.READY, Severity.INFO, "estimator converged: ready to arm")
-        elif s is State.READY and not (self._sensors_alive(h) and h.estimator_converged):
+        elif s is State.READY and not (
+            self._sensors_alive(h) and h.estimator_converged and h.estimator_level is HealthLevel.OK
+        ):
             self._go(t_s, State.SENSORS_ALIVE, Severity.WARNING, "sensors or estimator no longer ready")
+        elif s in (State.TAKEOFF, State.HOVER, State.TRAJECTORY) and h.estimator_level >= HealthLevel.HOLD:
+            self._go(t_s, State.HOLD, Severity.WARNING, f"{h.estimator_text}: holding", "estimator_inconsistent")
+            self._hold_since_s = t_s
         elif s in (State.TAKEOFF, State.HOVER, State.TRAJECTORY) and h.mocap_age_s > to.mocap_timeout_s:
             self._go(
                 t_s,
@@ -357,6 +377,9 @@ class StateMachine:
                 "mocap_lost",
             )
             self._hold_since_s = t_s
+        elif s is State.HOLD and self.cause == "estimator_inconsistent":
+            if h.estimator_level is HealthLevel.OK and h.mocap_age_s <= to.mocap_timeout_s:
+                self._go(t_s, State.HOVER, Severity.NOTICE, "estimator consistent again: hovering")
         elif s is State.HOLD:
             if h.mocap_age_s <= to.mocap_timeout_s:
                 self._go(t_s, State.HOVER, Severity.NOTICE, "mocap back: hovering")
@@ -408,6 +431,8 @@ class StateMachine:
         to = self.timeouts
         if h.estimator_diverged:
             return "estimator_diverged", "estimator diverged: landing"
+        if h.estimator_level >= HealthLevel.LAND:
+            return "estimator_inconsistent", f"{h.estimator_text}: landing"
         if h.tracking_error_m > to.max_tracking_error_m:
             return "tracking_error", (
                 f"vehicle {h.tracking_error_m:.2f} m from its reference (limit {to.max_tracking_error_m:g} m): landing"
@@ -422,6 +447,18 @@ class StateMachine:
                 f"NMPC failing for {h.nmpc_failing_s:.2f} s (limit {to.nmpc_failure_land_s:g} s): landing on the fallback"
             )
         return None
+
+    def _estimator_report(self, t_s: float, h: Health) -> None:
+        """An event when the estimator's level leaves OK (WARNING, with its reason and counts)
+        and when it is back (NOTICE); HOLD and LAND are the state changes' own events."""
+        level, seen = h.estimator_level, self._estimator_level
+        if level is seen:
+            return
+        self._estimator_level = level
+        if seen is HealthLevel.OK:
+            self._event(Event(t_s, Severity.WARNING, f"estimator warning: {h.estimator_text}"))
+        elif level is HealthLevel.OK:
+            self._event(Event(t_s, Severity.NOTICE, "estimator consistent again"))
 
     def report(self, t_s: float, severity: Severity, text: str) -> None:
         """Record an event that does not change the state (NMPC fallback, dropped command...)."""

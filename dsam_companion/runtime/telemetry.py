@@ -1,8 +1,9 @@
 """What the companion tells the flight controller and the ground stations about itself
 (:class:`Telemetry`): its state in the heartbeat (``custom_mode``: DSAM_COMPANION_STATE; base
 mode and system status), its events as STATUSTEXT, and DSAM_CONTROLLER_STATUS at
-``telemetry.status_rate_hz`` with the failsafe causes in force as ``failsafe_flags``; and the
-tables that map them. The ground-station side (:mod:`.gcs`) reads the same tables back.
+``telemetry.status_rate_hz`` with the failsafe causes in force as ``failsafe_flags`` (and, to
+the ground station, the estimator's rejected and re-anchored poses and its windowed NIS as
+named values); and the tables that map them. The ground-station side (:mod:`.gcs`) reads the same tables back.
 """
 
 from __future__ import annotations
@@ -42,6 +43,8 @@ CAUSE_FLAGS = {
     "deadline_sustained": dialect.DSAM_FAILSAFE_FLAGS_DEADLINE_SUSTAINED,
     "fc_link": dialect.DSAM_FAILSAFE_FLAGS_LINK_LOST,
     "nmpc_failure": dialect.DSAM_FAILSAFE_FLAGS_NMPC_FAILURE,
+    # the dialect has no bit of its own for it: an estimator not to be trusted
+    "estimator_inconsistent": dialect.DSAM_FAILSAFE_FLAGS_ESTIMATOR_DIVERGED,
 }
 
 _AIRBORNE = frozenset({State.TAKEOFF, State.HOVER, State.TRAJECTORY, State.HOLD, State.LAND, State.TOUCHDOWN})
@@ -146,3 +149,15 @@ class Telemetry:
         )
         for link in self._links():
             link.send(msg)
+        self._estimator_counts(int(t_fc * 1e3) % 2**32, core.ekf.monitor)
+
+    def _estimator_counts(self, t_ms: int, monitor) -> None:
+        """The estimator's counts beside the status, to the ground station only (the FC's UART
+        budget stays as it is): NAMED_VALUE_INT ``ekf_rej`` (poses rejected: gated and
+        re-anchored), ``ekf_anch`` (re-anchors), NAMED_VALUE_FLOAT ``ekf_nis`` (the windowed
+        mean NIS; 6 when consistent, NaN until the window is full)."""
+        if self.gcs is None:
+            return
+        self.gcs.send(dialect.MAVLink_named_value_int_message(t_ms, b"ekf_rej", min(monitor.rejected, 2**31 - 1)))
+        self.gcs.send(dialect.MAVLink_named_value_int_message(t_ms, b"ekf_anch", min(monitor.reanchored, 2**31 - 1)))
+        self.gcs.send(dialect.MAVLink_named_value_float_message(t_ms, b"ekf_nis", float(monitor.nis_mean)))
