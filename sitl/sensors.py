@@ -210,13 +210,15 @@ def _quat_exp(rv: np.ndarray) -> np.ndarray:
     return np.array([math.cos(0.5 * th), s * rv[0], s * rv[1], s * rv[2]])
 
 
-def calibration_offset_quat(roll_deg: float, pitch_deg: float) -> np.ndarray:
-    """q_off with R_off = R_y(pitch) R_x(roll) ([w, x, y, z])."""
+def calibration_offset_quat(roll_deg: float, pitch_deg: float, yaw_deg: float = 0.0) -> np.ndarray:
+    """q_off with R_off = R_z(yaw) R_y(pitch) R_x(roll) ([w, x, y, z])."""
     r = math.radians(roll_deg)
     p = math.radians(pitch_deg)
+    y = math.radians(yaw_deg)
     qx = np.array([math.cos(0.5 * r), math.sin(0.5 * r), 0.0, 0.0])
     qy = np.array([math.cos(0.5 * p), 0.0, math.sin(0.5 * p), 0.0])
-    return _quat_mul(qy, qx)
+    qz = np.array([math.cos(0.5 * y), 0.0, 0.0, math.sin(0.5 * y)])
+    return _quat_mul(qz, _quat_mul(qy, qx))
 
 
 class MocapModel:
@@ -230,12 +232,13 @@ class MocapModel:
         t_future = faults.mocap_future_stamp_at_s if faults is not None else -1.0
         self._future_at_s = t_future if t_future >= 0.0 else None  # None: off or done
         self._normal = _NormalStream(rng, 8)
-        self._q_off = calibration_offset_quat(
-            params.calibration_roll_offset_deg, params.calibration_pitch_offset_deg
+        offset_deg = (
+            params.calibration_roll_offset_deg,
+            params.calibration_pitch_offset_deg,
+            params.calibration_yaw_offset_deg,
         )
-        self._has_offset = (
-            params.calibration_roll_offset_deg != 0.0 or params.calibration_pitch_offset_deg != 0.0
-        )
+        self._q_off = calibration_offset_quat(*offset_deg)
+        self._has_offset = any(a != 0.0 for a in offset_deg)
         self._period = 1.0 / params.rate_hz
         self._next_capture_s: float | None = None
         self._frame = 0

@@ -119,12 +119,31 @@ class StreamParams(ParamsBase):
 
 
 @dataclass(frozen=True)
+class MocapCalibrationParams(ParamsBase):
+    """The marker frame's orientation offset from the body frame: the mocap reports
+    q_mocap = q_IB * q_off with R_off = R_z(yaw) R_y(pitch) R_x(roll) (the SITL's convention), and
+    the companion removes it from every pose it receives. Measured from a hover log by
+    ``dsam-companion calibrate-mocap LOGDIR --write FILE`` (yaw is not observable in a hover and is
+    kept as written)."""
+
+    _section: ClassVar[str] = "calibration"
+    roll_offset_deg: float = spec("float", ge=-10.0, le=10.0, unit="deg")
+    pitch_offset_deg: float = spec("float", ge=-10.0, le=10.0, unit="deg")
+    yaw_offset_deg: float = spec("float", ge=-10.0, le=10.0, unit="deg")
+
+    @property
+    def offset_rpy_deg(self) -> tuple[float, float, float]:
+        return (self.roll_offset_deg, self.pitch_offset_deg, self.yaw_offset_deg)
+
+
+@dataclass(frozen=True)
 class MocapParams(ParamsBase):
     name: str = spec("str")
     description: str = spec("str")
     stream: StreamParams = section()
     publisher: PublisherSessionParams = section()
     subscriber: SubscriberSessionParams = section()
+    calibration: MocapCalibrationParams = section()
 
     @property
     def key_expr(self) -> str:

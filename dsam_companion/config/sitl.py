@@ -148,9 +148,10 @@ class ImuParams(ParamsBase):
 class MocapParams(ParamsBase):
     """Motion capture of the base pose. Random dropouts lose the frame (no sample, the frame number
     still advances); frames captured inside a scheduled occlusion window are delivered with
-    ``occluded=True`` and NaN pose. The calibration offset is a fixed rotation on the body side,
-    q_meas = q_IB * q_off with R_off = R_y(pitch) R_x(roll) (a rigid-body definition made while
-    the vehicle was not quite level): a level vehicle reads roll/pitch = the offset."""
+    ``occluded=True`` and NaN pose. The calibration offset is a fixed rotation on the body side
+    (the marker frame mounted off the body frame), q_meas = q_IB * q_off with
+    R_off = R_z(yaw) R_y(pitch) R_x(roll) (a rigid-body definition made while the vehicle was not
+    quite level): a level vehicle reads roll/pitch = the offset."""
 
     _section: ClassVar[str] = "mocap"
     rate_hz: float = spec("float", ge=100.0, le=200.0, unit="Hz")
@@ -162,6 +163,7 @@ class MocapParams(ParamsBase):
     occlusion_windows_s: np.ndarray = spec("array", unit="s", doc="[[t_start, t_end], ...] or []")
     calibration_roll_offset_deg: float = spec("float", ge=-10.0, le=10.0, unit="deg")
     calibration_pitch_offset_deg: float = spec("float", ge=-10.0, le=10.0, unit="deg")
+    calibration_yaw_offset_deg: float = spec("float", ge=-10.0, le=10.0, unit="deg")
 
     def check(self) -> None:
         w = self.occlusion_windows_s

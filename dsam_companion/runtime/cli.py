@@ -3,6 +3,7 @@
     dsam-companion fly --campaign NAME --log-dir DIR [--lockstep] [--rt-priority N]
     dsam-companion arm | disarm | takeoff | start | land | abort  [--link gcs_client]
     dsam-companion status [--seconds S]
+    dsam-companion calibrate-mocap LOGDIR [--write FILE]
 
 ``fly`` runs the companion (the systemd service runs exactly this). The operator commands send a
 MAVLink COMMAND_LONG to the companion's ground-station endpoint and print its COMMAND_ACK (exit
@@ -19,6 +20,7 @@ import time
 from pathlib import Path
 
 from ..config.core import ParameterError
+from . import calibrate
 
 OPERATOR = ("arm", "disarm", "takeoff", "start", "land", "abort")  # gcs.OPERATOR_COMMANDS
 
@@ -175,6 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--seconds", type=positive_seconds_arg, default=3.0, help="listen this long, s (default %(default)s)"
     )
+    calibrate.add_parser(sub)
     return parser
 
 
@@ -237,6 +240,8 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_fly(args)
         if args.cmd in OPERATOR:
             return cmd_operator(args)
+        if args.cmd == "calibrate-mocap":
+            return calibrate.cmd_calibrate_mocap(args)
         return cmd_status(args)
     except ParameterError as exc:
         print(f"dsam-companion: {exc}", file=sys.stderr)

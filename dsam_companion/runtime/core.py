@@ -36,6 +36,7 @@ from ..config.estimation import EstimationParams
 from ..config.vehicle import VehicleParams
 from ..control.schemes import ControlInput, PlanSchedule, Scheme, SchemeVariant, build_scheme
 from ..estimation.ekf import ErrorStateEkf, MocapUpdate
+from ..estimation.mocap_calibration import OffsetRemover
 from ..io.mavlink import SensorSample
 from ..model import DSAMModel
 from ..reference import ReferenceTable, min_jerk
@@ -74,8 +75,12 @@ class CompanionCore:
         estimation: EstimationParams,
         trajectory: ReferenceTable,
         options: CoreOptions | None = None,
+        mocap_offset_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0),
     ):
+        """``mocap_offset_rpy_deg``: the mocap's calibrated orientation offset (the mocap
+        parameter set's ``[calibration]``), removed from every pose before the estimator."""
         self.options = opt = options or CoreOptions()
+        self._mocap_offset = OffsetRemover.of(mocap_offset_rpy_deg)
         m, fs = opt.mission, opt.failsafe
         self.vehicle = vehicle
         self.estimation = estimation
@@ -383,7 +388,8 @@ class CompanionCore:
             if m.occluded:
                 c["mocap_occluded"] += 1
                 continue
-            res = self.ekf.update_mocap(m.t_capture_s, m.p_world_m, m.q_wxyz)
+            q = m.q_wxyz if self._mocap_offset is None else self._mocap_offset(m.q_wxyz)
+            res = self.ekf.update_mocap(m.t_capture_s, m.p_world_m, q)
             c["mocap_" + res.value] += 1
             if res in _TAKEN and ta > self._t_mocap:
                 self._t_mocap = ta
@@ -450,7 +456,10 @@ class CompanionCore:
 
     def _health(self, t: float, converged: bool, diverged: bool, tracking_m: float) -> Health:
         """The failsafes' inputs at ``t``: the sample ages now, the rest as last evaluated."""
+        mon = self.ekf.monitor
         self.health = Health(
+            estimator_level=mon.level,
+            estimator_text=f"{mon.reason}; {mon.counts_text()}" if mon.level else "",
             imu_age_s=t - self._t_imu,
             mocap_age_s=t - self._t_mocap,
             joints_age_s=t - self._t_joint,
