@@ -39,7 +39,6 @@ import numpy as np
 
 from ..config.estimation import EkfAdaptationParams, EkfHealthParams
 
-
 CLIP_SIGMA = 3.0  # the covariance matching winsorises each innovation component here
 
 
