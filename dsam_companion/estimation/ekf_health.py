@@ -18,8 +18,9 @@ What it does, per pose the filter processes (accepted, gated or re-anchored):
   not count) minus its mean of (H P H^T)_ii (E[r r^T] = H P H^T + R for a consistent filter), bounded between ``min_std_scale`` and ``max_std_scale`` times the
   configured std, and becomes the filter's R. A mocap noisier than believed is thus learnt in
   about one window; the configured values are the floor. With ``enabled = false`` the estimate
-  is still formed but used only from the first HOLD level on (then for good): the hold and the
-  landing are flown on a filter that believes its sensor's real noise;
+  is still formed but used only once ``fallback`` is set (the core sets it when the state
+  machine holds or lands the vehicle for this filter's inconsistency): the hold and the landing
+  are flown on a filter that believes its sensor's real noise;
 * the health level, from how long the inconsistency has lasted: ``WARN`` at once, ``HOLD``
   after ``health.warn_to_hold_s``, ``LAND`` after ``health.hold_to_land_s`` more; consistent
   again: ``OK``. The state machine acts on it (see :mod:`dsam_companion.runtime.statemachine`:
@@ -71,7 +72,7 @@ class InnovationMonitor:
         self._R_max = self._R0 * adaptation.max_std_scale**2
         self.R_diag = self._R_min.copy()  # in use
         self.R_est: np.ndarray | None = None  # the covariance-matching estimate (a full window)
-        self.fallback = False  # adaptation off, but the filter was inconsistent long enough to hold
+        self.fallback = False  # adaptation off, but the learnt noise in use (set by the core)
         na = adaptation.window_poses
         self._na = na
         self._r2 = np.zeros((na, 6))
@@ -137,10 +138,8 @@ class InnovationMonitor:
         if r is None or hph_diag is None or kind == "reanchored":
             return None
         self._adapt(r, hph_diag)
-        if not self.adaptation.enabled:
-            if self.level < HealthLevel.HOLD and not self.fallback:
-                return None
-            self.fallback = True  # from the hold on: the learnt noise, for good
+        if not (self.adaptation.enabled or self.fallback):
+            return None
         new = self.R_est
         if new is None or float(np.abs(new - self.R_diag).max()) <= 1e-3 * float(self.R_diag.min()):
             return None
@@ -157,7 +156,8 @@ class InnovationMonitor:
         # winsorised at 3 sigma of the innovation's predicted std: a gross outlier (a 30 cm jump)
         # cannot inflate the estimate; a noise larger than believed still raises it, pose by
         # pose, until it is matched (at a match the clipping biases the variance 0.5 % low)
-        np.minimum(row_r2, CLIP_SIGMA**2 * (hph_diag + self.R_diag), out=row_r2)
+        ref = self.R_diag if self.R_est is None else self.R_est  # (the estimate, used or not)
+        np.minimum(row_r2, CLIP_SIGMA**2 * (hph_diag + ref), out=row_r2)
         self._sum_a += row_r2
         self._sum_a -= row_hph
         self._ia = j = (j + 1) % self._na

@@ -318,6 +318,8 @@ class CompanionCore:
             self.mission.hold(t_s, x)
         elif new is State.LAND:
             self.mission.land(t_s, x)
+        if new in (State.HOLD, State.LAND) and self.sm.cause == "estimator_inconsistent":
+            self.ekf.monitor.fallback = True  # hold and land on the learnt mocap noise
 
     def _inject_faults(self, t: float, rotor_cmd: np.ndarray) -> np.ndarray:
         """The campaign's ``[fault_injection]``: from ``nmpc_failure_after_takeoff_s`` after

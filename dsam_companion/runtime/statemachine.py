@@ -250,7 +250,7 @@ class StateMachine:
                 out.add("nmpc_failure")
         if h.estimator_diverged and s in ARMED_STATES:
             out.add("estimator_diverged")
-        if h.estimator_level > HealthLevel.OK:
+        if h.estimator_level > HealthLevel.OK and s is not State.CRASHED:  # a crash says it all
             out.add("estimator_inconsistent")
         return out
 

@@ -87,8 +87,10 @@ def test_without_adaptation_warn_then_hold_then_land_on_the_configured_times():
         h.warn_to_hold_s + h.hold_to_land_s, abs=2 / RATE_HZ
     )
     assert mon.rejected > 0
-    # from the hold on, the learnt noise is used (the hold and the landing fly on it)
-    assert mon.fallback
+    assert mon.R_diag.tolist() == R0.tolist()  # the level alone does not adapt
+    # the fallback (the core sets it when the vehicle holds or lands for this): the learnt noise
+    mon.fallback = True
+    feed(mon, [0.002] * 3 + [0.005] * 3, 0.1, t0=7.0)
     assert mon.noise_std[0] == pytest.approx(0.002, rel=0.2)
 
 
