@@ -5,6 +5,7 @@
     dsam-companion status [--seconds S]
     dsam-companion export LOGDIR --mcap [--out FILE]
     dsam-companion review LOGDIR [--campaign NAME] [--truth SITL_LOGDIR] [--out DIR]
+    dsam-companion calibrate-mocap LOGDIR [--write FILE]
 
 ``fly`` runs the companion (the systemd service runs exactly this). The operator commands send a
 MAVLink COMMAND_LONG to the companion's ground-station endpoint and print its COMMAND_ACK (exit
@@ -25,6 +26,7 @@ import time
 from pathlib import Path
 
 from ..config.core import ParameterError
+from . import calibrate
 
 OPERATOR = ("arm", "disarm", "takeoff", "start", "land", "abort")  # gcs.OPERATOR_COMMANDS
 
@@ -273,6 +275,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_export(sub)
     _add_plugins(sub)
+    calibrate.add_parser(sub)
     return parser
 
 
@@ -337,6 +340,8 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_fly(args)
         if args.cmd in OPERATOR:
             return cmd_operator(args)
+        if args.cmd == "calibrate-mocap":
+            return calibrate.cmd_calibrate_mocap(args)
         return cmd_status(args)
     except ParameterError as exc:
         print(f"dsam-companion: {exc}", file=sys.stderr)
