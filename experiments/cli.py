@@ -95,14 +95,20 @@ def cmd_list(_args) -> int:
 
 
 def cmd_run(args) -> int:
+    if _live_refused(args):
+        return 2
     exp = load_experiment(args.experiment)
     out = Path(args.out)
     cases = sweep_cases(exp)
     scheme = args.controller or exp.default_scheme
     if len(cases) == 1 and not cases[0]:
-        res = run_experiment(exp, scheme, out_dir=out, progress=not args.quiet)
+        live = {"live_port": args.live_port, "live_host": args.live_host} if args.live else {}
+        res = run_experiment(exp, scheme, out_dir=out, progress=not args.quiet, **live)
         print(json.dumps(res.metrics, indent=2, default=str))
         return 0
+    if args.live:
+        print(f"dsam-sim: --live shows one flight: {exp.name} is a sweep of {len(cases)}", file=sys.stderr)
+        return 2
     jobs = [(exp.source, c, scheme, out / (case_label(c) or "case"), False) for c in cases]
     results = _parallel(jobs, args.jobs)
     rows = [(case_label(c), m) for c, m in zip(cases, results, strict=True)]
@@ -156,9 +162,21 @@ def _warm_cache(job: tuple) -> None:
     NmpcFF(quiet_load_vehicle(exp.vehicle), load_controller(exp.controller))
 
 
+def _live_refused(args) -> bool:
+    """``--live`` that cannot run: one line, before anything is created or flown."""
+    from dsam_companion.runtime.cli import live_refusal
+
+    why = live_refusal(args)
+    if why is not None:
+        print(f"dsam-sim: {why}", file=sys.stderr)
+    return why is not None
+
+
 def cmd_loopback(args) -> int:
     from .loopback import run_loopback
 
+    if _live_refused(args):
+        return 2
     return run_loopback(
         out_dir=args.out,
         campaign=args.campaign,
@@ -168,11 +186,12 @@ def cmd_loopback(args) -> int:
         rt_priority=args.rt_priority,
         pin=args.pin,
         cpu_latency_us=args.cpu_latency_us,
+        live=(args.live_host, args.live_port) if args.live else None,
     )
 
 
 def _add_loopback(sub) -> None:
-    from dsam_companion.runtime.cli import CPU_LATENCY_HELP, microseconds_arg, output_dir_arg
+    from dsam_companion.runtime.cli import CPU_LATENCY_HELP, add_live_args, microseconds_arg, output_dir_arg
 
     lb = sub.add_parser(
         "loopback", help="the main job: SITL + companion loopback flight, logs, metrics, plots"
@@ -206,6 +225,13 @@ def _add_loopback(sub) -> None:
     lb.add_argument(
         "--cpu-latency-us", type=microseconds_arg, default=None, help="the companion's: " + CPU_LATENCY_HELP
     )
+    add_live_args(lb)  # passed to the companion's fly
+
+
+def _add_live(p) -> None:
+    from dsam_companion.runtime.cli import add_live_args
+
+    add_live_args(p)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -226,6 +252,7 @@ def main(argv: list[str] | None = None) -> int:
         "--jobs", type=int, default=None, help="parallel processes for sweeps (default: the CPUs)"
     )
     p_run.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_live(p_run)
     p_cmp = sub.add_parser("compare", help="run the three schemes and compare them")
     p_cmp.add_argument("experiment")
     p_cmp.add_argument("--out", required=True, type=output_dir_arg, help="output directory (created)")

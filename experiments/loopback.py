@@ -118,6 +118,7 @@ def run_loopback(
     cpu_latency_us: int | None = None,
     companion: Callable[[str], dict] | None = None,
     evaluate: bool = True,
+    live: tuple[str, int] | None = None,
 ) -> int:
     """Fly the campaign in loopback (see the module doc). ``isolated``: every endpoint on a free
     port (parameter overlays in ``out_dir/params``) instead of the parameter files' ports.
@@ -130,6 +131,7 @@ def run_loopback(
     ``companion(campaign_file)``: how to start the companion instead (``subprocess.Popen``
     keyword arguments with ``args``; e.g. an installed service's ``ExecStart``), ``evaluate``:
     write the record, metrics and plots (needs the companion's logs in ``out_dir/companion``).
+    ``live``: (host, port) of the companion's live view (``fly --live``).
     Returns 0 when the flight was flown to the disarm."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -151,7 +153,7 @@ def run_loopback(
             "--log-dir", str(out / "companion"), "--idle-exit", "20", "--rt-priority", str(rt_priority),
         ] + (["--cpu", str(cpus[-1])] if pinned else []) + (["--lockstep"] if clock == "lockstep" else []) + (
             [] if cpu_latency_us is None else ["--cpu-latency-us", str(cpu_latency_us)]
-        )  # fmt: skip
+        ) + ([] if live is None else ["--live", "--live-host", live[0], "--live-port", str(live[1])])  # fmt: skip
         comp_kw = {"args": comp_cmd}
     else:
         comp_kw = companion(campaign)

@@ -16,6 +16,7 @@ import inspect
 import itertools
 import json
 import math
+import sys
 import time
 import warnings
 from dataclasses import dataclass
@@ -169,10 +170,13 @@ def run_closed_loop(
     progress_label: str | None = None,
     nmpc_kwargs: dict | None = None,
     scheme_kwargs: dict | None = None,
+    live=None,
 ) -> tuple[FlightRecord, bool, Scheme]:
     """Fly ``reference`` for ``duration_s`` with ground-truth state feedback; returns the record,
     whether the run diverged (then stopped early) and the scheme. The NMPC's wall-clock deadline
-    is off (``deadline_s = inf``) so that results do not depend on the machine's load."""
+    is off (``deadline_s = inf``) so that results do not depend on the machine's load. ``live``:
+    a :class:`~dsam_companion.runtime.live.LiveView` offered the truth of every tick; the flight
+    is then paced to the wall clock (never faster than real time: it is being watched)."""
     provider = ReferenceProvider(reference, controller.nmpc.horizon_steps, controller.nmpc.step_s)
     options = dict(scheme_kwargs or {})  # SchemeVariant fields, and optionally "nmpc"
     nmpc = options.pop("nmpc", None)
@@ -195,6 +199,7 @@ def run_closed_loop(
     g_I = np.array([0.0, 0.0, -vehicle.gravity_mps2])
     rec = FlightRecord()
     progress = Progress(duration_s, progress_label or scheme_name, progress_label is not None)
+    t_wall0 = time.monotonic()
 
     def step(_k: int, t: float):
         st = plant.state
@@ -212,6 +217,11 @@ def run_closed_loop(
         ref = reference.task_at(t)
         p_e, n_e = st.contact.p_ee_world_m, st.contact.n_ee_world  # the plant's truth
         _append(rec, t, st, p_e, n_e, ref, cmd)
+        if live is not None:
+            _offer_live(live, t, st, p_e, ref, cmd)
+            ahead_s = t - (time.monotonic() - t_wall0)
+            if ahead_s > 0.0:
+                time.sleep(ahead_s)
         err = float(np.linalg.norm(p_e - ref.p_e_ref_world_m))
         if is_diverged_state(err, q[3:7], q, v, cmd.rotor_speeds_rad_s):
             return None
@@ -222,6 +232,41 @@ def run_closed_loop(
     diverged = flown < n_ticks
     progress.close(flown * dt)
     return rec, diverged, scheme
+
+
+def _offer_live(live, t: float, st, p_e, ref, cmd) -> None:
+    """The plant's truth of this tick to the live view (copies: the view reads them later)."""
+    from dsam_companion.runtime.live import LiveSnapshot
+
+    live.offer(
+        LiveSnapshot(
+            t_s=t,
+            state="SIM",
+            q=np.array(st.q),
+            p_e_ref_world_m=np.array(ref.p_e_ref_world_m),
+            f_world_n=st.contact.normal_force_world_n + st.contact.friction_force_world_n,
+            f_n_ref_n=float(ref.f_n_ref_n),
+            contact_indicator_ref=float(ref.contact_indicator),
+            rotor_cmd_rad_s=np.array(cmd.rotor_speeds_rad_s),
+            rotor_speed_rad_s=np.array(st.rotor_speed_rad_s),
+            joint_cmd_rad=np.array(cmd.joint_positions_rad),
+            p_e_world_m=np.array(p_e),
+        )
+    )
+
+
+def open_live(host: str, port: int, vehicle: VehicleParams, sitl: SitlParams, reference: ReferenceTable):
+    """The live view of an in-process flight on ``host:port``: the truth, the reference path, the
+    SITL world's surfaces. Prints where it listens (stderr)."""
+    from dsam_companion.runtime.live import LiveView, Surface
+
+    surfaces = [
+        Surface(s.point_m, s.unit_normal, s.unit_u, (float(s.half_extent_m[0]), float(s.half_extent_m[1])))
+        for s in sitl.world.surfaces
+    ]
+    view = LiveView(vehicle, host=host, port=port, reference=reference, surfaces=surfaces, name="dsam-sim")
+    print(f"dsam-sim: live view on ws://{host}:{view.port}", file=sys.stderr, flush=True)
+    return view
 
 
 def _append(rec: FlightRecord, t: float, st, p_e, n_e, ref, cmd) -> None:
@@ -256,11 +301,14 @@ def run_experiment(
     progress: bool = False,
     plots: bool = True,
     duration_s: float | None = None,
+    live_port: int | None = None,
+    live_host: str = "127.0.0.1",
 ) -> RunResult:
     """Run one experiment case (no sweep) with one scheme; write the record, metrics.json and
     the figures to ``out_dir`` when given. ``duration_s`` flies only the first ``duration_s``
     seconds of the experiment (same reference, same metric definitions over the shorter record);
-    default: the experiment's ``duration_s``."""
+    default: the experiment's ``duration_s``. ``live_port``: serve the flight's live view there, on
+    ``live_host`` (:mod:`dsam_companion.runtime.live`; needs the ``live`` extra)."""
     if exp.sweep:
         raise ValueError("run_experiment runs one case; expand the sweep with sweep_cases/apply_case")
     if duration_s is None:
@@ -282,25 +330,31 @@ def run_experiment(
         transition_width_m=controller.contact.transition_width_m,
         arm_model_gains=(controller.arm_model.kp_arm_per_s2, controller.arm_model.kd_arm_per_s),
     )
+    live = None if live_port is None else open_live(live_host, live_port, vehicle, sitl, reference)
     t0 = time.perf_counter()
-    rec, diverged, _ = run_closed_loop(
-        scheme_name=scheme_name,
-        vehicle=vehicle,
-        controller=controller,
-        sitl=sitl,
-        reference=reference,
-        duration_s=duration_s,
-        coupling=exp.scheme.coupling,
-        force_in_dynamics=exp.scheme.force_in_dynamics,
-        force_in_cost=exp.scheme.force_in_cost,
-        seed=exp.seed,
-        scheme_kwargs={
-            "arm_correction": exp.scheme.arm_correction,
-            "consistent_nmpc_state": exp.scheme.consistent_nmpc_state,
-            "joint_command": exp.scheme.joint_command,
-        },
-        progress_label=f"{exp.name} {scheme_name}" if progress else None,
-    )
+    try:
+        rec, diverged, _ = run_closed_loop(
+            scheme_name=scheme_name,
+            vehicle=vehicle,
+            controller=controller,
+            sitl=sitl,
+            reference=reference,
+            duration_s=duration_s,
+            coupling=exp.scheme.coupling,
+            force_in_dynamics=exp.scheme.force_in_dynamics,
+            force_in_cost=exp.scheme.force_in_cost,
+            seed=exp.seed,
+            scheme_kwargs={
+                "arm_correction": exp.scheme.arm_correction,
+                "consistent_nmpc_state": exp.scheme.consistent_nmpc_state,
+                "joint_command": exp.scheme.joint_command,
+            },
+            progress_label=f"{exp.name} {scheme_name}" if progress else None,
+            live=live,
+        )
+    finally:
+        if live is not None:
+            live.close()
     wall = time.perf_counter() - t0
     arrays = rec.arrays()
     metrics = compute_metrics(

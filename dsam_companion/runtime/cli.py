@@ -40,6 +40,10 @@ def cmd_fly(args) -> int:
     from ..config.campaign import load_campaign
     from .companion import Companion
 
+    why = live_refusal(args)
+    if why is not None:  # before anything is created or flown
+        print(f"dsam-companion: {why}", file=sys.stderr)
+        return 2
     campaign = load_campaign(args.campaign)
     log_dir = args.log_dir
     if args.log_root is not None:  # the service: one run directory per start, old runs pruned
@@ -60,11 +64,17 @@ def cmd_fly(args) -> int:
         cpu_latency_us=args.cpu_latency_us,
         log_root=args.log_root,
     )
-    code = comp.run(
-        max_duration_s=args.max_duration,
-        exit_when_disarmed=not args.stay,
-        idle_exit_s=args.idle_exit,
-    )
+    if args.live:
+        comp.live = start_live_view(args, comp, "dsam-companion")
+    try:
+        code = comp.run(
+            max_duration_s=args.max_duration,
+            exit_when_disarmed=not args.stay,
+            idle_exit_s=args.idle_exit,
+        )
+    finally:
+        if comp.live is not None:
+            comp.live.close()
     summary = {
         **comp.timing.summary(deadlines=not args.lockstep),
         "mocap_wait_timeouts": comp.mocap_wait_timeouts,
@@ -161,6 +171,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--idle-exit", type=float, default=float("inf"), help="exit when the FC is silent this long, s"
     )
     p.add_argument("--stay", action="store_true", help="keep running after landing")
+    add_live_args(p)
     for name in OPERATOR:
         q = sub.add_parser(name, help=f"operator command: {name}")
         q.add_argument("--link", default="gcs_client", help=LINK_HELP)
@@ -176,6 +187,68 @@ def build_parser() -> argparse.ArgumentParser:
         "--seconds", type=positive_seconds_arg, default=3.0, help="listen this long, s (default %(default)s)"
     )
     return parser
+
+
+def add_live_args(p: argparse.ArgumentParser) -> None:
+    """``--live``, ``--live-port``, ``--live-host``: the live view (:mod:`.live`)."""
+    p.add_argument(
+        "--live",
+        action="store_true",
+        help="serve the flight's live view over the Foxglove WebSocket protocol (the live extra; "
+        "docs/live-view.md)",
+    )
+    p.add_argument(
+        "--live-port",
+        type=port_arg,
+        default=8765,
+        help="the live view's port (0: a free one; default %(default)s)",
+    )
+    p.add_argument(
+        "--live-host",
+        default="127.0.0.1",
+        help="the live view's address (0.0.0.0: every interface; default %(default)s)",
+    )
+
+
+def port_arg(text: str) -> int:
+    """argparse type of a TCP port: an integer 0..65535 (0: the system picks a free one)."""
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if not 0 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"a TCP port 0..65535 is needed, got {text!r}")
+    return v
+
+
+def live_refusal(args) -> str | None:
+    """Why ``--live`` cannot run (one line), None when it can or was not asked for."""
+    if not getattr(args, "live", False):
+        return None
+    from .live import live_unavailable
+
+    return live_unavailable(args.live_host, args.live_port)
+
+
+def start_live_view(args, comp, name: str):
+    """The companion's live view (``--live``): its estimate, its mission's EE reference path and
+    contact surface; the publisher off the control thread's CPU when that is pinned. Prints
+    where it listens."""
+    from ..sched import other_cpus
+    from .live import LiveView
+
+    core = comp.core
+    view = LiveView(
+        core.vehicle,
+        port=args.live_port,
+        host=args.live_host,
+        reference=core.mission.table,
+        deadline_s=comp.campaign.failsafe.deadline_s,
+        cpus=other_cpus({args.cpu}) if args.cpu is not None else None,
+        name=name,
+    )
+    print(f"{name}: live view on ws://{args.live_host}:{view.port}", file=sys.stderr, flush=True)
+    return view
 
 
 LINK_HELP = "the ground station's link set: a name or a file (default %(default)s)"

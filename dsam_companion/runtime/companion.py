@@ -136,6 +136,8 @@ class Companion:
         self._stop = False
         self._flew = False
         self._t_fc = 0.0
+        self.live = None  # a runtime.live.LiveView (``fly --live``): offered every tick's output
+        self._live_causes: tuple[str, ...] = ()  # the failsafe causes at the last status
         self._open_channels()
         self._set_heartbeat(State.BOOT)
 
@@ -227,6 +229,8 @@ class Companion:
             flags |= dialect.DSAM_FAILSAFE_FLAGS_LINK_LOST
         if self.fc_clock.counters.resets:
             flags |= dialect.DSAM_FAILSAFE_FLAGS_FC_CLOCK_RESET
+        if self.live is not None:
+            self._live_causes = tuple(self.core.active_causes())
         self.telemetry.status(self._t_fc, self.core, out, latency_s, flags=flags, misses=self.timing.misses)
 
     def request_stop(self, *_args) -> None:
@@ -402,6 +406,8 @@ class Companion:
             self._statustext(ev.text, int(ev.severity))
         self._after_state_change()
         self._status(out, latency)
+        if self.live is not None:  # a store into the view's slot: its thread converts and sends
+            self.live.offer_tick(t, out, s.rotor_speed_rad_s, latency, self._live_causes)
         if out.state in (State.BOOT, State.SENSORS_ALIVE, State.READY, State.DISARMED):
             if t < self._next_idle_log_t:  # on the ground, not armed: the tick log at a lower rate
                 return

@@ -1,0 +1,292 @@
+"""The live view (``--live``), from outside: a flight started as a process of its own serves the
+Foxglove WebSocket protocol; a client of ours (``websockets``, the protocol's JSON control
+messages and binary message-data frames; protobuf payloads decoded with ``protobuf`` from the
+advertised descriptors) subscribes to every advertised channel and measures each one's rate
+against the ``rate_hz`` it advertises, and decodes every payload. ``--live`` without
+``foxglove-sdk``, or on a port already taken, is one line and nothing is created.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import json
+import math
+import re
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import websockets
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+from dsam_companion.runtime.statemachine import State
+
+# the protocol's subprotocol: foxglove-sdk >= 0.2x speaks it as foxglove.sdk.v1 (older servers
+# and the original spec: foxglove.websocket.v1); the client offers both
+SUBPROTOCOLS = ["foxglove.websocket.v1", "foxglove.sdk.v1"]
+RATE_TOLERANCE = 0.25  # measured rate within 25 % of the advertised one
+EXPECTED_TOPICS = {
+    "/tf",
+    "/dsam/scene",
+    "/dsam/scene_static",
+    "/dsam/ee_error",
+    "/dsam/force",
+    "/dsam/rotors",
+    "/dsam/joints",
+    "/dsam/state",
+    "/dsam/latency",
+}
+STATE_NAMES = {s.value for s in State} | {"SIM"}
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _decoder(channel: dict):
+    """payload bytes -> a decoded message (dict for JSON, a protobuf message otherwise)."""
+    if channel["encoding"] == "json":
+        return lambda b: json.loads(b.decode())
+    assert channel["encoding"] == "protobuf", channel["encoding"]
+    fds = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(channel["schema"]))
+    pool = descriptor_pool.DescriptorPool()
+    for f in fds.file:
+        pool.Add(f)
+    cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(channel["schemaName"]))
+    return cls.FromString
+
+
+async def _session(port: int, listen_s: float, connect_timeout_s: float, warmup_s: float):
+    """Connect (retrying until the server is up), subscribe to every advertised channel, and
+    collect (receive time, decoded payload) per topic for ``listen_s`` after ``warmup_s``."""
+    deadline = time.monotonic() + connect_timeout_s
+    while True:
+        try:
+            ws = await websockets.connect(
+                f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS, max_size=None, open_timeout=2
+            )
+            break
+        except (TimeoutError, OSError, websockets.exceptions.WebSocketException):
+            if time.monotonic() > deadline:
+                raise
+            await asyncio.sleep(0.3)
+    async with ws:
+        assert ws.subprotocol in SUBPROTOCOLS
+        info = json.loads(await ws.recv())
+        assert info["op"] == "serverInfo"
+        channels: dict[int, dict] = {}
+        while set(c["topic"] for c in channels.values()) < EXPECTED_TOPICS:
+            msg = json.loads(await asyncio.wait_for(ws.recv(), 10))
+            if msg["op"] == "advertise":
+                channels.update({c["id"]: c for c in msg["channels"]})
+        subs = [{"id": i, "channelId": cid} for i, cid in enumerate(channels)]
+        await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+        by_sub = {s["id"]: channels[s["channelId"]] for s in subs}
+        decoders = {sid: _decoder(c) for sid, c in by_sub.items()}
+        got: dict[str, list] = {c["topic"]: [] for c in channels.values()}
+        t_start = time.monotonic() + warmup_s
+        t_end = t_start + listen_s
+        while time.monotonic() < t_end:
+            frame = await asyncio.wait_for(ws.recv(), 5)
+            if isinstance(frame, str):
+                continue
+            assert frame[0] == 0x01, frame[:1]  # message data
+            sid, _t_ns = struct.unpack_from("<IQ", frame, 1)
+            now = time.monotonic()
+            if now >= t_start:
+                got[by_sub[sid]["topic"]].append((now, decoders[sid](frame[13:])))
+        return info, list(channels.values()), got
+
+
+def _listen(port: int, listen_s: float, connect_timeout_s: float, warmup_s: float = 2.0):
+    return asyncio.run(_session(port, listen_s, connect_timeout_s, warmup_s))
+
+
+def _check_rates(channels: list[dict], got: dict, listen_s: float) -> dict[str, float]:
+    """Every advertised channel came at its advertised rate (within RATE_TOLERANCE)."""
+    rates = {}
+    for c in channels:
+        stated = float(c["metadata"]["rate_hz"])
+        times = [t for t, _ in got[c["topic"]]]
+        assert len(times) >= 2, (c["topic"], len(times))
+        measured = len(times) / listen_s if stated >= 5 else (len(times) - 1) / (times[-1] - times[0])
+        rates[c["topic"]] = measured
+        assert abs(measured - stated) <= RATE_TOLERANCE * stated, (c["topic"], stated, measured)
+    return rates
+
+
+def _check_content(got: dict, speed_bounds: tuple[float, float]) -> None:
+    lo, hi = speed_bounds
+    for _, m in got["/dsam/rotors"]:
+        assert (m["speed_min_rad_s"], m["speed_max_rad_s"]) == (lo, hi)
+        for w in (m["cmd_rad_s"] or []) + (m["measured_rad_s"] or []):
+            assert w is not None and lo - 1.0 <= w <= hi + 1.0, m
+    for _, m in got["/dsam/state"]:
+        assert m["state"] in STATE_NAMES and isinstance(m["failsafe_causes"], list)
+    for _, m in got["/dsam/joints"]:
+        assert len(m["eta_rad"]) == 2 and all(abs(e) < math.pi for e in m["eta_rad"])
+    for _, m in got["/dsam/force"]:
+        assert math.isfinite(m["f_norm_n"])
+    for _, tf in got["/tf"]:
+        names = [(t.parent_frame_id, t.child_frame_id) for t in tf.transforms]
+        assert names == [("world", "base"), ("base", "arm"), ("arm", "ee")]
+        for t in tf.transforms:
+            r = t.rotation
+            assert abs(r.x**2 + r.y**2 + r.z**2 + r.w**2 - 1.0) < 1e-6
+    for _, scene in got["/dsam/scene"]:
+        ids = {e.id for e in scene.entities}
+        assert {"vehicle", "arm", "ee", "contact_force"} <= ids
+        vehicle = next(e for e in scene.entities if e.id == "vehicle")
+        assert len(vehicle.cylinders) == 4 and vehicle.frame_id == "base"
+    for _, scene in got["/dsam/scene_static"]:
+        path = next(e for e in scene.entities if e.id == "ee_reference_path")
+        assert len(path.lines[0].points) > 10
+
+
+def _ee_errors(got: dict) -> np.ndarray:
+    return np.array([m["ee_pos_error_m"] for _, m in got["/dsam/ee_error"]], dtype=float)
+
+
+def _wait_line(proc: subprocess.Popen, pattern: str, timeout_s: float) -> re.Match:
+    """Read the process's stderr until a line matches (the rest is drained by a thread)."""
+    found: list = []
+    done = threading.Event()
+
+    def reader():
+        for line in proc.stderr:
+            if not found and (m := re.search(pattern, line)):
+                found.append(m)
+                done.set()
+        done.set()
+
+    threading.Thread(target=reader, daemon=True).start()
+    done.wait(timeout_s)
+    assert found, f"no line matching {pattern!r} within {timeout_s} s (exit {proc.poll()})"
+    return found[0]
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+@pytest.mark.xdist_group("realtime")
+def test_dsam_sim_run_live_serves_every_channel_at_its_rate(tmp_path):
+    """``dsam-sim run hover_disturbed --live``: the in-process flight (paced to the wall clock)
+    seen by a Foxglove WebSocket client: every channel at its rate, every payload decodes, the
+    rotor speeds within their bounds, the EE error small (the truth of a good flight)."""
+    from experiments.runner import quiet_load_vehicle
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "experiments.cli", "run", "hover_disturbed", "--out", str(tmp_path / "run"),
+         "--quiet", "--live", "--live-port", "0"],
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        port = int(_wait_line(proc, r"live view on ws://127\.0\.0\.1:(\d+)", 120).group(1))
+        listen_s = 6.0
+        info, channels, got = _listen(port, listen_s, connect_timeout_s=20)
+    finally:
+        _stop(proc)
+    assert info["name"] == "dsam-sim"
+    assert {c["topic"] for c in channels} == EXPECTED_TOPICS
+    _check_rates(channels, got, listen_s)
+    r = quiet_load_vehicle("sim_nominal").rotors
+    _check_content(got, (r.speed_min_rad_s, r.speed_max_rad_s))
+    err = _ee_errors(got)
+    assert np.all(np.isfinite(err)) and err.max() < 0.1, err.max()
+    assert {m["state"] for _, m in got["/dsam/state"]} == {"SIM"}
+    assert all(math.isnan(m["tick_latency_ms"] or math.nan) for _, m in got["/dsam/latency"])
+
+
+def _fly_without_foxglove(args: list[str], module: str) -> subprocess.CompletedProcess:
+    """Run a CLI's main with foxglove made unimportable (as on a Pi without the live extra)."""
+    code = (
+        "import sys; sys.modules['foxglove'] = None\n"
+        f"from {module} import main\n"
+        f"raise SystemExit(main({args!r}))\n"
+    )
+    return subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
+
+
+def test_live_without_foxglove_sdk_is_one_line_and_nothing_starts(tmp_path):
+    cases = [
+        ("dsam_companion.runtime.cli", ["fly", "--campaign", "sitl_eight_short", "--log-dir"], "dsam-companion"),
+        ("experiments.cli", ["run", "hover_disturbed", "--out"], "dsam-sim"),
+        ("experiments.cli", ["loopback", "--free-ports", "--out"], "dsam-sim"),
+    ]  # fmt: skip
+    for i, (module, args, prog) in enumerate(cases):
+        out = tmp_path / f"out{i}"
+        r = _fly_without_foxglove([*args, str(out), "--live"], module)
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2, r.stderr
+        assert len(lines) == 1 and lines[0].startswith(f"{prog}: --live needs the foxglove-sdk package"), lines
+        assert "dsam_companion[live]" in lines[0] and "Traceback" not in r.stderr
+        assert not out.exists()  # nothing created by the refused start
+
+
+def test_live_on_a_taken_port_is_one_line_and_nothing_starts(tmp_path):
+    with socket.create_server(("127.0.0.1", 0)) as taken:
+        port = taken.getsockname()[1]
+        r = subprocess.run(
+            [sys.executable, "-m", "dsam_companion.runtime.cli", "fly", "--campaign", "sitl_eight_short",
+             "--log-dir", str(tmp_path / "logs"), "--live", "--live-port", str(port)],
+            cwd=ROOT, capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1, r.stderr
+    assert lines[0].startswith(f"dsam-companion: --live-host/--live-port: cannot listen on 127.0.0.1:{port}")
+    assert not (tmp_path / "logs").exists()
+
+
+def test_live_port_argument_is_checked():
+    r = subprocess.run(
+        [sys.executable, "-m", "dsam_companion.runtime.cli", "fly", "--campaign", "x", "--log-dir", "/tmp/x",
+         "--live", "--live-port", "70000"],
+        cwd=ROOT, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert r.returncode == 2 and "a TCP port 0..65535 is needed, got '70000'" in r.stderr
+
+
+def test_ee_position_and_quaternions_match_the_model():
+    """The view's numpy EE position equals the model's (CasADi) kinematics; its arm rotation is
+    R_BA = R_y(eta1) R_x(eta2); Foxglove's quaternion order is (x, y, z, w)."""
+    from foxglove import messages
+
+    from dsam_companion.model import DSAMModel
+    from dsam_companion.model.so3 import quat_to_rot_np
+    from dsam_companion.runtime.live import arm_quat, ee_position, fox_quat
+    from experiments.runner import quiet_load_vehicle
+
+    vehicle = quiet_load_vehicle("sim_nominal")
+    model = DSAMModel(vehicle)
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        qb = rng.normal(size=4)
+        q = np.r_[rng.normal(size=3), qb / np.linalg.norm(qb), rng.uniform(-1, 1, size=2)]
+        np.testing.assert_allclose(ee_position(q, vehicle), model.ee_pose(q)[0], atol=1e-12)
+        a, b = q[7], q[8]
+        Ry = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+        Rx = np.array([[1, 0, 0], [0, np.cos(b), -np.sin(b)], [0, np.sin(b), np.cos(b)]])
+        np.testing.assert_allclose(quat_to_rot_np(arm_quat(q[7:9])), Ry @ Rx, atol=1e-12)
+    wire = fox_quat([0.1, 0.2, 0.3, 0.4], messages).encode()  # protobuf: x=1, y=2, z=3, w=4 (doubles)
+    fields = {wire[i] >> 3: struct.unpack_from("<d", wire, i + 1)[0] for i in range(0, len(wire), 9)}
+    assert fields == {1: 0.2, 2: 0.3, 3: 0.4, 4: 0.1}
+
