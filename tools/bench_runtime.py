@@ -4,7 +4,7 @@
     .venv/bin/python tools/bench_runtime.py [--campaign sitl_eight_short] [--out /tmp/bench_runtime]
                                             [--rt-priority 50] [--pin [--compare-unpinned]]
                                             [--cpu-latency-us 0|none [--compare-no-latency-request]]
-                                            [--repeats N]
+                                            [--live [--compare-no-live]] [--repeats N]
 
 This machine's speed varies between runs (README, Numbers): compare settings with --repeats and
 --compare-unpinned / --compare-no-latency-request, which fly them alternately, back to back,
@@ -18,6 +18,11 @@ SITL taking one core), all endpoints on free ports, and prints the companion's t
 as the companion measured it (its ``fly`` summary line) with the flight's EE error. A frame the
 companion could not answer before the next one arrived is skipped (it still feeds the EKF) and
 counted as a miss.
+
+``--live``: the companion serves its live view (``fly --live``, docs/live-view.md) and a viewer
+of this tool (a Foxglove WebSocket client, ``websockets``) subscribes to every channel for the
+whole flight, as the Foxglove app would; ``--compare-no-live`` alternates flights with and
+without it, back to back, and prints the messages the viewer received per channel.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ import json
 import os
 import statistics
 import tempfile
+import threading
 from pathlib import Path
 
 
@@ -63,6 +69,16 @@ def _parse_args(argv=None) -> argparse.Namespace:
         help="flights in a row (alternating with --pin --compare-unpinned); the figures of each and their median",
     )
     ap.add_argument(
+        "--live",
+        action="store_true",
+        help="the companion serves its live view and a viewer of this tool subscribes to every channel",
+    )
+    ap.add_argument(
+        "--compare-no-live",
+        action="store_true",
+        help="alternate flights with the live view (and its viewer) and without it, back to back",
+    )
+    ap.add_argument(
         "--compare-unpinned",
         action="store_true",
         help="with --pin: alternate pinned and unpinned flights, back to back",
@@ -76,48 +92,60 @@ def main() -> int:
     from experiments.loopback import run_loopback
 
     base = Path(args.out or tempfile.mkdtemp(prefix="bench_runtime_"))
-    # (pinned, latency request) of each variant, flown alternately
-    variants = [(args.pin, latency_us)]
+    # (pinned, latency request, live view) of each variant, flown alternately
+    live = args.live or args.compare_no_live
+    variants = [(args.pin, latency_us, live)]
     if args.pin and args.compare_unpinned:
-        variants.append((False, latency_us))
+        variants.append((False, latency_us, live))
     if args.compare_no_latency_request and latency_us is not None:
-        variants.append((args.pin, None))
+        variants.append((args.pin, None, live))
+    if args.compare_no_live:
+        variants.append((args.pin, latency_us, False))
     prio = f"SCHED_FIFO {args.rt_priority}" if args.rt_priority > 0 else "SCHED_OTHER"
     runs: dict[tuple, list[dict]] = {v: [] for v in variants}
     code = 0
     for r in range(max(1, args.repeats)):
-        for pin, lat in variants:
+        for pin, lat, lv in variants:
             name = f"run{r}" + ("_pinned" if pin else "") + ("_nolatency" if lat is None else "")
+            name += "_live" if lv else ""
             out = base / name if args.repeats > 1 or len(variants) > 1 else base
             stat0 = _cpu_stat()
-            code |= run_loopback(
-                out_dir=str(out),
-                campaign=args.campaign,
-                clock="realtime",
-                isolated=True,
-                rt_priority=args.rt_priority,
-                pin=pin,
-                cpu_latency_us=lat,
-            )
+            viewer = _Viewer(_free_port()) if lv else None
+            try:
+                code |= run_loopback(
+                    out_dir=str(out),
+                    campaign=args.campaign,
+                    clock="realtime",
+                    isolated=True,
+                    rt_priority=args.rt_priority,
+                    pin=pin,
+                    cpu_latency_us=lat,
+                    live=None if viewer is None else ("127.0.0.1", viewer.port),
+                )
+            finally:
+                if viewer is not None:
+                    viewer.stop()
             m = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").exists() else {}
             m.update(_machine(stat0, _cpu_stat(), out))
-            runs[(pin, lat)].append(m)
+            runs[(pin, lat, lv)].append(m)
             print(
-                f"\nbench_runtime (real time, {prio}, {_label(pin, lat)}, load average {os.getloadavg()[0]:.2f}):"
+                f"\nbench_runtime (real time, {prio}, {_label(pin, lat, lv)}, load average {os.getloadavg()[0]:.2f}):"
             )
+            if viewer is not None:
+                print(f"  live view: the viewer received {viewer.summary()}")
             for k in KEYS:
                 if k in m:
                     print(f"  {k:30s} {m[k]}")
             _breakdown(out)
     if args.repeats > 1 or len(variants) > 1:
         print("\nmedian over the runs (each run's figures above):")
-        for (pin, lat), ms in runs.items():
+        for (pin, lat, lv), ms in runs.items():
             cells = []
             for k in KEYS[1:]:
                 vals = [m[k] for m in ms if isinstance(m.get(k), (int, float))]
                 if vals:
                     cells.append(f"{k.replace('tick_', '')} {statistics.median(vals):.4g}")
-            print(f"  {_label(pin, lat)} n={len(ms)}: " + ", ".join(cells))
+            print(f"  {_label(pin, lat, lv)} n={len(ms)}: " + ", ".join(cells))
     return code
 
 
@@ -127,9 +155,84 @@ def _latency_arg(text: str) -> int | None:
     return None if text.lower() == "none" else microseconds_arg(text)
 
 
-def _label(pin: bool, latency_us: int | None) -> str:
+def _label(pin: bool, latency_us: int | None, live: bool = False) -> str:
     where = "pinned" if pin else "unpinned"
-    return where + (", no CPU latency request" if latency_us is None else f", CPU wake-up <= {latency_us} us")
+    where += ", no CPU latency request" if latency_us is None else f", CPU wake-up <= {latency_us} us"
+    return where + (", live view watched" if live else ", no live view")
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class _Viewer:
+    """A Foxglove WebSocket client in a thread of its own: connects to the companion's live view
+    on ``port`` as soon as it listens (retrying), subscribes to every advertised channel and
+    counts the messages per topic until ``stop()``."""
+
+    def __init__(self, port: int):
+        self.port = port
+        self.counts: dict[str, int] = {}
+        self.error: str | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._main, name="bench-viewer", daemon=True)
+        self._thread.start()
+
+    def _main(self) -> None:
+        import asyncio
+
+        try:
+            asyncio.run(self._session())
+        except Exception as exc:  # noqa: BLE001 - reported in the summary, never ends the benchmark
+            self.error = f"{type(exc).__name__}: {exc}"
+
+    async def _session(self) -> None:
+        import asyncio
+        import struct
+
+        import websockets
+
+        url = f"ws://127.0.0.1:{self.port}"
+        while not self._stop.is_set():
+            try:
+                ws = await websockets.connect(url, subprotocols=["foxglove.websocket.v1", "foxglove.sdk.v1"])
+                break
+            except (OSError, websockets.exceptions.WebSocketException):
+                await asyncio.sleep(0.2)
+        else:
+            return
+        async with ws:
+            topics: dict[int, str] = {}
+            while not self._stop.is_set():
+                try:
+                    frame = await asyncio.wait_for(ws.recv(), 0.5)
+                except TimeoutError:
+                    continue
+                except websockets.exceptions.ConnectionClosed:
+                    return
+                if isinstance(frame, str):
+                    msg = json.loads(frame)
+                    if msg.get("op") == "advertise":
+                        new = {c["id"]: c["topic"] for c in msg["channels"]}
+                        topics.update(new)
+                        subs = [{"id": cid, "channelId": cid} for cid in new]
+                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                    continue
+                (sid,) = struct.unpack_from("<I", frame, 1)
+                topic = topics.get(sid, str(sid))
+                self.counts[topic] = self.counts.get(topic, 0) + 1
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+
+    def summary(self) -> str:
+        text = ", ".join(f"{t} {n}" for t, n in sorted(self.counts.items())) or "nothing"
+        return text + (f" ({self.error})" if self.error else "")
 
 
 KEYS = (

@@ -213,11 +213,14 @@ class LiveView:
         if surfaces is None:
             surfaces = [] if reference is None else surfaces_from_reference(reference)
         self._surfaces = surfaces
+        self._rigid = self._rigid_entities()
+        self._static = self._static_update()
         self._ctx = foxglove.Context()
         self._server = foxglove.start_server(name=name, host=host, port=port, context=self._ctx)
         self.port = self._server.port
         self._channels = self._open_channels()
-        self._slot: LiveSnapshot | None = None  # the newest snapshot (one store: newest wins)
+        # the newest snapshot, or a tick's (t, out, rotor speeds, latency, causes): one store, newest wins
+        self._slot: LiveSnapshot | tuple | None = None
         self.published: dict[str, int] = {topic: 0 for topic in self._channels}
         self.errors = 0
         self._stop = threading.Event()
@@ -260,8 +263,17 @@ class LiveView:
         self._slot = snapshot
 
     def offer_tick(self, t_s: float, out, rotor_speed_rad_s, latency_s: float, causes=()) -> None:
-        """The companion's tick output ``out`` (a :class:`~.frames.TickOutput`) as a snapshot."""
-        self._slot = LiveSnapshot(
+        """The companion's tick output ``out`` (a :class:`~.frames.TickOutput`, a new one every
+        tick) with the frame's measured rotor speeds: stored as it is (one tuple), the publisher
+        makes the snapshot of it."""
+        self._slot = (t_s, out, rotor_speed_rad_s, latency_s, causes)
+
+    @staticmethod
+    def _snapshot(slot) -> LiveSnapshot:
+        if isinstance(slot, LiveSnapshot):
+            return slot
+        t_s, out, rotor_speed_rad_s, latency_s, causes = slot
+        return LiveSnapshot(
             t_s,
             out.state.value,
             out.q_est,
@@ -288,7 +300,8 @@ class LiveView:
         due = [t0] * len(groups)
         while not self._stop.is_set():
             now = time.monotonic()
-            snap = self._slot
+            slot = self._slot
+            snap = None if slot is None else self._snapshot(slot)
             for i, (period, publish) in enumerate(groups):
                 if now < due[i]:
                     continue
@@ -384,9 +397,12 @@ class LiveView:
             ),
         ]
         self._log("/tf", m.FrameTransforms(transforms=tfs))
-        self._log("/dsam/scene", m.SceneUpdate(entities=self._vehicle_entities(snap)))
+        ents = [*self._rigid, self._force_entity(snap)]
+        self._log("/dsam/scene", m.SceneUpdate(entities=ents))
 
-    def _vehicle_entities(self, snap: LiveSnapshot) -> list:
+    def _rigid_entities(self) -> list:
+        """The vehicle, the arm and the EE, each in its own frame (moved by ``/tf`` alone: built
+        once)."""
         m = self._msg
         ident = m.Quaternion(w=1.0)
         grey, orange, blue = (
@@ -425,6 +441,11 @@ class LiveView:
             m.SceneEntity(frame_id="arm", id="arm", frame_locked=True, lines=[arm_line]),
             m.SceneEntity(frame_id="ee", id="ee", frame_locked=True, spheres=[ee]),
         ]
+        return ents
+
+    def _force_entity(self, snap: LiveSnapshot):
+        """The contact force arrow at the EE, along the force, ``FORCE_ARROW_M_PER_N`` long per N."""
+        m = self._msg
         f = np.asarray(snap.f_world_n, dtype=float)
         f_norm = float(np.linalg.norm(f))
         arrows = []
@@ -442,10 +463,13 @@ class LiveView:
                     color=m.Color(r=1.0, g=0.1, b=0.1, a=1.0),
                 )
             )
-        ents.append(m.SceneEntity(frame_id="world", id="contact_force", arrows=arrows))
-        return ents
+        return m.SceneEntity(frame_id="world", id="contact_force", arrows=arrows)
 
     def _publish_static(self, _snap: LiveSnapshot) -> None:
+        self._log("/dsam/scene_static", self._static)
+
+    def _static_update(self):
+        """The EE reference path and the surfaces (built once)."""
         m = self._msg
         ents = []
         if len(self._path):
@@ -482,7 +506,7 @@ class LiveView:
                     ],
                 )
             )
-        self._log("/dsam/scene_static", m.SceneUpdate(entities=ents))
+        return m.SceneUpdate(entities=ents)
 
     # -- end ----------------------------------------------------------------------------------
     def close(self) -> None:

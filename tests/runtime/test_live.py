@@ -129,8 +129,10 @@ def _check_content(got: dict, speed_bounds: tuple[float, float]) -> None:
     lo, hi = speed_bounds
     for _, m in got["/dsam/rotors"]:
         assert (m["speed_min_rad_s"], m["speed_max_rad_s"]) == (lo, hi)
-        for w in (m["cmd_rad_s"] or []) + (m["measured_rad_s"] or []):
+        for w in m["cmd_rad_s"] or []:  # null: no command (on the ground, not armed)
             assert w is not None and lo - 1.0 <= w <= hi + 1.0, m
+        for w in m["measured_rad_s"] or []:  # stopped on the ground
+            assert w is not None and 0.0 <= w <= hi + 1.0, m
     for _, m in got["/dsam/state"]:
         assert m["state"] in STATE_NAMES and isinstance(m["failsafe_causes"], list)
     for _, m in got["/dsam/joints"]:
@@ -214,6 +216,50 @@ def test_dsam_sim_run_live_serves_every_channel_at_its_rate(tmp_path):
     assert all(math.isnan(m["tick_latency_ms"] or math.nan) for _, m in got["/dsam/latency"])
 
 
+@pytest.mark.xdist_group("realtime")
+def test_companion_live_against_the_sitl_serves_every_channel_at_its_rate(tmp_path):
+    """``dsam-sim loopback --clock realtime --live``: the companion process (``fly --live``)
+    against the SITL, seen by a Foxglove WebSocket client during the flight: every channel at
+    its rate, payloads that decode, the companion's states, rotor commands within bounds, a
+    finite EE error (small in flight), real tick latencies; and the flight still completes."""
+    from dsam_companion.config.campaign import load_campaign
+    from experiments.runner import quiet_load_vehicle
+
+    port = _free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "experiments.cli", "loopback", "--out", str(tmp_path / "lb"),
+         "--campaign", "sitl_eight_short", "--clock", "realtime", "--free-ports", "--live", "--live-port", str(port)],
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        _wait_line(proc, rf"live view on ws://127\.0\.0\.1:{port}", 180)
+        listen_s = 8.0
+        info, channels, got = _listen(port, listen_s, connect_timeout_s=20, warmup_s=3.0)
+        code = proc.wait(120)
+    finally:
+        _stop(proc)
+    assert code == 0  # the flight was flown to the disarm with the view on
+    assert info["name"] == "dsam-companion"
+    assert {c["topic"] for c in channels} == EXPECTED_TOPICS
+    _check_rates(channels, got, listen_s)
+    r = quiet_load_vehicle(load_campaign("sitl_eight_short").vehicle).rotors
+    _check_content(got, (r.speed_min_rad_s, r.speed_max_rad_s))
+    states = [m["state"] for _, m in got["/dsam/state"]]
+    assert set(states) <= {s.value for s in State}
+    err = _ee_errors(got)
+    state_at = {m["t_s"]: m["state"] for _, m in got["/dsam/state"]}  # the same snapshots
+    in_air = [
+        state_at.get(m["t_s"]) in (State.HOVER.value, State.TRAJECTORY.value)
+        for _, m in got["/dsam/ee_error"]
+    ]
+    flying = np.array(in_air)
+    assert np.all(np.isfinite(err)) and flying.any(), set(states)
+    assert err[flying].max() < 0.1, err[flying].max()
+    lat = [m["tick_latency_ms"] for _, m in got["/dsam/latency"]]
+    assert all(v is not None and 0.0 < v < 1000.0 for v in lat)
+    assert {m["deadline_ms"] for _, m in got["/dsam/latency"]} == {2.0}
+
+
 def _fly_without_foxglove(args: list[str], module: str) -> subprocess.CompletedProcess:
     """Run a CLI's main with foxglove made unimportable (as on a Pi without the live extra)."""
     code = (
@@ -221,9 +267,7 @@ def _fly_without_foxglove(args: list[str], module: str) -> subprocess.CompletedP
         f"from {module} import main\n"
         f"raise SystemExit(main({args!r}))\n"
     )
-    return subprocess.run(
-        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120
-    )
+    return subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
 
 
 def test_live_without_foxglove_sdk_is_one_line_and_nothing_starts(tmp_path):
@@ -237,7 +281,9 @@ def test_live_without_foxglove_sdk_is_one_line_and_nothing_starts(tmp_path):
         r = _fly_without_foxglove([*args, str(out), "--live"], module)
         lines = r.stderr.strip().splitlines()
         assert r.returncode == 2, r.stderr
-        assert len(lines) == 1 and lines[0].startswith(f"{prog}: --live needs the foxglove-sdk package"), lines
+        assert len(lines) == 1 and lines[0].startswith(f"{prog}: --live needs the foxglove-sdk package"), (
+            lines
+        )
         assert "dsam_companion[live]" in lines[0] and "Traceback" not in r.stderr
         assert not out.exists()  # nothing created by the refused start
 
@@ -289,4 +335,3 @@ def test_ee_position_and_quaternions_match_the_model():
     wire = fox_quat([0.1, 0.2, 0.3, 0.4], messages).encode()  # protobuf: x=1, y=2, z=3, w=4 (doubles)
     fields = {wire[i] >> 3: struct.unpack_from("<d", wire, i + 1)[0] for i in range(0, len(wire), 9)}
     assert fields == {1: 0.2, 2: 0.3, 3: 0.4, 4: 0.1}
-
