@@ -218,24 +218,26 @@ def test_dsam_sim_run_live_serves_every_channel_at_its_rate(tmp_path):
 
 @pytest.mark.xdist_group("realtime")
 def test_companion_live_against_the_sitl_serves_every_channel_at_its_rate(tmp_path):
-    """``dsam-sim loopback --clock realtime --live``: the companion process (``fly --live``)
-    against the SITL, seen by a Foxglove WebSocket client during the flight: every channel at
-    its rate, payloads that decode, the companion's states, rotor commands within bounds, a
-    finite EE error (small in flight), real tick latencies; and the flight still completes."""
+    """``dsam-sim loopback --live``: the companion process (``fly --live``) against the SITL
+    (lockstep: the flight itself does not depend on this machine's load; the view's rates are
+    wall-clock rates either way), seen by a Foxglove WebSocket client during the flight: every
+    channel at its rate, payloads that decode, the companion's states, rotor commands within
+    bounds, a finite EE error (small in flight), measured tick latencies; and the flight still
+    completes. (Its latency with and without the view: ``tools/bench_runtime.py --compare-no-live``.)"""
     from dsam_companion.config.campaign import load_campaign
     from experiments.runner import quiet_load_vehicle
 
     port = _free_port()
     proc = subprocess.Popen(
         [sys.executable, "-m", "experiments.cli", "loopback", "--out", str(tmp_path / "lb"),
-         "--campaign", "sitl_eight_short", "--clock", "realtime", "--free-ports", "--live", "--live-port", str(port)],
+         "--campaign", "sitl_eight_short", "--free-ports", "--live", "--live-port", str(port)],
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
         _wait_line(proc, rf"live view on ws://127\.0\.0\.1:{port}", 180)
         listen_s = 8.0
         info, channels, got = _listen(port, listen_s, connect_timeout_s=20, warmup_s=3.0)
-        code = proc.wait(120)
+        code = proc.wait(300)
     finally:
         _stop(proc)
     assert code == 0  # the flight was flown to the disarm with the view on
@@ -335,3 +337,36 @@ def test_ee_position_and_quaternions_match_the_model():
     wire = fox_quat([0.1, 0.2, 0.3, 0.4], messages).encode()  # protobuf: x=1, y=2, z=3, w=4 (doubles)
     fields = {wire[i] >> 3: struct.unpack_from("<d", wire, i + 1)[0] for i in range(0, len(wire), 9)}
     assert fields == {1: 0.2, 2: 0.3, 3: 0.4, 4: 0.1}
+
+
+def _layout_leaves(node) -> list[str]:
+    if isinstance(node, str):
+        return [node]
+    return _layout_leaves(node["first"]) + _layout_leaves(node["second"])
+
+
+def test_the_layout_file_shows_only_what_the_view_advertises():
+    """docs/foxglove/dsam_layout.json (the Foxglove app's Import layout): every panel of its
+    mosaic is configured, every plotted message path names a channel of the view and a field
+    of that channel's schema, the 3-D panel shows the scene channels and follows a frame the
+    view sends."""
+    from dsam_companion.runtime.live import PLOT_SCHEMAS
+
+    layout = json.loads((ROOT / "docs" / "foxglove" / "dsam_layout.json").read_text())
+    cfg = layout["configById"]
+    assert sorted(_layout_leaves(layout["layout"])) == sorted(cfg)
+    three_d = cfg["3D!dsam"]
+    assert set(three_d["topics"]) == {"/dsam/scene", "/dsam/scene_static"} <= EXPECTED_TOPICS
+    assert three_d["followTf"] in {"world", "base", "arm", "ee"}
+    plotted = [p["value"] for c in cfg.values() for p in c.get("paths", [])]
+    raw = [c["topicPath"] for c in cfg.values() if "topicPath" in c]
+    assert len(plotted) >= 20 and raw
+    for path in plotted + raw:
+        topic, _, field = path.partition(".")
+        assert topic in PLOT_SCHEMAS, path
+        node = PLOT_SCHEMAS[topic]
+        for part in re.sub(r"\[\d+\]", "", field).split("."):
+            assert part in node["properties"], path
+            node = node["properties"][part]
+        if path in plotted:  # a plot shows numbers: an array's element, never the array
+            assert ("[" in field) == ("array" in node["type"]), path
