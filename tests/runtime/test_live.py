@@ -12,7 +12,9 @@ import asyncio
 import base64
 import json
 import math
+import os
 import re
+import signal
 import socket
 import struct
 import subprocess
@@ -178,13 +180,20 @@ def _wait_line(proc: subprocess.Popen, pattern: str, timeout_s: float) -> re.Mat
 
 
 def _stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.terminate()
+    """End the process and what it started (its own session: the SITL, the companion)."""
+    for sig, wait_s in ((signal.SIGINT, 20), (signal.SIGKILL, 10)):
         try:
-            proc.wait(10)
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            return
+        try:
+            proc.wait(wait_s)
+            os.killpg(proc.pid, signal.SIGKILL)  # anything of its session still there
         except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+            continue
+        except ProcessLookupError:
+            pass
+        return
 
 
 @pytest.mark.xdist_group("realtime")
@@ -197,7 +206,7 @@ def test_dsam_sim_run_live_serves_every_channel_at_its_rate(tmp_path):
     proc = subprocess.Popen(
         [sys.executable, "-m", "experiments.cli", "run", "hover_disturbed", "--out", str(tmp_path / "run"),
          "--quiet", "--live", "--live-port", "0"],
-        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True,
     )  # fmt: skip
     try:
         port = int(_wait_line(proc, r"live view on ws://127\.0\.0\.1:(\d+)", 120).group(1))
@@ -231,7 +240,7 @@ def test_companion_live_against_the_sitl_serves_every_channel_at_its_rate(tmp_pa
     proc = subprocess.Popen(
         [sys.executable, "-m", "experiments.cli", "loopback", "--out", str(tmp_path / "lb"),
          "--campaign", "sitl_eight_short", "--free-ports", "--live", "--live-port", str(port)],
-        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True,
     )  # fmt: skip
     try:
         _wait_line(proc, rf"live view on ws://127\.0\.0\.1:{port}", 180)
