@@ -68,9 +68,11 @@ def _decoder(channel: dict):
     return cls.FromString
 
 
-async def _session(port: int, listen_s: float, connect_timeout_s: float, warmup_s: float):
+async def _session(port: int, listen_s: float, connect_timeout_s: float, warmup_s: float, until_state, max_s):
     """Connect (retrying until the server is up), subscribe to every advertised channel, and
-    collect (receive time, decoded payload) per topic for ``listen_s`` after ``warmup_s``."""
+    collect (receive time, decoded payload) per topic from ``warmup_s`` after the subscription
+    for ``listen_s`` (the rate window), and on (at most ``max_s`` in all, or until the server
+    closes) until a ``/dsam/state`` message shows ``until_state`` (None: no more)."""
     deadline = time.monotonic() + connect_timeout_s
     while True:
         try:
@@ -97,29 +99,40 @@ async def _session(port: int, listen_s: float, connect_timeout_s: float, warmup_
         decoders = {sid: _decoder(c) for sid, c in by_sub.items()}
         got: dict[str, list] = {c["topic"]: [] for c in channels.values()}
         t_start = time.monotonic() + warmup_s
-        t_end = t_start + listen_s
-        while time.monotonic() < t_end:
-            frame = await asyncio.wait_for(ws.recv(), 5)
+        t_end, t_max = t_start + listen_s, t_start + max(listen_s, max_s)
+        seen = until_state is None
+        while (now := time.monotonic()) < t_end or (not seen and now < t_max):
+            try:
+                frame = await asyncio.wait_for(ws.recv(), 5)
+            except websockets.exceptions.ConnectionClosed:
+                assert now > t_end, "the server closed within the rate window"
+                break
             if isinstance(frame, str):
                 continue
             assert frame[0] == 0x01, frame[:1]  # message data
             sid, _t_ns = struct.unpack_from("<IQ", frame, 1)
             now = time.monotonic()
             if now >= t_start:
-                got[by_sub[sid]["topic"]].append((now, decoders[sid](frame[13:])))
+                topic = by_sub[sid]["topic"]
+                got[topic].append((now, msg := decoders[sid](frame[13:])))
+                seen = seen or (topic == "/dsam/state" and msg["state"] == until_state)
         return info, list(channels.values()), got
 
 
-def _listen(port: int, listen_s: float, connect_timeout_s: float, warmup_s: float = 2.0):
-    return asyncio.run(_session(port, listen_s, connect_timeout_s, warmup_s))
+def _listen(
+    port: int, listen_s: float, connect_timeout_s: float, warmup_s: float = 2.0, until_state=None, max_s=0.0
+):
+    return asyncio.run(_session(port, listen_s, connect_timeout_s, warmup_s, until_state, max_s))
 
 
 def _check_rates(channels: list[dict], got: dict, listen_s: float) -> dict[str, float]:
-    """Every advertised channel came at its advertised rate (within RATE_TOLERANCE)."""
+    """Every advertised channel came at its advertised rate (within RATE_TOLERANCE) in the
+    rate window (the first ``listen_s`` collected)."""
     rates = {}
+    t0 = min(t for msgs in got.values() for t, _ in msgs[:1])
     for c in channels:
         stated = float(c["metadata"]["rate_hz"])
-        times = [t for t, _ in got[c["topic"]]]
+        times = [t for t, _ in got[c["topic"]] if t < t0 + listen_s]
         assert len(times) >= 2, (c["topic"], len(times))
         measured = len(times) / listen_s if stated >= 5 else (len(times) - 1) / (times[-1] - times[0])
         rates[c["topic"]] = measured
@@ -245,7 +258,9 @@ def test_companion_live_against_the_sitl_serves_every_channel_at_its_rate(tmp_pa
     try:
         _wait_line(proc, rf"live view on ws://127\.0\.0\.1:{port}", 180)
         listen_s = 8.0
-        info, channels, got = _listen(port, listen_s, connect_timeout_s=20, warmup_s=3.0)
+        info, channels, got = _listen(
+            port, listen_s, connect_timeout_s=20, warmup_s=3.0, until_state=State.TRAJECTORY.value, max_s=240
+        )
         code = proc.wait(300)
     finally:
         _stop(proc)
