@@ -31,6 +31,8 @@ import argparse
 import json
 import os
 import statistics
+import subprocess
+import sys
 import tempfile
 import threading
 from pathlib import Path
@@ -122,6 +124,9 @@ def main() -> int:
                     cpu_latency_us=lat,
                     live=None if viewer is None else ("127.0.0.1", viewer.port),
                 )
+            except subprocess.TimeoutExpired as exc:  # a flight that would not end: the next one flies
+                print(f"bench_runtime: {name}: {exc}", file=sys.stderr)
+                code |= 1
             finally:
                 if viewer is not None:
                     viewer.stop()
