@@ -2,12 +2,13 @@
 optional ``live`` extra) for the Foxglove app: a 3-D scene, frame transforms and plot channels.
 
     view = LiveView(vehicle, port=8765, reference=table)   # starts the server and publisher
-    view.offer(LiveSnapshot(...))     # the control thread, every tick: one store, newest wins
+    view.offer(LiveSnapshot(...))     # an in-process flight, every tick: one store, newest wins
+    view.offer_tick(t, out, rotor_speed_rad_s, latency_s, causes)   # the companion's tick
     view.close()
 
 Why it cannot cost the control loop its deadline: the control thread only stores a reference to
-a small :class:`LiveSnapshot` of numbers the tick already computed (one attribute store, no lock,
-no copy, nothing sent); a publisher thread of its own, at a lower OS priority (nice +10) and off
+numbers the tick already computed (a :class:`LiveSnapshot`, or one tuple of the companion's tick
+output: one attribute store, no lock, no copy, nothing sent); a publisher thread of its own, at a lower OS priority (nice +10) and off
 the control thread's CPU when it is pinned, wakes at fixed rates, takes the newest snapshot and
 converts and sends it (the WebSocket server itself runs in the SDK's native threads). A slow
 viewer loses messages in the server's per-client queue, never a tick.
@@ -50,14 +51,6 @@ SCENE_RATE_HZ = 30.0
 PLOT_RATE_HZ = 50.0
 STATIC_RATE_HZ = 1.0
 PUBLISHER_NICE = 10  # the publisher thread's nice value (the control thread keeps its own)
-PLOT_TOPICS = (
-    "/dsam/ee_error",
-    "/dsam/force",
-    "/dsam/rotors",
-    "/dsam/joints",
-    "/dsam/state",
-    "/dsam/latency",
-)
 FORCE_ARROW_M_PER_N = 0.05  # the contact force arrow's length per newton
 SURFACE_HALF_EXTENT_M = 0.5  # a surface known only from the reference: drawn this big
 MISSING_HINT = "pip install 'dsam_companion[live]'"
