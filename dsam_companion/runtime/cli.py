@@ -245,6 +245,7 @@ def start_live_view(args, comp, name: str):
         reference=core.mission.table,
         deadline_s=comp.campaign.failsafe.deadline_s,
         cpus=other_cpus({args.cpu}) if args.cpu is not None else None,
+        rt_priority=args.rt_priority,
         name=name,
     )
     print(f"{name}: live view on ws://{args.live_host}:{view.port}", file=sys.stderr, flush=True)

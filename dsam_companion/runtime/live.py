@@ -7,10 +7,11 @@ optional ``live`` extra) for the Foxglove app: a 3-D scene, frame transforms and
     view.close()
 
 Why it cannot cost the control loop its deadline: the control thread only stores a reference to
-numbers the tick already computed (a :class:`LiveSnapshot`, or one tuple of the companion's tick
-output: one attribute store, no lock, no copy, nothing sent); a publisher thread of its own, at a lower OS priority (nice +10) and off
-the control thread's CPU when it is pinned, wakes at fixed rates, takes the newest snapshot and
-converts and sends it (the WebSocket server itself runs in the SDK's native threads). A slow
+numbers the tick already computed (a :class:`LiveSnapshot`, or one tuple of the companion's
+tick output: one attribute store, no lock, no copy, nothing sent); a publisher thread of its
+own (off the control thread's CPU when that is pinned; SCHED_FIFO 1 under a real-time loop,
+see :meth:`LiveView._schedule`) wakes at fixed rates, takes the newest snapshot and converts
+and sends it (the WebSocket server itself runs in the SDK's native threads). A slow
 viewer loses messages in the server's per-client queue, never a tick.
 
 Channels (every rate is in the channel's advertised metadata ``rate_hz``; a channel is sent only
@@ -37,7 +38,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import threading
 import time
 from dataclasses import dataclass
@@ -50,7 +50,7 @@ LIVE_PORT = 8765
 SCENE_RATE_HZ = 30.0
 PLOT_RATE_HZ = 50.0
 STATIC_RATE_HZ = 1.0
-PUBLISHER_NICE = 10  # the publisher thread's nice value (the control thread keeps its own)
+PUBLISHER_RT_PRIORITY = 1  # SCHED_FIFO of the publisher thread under a real-time control loop
 FORCE_ARROW_M_PER_N = 0.05  # the contact force arrow's length per newton
 SURFACE_HALF_EXTENT_M = 0.5  # a surface known only from the reference: drawn this big
 MISSING_HINT = "pip install 'dsam_companion[live]'"
@@ -181,7 +181,8 @@ class LiveView:
     """The live view's server and publisher thread (see the module doc). ``vehicle``: the
     vehicle's parameters (geometry, rotor bounds), ``reference`` a ReferenceTable (the EE reference path;
     its contact surface unless ``surfaces`` are given), ``deadline_s`` the tick deadline shown
-    beside the latency, ``cpus`` the CPUs the publisher may use (None: any)."""
+    beside the latency, ``cpus`` the CPUs the publisher may use (None: any), ``rt_priority`` the
+    control loop's SCHED_FIFO priority (0: none; see :meth:`_schedule`)."""
 
     def __init__(
         self,
@@ -193,6 +194,7 @@ class LiveView:
         surfaces: list[Surface] | None = None,
         deadline_s: float = math.nan,
         cpus: set[int] | None = None,
+        rt_priority: int = 0,
         name: str = "dsam_companion",
     ):
         import foxglove
@@ -201,7 +203,8 @@ class LiveView:
         self._fg, self._msg = foxglove, messages
         self.vehicle = vehicle
         self.deadline_s = deadline_s
-        self.cpus = cpus
+        self.cpus, self.rt_priority = cpus, rt_priority
+        self.schedule_problems: list[str] = []
         self._path = [] if reference is None else np.asarray(reference.p_e_ref_world_m, dtype=float)[::10]
         if surfaces is None:
             surfaces = [] if reference is None else surfaces_from_reference(reference)
@@ -283,7 +286,7 @@ class LiveView:
 
     # -- the publisher thread -----------------------------------------------------------------
     def _run(self) -> None:
-        self._lower_priority()
+        self._schedule()
         groups = [
             [1.0 / PLOT_RATE_HZ, self._publish_plots],
             [1.0 / SCENE_RATE_HZ, self._publish_scene],
@@ -309,17 +312,17 @@ class LiveView:
                     self.errors += 1
             self._stop.wait(max(min(due) - time.monotonic(), 0.0))
 
-    def _lower_priority(self) -> None:
-        """The publisher below the control loop: nice +10, off the pinned control CPU."""
-        try:
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), PUBLISHER_NICE)
-        except (OSError, AttributeError):
-            pass
-        if self.cpus:
-            try:
-                os.sched_setaffinity(0, self.cpus)  # this thread only (Linux)
-            except (OSError, AttributeError):
-                pass
+    def _schedule(self) -> None:
+        """The publisher shares the interpreter lock with the control loop: a publisher that
+        other work preempts while it holds the lock would stall the loop until it runs again.
+        So it is never given a lower priority than the loop's neighbours: with a real-time
+        control loop (``rt_priority`` > 0) it runs SCHED_FIFO at ``PUBLISHER_RT_PRIORITY``
+        (below the loop, above everything SCHED_OTHER, ~3 % of a core), else at the process's
+        own priority; off the control thread's CPU when that is pinned (``cpus``)."""
+        from ..sched import set_thread_policy
+
+        prio = PUBLISHER_RT_PRIORITY if self.rt_priority > 0 else 0
+        self.schedule_problems = set_thread_policy(min(prio, max(self.rt_priority - 1, 0)), self.cpus)
 
     def _log(self, topic: str, msg) -> None:
         self._channels[topic].log(msg)
