@@ -6,13 +6,15 @@ optional ``live`` extra) for the Foxglove app: a 3-D scene, frame transforms and
     view.offer_tick(t, out, rotor_speed_rad_s, latency_s, causes)   # the companion's tick
     view.close()
 
-Why it cannot cost the control loop its deadline: the control thread only stores a reference to
+How it is kept off the control loop: the control thread only stores a reference to
 numbers the tick already computed (a :class:`LiveSnapshot`, or one tuple of the companion's
 tick output: one attribute store, no lock, no copy, nothing sent); a publisher thread of its
 own (off the control thread's CPU when that is pinned; SCHED_FIFO 1 under a real-time loop,
 see :meth:`LiveView._schedule`) wakes at fixed rates, takes the newest snapshot and converts
 and sends it (the WebSocket server itself runs in the SDK's native threads). A slow
-viewer loses messages in the server's per-client queue, never a tick.
+viewer loses messages in the server's per-client queue, never a tick. What it still costs:
+the publisher shares the interpreter lock with the loop (docs/live-view.md has the measured
+tick latency with and without it).
 
 Channels (every rate is in the channel's advertised metadata ``rate_hz``; a channel is sent only
 once a snapshot exists, the newest one again if none came since):
