@@ -119,6 +119,7 @@ def run_loopback(
     cpu_latency_us: int | None = None,
     companion: Callable[[str], dict] | None = None,
     evaluate: bool = True,
+    live: tuple[str, int] | None = None,
 ) -> int:
     """Fly the campaign in loopback (see the module doc). ``isolated``: every endpoint on a free
     port (parameter overlays in ``out_dir/params``) instead of the parameter files' ports.
@@ -131,6 +132,7 @@ def run_loopback(
     ``companion(campaign_file)``: how to start the companion instead (``subprocess.Popen``
     keyword arguments with ``args``; e.g. an installed service's ``ExecStart``), ``evaluate``:
     write the record, metrics and plots (needs the companion's logs in ``out_dir/companion``).
+    ``live``: (host, port) of the companion's live view (``fly --live``).
     Returns 0 when the flight was flown to the disarm."""
     load_campaign(campaign)  # a bad name or file is refused before anything is created
     out = Path(out_dir)
@@ -139,24 +141,13 @@ def run_loopback(
     if isolated:
         campaign, sitl_link, mocap_params, client = isolated_params(out, campaign)
     camp = load_campaign(campaign)
-    x, y, z, yaw = _start_pose(camp)
     cpus = sorted(os.sched_getaffinity(0))
     pinned = pin and len(cpus) >= 2
-    sitl_cmd = [
-        sys.executable, "-m", "sitl.cli", "--clock", clock, "--sitl", sitl_params, "--vehicle", camp.vehicle,
-        f"--start={x},{y},{z},{yaw}", "--log-dir", str(out / "sitl"), "--quiet",
-        "--link", sitl_link, "--mocap", mocap_params or camp.mocap, "--rt-priority", str(rt_priority),
-    ] + (["--cpus", ",".join(str(c) for c in cpus[:-1])] if pinned else [])  # fmt: skip
-    if companion is None:
-        comp_cmd = [
-            sys.executable, "-m", "dsam_companion.runtime.cli", "fly", "--campaign", campaign,
-            "--log-dir", str(out / "companion"), "--idle-exit", "20", "--rt-priority", str(rt_priority),
-        ] + (["--cpu", str(cpus[-1])] if pinned else []) + (["--lockstep"] if clock == "lockstep" else []) + (
-            [] if cpu_latency_us is None else ["--cpu-latency-us", str(cpu_latency_us)]
-        )  # fmt: skip
-        comp_kw = {"args": comp_cmd}
-    else:
-        comp_kw = companion(campaign)
+    sitl_cmd, comp_cmd = _commands(
+        camp, campaign, out, clock, sitl_params, sitl_link, mocap_params, rt_priority,
+        cpus if pinned else None, cpu_latency_us, live,
+    )  # fmt: skip
+    comp_kw = {"args": comp_cmd} if companion is None else companion(campaign)
     print(f"loopback: SITL ({clock}) and companion ({camp.scheme}) on 127.0.0.1; logs in {out}", flush=True)
     lockstep = clock == "lockstep"  # the SITL's operator barrier on its stdin and stdout
     barrier = {"stdin": subprocess.PIPE, "stdout": subprocess.PIPE} if lockstep else {}
@@ -187,6 +178,36 @@ def run_loopback(
         return code or 1
     print(json.dumps(metrics, indent=2))
     return code
+
+
+def _commands(
+    camp,
+    campaign,
+    out,
+    clock,
+    sitl_params,
+    sitl_link,
+    mocap_params,
+    rt_priority,
+    pinned_cpus,
+    cpu_latency_us,
+    live,
+) -> tuple[list[str], list[str]]:
+    """The SITL's and the companion's command lines (``pinned_cpus``: the companion's control
+    thread on the last, the SITL on the others)."""
+    x, y, z, yaw = _start_pose(camp)
+    sitl_cmd = [
+        sys.executable, "-m", "sitl.cli", "--clock", clock, "--sitl", sitl_params, "--vehicle", camp.vehicle,
+        f"--start={x},{y},{z},{yaw}", "--log-dir", str(out / "sitl"), "--quiet",
+        "--link", sitl_link, "--mocap", mocap_params or camp.mocap, "--rt-priority", str(rt_priority),
+    ] + (["--cpus", ",".join(str(c) for c in pinned_cpus[:-1])] if pinned_cpus else [])  # fmt: skip
+    comp_cmd = [
+        sys.executable, "-m", "dsam_companion.runtime.cli", "fly", "--campaign", campaign,
+        "--log-dir", str(out / "companion"), "--idle-exit", "20", "--rt-priority", str(rt_priority),
+    ] + (["--cpu", str(pinned_cpus[-1])] if pinned_cpus else []) + (["--lockstep"] if clock == "lockstep" else []) + (
+        [] if cpu_latency_us is None else ["--cpu-latency-us", str(cpu_latency_us)]
+    ) + ([] if live is None else ["--live", "--live-host", live[0], "--live-port", str(live[1])])  # fmt: skip
+    return sitl_cmd, comp_cmd
 
 
 def fly_mission(
