@@ -1,8 +1,8 @@
 """``dsam-sim``: run the thesis's simulation experiments.
 
     dsam-sim list
-    dsam-sim run EXPERIMENT [--controller SCHEME] --out DIR
-    dsam-sim compare EXPERIMENT --out DIR [--jobs N]
+    dsam-sim run EXPERIMENT [--controller SCHEME] [--feedback truth|estimate] --out DIR
+    dsam-sim compare EXPERIMENT [--feedback truth|estimate] --out DIR [--jobs N]
     dsam-sim loopback [--out DIR] [--clock lockstep|realtime] [--campaign NAME] ...
 
 ``run`` writes DIR/record.npz (the flight record), DIR/metrics.json and DIR/figures/*.png; an
@@ -25,7 +25,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from dsam_companion.config.core import ParameterError
-from dsam_companion.config.experiment import SCHEMES, load_experiment
+from dsam_companion.config.experiment import SCHEMES, STATE_FEEDBACK, load_experiment
 from dsam_companion.config.search import available_param_sets, params_dirs
 
 from .runner import apply_case, case_label, run_experiment, sweep_cases
@@ -70,9 +70,10 @@ def markdown_table(rows: list[tuple[str, dict]], first_col: str) -> str:
 
 
 def _run_case(args: tuple) -> dict:
-    source, case, scheme, out, progress = args  # source: the experiment file
+    source, case, scheme, out, progress, *more = args  # source: the experiment file
     exp = apply_case(load_experiment(source), case)
-    res = run_experiment(exp, scheme, out_dir=out, progress=progress)
+    feedback = more[0] if more else None  # --feedback (None: the file's state_feedback)
+    res = run_experiment(exp, scheme, out_dir=out, progress=progress, feedback=feedback)
     return res.metrics
 
 
@@ -100,10 +101,10 @@ def cmd_run(args) -> int:
     cases = sweep_cases(exp)
     scheme = args.controller or exp.default_scheme
     if len(cases) == 1 and not cases[0]:
-        res = run_experiment(exp, scheme, out_dir=out, progress=not args.quiet)
+        res = run_experiment(exp, scheme, out_dir=out, progress=not args.quiet, feedback=args.feedback)
         print(json.dumps(res.metrics, indent=2, default=str))
         return 0
-    jobs = [(exp.source, c, scheme, out / (case_label(c) or "case"), False) for c in cases]
+    jobs = [(exp.source, c, scheme, out / (case_label(c) or "case"), False, args.feedback) for c in cases]
     results = _parallel(jobs, args.jobs)
     rows = [(case_label(c), m) for c, m in zip(cases, results, strict=True)]
     (out / "sweep.md").write_text(
@@ -122,7 +123,7 @@ def cmd_compare(args) -> int:
             file=sys.stderr,
         )
         return 2
-    jobs = [(exp.source, {}, s, out / s, False) for s in SCHEMES]
+    jobs = [(exp.source, {}, s, out / s, False, args.feedback) for s in SCHEMES]
     results = _parallel(jobs, args.jobs)
     rows = list(zip(SCHEMES, results, strict=True))
     table = markdown_table(rows, "scheme")
@@ -154,6 +155,17 @@ def _warm_cache(job: tuple) -> None:
 
     exp = apply_case(load_experiment(job[0]), job[1])
     NmpcFF(quiet_load_vehicle(exp.vehicle), load_controller(exp.controller))
+
+
+def _add_feedback(p) -> None:
+    """``--feedback truth|estimate``: over the experiment file's ``[scheme] state_feedback``."""
+    p.add_argument(
+        "--feedback",
+        choices=STATE_FEEDBACK,
+        default=None,
+        help="fly on the plant's true state or on the companion core's EKF on the SITL's sensors "
+        "(default: the experiment's [scheme] state_feedback)",
+    )
 
 
 def cmd_loopback(args) -> int:
@@ -226,12 +238,14 @@ def main(argv: list[str] | None = None) -> int:
         "--jobs", type=int, default=None, help="parallel processes for sweeps (default: the CPUs)"
     )
     p_run.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_feedback(p_run)
     p_cmp = sub.add_parser("compare", help="run the three schemes and compare them")
     p_cmp.add_argument("experiment")
     p_cmp.add_argument("--out", required=True, type=output_dir_arg, help="output directory (created)")
     p_cmp.add_argument(
         "--jobs", type=int, default=None, help="parallel processes (default: the CPUs, at most 3)"
     )
+    _add_feedback(p_cmp)
     _add_loopback(sub)
     args = parser.parse_args(argv)
     try:

@@ -7,10 +7,16 @@ period's IMU samples, as ``sitl/autopilot.py`` sends it; newest rotor telemetry 
 encoder values) + every mocap pose that has arrived -> core ->
 commands held for one inner period. No command (the core's choice outside flight) stops the
 rotors, as the flight controller does when disarmed.
+
+:func:`fly_experiment` flies an experiment on the estimate: the same core, started in the air
+at the experiment's initial pose (:func:`start_in_flight`), the frame built as the SITL's
+flight controller builds it (``flight_controller.imu_output``, the sensor ranges), the record
+holding the plant's true end-effector pose (``experiments.metrics`` applies unchanged).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -18,7 +24,7 @@ import numpy as np
 
 from dsam_companion.io.mavlink import SensorSample
 from dsam_companion.runtime.core import CompanionCore, TickOutput
-from dsam_companion.runtime.statemachine import Command, State
+from dsam_companion.runtime.statemachine import Command, Severity, State
 from sitl.run import fly
 
 from .record import FlightRecord
@@ -137,3 +143,120 @@ def _append(record: FlightRecord, core: CompanionCore, t: float, st, out: TickOu
 def _ee(core: CompanionCore, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     p, R = core.model.ee_pose(q)
     return p, R[:, 0]
+
+
+def start_in_flight(core: CompanionCore, t_s: float, t_origin_s: float = 0.0) -> list:
+    """Put ``core`` into trajectory flight at ``t_s``, its trajectory's t = 0 at ``t_origin_s``:
+    an experiment starts in the air at the trajectory's initial pose (a simulation's start; a
+    vehicle always arms, takes off and hovers first). Needs an initialized estimator (the first
+    mocap pose fused), so that the failsafes see live sensors. Returns the core's events (the
+    start's among them)."""
+    if not core.ekf.initialized:
+        raise RuntimeError("start_in_flight needs an initialized estimator (fuse a mocap pose first)")
+    sm = core.sm
+    sm.report(t_s, Severity.NOTICE, f"{sm.state.value} -> trajectory: experiment start in flight")
+    sm.state = State.TRAJECTORY
+    sm.entered_s = t_s
+    events = core.watch(t_s)  # the core follows the state (its mission enters the trajectory)
+    core.mission.start_trajectory(t_origin_s)
+    return events
+
+
+@dataclass
+class ExperimentFlight:
+    record: FlightRecord
+    diverged: bool
+    t_start_s: float  # when the core took over (the first tick after the first fused pose)
+    events: list = field(default_factory=list)
+
+
+def fly_experiment(
+    core: CompanionCore, plant, duration_s: float, fc, *, dt_s: float, stop=None
+) -> ExperimentFlight:
+    """Fly an experiment on the estimate for ``duration_s``: ``core`` (built by
+    ``runtime.build.build_experiment_core``) on ``plant``'s sensors, started in flight
+    (:func:`start_in_flight`) at the first tick after its estimator took a pose; until then the
+    rotors hold their initial speeds and the servos the initial joint angles (as a flight
+    controller holds its last command). ``fc``: the SITL's ``flight_controller`` section (the
+    frame: ``imu_output`` mean or latest, each IMU sample clipped at the sensor's range).
+    ``stop(t, st, cmd_rotor) -> bool`` ends the run (diverged); so does the core leaving
+    trajectory flight (a failsafe: its events are in ``events``)."""
+    rec = FlightRecord()
+    hold = (plant.state.rotor_speed_rad_s.copy(), plant.state.q[7:9].copy())
+    frame = {
+        "gyro": np.zeros(3),
+        "f": np.array([0.0, 0.0, 9.81]),
+        "rotors": hold[0].copy(),
+        "joints": hold[1].copy(),
+    }
+    flight = ExperimentFlight(rec, False, float("nan"))
+
+    def step(_k: int, t: float):
+        _read_frame(plant.sensors(t), frame, fc, core)
+        if not math.isfinite(flight.t_start_s) and core.ekf.initialized:
+            flight.events.extend(start_in_flight(core, t))
+            flight.t_start_s = t
+        out = core.tick(SensorSample.at(t, frame["gyro"], frame["f"], frame["rotors"], frame["joints"]))
+        core.after_command()
+        flight.events.extend(out.events)
+        st = plant.state
+        started = math.isfinite(flight.t_start_s)
+        if started and out.state is not State.TRAJECTORY:
+            flight.diverged = True
+            return None
+        if out.rotor_speed_cmd_rad_s is None:
+            rotor_cmd, joint_cmd = hold
+        else:
+            rotor_cmd, joint_cmd = out.rotor_speed_cmd_rad_s, out.joint_cmd_rad
+        _append_truth_ee(rec, t, st, out, rotor_cmd, joint_cmd)
+        if stop is not None and stop(t, st, rotor_cmd):
+            flight.diverged = True
+            return None
+        return rotor_cmd, joint_cmd
+
+    n_ticks = int(round(duration_s / dt_s))
+    flown = fly(plant, step, n_ticks, dt_s)
+    flight.diverged = flight.diverged or flown < n_ticks
+    return flight
+
+
+def _read_frame(batch, frame: dict, fc, core: CompanionCore) -> None:
+    """The period's samples into ``frame`` as the SITL's flight controller sends them (IMU
+    clipped per sample at the ranges, then the mean or the newest; newest rotor telemetry and
+    joint angles) and every arrived mocap pose into the core."""
+    if batch.imu:
+        samples = batch.imu if fc.imu_output == "mean" else batch.imu[-1:]
+        gr, ar = fc.gyro_range_rad_s, fc.accel_range_mps2
+        frame["gyro"] = np.mean([np.clip(s.gyro_rad_s_body, -gr, gr) for s in samples], axis=0)
+        frame["f"] = np.mean([np.clip(s.specific_force_mps2_body, -ar, ar) for s in samples], axis=0)
+    if batch.rotors:
+        frame["rotors"] = batch.rotors[-1].omega_rad_s
+    if batch.joints:
+        frame["joints"] = batch.joints[-1].eta_rad
+    for m in batch.mocap:
+        core.on_mocap(m)
+
+
+def _append_truth_ee(rec: FlightRecord, t: float, st, out: TickOutput, rotor_cmd, joint_cmd) -> None:
+    """One row: the plant's truth (its own end-effector pose, as the truth runs record it)
+    beside the core's references and commands."""
+    rec.append(
+        t_s=t,
+        p_b_world_m=st.q[0:3],
+        q_IB_wxyz=st.q[3:7],
+        eta_rad=st.q[7:9],
+        p_e_world_m=st.contact.p_ee_world_m,
+        n_e_world=st.contact.n_ee_world,
+        p_e_ref_world_m=out.p_e_ref_world_m,
+        n_e_ref_world=out.n_e_ref_world,
+        f_n_ref_n=out.f_n_ref_n,
+        contact_indicator_ref=out.contact_indicator_ref,
+        f_normal_world_n=st.contact.normal_force_world_n,
+        f_friction_world_n=st.contact.friction_force_world_n,
+        f_disturbance_world_n=st.disturbance_force_world_n,
+        rotor_cmd_rad_s=rotor_cmd,
+        rotor_speed_rad_s=st.rotor_speed_rad_s,
+        joint_cmd_rad=joint_cmd,
+        nmpc_ok=float(out.nmpc_ok),
+        f_ext_est_world_n=out.f_ext_world_n,
+    )

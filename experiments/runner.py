@@ -26,7 +26,7 @@ import numpy as np
 
 from dsam_companion.config.controller import ControllerParams, load_controller
 from dsam_companion.config.core import ParameterError, ParameterWarning
-from dsam_companion.config.experiment import ExperimentParams
+from dsam_companion.config.experiment import ExperimentParams, check_state_feedback
 from dsam_companion.config.sitl import SitlParams, load_sitl
 from dsam_companion.config.vehicle import VehicleParams, load_vehicle
 from dsam_companion.control.nmpc import NmpcReference, StageTable
@@ -34,9 +34,11 @@ from dsam_companion.control.schemes import ControlInput, Scheme, SchemeVariant, 
 from dsam_companion.model.so3 import quat_to_rot_np
 from dsam_companion.model.state import qv_from_x
 from dsam_companion.reference import ReferenceTable, build_reference, trajectories
+from dsam_companion.runtime.build import build_experiment_core
 from sitl.plant import Plant  # the SITL stands beside the stack
 from sitl.run import fly
 
+from .core_loop import fly_experiment
 from .metrics import DIVERGENCE_EE_ERROR_M, compute_metrics, is_diverged_state, jsonable
 from .record import FlightRecord
 
@@ -256,11 +258,16 @@ def run_experiment(
     progress: bool = False,
     plots: bool = True,
     duration_s: float | None = None,
+    feedback: str | None = None,
 ) -> RunResult:
     """Run one experiment case (no sweep) with one scheme; write the record, metrics.json and
     the figures to ``out_dir`` when given. ``duration_s`` flies only the first ``duration_s``
     seconds of the experiment (same reference, same metric definitions over the shorter record);
-    default: the experiment's ``duration_s``."""
+    default: the experiment's ``duration_s``. ``feedback`` ("truth" or "estimate"; default: the
+    file's ``[scheme] state_feedback``): what the controller is fed back, checked by
+    ``config.experiment.check_state_feedback`` (sensor settings that cannot take effect are an
+    error). On "estimate" the companion core flies (:func:`run_on_estimate`); the metrics are
+    the plant's truth either way. ``RunResult.events`` holds the core's events."""
     if exp.sweep:
         raise ValueError("run_experiment runs one case; expand the sweep with sweep_cases/apply_case")
     if duration_s is None:
@@ -282,7 +289,39 @@ def run_experiment(
         transition_width_m=controller.contact.transition_width_m,
         arm_model_gains=(controller.arm_model.kp_arm_per_s2, controller.arm_model.kd_arm_per_s),
     )
+    feedback = check_state_feedback(exp, sitl, feedback)
     t0 = time.perf_counter()
+    if feedback == "estimate":
+        rec, diverged, events = run_on_estimate(
+            exp, scheme_name, vehicle, controller, sitl, reference, duration_s
+        )
+    else:
+        label = f"{exp.name} {scheme_name}" if progress else None
+        rec, diverged, events = _run_on_truth(
+            exp, scheme_name, vehicle, controller, sitl, reference, duration_s, label
+        )
+    wall = time.perf_counter() - t0
+    arrays = rec.arrays()
+    metrics = compute_metrics(
+        arrays,
+        speed_min_rad_s=vehicle.rotors.speed_min_rad_s,
+        speed_max_rad_s=vehicle.rotors.speed_max_rad_s,
+        t_eval_start_s=exp.metrics.t_eval_start_s,
+        contact_transient_s=exp.metrics.contact_transient_s,
+        diverged=diverged,
+        wall_time_s=wall,
+    )
+    metrics = {"experiment": exp.name, "scheme": scheme_name, **metrics}
+    out = (
+        None
+        if out_dir is None
+        else _write_run(Path(out_dir), exp, scheme_name, rec, arrays, metrics, plots, vehicle, feedback)
+    )
+    return RunResult(scheme_name, metrics, arrays, out, events)
+
+
+def _run_on_truth(exp, scheme_name, vehicle, controller, sitl, reference, duration_s, label):
+    """One experiment case on the true state (:func:`run_closed_loop`): (record, diverged, no events)."""
     rec, diverged, _ = run_closed_loop(
         scheme_name=scheme_name,
         vehicle=vehicle,
@@ -299,30 +338,61 @@ def run_experiment(
             "consistent_nmpc_state": exp.scheme.consistent_nmpc_state,
             "joint_command": exp.scheme.joint_command,
         },
-        progress_label=f"{exp.name} {scheme_name}" if progress else None,
+        progress_label=label,
     )
-    wall = time.perf_counter() - t0
-    arrays = rec.arrays()
-    metrics = compute_metrics(
-        arrays,
-        speed_min_rad_s=vehicle.rotors.speed_min_rad_s,
-        speed_max_rad_s=vehicle.rotors.speed_max_rad_s,
-        t_eval_start_s=exp.metrics.t_eval_start_s,
-        contact_transient_s=exp.metrics.contact_transient_s,
-        diverged=diverged,
-        wall_time_s=wall,
+    return rec, diverged, []
+
+
+def run_on_estimate(
+    exp: ExperimentParams,
+    scheme_name: str,
+    vehicle: VehicleParams,
+    controller: ControllerParams,
+    sitl: SitlParams,
+    reference: ReferenceTable,
+    duration_s: float,
+) -> tuple[FlightRecord, bool, list]:
+    """Fly one experiment case fed back the estimate: the companion core
+    (``runtime.build.build_experiment_core``: the experiment's scheme variant, the EKF of
+    ``exp.estimation``) on the SITL's sensors, delays and noise (a plant sampling its sensors,
+    seeded with the experiment's seed), started in flight at the reference's initial pose
+    (``experiments.core_loop.fly_experiment``). Returns the record, whether the run diverged or
+    a failsafe ended it (then stopped early), and the core's events."""
+    fc = sitl.flight_controller
+    inner_hz = controller.rates.inner_rate_hz
+    if abs(fc.sensor_rate_hz - inner_hz) > 1e-9:
+        raise ParameterError(
+            sitl.source,
+            "flight_controller.sensor_rate_hz",
+            f'must equal the controller\'s inner rate {inner_hz:g} Hz on state_feedback = "estimate" '
+            f"(one sensor frame a tick; got {fc.sensor_rate_hz:g} Hz)",
+        )
+    core = build_experiment_core(exp, scheme_name, reference, vehicle=vehicle, controller=controller)
+    plant = Plant(vehicle, sitl, seed=exp.seed)
+    plant.reset(*qv_from_x(reference.x_ref[0]))
+
+    def stop(t: float, st, rotor_cmd) -> bool:
+        err = float(np.linalg.norm(st.contact.p_ee_world_m - reference.task_at(t).p_e_ref_world_m))
+        return is_diverged_state(err, st.q[3:7], st.q, st.v, rotor_cmd)
+
+    flight = fly_experiment(core, plant, duration_s, fc, dt_s=1.0 / inner_hz, stop=stop)
+    return (
+        flight.record,
+        flight.diverged,
+        [f"{e.t_s:.3f} s {e.severity.name}: {e.text}" for e in flight.events],
     )
-    metrics = {"experiment": exp.name, "scheme": scheme_name, **metrics}
-    out = (
-        None
-        if out_dir is None
-        else _write_run(Path(out_dir), exp, scheme_name, rec, arrays, metrics, plots, vehicle)
-    )
-    return RunResult(scheme_name, metrics, arrays, out, [])
 
 
 def _write_run(
-    out: Path, exp: ExperimentParams, scheme_name: str, rec, arrays, metrics: dict, plots: bool, vehicle
+    out: Path,
+    exp: ExperimentParams,
+    scheme_name: str,
+    rec,
+    arrays,
+    metrics: dict,
+    plots: bool,
+    vehicle,
+    feedback: str = "truth",
 ) -> Path:
     """record.npz, metrics.json and (``plots``) the figures of one run into ``out``; ``arrays``
     is ``rec.arrays()``, already built for the metrics."""
@@ -333,6 +403,7 @@ def _write_run(
         vehicle=exp.vehicle,
         controller=exp.controller,
         sitl=exp.sitl,
+        state_feedback=feedback,
     )
     rec.save(out / "record.npz")
     (out / "metrics.json").write_text(json.dumps(jsonable(metrics), indent=2) + "\n")
@@ -352,5 +423,6 @@ __all__ = [
     "make_trajectory",
     "run_closed_loop",
     "run_experiment",
+    "run_on_estimate",
     "sweep_cases",
 ]

@@ -10,13 +10,14 @@ from pathlib import Path
 from typing import ClassVar
 
 from .controller import SCHEME_NAMES, ControllerParams, SchemeKind
-from .core import ParamsBase, load_params, param_error, section, spec
+from .core import ParameterError, ParamsBase, load_params, param_error, section, spec
 from .search import resolve_param_file
 
 SCHEMES = SCHEME_NAMES
 TRAJECTORY_KINDS = ("eight", "hover", "surface_writing", "blackboard_line", "fixed_end_effector")
 COUPLING = ("whole-body", "decoupled")
 JOINT_COMMANDS = ("planned_position", "pd_reference")
+STATE_FEEDBACK = ("truth", "estimate")
 SERVO_LEAD_S = 0.04
 """Default servo lead: the joint goal is the plan's position this far ahead (plus one inner
 period). A Dynamixel-like position servo follows its goal about one position-loop time constant
@@ -143,9 +144,9 @@ class SchemeOptions(ParamsBase):
     force_in_cost: bool = spec("bool", doc="NMPC: contact-force term in the cost (4-6, 4-28); false = noFF")
     state_feedback: str = spec(
         "str",
-        choices=("truth",),
-        doc="the in-process runner feeds back the plant's true state; the EKF in the loop is the "
-        "companion's (dsam-sim loopback, experiments.core_loop.fly_core)",
+        choices=STATE_FEEDBACK,
+        doc="truth: the plant's true state (no sensors); estimate: the companion core and its EKF "
+        "on the SITL's sensors (experiments.core_loop.fly_experiment); see check_state_feedback",
     )
     arm_correction: bool = spec("bool", doc="CINDI: the eta1 correction (4-62 as adapted; false = ablation)")
     consistent_nmpc_state: bool = spec("bool", doc="CINDI: NMPC re-solved without the position INDI's tilt")
@@ -190,6 +191,11 @@ class ExperimentParams(ParamsBase):
     sitl: str = spec(
         "str", ref="sitl", doc="plant world, sensors and mismatch (a name, or a path relative to this file)"
     )
+    estimation: str = spec(
+        "str",
+        ref="estimation",
+        doc='the EKF\'s parameter set, flown with [scheme] state_feedback = "estimate" (a name or a path)',
+    )
     duration_s: float = spec("float", gt=0.0, le=600.0, unit="s")
     default_scheme: str = spec("str", choices=SCHEMES)
     seed: int = spec("int", ge=0)
@@ -207,6 +213,32 @@ class ExperimentParams(ParamsBase):
                 )
             if not isinstance(values, tuple) or len(values) == 0:
                 raise param_error(f"sweep.{key}", "must be a non-empty list of values")
+
+
+def check_state_feedback(exp: ExperimentParams, sitl, feedback: str | None = None) -> str:
+    """The state feedback a run of ``exp`` flies with (``feedback``, e.g. ``dsam-sim run
+    --feedback``, over the file's ``[scheme] state_feedback``), checked against the SITL set
+    ``sitl`` (its ``SitlParams``): fed back the true state, the controller sees no sensor, so a
+    SITL whose sensor settings differ from the shipped defaults (``config.sitl.
+    sensor_settings_changed``) would change nothing; that is a ParameterError naming the SITL
+    file, the first such key and the rule, never silence."""
+    from .sitl import sensor_settings_changed  # the SITL's schema, beside this one
+
+    mode = exp.scheme.state_feedback if feedback is None else feedback
+    if mode not in STATE_FEEDBACK:
+        raise ParameterError(
+            exp.source, "scheme.state_feedback", f"must be one of {list(STATE_FEEDBACK)}, got {mode!r}"
+        )
+    changed = sensor_settings_changed(sitl) if mode == "truth" else []
+    if changed:
+        more = f" (and {len(changed) - 1} more: {', '.join(changed[1:])})" if len(changed) > 1 else ""
+        raise ParameterError(
+            sitl.source,
+            changed[0],
+            f"differs from the default SITL sensors{more}; a sensor setting takes effect only with "
+            f'[scheme] state_feedback = "estimate" (experiment {exp.source} flies on "truth")',
+        )
+    return mode
 
 
 def load_experiment(name_or_path: str | Path) -> ExperimentParams:

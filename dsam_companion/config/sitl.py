@@ -372,3 +372,28 @@ class SitlParams(ParamsBase):
 def load_sitl(name_or_path: str | Path) -> SitlParams:
     """Load ``params/sitl/<name>.toml`` (or a path)."""
     return load_params(SitlParams, resolve_param_file("sitl", name_or_path))
+
+
+SENSOR_SECTIONS = ("imu", "mocap", "joint_encoders", "rotor_telemetry")
+"""The SITL's sensor sections: what a controller fed back the plant's true state never sees."""
+SENSOR_FRAME_KEYS = ("sensor_rate_hz", "imu_output", "gyro_range_rad_s", "accel_range_mps2")
+"""The ``[flight_controller]`` keys that shape the sensor frame (the rest is the FC's failsafe)."""
+
+
+def sensor_settings_changed(sitl: SitlParams, reference: SitlParams | None = None) -> list[str]:
+    """The dotted keys of ``sitl``'s sensor settings (:data:`SENSOR_SECTIONS` and the
+    ``flight_controller`` keys :data:`SENSOR_FRAME_KEYS`) whose values differ from
+    ``reference``'s (default: the shipped ``params/sitl/default.toml``), in file order.
+
+    Used by the experiments' rule that a sensor setting must take effect: only a run fed back
+    the estimate (``[scheme] state_feedback = "estimate"``) flies on the sensors."""
+    ref = load_sitl("default") if reference is None else reference
+    keys = [(name, f.name) for name in SENSOR_SECTIONS for f in fields(getattr(sitl, name))]
+    keys += [("flight_controller", k) for k in SENSOR_FRAME_KEYS]
+    out = []
+    for sec, key in keys:
+        a, b = getattr(getattr(sitl, sec), key), getattr(getattr(ref, sec), key)
+        same = np.array_equal(a, b) if isinstance(a, np.ndarray) or isinstance(b, np.ndarray) else a == b
+        if not same:
+            out.append(f"{sec}.{key}")
+    return out

@@ -1,15 +1,23 @@
 """A campaign's companion core (:func:`build_core`), as the runtime flies it and as in-process
-callers (the loopback's start pose, tests, tools) build it."""
+callers (the loopback's start pose, tests, tools) build it; an experiment's
+(:func:`build_experiment_core`), the same core flying the experiment's scheme variant and
+reference, for runs fed back the estimate."""
 
 from __future__ import annotations
 
+import dataclasses
+import math
+import warnings
+
 from ..config.campaign import CampaignParams
-from ..config.controller import load_controller
+from ..config.controller import ControllerParams, load_controller
+from ..config.core import ParameterWarning
 from ..config.estimation import load_estimation
-from ..config.vehicle import load_vehicle
-from ..reference import build_reference, trajectories
+from ..config.experiment import ExperimentParams
+from ..config.vehicle import VehicleParams, load_vehicle
+from ..reference import ReferenceTable, build_reference, trajectories
 from .core import CompanionCore
-from .options import CoreOptions
+from .options import CoreOptions, default_mission
 
 
 def build_core(
@@ -30,3 +38,38 @@ def build_core(
     )
     options = CoreOptions.from_campaign(campaign, nmpc_kwargs=nmpc_kwargs, wait_for_plan=wait_for_plan)
     return CompanionCore(vehicle, controller, estimation, table, options)
+
+
+def build_experiment_core(
+    exp: ExperimentParams,
+    scheme: str,
+    reference: ReferenceTable,
+    *,
+    vehicle: VehicleParams | None = None,
+    controller: ControllerParams | None = None,
+    nmpc_kwargs: dict | None = None,
+) -> CompanionCore:
+    """The companion core for one run of an experiment fed back the estimate: the experiment's
+    vehicle model, controller, estimator (``exp.estimation``) and scheme variant
+    (``exp.scheme.variant()``, its plan schedule that of the truth runs, so that the two
+    differ only in what is fed back), flying ``reference`` (the experiment's trajectory as the
+    runner builds it; its t = 0 is the experiment's). The mission and failsafe limits are the
+    default campaign's (its ground below the trajectory, see below). The NMPC's wall-clock deadline is off (``deadline_s = inf``, as on
+    truth) unless ``nmpc_kwargs`` says otherwise. ``vehicle``/``controller``: already loaded
+    sets (default: loaded from ``exp``)."""
+    if vehicle is None:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ParameterWarning)
+            vehicle = load_vehicle(exp.vehicle)
+    controller = load_controller(exp.controller) if controller is None else controller
+    # an experiment's world has no floor under its trajectory (the eight starts at z = 1 cm):
+    # the mission's ground, which only a landing uses, is put 1 m below the lowest base reference
+    mission = dataclasses.replace(default_mission(), ground_z_m=float(reference.x_ref[:, 2].min()) - 1.0)
+    options = CoreOptions(
+        scheme=scheme,
+        mission=mission,
+        coupling=exp.scheme.coupling,
+        variant=exp.scheme.variant(),
+        nmpc_kwargs={"deadline_s": math.inf, **(nmpc_kwargs or {})},
+    )
+    return CompanionCore(vehicle, controller, load_estimation(exp.estimation), reference, options)

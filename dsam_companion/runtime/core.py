@@ -97,7 +97,8 @@ class CompanionCore:
             vehicle,
             controller,
             self.mission,
-            SchemeVariant(
+            opt.variant
+            or SchemeVariant(
                 coupling=opt.coupling,
                 schedule=PlanSchedule(
                     opt.nmpc_after_command, opt.nmpc_plan_delay_ticks, opt.nmpc_wait_for_plan

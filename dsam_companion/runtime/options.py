@@ -15,6 +15,7 @@ import functools
 from dataclasses import dataclass, field
 
 from ..config.campaign import FailsafeParams, MissionParams, load_campaign
+from ..config.experiment import SchemeVariant
 
 DEFAULT_CAMPAIGN = "sitl_eight"  # CoreOptions' defaults: this campaign's mission and failsafe
 
@@ -55,6 +56,10 @@ class CoreOptions:
     nmpc_kwargs: dict = field(default_factory=dict)
     # the campaign's [fault_injection] (tests); None: none
     fault_injection: object = None
+    # the scheme variant in full, its schedule included (an experiment's [scheme], flown on the
+    # estimate: experiments.core_loop.fly_experiment); None: ``coupling`` and the three nmpc_*
+    # schedule fields above, the rest of SchemeVariant at its defaults (a campaign)
+    variant: SchemeVariant | None = None
 
     @classmethod
     def from_campaign(
