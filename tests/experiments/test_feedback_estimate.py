@@ -142,3 +142,17 @@ def test_dsam_sim_run_feedback_estimate_from_outside(tmp):
     assert str(sitl) in lines[0] and "'imu.gyro_noise_density_rad_s_sqrt_hz'" in lines[0]
     assert 'state_feedback = "estimate"' in lines[0]
     assert not refused.exists()
+
+
+def test_a_sensor_frame_rate_the_core_cannot_fly_is_refused(tmp):
+    """The core ticks once per sensor frame: a frame rate other than the controller's inner
+    rate cannot take effect on the estimate either, and on the truth it is a changed sensor."""
+    sitl = _sitl(tmp, "fc_250hz", "flight_controller", sensor_rate_hz=250.0)
+    for feedback, rule in (
+        ("estimate", "must equal the controller's inner rate 500 Hz"),
+        ("truth", "takes effect"),
+    ):
+        with pytest.raises(ParameterError) as err:
+            _fly(_experiment(tmp, f"eight_fc_250hz_{feedback}", sitl, feedback))
+        assert err.value.file == str(sitl) and err.value.key == "flight_controller.sensor_rate_hz"
+        assert rule in err.value.rule
