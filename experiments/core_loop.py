@@ -190,6 +190,9 @@ def fly_experiment(
         "joints": hold[1].copy(),
     }
     flight = ExperimentFlight(rec, False, float("nan"))
+    # the records' references are the trajectory's from t = 0 (the state machine waits for the
+    # estimator, the mission's reference does not)
+    core.mission.start_trajectory(0.0)
 
     def step(_k: int, t: float):
         _read_frame(plant.sensors(t), frame, fc, core)

@@ -1,12 +1,13 @@
 """In-process closed loop: SITL plant + state feedback + a control scheme + a reference, one
 process, no transport. Used by the tests and by ``dsam-sim``.
 
-Per inner tick (500 Hz): read the plant's state -> ControlInput -> ``scheme.tick`` -> plant steps
-one inner period with the commands held -> one record row. State feedback ``truth`` gives the
-controller the plant's true state, and an accelerometer/gyro built from it (specific force
-R_IB^T (a_b - g_I), body rate) without noise -- the only feedback here (the plant samples no
-sensors); the EKF on the SITL's noisy sensors is the companion core's (``experiments.core_loop.fly_core``,
-``dsam-sim loopback``).
+State feedback ``truth`` (:func:`run_closed_loop`): per inner tick (500 Hz) the plant's true
+state -> ControlInput (an accelerometer/gyro built from it, specific force R_IB^T (a_b - g_I)
+and body rate, without noise; the plant samples no sensors) -> ``scheme.tick`` -> the plant
+steps one inner period with the commands held -> one record row. State feedback ``estimate``
+(:func:`run_on_estimate`): the companion core and its EKF on the SITL's noisy, delayed sensors
+(``experiments.core_loop.fly_experiment``). ``run_experiment`` picks one from the experiment's
+``[scheme] state_feedback`` or its ``feedback`` argument; the metrics are the plant's truth.
 """
 
 from __future__ import annotations

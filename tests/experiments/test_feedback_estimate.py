@@ -10,6 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from dsam_companion.config.core import ParameterError
@@ -17,7 +18,7 @@ from dsam_companion.config.experiment import load_experiment
 from dsam_companion.config.search import params_dir
 from dsam_companion.config.sitl import load_sitl, sensor_settings_changed
 from experiments.record import load_record
-from experiments.runner import run_experiment
+from experiments.runner import make_trajectory, run_experiment
 
 pytestmark = pytest.mark.filterwarnings("ignore::dsam_companion.config.core.ParameterWarning")
 
@@ -73,6 +74,9 @@ def test_the_estimate_is_what_is_fed_back(tmp, nominal):
     assert nominal.metrics["diverged"] is False
     assert any("experiment start in flight" in e for e in nominal.events)
     assert nominal.metrics["ee_pos_rmse_m"] < 0.003
+    # the recorded reference is the trajectory's from t = 0, before the core took over too
+    start = make_trajectory(load_experiment(_experiment(tmp, "eight_estimate", None, "estimate")))(0.0)
+    assert np.allclose(nominal.record["p_e_ref_world_m"][0], start.p_e_world_m, atol=1e-4)
     sitl = _sitl(tmp, "roll_offset", "mocap", calibration_roll_offset_deg=ROLL_OFFSET_DEG)
     tilted = _fly(_experiment(tmp, "eight_roll_offset", sitl, "estimate"))
     assert tilted.metrics["diverged"] is False
