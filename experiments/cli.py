@@ -1,8 +1,8 @@
 """``dsam-sim``: run the thesis's simulation experiments.
 
     dsam-sim list
-    dsam-sim run EXPERIMENT [--controller SCHEME] --out DIR
-    dsam-sim compare EXPERIMENT --out DIR [--jobs N]
+    dsam-sim run EXPERIMENT [--controller SCHEME] [--feedback truth|estimate] --out DIR
+    dsam-sim compare EXPERIMENT [--feedback truth|estimate] --out DIR [--jobs N]
     dsam-sim compare FLIGHT_DIR FLIGHT_DIR ... --out DIR
     dsam-sim loopback [--out DIR] [--clock lockstep|realtime] [--campaign NAME] ...
 
@@ -28,7 +28,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from dsam_companion.config.core import ParameterError
-from dsam_companion.config.experiment import SCHEMES, load_experiment
+from dsam_companion.config.experiment import SCHEMES, STATE_FEEDBACK, load_experiment
 from dsam_companion.config.search import available_param_sets, params_dirs
 
 from .runner import apply_case, case_label, run_experiment, sweep_cases
@@ -74,9 +74,10 @@ def markdown_table(rows: list[tuple[str, dict]], first_col: str) -> str:
 
 
 def _run_case(args: tuple) -> dict:
-    source, case, scheme, out, progress = args  # source: the experiment file
+    source, case, scheme, out, progress, *more = args  # source: the experiment file
     exp = apply_case(load_experiment(source), case)
-    res = run_experiment(exp, scheme, out_dir=out, progress=progress)
+    feedback = more[0] if more else None  # --feedback (None: the file's state_feedback)
+    res = run_experiment(exp, scheme, out_dir=out, progress=progress, feedback=feedback)
     return res.metrics
 
 
@@ -102,18 +103,23 @@ def cmd_run(args) -> int:
     if _live_refused(args):
         return 2
     exp = load_experiment(args.experiment)
+    if args.live and (args.feedback or exp.scheme.state_feedback) == "estimate":
+        print("dsam-sim: --live shows a flight on the true state: add --feedback truth", file=sys.stderr)
+        return 2
     out = Path(args.out)
     cases = sweep_cases(exp)
     scheme = args.controller or exp.default_scheme
     if len(cases) == 1 and not cases[0]:
         live = {"live_port": args.live_port, "live_host": args.live_host} if args.live else {}
-        res = run_experiment(exp, scheme, out_dir=out, progress=not args.quiet, **live)
+        res = run_experiment(
+            exp, scheme, out_dir=out, progress=not args.quiet, feedback=args.feedback, **live
+        )
         print(json.dumps(res.metrics, indent=2, default=str))
         return 0
     if args.live:
         print(f"dsam-sim: --live shows one flight: {exp.name} is a sweep of {len(cases)}", file=sys.stderr)
         return 2
-    jobs = [(exp.source, c, scheme, out / (case_label(c) or "case"), False) for c in cases]
+    jobs = [(exp.source, c, scheme, out / (case_label(c) or "case"), False, args.feedback) for c in cases]
     results = _parallel(jobs, args.jobs)
     rows = [(case_label(c), m) for c, m in zip(cases, results, strict=True)]
     (out / "sweep.md").write_text(
@@ -137,7 +143,7 @@ def cmd_compare(args) -> int:
             file=sys.stderr,
         )
         return 2
-    jobs = [(exp.source, {}, s, out / s, False) for s in SCHEMES]
+    jobs = [(exp.source, {}, s, out / s, False, args.feedback) for s in SCHEMES]
     results = _parallel(jobs, args.jobs)
     rows = list(zip(SCHEMES, results, strict=True))
     table = markdown_table(rows, "scheme")
@@ -217,6 +223,17 @@ def _live_refused(args) -> bool:
     if why is not None:
         print(f"dsam-sim: {why}", file=sys.stderr)
     return why is not None
+
+
+def _add_feedback(p) -> None:
+    """``--feedback truth|estimate``: over the experiment file's ``[scheme] state_feedback``."""
+    p.add_argument(
+        "--feedback",
+        choices=STATE_FEEDBACK,
+        default=None,
+        help="fly on the plant's true state or on the companion core's EKF on the SITL's sensors "
+        "(default: the experiment's [scheme] state_feedback)",
+    )
 
 
 def cmd_loopback(args) -> int:
@@ -301,6 +318,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     p_run.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_live(p_run)
+    _add_feedback(p_run)
     p_cmp = sub.add_parser(
         "compare", help="run the three schemes and compare them, or compare flown flights: DIR DIR ..."
     )
@@ -311,6 +329,7 @@ def main(argv: list[str] | None = None) -> int:
     p_cmp.add_argument(
         "--jobs", type=int, default=None, help="parallel processes (default: the CPUs, at most 3)"
     )
+    _add_feedback(p_cmp)
     _add_loopback(sub)
     args = parser.parse_args(argv)
     try:
