@@ -4,6 +4,9 @@
     dsam-sim run EXPERIMENT [--controller SCHEME] --out DIR
     dsam-sim compare EXPERIMENT --out DIR [--jobs N]
     dsam-sim loopback [--out DIR] [--clock lockstep|realtime] [--campaign NAME] ...
+    dsam-sim study FILE --out DIR [--scheduler ADDRESS] [--workers N]   (experiments/study/)
+    dsam-sim study-report DIR
+    dsam-sim tune FILE --out DIR [--trials N]
 
 ``run`` writes DIR/record.npz (the flight record), DIR/metrics.json and DIR/figures/*.png; an
 experiment with a sweep runs every case (in parallel processes) into DIR/<case>/ and writes
@@ -233,10 +236,13 @@ def main(argv: list[str] | None = None) -> int:
         "--jobs", type=int, default=None, help="parallel processes (default: the CPUs, at most 3)"
     )
     _add_loopback(sub)
+    from .study.cli import add_study_commands
+
+    study_cmds = add_study_commands(sub)
     args = parser.parse_args(argv)
     try:
         cmds = {"list": cmd_list, "run": cmd_run, "compare": cmd_compare, "loopback": cmd_loopback}
-        return cmds[args.cmd](args)
+        return {**cmds, **study_cmds}[args.cmd](args)
     except ParameterError as exc:
         print(f"dsam-sim: {exc}", file=sys.stderr)
         return 2

@@ -169,10 +169,13 @@ def run_closed_loop(
     progress_label: str | None = None,
     nmpc_kwargs: dict | None = None,
     scheme_kwargs: dict | None = None,
+    plant_vehicle: VehicleParams | None = None,
 ) -> tuple[FlightRecord, bool, Scheme]:
     """Fly ``reference`` for ``duration_s`` with ground-truth state feedback; returns the record,
     whether the run diverged (then stopped early) and the scheme. The NMPC's wall-clock deadline
-    is off (``deadline_s = inf``) so that results do not depend on the machine's load."""
+    is off (``deadline_s = inf``) so that results do not depend on the machine's load.
+    ``plant_vehicle``: the vehicle the plant flies (before the SITL's mismatch), default ``vehicle``
+    (the controller's model)."""
     provider = ReferenceProvider(reference, controller.nmpc.horizon_steps, controller.nmpc.step_s)
     options = dict(scheme_kwargs or {})  # SchemeVariant fields, and optionally "nmpc"
     nmpc = options.pop("nmpc", None)
@@ -188,7 +191,8 @@ def run_closed_loop(
         nmpc=nmpc,
         **{"deadline_s": math.inf, **(nmpc_kwargs or {})},
     )
-    plant = Plant(vehicle, sitl, seed=seed, sample_sensors=False)  # the true state is fed back
+    # the true state is fed back
+    plant = Plant(plant_vehicle or vehicle, sitl, seed=seed, sample_sensors=False)
     plant.reset(*qv_from_x(reference.x_ref[0]))
     dt = 1.0 / controller.rates.inner_rate_hz
     n_ticks = int(round(duration_s / dt))
@@ -248,6 +252,23 @@ def _append(rec: FlightRecord, t: float, st, p_e, n_e, ref, cmd) -> None:
     )
 
 
+@dataclass(frozen=True)
+class ParamSets:
+    """The parameter sets of one flight: the controller's vehicle model, the tuning, the SITL
+    world, and the vehicle the plant flies (the SITL's mismatch then applies over it)."""
+
+    vehicle: VehicleParams
+    controller: ControllerParams
+    sitl: SitlParams
+    plant_vehicle: VehicleParams
+
+
+def load_param_sets(exp: ExperimentParams) -> ParamSets:
+    """The sets ``exp`` names, loaded; the plant flies the controller's vehicle file."""
+    vehicle = quiet_load_vehicle(exp.vehicle)
+    return ParamSets(vehicle, load_controller(exp.controller), load_sitl(exp.sitl), vehicle)
+
+
 def run_experiment(
     exp: ExperimentParams,
     scheme_name: str | None = None,
@@ -256,11 +277,15 @@ def run_experiment(
     progress: bool = False,
     plots: bool = True,
     duration_s: float | None = None,
+    sets: ParamSets | None = None,
+    nmpc=None,
 ) -> RunResult:
     """Run one experiment case (no sweep) with one scheme; write the record, metrics.json and
     the figures to ``out_dir`` when given. ``duration_s`` flies only the first ``duration_s``
     seconds of the experiment (same reference, same metric definitions over the shorter record);
-    default: the experiment's ``duration_s``."""
+    default: the experiment's ``duration_s``. ``sets``: the parameter sets to fly, default
+    :func:`load_param_sets` of ``exp`` (a study varies them); ``nmpc``: an already built NMPC for
+    them (reset, tuned to ``sets.controller``; a study's worker reuses one), default: built here."""
     if exp.sweep:
         raise ValueError("run_experiment runs one case; expand the sweep with sweep_cases/apply_case")
     if duration_s is None:
@@ -270,9 +295,8 @@ def run_experiment(
             f"duration_s must be in (0, {exp.duration_s:g}] s (the experiment's), got {duration_s}"
         )
     scheme_name = scheme_name or exp.default_scheme
-    vehicle = quiet_load_vehicle(exp.vehicle)
-    controller = load_controller(exp.controller)
-    sitl = load_sitl(exp.sitl)
+    sets = sets or load_param_sets(exp)
+    vehicle, controller, sitl = sets.vehicle, sets.controller, sets.sitl
     traj = make_trajectory(exp)
     horizon_s = controller.nmpc.horizon_steps * controller.nmpc.step_s
     reference = build_reference(
@@ -298,8 +322,10 @@ def run_experiment(
             "arm_correction": exp.scheme.arm_correction,
             "consistent_nmpc_state": exp.scheme.consistent_nmpc_state,
             "joint_command": exp.scheme.joint_command,
+            **({} if nmpc is None else {"nmpc": nmpc}),
         },
         progress_label=f"{exp.name} {scheme_name}" if progress else None,
+        plant_vehicle=sets.plant_vehicle,
     )
     wall = time.perf_counter() - t0
     arrays = rec.arrays()
@@ -345,10 +371,12 @@ def _write_run(
 
 __all__ = [
     "DIVERGENCE_EE_ERROR_M",
+    "ParamSets",
     "ReferenceProvider",
     "RunResult",
     "apply_case",
     "case_label",
+    "load_param_sets",
     "make_trajectory",
     "run_closed_loop",
     "run_experiment",
