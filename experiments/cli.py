@@ -24,14 +24,13 @@ import math
 import os
 import signal
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from dsam_companion.config.core import ParameterError
 from dsam_companion.config.experiment import SCHEMES, load_experiment
 from dsam_companion.config.search import available_param_sets, params_dirs
 
-from .runner import apply_case, case_label, run_experiment, sweep_cases
+from .runner import case_label, run_experiment, sweep_cases
 
 TABLE_KEYS = (
     ("ee_pos_rmse_m", "EE pos RMSE [cm]", 100.0),
@@ -70,13 +69,6 @@ def markdown_table(rows: list[tuple[str, dict]], first_col: str) -> str:
                 cells.append(_fmt(m.get(k), scale))
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
-
-
-def _run_case(args: tuple) -> dict:
-    source, case, scheme, out, progress = args  # source: the experiment file
-    exp = apply_case(load_experiment(source), case)
-    res = run_experiment(exp, scheme, out_dir=out, progress=progress)
-    return res.metrics
 
 
 def cmd_list(_args) -> int:
@@ -140,23 +132,13 @@ def cmd_compare(args) -> int:
 
 
 def _parallel(jobs: list[tuple], n_jobs: int | None) -> list[dict]:
-    n = n_jobs or min(len(jobs), os.cpu_count() or 1)
-    if n <= 1 or len(jobs) == 1:
-        return [_run_case(j) for j in jobs]
-    # warm the compiled-NMPC cache once so the workers do not all compile it at the same time
-    _warm_cache(jobs[0])
-    with ProcessPoolExecutor(max_workers=n) as pool:
-        return list(pool.map(_run_case, jobs))
+    """The jobs (source, case, scheme, out, progress) flown on the study engine
+    (``experiments.study``): each worker builds its NMPC once; one job or one worker, here."""
+    from .study.engine import fly_tasks
+    from .study.plan import experiment_task
 
-
-def _warm_cache(job: tuple) -> None:
-    from dsam_companion.config.controller import load_controller
-    from dsam_companion.control.nmpc import NmpcFF
-
-    from .runner import quiet_load_vehicle
-
-    exp = apply_case(load_experiment(job[0]), job[1])
-    NmpcFF(quiet_load_vehicle(exp.vehicle), load_controller(exp.controller))
+    tasks = [experiment_task(src, case, scheme, out, i) for i, (src, case, scheme, out, _) in enumerate(jobs)]
+    return [r["metrics"] for r in fly_tasks(tasks, workers=n_jobs or min(len(jobs), os.cpu_count() or 1))]
 
 
 def cmd_loopback(args) -> int:

@@ -238,6 +238,33 @@ def _fly(study, todo, out, results, timing, scheduler, workers, progress, cache_
     return n_failed
 
 
+def fly_tasks(
+    tasks: list[Task],
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    cache_dir: str | None = None,
+) -> list[dict[str, Any]]:
+    """Fly ``tasks`` on the engine (no table) and return each one's result, in their order: in
+    this process for one worker and no scheduler, else on Dask. A failed task raises its error
+    (``dsam-sim run`` and ``compare`` stop on it, as they did in their own processes)."""
+    if scheduler is None and ((workers or os.cpu_count() or 1) <= 1 or len(tasks) == 1):
+        results = [fly_task(t, None, cache_dir) for t in tasks]
+    else:
+        client, cluster = make_client(scheduler, min(workers or os.cpu_count() or 1, len(tasks)))
+        try:
+            futures = [client.submit(fly_task, t, None, cache_dir, pure=False) for t in tasks]
+            results = client.gather(futures)
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    for t, r in zip(tasks, results, strict=True):
+        if r["status"] != "ok":
+            raise RuntimeError(f"{t.experiment_name} {t.label or ''} {t.scheme}: {r['error']}")
+    return results
+
+
 def _bar(total: int, initial: int, enabled: bool):
     if not enabled:
         return None
@@ -257,4 +284,12 @@ def _sort_table(path: Path, columns: list[str]) -> None:
     os.replace(tmp, path)
 
 
-__all__ = ["RESULT_HEAD", "StudyOutcome", "make_client", "read_table", "result_columns", "run_study"]
+__all__ = [
+    "RESULT_HEAD",
+    "StudyOutcome",
+    "fly_tasks",
+    "make_client",
+    "read_table",
+    "result_columns",
+    "run_study",
+]

@@ -49,6 +49,31 @@ class Task:
     case: tuple[tuple[str, Any], ...]
     overrides: tuple[tuple[str, str, str, Any], ...]
     values: tuple[tuple[str, Any], ...]
+    log: str = ""  # the flight's directory, default <out>/runs/<task_id>
+    plots: bool = False  # the flight's figures too
+
+
+def experiment_task(source: str, case: dict[str, Any], scheme: str, log: str, index: int = 0) -> Task:
+    """A task that flies one case of an experiment file as it is (``dsam-sim run`` / ``compare``):
+    its own seed and feedback, its record, metrics and figures into ``log``."""
+    exp = apply_case(load_experiment(source), case)
+    label = case_label(case)
+    return Task(
+        index=index,
+        task_id=_task_id([exp.name, label, 0, scheme]),
+        experiment=str(source),
+        experiment_name=exp.name,
+        label=label,
+        sample=0,
+        scheme=scheme,
+        seed=exp.seed,
+        duration_s=exp.duration_s,
+        case=tuple(case.items()),
+        overrides=(),
+        values=tuple(case.items()),
+        log=str(log),
+        plots=True,
+    )
 
 
 def metric_names() -> tuple[str, ...]:
@@ -215,4 +240,4 @@ def plan_study(study: StudyParams) -> list[Task]:
     return tasks
 
 
-__all__ = ["Task", "apply_overrides", "draws", "metric_names", "plan_study"]
+__all__ = ["Task", "apply_overrides", "draws", "experiment_task", "metric_names", "plan_study"]

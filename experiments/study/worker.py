@@ -73,12 +73,13 @@ def worker_name() -> str:
 
 def fly_task(task: Task, out_dir: str | None, cache_dir: str | None = None) -> dict[str, Any]:
     """Fly ``task``; returns {"task_id", "status", "error", "metrics", "log", "timing"}. Its record
-    and metrics.json go to ``out_dir/runs/<task_id>/`` (``log``, relative to ``out_dir``)."""
+    and metrics.json go to ``out_dir/runs/<task_id>/`` (``log``, relative to ``out_dir``), or to
+    the task's own ``log`` directory; none without either."""
     if cache_dir and os.environ.get("DSAM_CACHE_DIR") != cache_dir:
         os.environ["DSAM_CACHE_DIR"] = cache_dir
     t0 = time.perf_counter()
     builds0 = _STATS["solver_builds"]
-    log = f"runs/{task.task_id}"
+    log = task.log or f"runs/{task.task_id}"
     row: dict[str, Any] = {"task_id": task.task_id, "status": "ok", "error": "", "metrics": {}, "log": log}
     try:
         exp = apply_case(load_experiment(task.experiment), dict(task.case))
@@ -87,8 +88,8 @@ def fly_task(task: Task, out_dir: str | None, cache_dir: str | None = None) -> d
         res = run_experiment(
             exp,
             task.scheme,
-            out_dir=None if out_dir is None else Path(out_dir) / log,
-            plots=False,
+            out_dir=Path(task.log) if task.log else (None if out_dir is None else Path(out_dir) / log),
+            plots=task.plots,
             duration_s=task.duration_s,
             sets=sets,
             nmpc=nmpc,

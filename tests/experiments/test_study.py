@@ -222,3 +222,35 @@ def test_bad_study_is_one_line_and_creates_nothing(tmp_path, capsys, edit, key, 
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and str(path) in err and f"'{key}'" in err and rule in err, err
     assert not out.exists()
+
+
+def test_shipped_studies_plan_and_the_sweep_study_is_the_experiments_sweeps():
+    from dsam_companion.config.experiment import load_experiment
+    from dsam_companion.config.search import params_dir
+    from dsam_companion.config.study import load_study
+    from experiments.runner import sweep_cases
+    from experiments.study.plan import plan_study
+
+    for path in sorted((params_dir() / "studies").glob("*.toml")):
+        assert plan_study(load_study(path)), path
+    tasks = plan_study(load_study("sweep_penetration_force"))
+    expected = [
+        (name, case)
+        for name in ("sweep_penetration_force", "sweep_penetration_force_unaware")
+        for case in sweep_cases(load_experiment(name))
+    ]
+    assert [(t.experiment_name, {k: v for k, v in t.case if k in dict(t.values)}) for t in tasks] == expected
+    assert all(t.seed == 8 or t.experiment_name.endswith("unaware") for t in tasks)  # the files' own seeds
+    compare = plan_study(load_study("compare_eight"))
+    assert [t.scheme for t in compare] == ["nmpc-ff", "nmpc-ff-indi", "nmpc-ff-cindi"]
+    assert {t.seed for t in compare} == {load_experiment("eight_disturbed").seed} and not compare[0].overrides
+
+
+def test_more_samples_keep_the_first_samples_draws(small, tmp_path):
+    from dsam_companion.config.study import load_study
+    from experiments.study.plan import plan_study
+
+    bigger = tmp_path / "bigger.toml"
+    bigger.write_text(small.read_text().replace("samples = 2", "samples = 5"))
+    a, b = plan_study(load_study(small)), plan_study(load_study(bigger))
+    assert len(b) == 10 and b[: len(a)] == a
