@@ -18,11 +18,13 @@ The output directory:
   whatever the number of workers. Floats are written with ``repr`` (they read back exactly).
 * ``timing.csv``: per task the worker, its wall time and whether it built a solver (machine
   facts, kept out of the result table).
-* ``study.json``: the study file, its task count, varied parameters and metrics; a directory holding another study's
-  results is refused.
+* ``study.json``: the study file, its task count, varied parameters and metrics; a directory
+  holding the results of another study (by name) is refused.
 * ``runs/<task_id>/``: each flight's ``record.npz`` and ``metrics.json``.
 
-Interrupted and started again with the same study, it flies only the tasks without a row.
+Interrupted and started again with the same study, it flies only the tasks without a row. A
+task's id hashes everything it flies: a study grown by more samples keeps its rows and flies the
+new ones; rows of tasks a changed file no longer has move to ``results_superseded.csv``.
 """
 
 from __future__ import annotations
@@ -144,13 +146,26 @@ def _check_dir(out: Path, study: StudyParams, tasks: list[Task]) -> None:
     }
     if marker.is_file():
         theirs = json.loads(marker.read_text())
-        if theirs.get("name") != study.name or theirs.get("tasks") != n_tasks:
+        if theirs.get("name") != study.name:
             raise SystemExit(
-                f"dsam-sim study: {out} holds the results of another study ({theirs.get('name')}, "
-                f"{theirs.get('tasks')} tasks); choose another --out"
+                f"dsam-sim study: {out} holds the results of another study ({theirs.get('name')}); "
+                "choose another --out"
             )
     out.mkdir(parents=True, exist_ok=True)
     marker.write_text(json.dumps(mine, indent=2) + "\n")
+
+
+def _keep_superseded(out: Path, rows: list[dict[str, str]]) -> None:
+    """Rows of tasks the study no longer has (its file was changed) into results_superseded.csv."""
+    if not rows:
+        return
+    path = out / "results_superseded.csv"
+    new = not path.is_file()
+    with path.open("a", newline="") as fh:
+        w = csv.DictWriter(fh, list(rows[0]), extrasaction="ignore")
+        if new:
+            w.writeheader()
+        w.writerows(rows)
 
 
 def make_client(scheduler: str | None, workers: int | None):
@@ -182,7 +197,10 @@ def run_study(
     _check_dir(out, study, tasks)
     columns = result_columns(study, tasks)
     by_id = {t.task_id: t for t in tasks}
-    kept = [r for r in read_table(out / "results.csv", columns) if r["task_id"] in by_id]
+    old = read_table(out / "results.csv")
+    fits = [r.get("task_id") in by_id and list(r) == columns for r in old]
+    _keep_superseded(out, [r for r, ok in zip(old, fits, strict=True) if not ok])
+    kept = [r for r, ok in zip(old, fits, strict=True) if ok]
     kept = list({r["task_id"]: r for r in kept}.values())
     done = {r["task_id"] for r in kept}
     todo = [t for t in tasks if t.task_id not in done]

@@ -60,7 +60,7 @@ def experiment_task(source: str, case: dict[str, Any], scheme: str, log: str, in
     label = case_label(case)
     return Task(
         index=index,
-        task_id=_task_id([exp.name, label, 0, scheme]),
+        task_id=_task_id([str(source), sorted(case.items()), scheme, exp.duration_s]),
         experiment=str(source),
         experiment_name=exp.name,
         label=label,
@@ -138,6 +138,8 @@ def _get(obj, path: str):
 
 
 def _task_id(parts: list[Any]) -> str:
+    """A hash of everything a task flies: the Dask key (two studies on one scheduler never share
+    a result) and the resume key (a row of a changed study is flown again)."""
     return hashlib.sha256(json.dumps(parts, default=str).encode()).hexdigest()[:16]
 
 
@@ -220,7 +222,15 @@ def plan_study(study: StudyParams) -> list[Task]:
                         overrides.append((root, vv.key.partition(".")[2], vv.apply, values[vv.key]))
                 label = case_label({**case, **point})
                 for scheme in study.schemes:
-                    ident = [exp.name, label, i, scheme]
+                    ident = [
+                        str(path),
+                        label,
+                        i,
+                        scheme,
+                        sorted(full_case.items()),
+                        overrides,
+                        study.duration_s,
+                    ]
                     tasks.append(
                         Task(
                             index=len(tasks),

@@ -254,3 +254,22 @@ def test_more_samples_keep_the_first_samples_draws(small, tmp_path):
     bigger.write_text(small.read_text().replace("samples = 2", "samples = 5"))
     a, b = plan_study(load_study(small)), plan_study(load_study(bigger))
     assert len(b) == 10 and b[: len(a)] == a
+
+
+def test_rows_of_a_changed_study_are_kept_aside(small, two_workers, tmp_path):
+    """Resume keys are the tasks' contents (a grown study keeps its rows: see the plan test); rows of tasks a
+    changed file no longer has are kept in results_superseded.csv, never lost."""
+    import shutil
+
+    out = tmp_path / "grown"
+    shutil.copytree(two_workers, out)
+    changed = tmp_path / "changed.toml"
+    changed.write_text(
+        small.read_text().replace("std = 0.5", "std = 0.25").replace("samples = 2", "samples = 1")
+    )
+    assert (
+        dsam_sim(["study", str(changed), "--out", str(out), "--workers", "1", "--quiet", "--no-report"]) == 0
+    )
+    assert len(rows(out)) == 2
+    with (out / "results_superseded.csv").open(newline="") as fh:
+        assert [r["task_id"] for r in csv.DictReader(fh)] == [r["task_id"] for r in rows(two_workers)]
