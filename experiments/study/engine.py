@@ -30,6 +30,7 @@ new ones; rows of tasks a changed file no longer has move to ``results_supersede
 from __future__ import annotations
 
 import csv
+import importlib.util
 import json
 import math
 import os
@@ -266,7 +267,15 @@ def fly_tasks(
     """Fly ``tasks`` on the engine (no table) and return each one's result, in their order: in
     this process for one worker and no scheduler, else on Dask. A failed task raises its error
     (``dsam-sim run`` and ``compare`` stop on it, as they did in their own processes)."""
-    if scheduler is None and ((workers or os.cpu_count() or 1) <= 1 or len(tasks) == 1):
+    local = scheduler is None and ((workers or os.cpu_count() or 1) <= 1 or len(tasks) == 1)
+    if not local and scheduler is None and importlib.util.find_spec("distributed") is None:
+        print(
+            "dsam-sim: Dask distributed is not installed (pip install 'dsam_companion[study]'): "
+            "flying the jobs one after another in this process",
+            file=sys.stderr,
+        )
+        local = True
+    if local:
         results = [fly_task(t, None, cache_dir) for t in tasks]
     else:
         client, cluster = make_client(scheduler, min(workers or os.cpu_count() or 1, len(tasks)))

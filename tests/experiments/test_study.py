@@ -273,3 +273,25 @@ def test_rows_of_a_changed_study_are_kept_aside(small, two_workers, tmp_path):
     assert len(rows(out)) == 2
     with (out / "results_superseded.csv").open(newline="") as fh:
         assert [r["task_id"] for r in csv.DictReader(fh)] == [r["task_id"] for r in rows(two_workers)]
+
+
+def test_compare_jobs_without_dask_fly_in_the_process(tmp_path, monkeypatch, capsys):
+    """`dsam-sim compare` / sweeps with only the sim extra: the same engine, one job after another."""
+    import importlib.util
+
+    from dsam_companion.config.search import params_dir
+    from experiments.cli import _parallel
+
+    f = tmp_path / "short.toml"
+    f.write_text(
+        f'extends = "{params_dir() / "experiments" / "hover_disturbed.toml"}"\nname = "short"\nduration_s = 1.5\n'
+    )
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "distributed" else real(name, *a)
+    )
+    jobs = [(str(f), {}, s, tmp_path / s, False) for s in ("nmpc-ff-indi", "nmpc-ff-cindi")]
+    metrics = _parallel(jobs, 2)
+    assert [m["scheme"] for m in metrics] == ["nmpc-ff-indi", "nmpc-ff-cindi"]
+    assert all((tmp_path / s / "record.npz").is_file() for s in ("nmpc-ff-indi", "nmpc-ff-cindi"))
+    assert "Dask distributed is not installed" in capsys.readouterr().err
