@@ -48,7 +48,7 @@ def plot_study(rows: list[dict[str, str]], params: list[str], metrics: list[str]
         ax.boxplot([d or [math.nan] for d in data], whis=(5, 95))
         ax.set_xticks(range(1, len(schemes) + 1), schemes)
         ax.set_ylabel(m)
-        ax.set_title(f"{m} per scheme (whiskers: 5th-95th percentile, failed flights left out)")
+        ax.set_title(f"{m} per scheme\n(whiskers 5th-95th percentile; failed flights left out)", fontsize=10)
         paths.append(_save(fig, out / f"distribution_{_slug(m)}.png"))
         for p in numeric_params:
             fig, ax = plt.subplots(figsize=(6.0, 4.0))
