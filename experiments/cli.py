@@ -5,6 +5,9 @@
     dsam-sim compare EXPERIMENT [--feedback truth|estimate] --out DIR [--jobs N]
     dsam-sim compare FLIGHT_DIR FLIGHT_DIR ... --out DIR
     dsam-sim loopback [--out DIR] [--clock lockstep|realtime] [--campaign NAME] ...
+    dsam-sim study FILE --out DIR [--scheduler ADDRESS] [--workers N]   (experiments/study/)
+    dsam-sim study-report DIR
+    dsam-sim tune FILE --out DIR [--trials N]
 
 ``run`` writes DIR/record.npz (the flight record), DIR/metrics.json and DIR/figures/*.png; an
 experiment with a sweep runs every case (in parallel processes) into DIR/<case>/ and writes
@@ -24,14 +27,13 @@ import math
 import os
 import signal
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from dsam_companion.config.core import ParameterError
 from dsam_companion.config.experiment import SCHEMES, STATE_FEEDBACK, load_experiment
 from dsam_companion.config.search import available_param_sets, params_dirs
 
-from .runner import apply_case, case_label, run_experiment, sweep_cases
+from .runner import case_label, run_experiment, sweep_cases
 
 EXPERIMENT_HELP = "an experiment's name (dsam-sim list) or its parameter file"
 TABLE_KEYS = (
@@ -71,14 +73,6 @@ def markdown_table(rows: list[tuple[str, dict]], first_col: str) -> str:
                 cells.append(_fmt(m.get(k), scale))
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
-
-
-def _run_case(args: tuple) -> dict:
-    source, case, scheme, out, progress, *more = args  # source: the experiment file
-    exp = apply_case(load_experiment(source), case)
-    feedback = more[0] if more else None  # --feedback (None: the file's state_feedback)
-    res = run_experiment(exp, scheme, out_dir=out, progress=progress, feedback=feedback)
-    return res.metrics
 
 
 def cmd_list(_args) -> int:
@@ -169,50 +163,31 @@ def cmd_compare_flights(dirs: list[str], out: str) -> int:
 
 
 def _parallel(jobs: list[tuple], n_jobs: int | None) -> list[dict]:
-    n = n_jobs or min(len(jobs), os.cpu_count() or 1)
-    if n <= 1 or len(jobs) == 1:
-        return _with_progress(jobs)
-    # warm the compiled-NMPC cache once so the workers do not all compile it at the same time
-    _warm_cache(jobs[0])
-    with ProcessPoolExecutor(max_workers=n) as pool:
-        return _with_progress(jobs, pool)
-
-
-def _with_progress(jobs: list[tuple], pool=None) -> list[dict]:
-    """The jobs' metrics in order, run in ``pool`` (None: here, one after the other); progress
-    (simulated seconds of the finished runs, to 100 %) on stderr as each finishes."""
-    from concurrent.futures import as_completed
-
+    """The jobs (source, case, scheme, out, progress[, feedback]) flown on the study engine
+    (``experiments.study``): each worker builds its NMPC once; one job or one worker, here.
+    Progress (simulated seconds of the finished runs, to 100 %) on stderr as each finishes."""
     from .runner import Progress
+    from .study.engine import fly_tasks
+    from .study.plan import experiment_task
 
-    def duration_s(i: int) -> float:
-        return apply_case(load_experiment(jobs[i][0]), jobs[i][1]).duration_s
+    tasks = [
+        experiment_task(src, case, scheme, out, i, feedback=(more[0] if more else None))
+        for i, (src, case, scheme, out, _, *more) in enumerate(jobs)
+    ]
+    progress = Progress(sum(t.duration_s for t in tasks), f"{len(jobs)} runs", True, min_total=0.0)
+    finished = [0.0]
 
-    if pool is None:
-        finished = ((i, _run_case(j)) for i, j in enumerate(jobs))
-    else:
-        futures = {pool.submit(_run_case, j): i for i, j in enumerate(jobs)}
-        finished = ((futures[f], f.result()) for f in as_completed(futures))
-    progress = Progress(
-        sum(duration_s(i) for i in range(len(jobs))), f"{len(jobs)} runs", True, min_total=0.0
-    )
-    done, results = 0.0, [{}] * len(jobs)
-    for i, metrics in finished:
-        results[i] = metrics
-        done += duration_s(i)
-        progress.update(done)
-    progress.close(done)
-    return results
+    def on_done(i: int, _result: dict) -> None:
+        finished[0] += tasks[i].duration_s
+        progress.update(finished[0])
 
+    workers = n_jobs or min(len(jobs), os.cpu_count() or 1)
+    results = fly_tasks(tasks, workers=workers, on_done=on_done)
+    progress.close(finished[0])
+    return [r["metrics"] for r in results]
 
-def _warm_cache(job: tuple) -> None:
-    from dsam_companion.config.controller import load_controller
-    from dsam_companion.control.nmpc import NmpcFF
-
-    from .runner import quiet_load_vehicle
-
-    exp = apply_case(load_experiment(job[0]), job[1])
-    NmpcFF(quiet_load_vehicle(exp.vehicle), load_controller(exp.controller))
+    tasks = [experiment_task(src, case, scheme, out, i) for i, (src, case, scheme, out, _) in enumerate(jobs)]
+    return [r["metrics"] for r in fly_tasks(tasks, workers=n_jobs or min(len(jobs), os.cpu_count() or 1))]
 
 
 def _live_refused(args) -> bool:
@@ -331,10 +306,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     _add_feedback(p_cmp)
     _add_loopback(sub)
+    from .study.cli import add_study_commands
+
+    study_cmds = add_study_commands(sub)
     args = parser.parse_args(argv)
     try:
         cmds = {"list": cmd_list, "run": cmd_run, "compare": cmd_compare, "loopback": cmd_loopback}
-        return cmds[args.cmd](args)
+        return {**cmds, **study_cmds}[args.cmd](args)
     except ParameterError as exc:
         print(f"dsam-sim: {exc}", file=sys.stderr)
         return 2

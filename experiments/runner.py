@@ -196,12 +196,15 @@ def run_closed_loop(
     nmpc_kwargs: dict | None = None,
     scheme_kwargs: dict | None = None,
     live=None,
+    plant_vehicle: VehicleParams | None = None,
 ) -> tuple[FlightRecord, bool, Scheme]:
     """Fly ``reference`` for ``duration_s`` with ground-truth state feedback; returns the record,
     whether the run diverged (then stopped early) and the scheme. The NMPC's wall-clock deadline
     is off (``deadline_s = inf``) so that results do not depend on the machine's load. ``live``:
     a :class:`~dsam_companion.runtime.live.LiveView` offered the truth of every tick; the flight
-    is then paced to the wall clock (never faster than real time: it is being watched)."""
+    is then paced to the wall clock (never faster than real time: it is being watched).
+    ``plant_vehicle``: the vehicle the plant flies (before the SITL's mismatch), default ``vehicle``
+    (the controller's model)."""
     provider = ReferenceProvider(reference, controller.nmpc.horizon_steps, controller.nmpc.step_s)
     options = dict(scheme_kwargs or {})  # SchemeVariant fields, and optionally "nmpc"
     nmpc = options.pop("nmpc", None)
@@ -217,7 +220,7 @@ def run_closed_loop(
         nmpc=nmpc,
         **{"deadline_s": math.inf, **(nmpc_kwargs or {})},
     )
-    plant = Plant(vehicle, sitl, seed=seed, sample_sensors=False)  # the true state is fed back
+    plant = Plant(plant_vehicle or vehicle, sitl, seed=seed, sample_sensors=False)  # truth fed back
     plant.reset(*qv_from_x(reference.x_ref[0]))
     dt = 1.0 / controller.rates.inner_rate_hz
     n_ticks = int(round(duration_s / dt))
@@ -318,6 +321,23 @@ def _append(rec: FlightRecord, t: float, st, p_e, n_e, ref, cmd) -> None:
     )
 
 
+@dataclass(frozen=True)
+class ParamSets:
+    """The parameter sets of one flight: the controller's vehicle model, the tuning, the SITL
+    world, and the vehicle the plant flies (the SITL's mismatch then applies over it)."""
+
+    vehicle: VehicleParams
+    controller: ControllerParams
+    sitl: SitlParams
+    plant_vehicle: VehicleParams
+
+
+def load_param_sets(exp: ExperimentParams) -> ParamSets:
+    """The sets ``exp`` names, loaded; the plant flies the controller's vehicle file."""
+    vehicle = quiet_load_vehicle(exp.vehicle)
+    return ParamSets(vehicle, load_controller(exp.controller), load_sitl(exp.sitl), vehicle)
+
+
 def run_experiment(
     exp: ExperimentParams,
     scheme_name: str | None = None,
@@ -329,17 +349,21 @@ def run_experiment(
     live_port: int | None = None,
     live_host: str = "127.0.0.1",
     feedback: str | None = None,
+    sets: ParamSets | None = None,
+    nmpc=None,
 ) -> RunResult:
-    """Run one experiment case (no sweep) with one scheme; write the record, metrics.json and
-    the figures to ``out_dir`` when given. ``duration_s`` flies only the first ``duration_s``
-    seconds of the experiment (same reference, same metric definitions over the shorter record);
-    default: the experiment's ``duration_s``. ``feedback`` ("truth" or "estimate"; default: the
-    file's ``[scheme] state_feedback``): what the controller is fed back, checked by
-    ``config.experiment.check_state_feedback`` (sensor settings that cannot take effect are an
-    error). On "estimate" the companion core flies (:func:`run_on_estimate`); the metrics are
-    the plant's truth either way. ``RunResult.events`` holds the core's events.
-    ``live_port``: serve the flight's live view there, on ``live_host``
-    (:mod:`dsam_companion.runtime.live`; needs the ``live`` extra; truth feedback only)."""
+    """Run one experiment case (no sweep) with one scheme; write the record, metrics.json and the figures
+    to ``out_dir`` when given. ``duration_s`` flies only the first ``duration_s`` seconds of the
+    experiment (same reference, same metric definitions over the shorter record); default: the
+    experiment's ``duration_s``. ``feedback`` ("truth" or "estimate"; default: the file's ``[scheme]
+    state_feedback``): what the controller is fed back, checked by
+    ``config.experiment.check_state_feedback`` (sensor settings that cannot take effect are an error). On
+    "estimate" the companion core flies (:func:`run_on_estimate`); the metrics are the plant's truth
+    either way. ``RunResult.events`` holds the core's events. ``live_port``: serve the flight's live view
+    there, on ``live_host`` (:mod:`dsam_companion.runtime.live`; needs the ``live`` extra; truth feedback
+    only). ``sets``: the parameter sets to fly, default :func:`load_param_sets` of ``exp`` (a study varies
+    them); ``nmpc``: an already built NMPC for them (reset, tuned to ``sets.controller``; a study's worker
+    reuses one), default: built here."""
     if exp.sweep:
         raise ValueError("run_experiment runs one case; expand the sweep with sweep_cases/apply_case")
     if duration_s is None:
@@ -349,9 +373,8 @@ def run_experiment(
             f"duration_s must be in (0, {exp.duration_s:g}] s (the experiment's), got {duration_s}"
         )
     scheme_name = scheme_name or exp.default_scheme
-    vehicle = quiet_load_vehicle(exp.vehicle)
-    controller = load_controller(exp.controller)
-    sitl = load_sitl(exp.sitl)
+    sets = sets or load_param_sets(exp)
+    vehicle, controller, sitl = sets.vehicle, sets.controller, sets.sitl
     traj = make_trajectory(exp)
     horizon_s = controller.nmpc.horizon_steps * controller.nmpc.step_s
     reference = build_reference(
@@ -362,23 +385,10 @@ def run_experiment(
         arm_model_gains=(controller.arm_model.kp_arm_per_s2, controller.arm_model.kd_arm_per_s),
     )
     feedback = check_state_feedback(exp, sitl, feedback)
-    if feedback == "estimate" and live_port is not None:
-        raise ValueError("the live view shows a flight on the true state; fly it with feedback truth")
     t0 = time.perf_counter()
-    if feedback == "estimate":
-        rec, diverged, events = run_on_estimate(
-            exp, scheme_name, vehicle, controller, sitl, reference, duration_s
-        )
-    else:
-        label = f"{exp.name} {scheme_name}" if progress else None
-        live = None if live_port is None else open_live(live_host, live_port, vehicle, sitl, reference)
-        try:
-            rec, diverged, events = _run_on_truth(
-                exp, scheme_name, vehicle, controller, sitl, reference, duration_s, label, live
-            )
-        finally:
-            if live is not None:
-                live.close()
+    rec, diverged, events = _fly_case(
+        exp, scheme_name, sets, reference, duration_s, feedback, progress, (live_host, live_port), nmpc
+    )
     wall = time.perf_counter() - t0
     arrays = rec.arrays()
     metrics = compute_metrics(
@@ -399,13 +409,32 @@ def run_experiment(
     return RunResult(scheme_name, metrics, arrays, out, events)
 
 
-def _run_on_truth(exp, scheme_name, vehicle, controller, sitl, reference, duration_s, label, live=None):
-    """One experiment case on the true state (:func:`run_closed_loop`): (record, diverged, no events)."""
+def _fly_case(exp, scheme_name, sets, reference, duration_s, feedback, progress, live_at, nmpc):
+    """One case on ``feedback``: (record, diverged, events); ``live_at``: (host, port or None)."""
+    vehicle, controller, sitl = sets.vehicle, sets.controller, sets.sitl
+    if feedback == "estimate":
+        if live_at[1] is not None:
+            raise ValueError("the live view shows a flight on the true state; fly it with feedback truth")
+        return run_on_estimate(
+            exp, scheme_name, vehicle, controller, sitl, reference, duration_s, sets.plant_vehicle
+        )
+    label = f"{exp.name} {scheme_name}" if progress else None
+    live = None if live_at[1] is None else open_live(live_at[0], live_at[1], vehicle, sitl, reference)
+    try:
+        return _run_on_truth(exp, scheme_name, sets, reference, duration_s, label, live, nmpc)
+    finally:
+        if live is not None:
+            live.close()
+
+
+def _run_on_truth(exp, scheme_name, sets, reference, duration_s, label, live=None, nmpc=None):
+    """One experiment case on the true state (:func:`run_closed_loop`): (record, diverged, no
+    events); ``nmpc``: an already built NMPC to reuse (a study's worker)."""
     rec, diverged, _ = run_closed_loop(
         scheme_name=scheme_name,
-        vehicle=vehicle,
-        controller=controller,
-        sitl=sitl,
+        vehicle=sets.vehicle,
+        controller=sets.controller,
+        sitl=sets.sitl,
         reference=reference,
         duration_s=duration_s,
         coupling=exp.scheme.coupling,
@@ -416,9 +445,11 @@ def _run_on_truth(exp, scheme_name, vehicle, controller, sitl, reference, durati
             "arm_correction": exp.scheme.arm_correction,
             "consistent_nmpc_state": exp.scheme.consistent_nmpc_state,
             "joint_command": exp.scheme.joint_command,
+            **({} if nmpc is None else {"nmpc": nmpc}),
         },
         progress_label=label,
         live=live,
+        plant_vehicle=sets.plant_vehicle,
     )
     return rec, diverged, []
 
@@ -431,6 +462,7 @@ def run_on_estimate(
     sitl: SitlParams,
     reference: ReferenceTable,
     duration_s: float,
+    plant_vehicle: VehicleParams | None = None,
 ) -> tuple[FlightRecord, bool, list]:
     """Fly one experiment case fed back the estimate: the companion core
     (``runtime.build.build_experiment_core``: the experiment's scheme variant, the EKF of
@@ -448,7 +480,7 @@ def run_on_estimate(
             f"(one sensor frame a tick; got {fc.sensor_rate_hz:g} Hz)",
         )
     core = build_experiment_core(exp, scheme_name, reference, vehicle=vehicle, controller=controller)
-    plant = Plant(vehicle, sitl, seed=exp.seed)
+    plant = Plant(plant_vehicle or vehicle, sitl, seed=exp.seed)  # a study may vary the plant's vehicle
     plant.reset(*qv_from_x(reference.x_ref[0]))
 
     def stop(t: float, st, rotor_cmd) -> bool:
@@ -501,10 +533,12 @@ def _write_run(
 
 __all__ = [
     "DIVERGENCE_EE_ERROR_M",
+    "ParamSets",
     "ReferenceProvider",
     "RunResult",
     "apply_case",
     "case_label",
+    "load_param_sets",
     "make_trajectory",
     "run_closed_loop",
     "run_experiment",
