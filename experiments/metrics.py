@@ -11,6 +11,9 @@ Evaluation window: samples with t >= ``t_eval_start_s`` (default 0).
   magnitude, and RMS of (|F_n| - f_n_ref), over the samples where the reference expects contact
   (i_c >= 0.99) and the time since the first true contact is at least ``contact_transient_s``
   (default 1 s, excluding the impact transient). NaN when there is no such sample.
+- ``force_first_touch_peak_n``: the largest true contact normal-force magnitude |F_n| from the
+  first true contact to ``contact_transient_s`` after it (the impact the force metrics above
+  leave out; with an approach phase it stays near the reference force). NaN without contact.
 - ``rotor_saturation_fraction``: fraction of ticks at which any rotor command is within
   0.5 rad/s of its bound.
 - ``diverged``: the run produced a non-finite state, an end-effector error above 1 m, or a tilt
@@ -67,8 +70,11 @@ def compute_metrics(
     if np.any(touching):
         t_first = t[np.argmax(touching)]
         csel = sel & (rec["contact_indicator_ref"] >= 0.99) & (t >= t_first + contact_transient_s)
+        first = (t >= t_first) & (t <= t_first + contact_transient_s)
+        peak = float(fn[first].max())
     else:
         csel = np.zeros_like(sel)
+        peak = float("nan")
     cmd = rec["rotor_cmd_rad_s"]
     sat = np.any(
         (cmd <= speed_min_rad_s + SATURATION_MARGIN_RAD_S)
@@ -82,6 +88,7 @@ def compute_metrics(
         "ee_att_max_rad": float(e_att[sel].max()) if np.any(sel) else float("nan"),
         "force_normal_mean_n": float(fn[csel].mean()) if np.any(csel) else float("nan"),
         "force_normal_rmse_n": rms(fn[csel] - rec["f_n_ref_n"][csel]) if np.any(csel) else float("nan"),
+        "force_first_touch_peak_n": peak,
         "rotor_saturation_fraction": float(np.mean(sat[sel])) if np.any(sel) else float("nan"),
         "diverged": bool(diverged),
         "sim_time_s": float(t[-1] - t[0]) if t.size else 0.0,

@@ -119,6 +119,42 @@ class ArmModelParams(ParamsBase):
     kd_arm_per_s: float = spec("float", ge=0.0, unit="1/s", doc="k_d,arm of the PD arm model (4-13)")
 
 
+ARM_ACCELERATION_MODELS = ("pd_model", "servo")
+
+
+@dataclass(frozen=True)
+class ServoModelParams(ParamsBase):
+    """The joint acceleration the whole-body INDI laws (4-41, 4-50) expect of the arm.
+
+    ``arm_acceleration = "pd_model"``: the PD arm model 4-37 on the NMPC's set point (the thesis).
+    ``"servo"``: an internal model of each position-servoed joint (a Dynamixel-like servo's
+    cascade, :mod:`dsam_companion.control.servo_model`) fed the goals actually sent: the set
+    point slews at ``profile_velocity_rad_s``; the position loop asks omega_des = clip(k_pos (set
+    point - eta), +-velocity_limit_rad_s); a PI velocity loop on the low-passed velocity gives
+    the torque (clipped, with a first-order current lag) that accelerates the joint's own
+    inertia. Give the servo's own values (its control table), not the plant's: the flight package
+    never reads the simulator's parameters."""
+
+    _section: ClassVar[str] = "servo_model"
+    arm_acceleration: str = spec(
+        "str", choices=ARM_ACCELERATION_MODELS, doc="the whole-body laws' joint acceleration model"
+    )
+    control_rate_hz: float = spec("float", gt=0.0, le=10000.0, unit="Hz", doc="servo firmware loop rate")
+    position_gain_per_s: float = spec("float", gt=0.0, unit="1/s", doc="position loop k_pos")
+    velocity_limit_rad_s: float = spec("float", gt=0.0, unit="rad/s", doc="velocity command limit")
+    profile_velocity_rad_s: float = spec("float", gt=0.0, unit="rad/s", doc="set-point slew limit")
+    velocity_filter_cutoff_hz: float = spec("float", gt=0.0, unit="Hz", doc="velocity estimate low-pass")
+    velocity_gain_nm_s_per_rad: np.ndarray = spec("array", shape=(2,), gt=0.0, unit="N m s/rad", doc="vel P")
+    velocity_integral_gain_nm_per_rad: np.ndarray = spec(
+        "array", shape=(2,), ge=0.0, unit="N m/rad", doc="velocity loop integral gain"
+    )
+    torque_limit_nm: np.ndarray = spec("array", shape=(2,), gt=0.0, unit="N m", doc="torque limit")
+    torque_time_constant_s: float = spec("float", gt=0.0, unit="s", doc="current loop lag")
+    observer_gain: float = spec(
+        "float", ge=0.0, le=1.0, doc="per-tick pull of the model's joint angle and rate to the measured ones"
+    )
+
+
 @dataclass(frozen=True)
 class ContactModelParams(ParamsBase):
     _section: ClassVar[str] = "contact"
@@ -171,6 +207,7 @@ class ControllerParams(ParamsBase):
     rates: RatesParams = section()
     nmpc: NmpcParams = section()
     arm_model: ArmModelParams = section()
+    servo_model: ServoModelParams = section()
     contact: ContactModelParams = section()
     attitude: AttitudeParams = section()
     filters: FilterParams = section()

@@ -14,7 +14,14 @@ from .core import ParamsBase, load_params, param_error, section, spec
 from .search import resolve_param_file
 
 SCHEMES = SCHEME_NAMES
-TRAJECTORY_KINDS = ("eight", "hover", "surface_writing", "blackboard_line", "fixed_end_effector")
+TRAJECTORY_KINDS = (
+    "eight",
+    "hover",
+    "surface_writing",
+    "blackboard_line",
+    "fixed_end_effector",
+    "arm_swing",
+)
 COUPLING = ("whole-body", "decoupled")
 JOINT_COMMANDS = ("planned_position", "pd_reference")
 SERVO_LEAD_S = 0.04

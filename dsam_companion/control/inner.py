@@ -101,10 +101,17 @@ class InnerConstants:
     filters: FilterBank
     tilt: TiltPrioritizedAttitude
     allocator: NewtonAllocator
+    # the whole-body laws' joint acceleration: False, the PD arm model 4-37; True, the input
+    # eta_ddot_servo (the servo model's, :mod:`.servo_model`)
+    servo_model: bool = False
 
     @property
     def whole_body(self) -> bool:
         return self.coupling == "whole-body"
+
+    @property
+    def servo_model_used(self) -> bool:
+        return self.servo_model and self.whole_body
 
 
 class InnerStep:
@@ -141,6 +148,7 @@ class InnerStep:
                 ("arm_shift", 1),
                 ("free_flight", 1),
                 ("F_known", 3),
+                ("eta_ddot_servo", 2),  # the joint acceleration of the servo model (rad/s^2)
             ]
         )
         self.out = Layout(
@@ -266,6 +274,8 @@ def _position_layer(c: InnerConstants, i: dict, R, M, filt, g_world, out: dict):
     T_f, a_f = filt("outer", "thrust_world"), filt("outer", "acc_world")
     wd_f, ed_f = filt("outer", "gyro", True), filt("outer", "eta_dot", True)
     if c.whole_body:
+        if c.servo_model_used:  # what the servos make of the goals sent
+            eta_dd = i["eta_ddot_servo"]
         T_cmd = position_indi_whole_body(M, T_f, v_dot, w_dot, eta_dd, a_f, wd_f, ed_f)
     else:
         T_cmd = position_indi_decoupled(M[0:3, 0:3], T_f, v_dot, a_f)
@@ -298,8 +308,11 @@ def _attitude_layer(c: InnerConstants, i: dict, M, filt, eta_r, out: dict) -> No
     if c.whole_body:
         # 4-37 on the NMPC's PD set point u0[4:6] moved by the correction applied to the servo
         # goal (not the servo goal itself, which leads the joint by the plan's motion)
-        eta_pd = u0[4:6] + (eta_r - eta_servo)
-        eta_dd_cmd = arm_pd_acceleration(eta_pd, q[7:9], v[6:8], c.kp_arm, c.kd_arm)
+        if c.servo_model_used:  # the acceleration the servos produce for the goals sent
+            eta_dd_cmd = i["eta_ddot_servo"]
+        else:
+            eta_pd = u0[4:6] + (eta_r - eta_servo)
+            eta_dd_cmd = arm_pd_acceleration(eta_pd, q[7:9], v[6:8], c.kp_arm, c.kd_arm)
         res = attitude_indi_whole_body(
             M,
             tau_f,

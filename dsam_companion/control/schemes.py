@@ -97,6 +97,7 @@ from .scheme_io import (
     ReferenceProvider,
     _HoverPlan,
 )
+from .servo_model import ServoModel
 from .tilt import TiltPrioritizedAttitude
 
 __all__ = [
@@ -192,6 +193,11 @@ class Scheme:
         self.allocator = NewtonAllocator.from_params(vehicle, controller.allocation)
         self.tilt = TiltPrioritizedAttitude(controller.attitude)
         self.filters = _filter_bank(controller)
+        self.servo_model = (  # the whole-body laws' joint acceleration (:mod:`.servo_model`)
+            ServoModel(controller.servo_model, vehicle)
+            if variant.whole_body and controller.servo_model.arm_acceleration == "servo"
+            else None
+        )
         self.inner_constants = self._inner_constants()
         self.inner = InnerStep(self.inner_constants)  # filters, laws and allocation, compiled (every tick)
         self._in_slices = self.inner.inp.slices
@@ -236,6 +242,7 @@ class Scheme:
             filters=self.filters,
             tilt=self.tilt,
             allocator=self.allocator,
+            servo_model=self.servo_model is not None,
         )
 
     # -- the variant, by name ---------------------------------------------------------------------
@@ -262,6 +269,8 @@ class Scheme:
         self._rejected = False
         self._wrench = WrenchEstimate(-math.inf, np.zeros(3), np.zeros(3))
         self._w_hist = collections.deque(maxlen=self.controller.filters.rotor_speed_delay_ticks + 1)
+        if self.servo_model is not None:
+            self.servo_model.reset()
 
     @property
     def wrench(self) -> WrenchEstimate:
@@ -419,7 +428,13 @@ class Scheme:
         a[sl["arm_shift"]] = dist.arm_shift
         a[sl["free_flight"]] = dist.free_flight
         a[sl["F_known"]] = dist.F_known
-        return st.out.split(st(commit=commit))
+        servo = self.servo_model
+        if servo is not None:
+            a[sl["eta_ddot_servo"]] = servo.acceleration()
+        o = st.out.split(st(commit=commit))
+        if commit and servo is not None:  # the goal sent this tick drives the model from now on
+            servo.step(o["joints"], inp.q[7:9], inp.v[6:8], 1.0 / self.inner_rate_hz)
+        return o
 
     # -- the tick --------------------------------------------------------------------------------
     def tick(self, t_s: float, inp: ControlInput) -> Command:

@@ -5,7 +5,8 @@ The thesis uses the planner of its reference [63]; this is an inverse-kinematics
 consistent with the model instead:
 
 1. heading: psi = atan2(n_e,y, n_e,x), or the given psi when n_e is (near) vertical;
-2. joints: eta2 = 0 (as in every experiment of the thesis); eta1 from the trajectory's schedule,
+2. joints: eta2 from the trajectory (0 in every experiment of the thesis; it moves neither the
+   EE position nor its direction); eta1 from the trajectory's schedule,
    or, where the trajectory leaves it free (``eta1_rad = None``), the angle that points the arm
    along n_e given the base attitude: eta1 = atan2(-n_B,z, n_B,x) with n_B = R_IB^T n_e;
 3. base attitude: body z along the thrust the whole vehicle needs,
@@ -207,6 +208,7 @@ def _sample_targets(trajectory: Trajectory, t: np.ndarray, transition_width_m: f
     p_e = np.array([g.p_e_world_m for g in targets])
     n_e = np.array([g.n_e_world for g in targets])
     eta1 = np.array([np.nan if g.eta1_rad is None else g.eta1_rad for g in targets])
+    eta2 = np.array([g.eta2_rad for g in targets])
     f_n = np.array([g.f_n_ref_n for g in targets])
     p_c = np.array([g.p_c_world_m for g in targets])
     e_n = np.array([g.e_n_world for g in targets])
@@ -218,7 +220,9 @@ def _sample_targets(trajectory: Trajectory, t: np.ndarray, transition_width_m: f
     d_pen_ref = np.einsum("ij,ij->i", p_c - p_e, e_n)
     i_c = np.array([float(contact_indicator(d, transition_width_m)) for d in d_pen_ref])
     f_ref = (i_c * f_n)[:, None] * e_n
-    return dict(p_e=p_e, n_e=n_e, eta1=eta1, f_n=f_n, p_c=p_c, e_n=e_n, psi=psi, i_c=i_c, f_ref=f_ref)
+    return dict(
+        p_e=p_e, n_e=n_e, eta1=eta1, eta2=eta2, f_n=f_n, p_c=p_c, e_n=e_n, psi=psi, i_c=i_c, f_ref=f_ref
+    )
 
 
 def _base_motion(tg: dict, vehicle: VehicleParams, dt_s: float, iterations: int, smoothing_hz: float):
@@ -233,7 +237,7 @@ def _base_motion(tg: dict, vehicle: VehicleParams, dt_s: float, iterations: int,
     free = np.isnan(eta1)
 
     def arm_offsets(eta1_now):
-        R_BA = np.array([_ry(a) for a in eta1_now])  # eta2 = 0
+        R_BA = np.array([_ry(a) for a in eta1_now])  # eta2 turns neither point (on the arm x axis)
         return (
             arm.p_br_body_m + np.einsum("kij,j->ki", R_BA, arm.p_re_arm_m),
             arm.p_br_body_m + np.einsum("kij,j->ki", R_BA, arm.p_ra_arm_m),
@@ -307,7 +311,7 @@ def build_reference(
     R_dot = np.gradient(R, dt_s, axis=0)
     omega = _vee(np.einsum("kji,kjl->kil", R, R_dot))
     omega_dot = np.gradient(omega, dt_s, axis=0)
-    eta = np.c_[eta1, np.zeros(K)]
+    eta = np.c_[eta1, tg["eta2"]]
     eta_dot = np.gradient(eta, dt_s, axis=0)
     eta_ddot = np.gradient(eta_dot, dt_s, axis=0)
     quat = rot_to_quat(R)

@@ -35,6 +35,7 @@ class EETarget:
     f_n_ref_n: float  # reference normal contact force magnitude (N); 0 in free flight
     p_c_world_m: np.ndarray  # a point on the contact surface (any point when there is none)
     e_n_world: np.ndarray  # outward surface normal, towards the vehicle
+    eta2_rad: float = 0.0  # joint 2 (roll about the arm's axis; moves neither p_e nor n_e)
 
 
 Trajectory = Callable[[float], EETarget]
@@ -128,6 +129,11 @@ def surface_writing(
     write_duration_s: float = 20.0,
     ramp_s: float = 2.0,
     behind_m: float = 0.01,
+    approach_standoff_m: float = 0.0,
+    approach_speed_mps: float = 0.0,
+    force_ramp_s: float = 0.0,
+    retreat_m: float = 0.0,
+    retreat_s: float = 2.0,
 ) -> Trajectory:
     """The aerial-writing references of 5-1-3.
 
@@ -144,24 +150,16 @@ def surface_writing(
     at the end of the approach. ``amplitude_m = 0`` gives
     a point contact (Fig. 5-35). The writing phase starts from rest at t_write with the warped
     phase (no velocity jump).
+
+    ``approach_speed_mps`` > 0: a contact approach, a force ramp and (``retreat_m`` > 0) a
+    retreat after the writing (:class:`_ContactApproach`).
     """
-    if surface == "vertical":
-        e_n = np.array([0.0, -1.0, 0.0])
-        p_c = np.array([0.0, 0.95, 0.0])
-        n_e = np.array([0.0, 1.0, 0.0])
-        eta1, psi = 0.0, np.pi / 2
-    elif surface == "horizontal":
-        e_n = np.array([0.0, 0.0, 1.0])
-        p_c = np.array([0.0, 0.0, 0.01])
-        n_e = np.array([0.0, 0.0, -1.0])
-        eta1, psi = np.pi / 2, np.pi / 2
-    elif surface == "inclined":
-        e_n = np.array([0.0, -SQRT1_2, SQRT1_2])
-        p_c = np.array([0.0, 0.46, -0.46]) + 0.01 * e_n
-        n_e = np.array([0.0, SQRT1_2, -SQRT1_2])
-        eta1, psi = np.pi / 4, np.pi / 2
-    else:
-        raise ValueError(f"surface must be 'vertical', 'horizontal' or 'inclined', got {surface!r}")
+    approach = _ContactApproach(
+        t_move_s, behind_m, approach_standoff_m, approach_speed_mps, force_ramp_s, retreat_m, retreat_s
+    )
+    approach.check_writing_start(t_write_s)
+    t_write_end = t_write_s + write_duration_s
+    e_n, p_c, n_e, eta1, psi = _writing_surface(surface)
 
     def at(t: float) -> EETarget:
         s_move = min_jerk(t / t_move_s)
@@ -190,9 +188,120 @@ def surface_writing(
             d = SQRT1_2 * amplitude_m * np.sin(ph)
             p = np.array([amplitude_m * np.sin(ph) * np.cos(ph), a + d, -a + d])
         p = p + (0.01 - behind_m) * s_move * e_n  # the printed references are 1 cm behind
-        return EETarget(p, n_e, eta1, psi, f_n_ref_n, p_c, e_n)
+        if not approach.enabled:
+            return EETarget(p, n_e, eta1, psi, f_n_ref_n, p_c, e_n)
+        p = p + approach.normal_offset_m(t, s_move, t_write_end) * e_n
+        return EETarget(p, n_e, eta1, psi, f_n_ref_n * approach.force_scale(t, t_write_end), p_c, e_n)
 
     return at
+
+
+def _writing_surface(surface: str):
+    """(e_n, p_c, n_e, eta1, psi) of a writing task's surface (:func:`surface_writing`)."""
+    if surface == "vertical":
+        e_n = np.array([0.0, -1.0, 0.0])
+        p_c = np.array([0.0, 0.95, 0.0])
+        n_e = np.array([0.0, 1.0, 0.0])
+        eta1, psi = 0.0, np.pi / 2
+    elif surface == "horizontal":
+        e_n = np.array([0.0, 0.0, 1.0])
+        p_c = np.array([0.0, 0.0, 0.01])
+        n_e = np.array([0.0, 0.0, -1.0])
+        eta1, psi = np.pi / 2, np.pi / 2
+    elif surface == "inclined":
+        e_n = np.array([0.0, -SQRT1_2, SQRT1_2])
+        p_c = np.array([0.0, 0.46, -0.46]) + 0.01 * e_n
+        n_e = np.array([0.0, SQRT1_2, -SQRT1_2])
+        eta1, psi = np.pi / 4, np.pi / 2
+    else:
+        raise ValueError(f"surface must be 'vertical', 'horizontal' or 'inclined', got {surface!r}")
+
+    return e_n, p_c, n_e, eta1, psi
+
+
+class _ContactApproach:
+    """The contact approach, force ramp and retreat of :func:`surface_writing`: the reference's
+    offset along e_n (m, towards the vehicle) and the force reference's scale.
+
+    Off with ``approach_speed_mps = 0`` (the thesis as printed). On: the move ends
+    at rest ``approach_standoff_m`` in front of the surface; the reference then moves along -e_n
+    at ``approach_speed_mps`` (reached and left with min-jerk rate ramps of at most 0.5 s) until
+    it lies ``behind_m`` behind the surface, so the end effector touches at that bounded normal
+    speed (an impact's force peak grows with the speed: v sqrt(k m) on a stiff surface). The
+    force reference ramps from 0 to ``f_n_ref_n`` over ``force_ramp_s`` (min-jerk) from the time
+    the reference crosses the surface; i_c (4-8) follows the reference penetration across the
+    transition width. The writing must start after the approach and the force ramp.
+    ``retreat_m`` > 0: after the writing phase the force ramps back to 0 over ``retreat_s`` while
+    the reference moves (min-jerk) ``retreat_m`` out of the surface along e_n, so a hover after
+    the trajectory holds a pose clear of the surface.
+    """
+
+    MAX_RATE_RAMP_S = 0.5
+
+    def __init__(self, t_move_s, behind_m, standoff_m, speed_mps, force_ramp_s, retreat_m, retreat_s):
+        for name, value in (
+            ("approach_standoff_m", standoff_m),
+            ("approach_speed_mps", speed_mps),
+            ("force_ramp_s", force_ramp_s),
+            ("retreat_m", retreat_m),
+        ):
+            if not (np.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} must be >= 0, got {value}")
+        if not (np.isfinite(retreat_s) and retreat_s > 0.0):
+            raise ValueError(f"retreat_s must be > 0 s, got {retreat_s}")
+        self.enabled = speed_mps > 0.0
+        if not self.enabled:
+            return
+        if standoff_m <= 0.0:
+            raise ValueError("approach_standoff_m must be > 0 m with an approach speed")
+        self.t_move_s, self.behind_m, self.standoff_m = t_move_s, behind_m, standoff_m
+        self.retreat_m, self.retreat_s = retreat_m, retreat_s
+        self.distance_m = standoff_m + behind_m  # from the stand-off to the final penetration
+        cruise_s = self.distance_m / speed_mps
+        self.ramp_s = min(self.MAX_RATE_RAMP_S, cruise_s)
+        self.duration_s = cruise_s + self.ramp_s  # warped_duration(T, R) = T - R = cruise
+        self.speed_mps = speed_mps
+        # the reference crosses the surface where the warped phase has covered the stand-off
+        tau_touch = standoff_m / speed_mps
+        half = 0.5 * self.ramp_s  # the phase covered by one rate ramp
+        if tau_touch >= half:
+            self.t_touch_s = t_move_s + self.ramp_s + (tau_touch - half)
+        else:  # inside the first ramp: invert tau = R u^4 (2.5 - 3u + u^2) by bisection
+            lo, hi = 0.0, self.ramp_s
+            for _ in range(60):
+                mid = 0.5 * (lo + hi)
+                if warped_time(t_move_s + mid, t_move_s, self.duration_s, self.ramp_s) < tau_touch:
+                    lo = mid
+                else:
+                    hi = mid
+            self.t_touch_s = t_move_s + 0.5 * (lo + hi)
+        self.force_ramp_s = force_ramp_s
+        self.t_force_full_s = max(self.t_touch_s + force_ramp_s, t_move_s + self.duration_s)
+
+    def check_writing_start(self, t_write_s: float) -> None:
+        """ValueError unless the writing starts after the approach and the force ramp."""
+        if self.enabled and t_write_s < self.t_force_full_s - 1e-9:
+            raise ValueError(
+                f"t_write_s = {t_write_s:g} s starts before the approach and force ramp end "
+                f"({self.t_force_full_s:.3f} s); start the writing later"
+            )
+
+    def normal_offset_m(self, t: float, s_move: float, t_write_end: float) -> float:
+        """Offset along e_n of the printed reference: the move stops at the stand-off, the
+        approach covers the rest at the bounded speed, the retreat leaves the surface."""
+        tau = warped_time(t, self.t_move_s, self.duration_s, self.ramp_s)
+        offset = self.distance_m * s_move - self.speed_mps * tau
+        if self.retreat_m > 0.0:
+            offset += self.retreat_m * min_jerk((t - t_write_end) / self.retreat_s)
+        return offset
+
+    def force_scale(self, t: float, t_write_end: float) -> float:
+        """0 ... 1: the force ramp after the reference touches, and back down on the retreat."""
+        up = 1.0 if self.force_ramp_s <= 0.0 else min_jerk((t - self.t_touch_s) / self.force_ramp_s)
+        if t < self.t_touch_s:
+            up = 0.0
+        down = 1.0 - min_jerk((t - t_write_end) / self.retreat_s) if self.retreat_m > 0.0 else 1.0
+        return up * down
 
 
 def blackboard_line(
@@ -247,5 +356,44 @@ def fixed_end_effector(
         psi = np.pi / 2 + psi_amplitude_rad * np.sin(ph)
         n = np.array([np.cos(psi) * np.cos(eta1), np.sin(psi) * np.cos(eta1), -np.sin(eta1)])
         return EETarget(p, n, eta1, psi, 0.0, NO_SURFACE_P, NO_SURFACE_N)
+
+    return at
+
+
+def arm_swing(
+    *,
+    p_b_world_m=(0.0, 0.0, 0.0),
+    psi_rad: float = np.pi / 2,
+    eta1_amplitude_rad: float = np.pi / 4,
+    eta2_amplitude_rad: float = np.pi / 4,
+    freq_hz: float = 1.0,
+    duration_s: float = 8.0,
+    ramp_s: float = 1.0,
+    t_start_s: float = 0.5,
+    p_br_body_m=(0.045, 0.0, -0.01),
+    p_re_arm_m=(0.19, 0.0, 0.0),
+) -> Trajectory:
+    """The arm swinging while the base hovers: eta1 = A1 sin(2 pi f tau), eta2 = A2 sin(2 pi f
+    tau) (warped phase tau: smooth start and end over ``ramp_s``), the end effector where the
+    arm puts it on a level base at ``p_b_world_m`` with heading psi: p_e = p_b + R_z(psi) (p_br +
+    R_y(eta1) p_re), n_e = R_z(psi) R_y(eta1) e_x. ``p_br_body_m`` / ``p_re_arm_m`` are the
+    vehicle's arm geometry (the default: params/vehicle/sim_nominal.toml); the inverse kinematics
+    then keeps the base near p_b, tilting it as the swinging arm's reaction asks."""
+    p_b = np.asarray(p_b_world_m, dtype=float)
+    p_br = np.asarray(p_br_body_m, dtype=float)
+    p_re = np.asarray(p_re_arm_m, dtype=float)
+    c, s = np.cos(psi_rad), np.sin(psi_rad)
+    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+    def at(t: float) -> EETarget:
+        ph = 2 * np.pi * freq_hz * warped_time(t, t_start_s, duration_s, ramp_s)
+        eta1 = eta1_amplitude_rad * np.sin(ph)
+        ce, se = np.cos(eta1), np.sin(eta1)
+        Ry = np.array([[ce, 0.0, se], [0.0, 1.0, 0.0], [-se, 0.0, ce]])
+        p = p_b + Rz @ (p_br + Ry @ p_re)
+        n = Rz @ Ry[:, 0]
+        return EETarget(
+            p, n, float(eta1), psi_rad, 0.0, NO_SURFACE_P, NO_SURFACE_N, float(eta2_amplitude_rad * np.sin(ph))
+        )
 
     return at

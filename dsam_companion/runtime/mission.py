@@ -1,10 +1,16 @@
 """The mission reference the companion flies: take-off to the trajectory's start, hover, the
-trajectory, hold, land. One callable ``mission(t_s) -> NmpcReference`` that the scheme queries;
+trajectory, (after a contact task) a back-off from the surface, hover, hold, land. One callable ``mission(t_s) -> NmpcReference`` that the scheme queries;
 the runtime switches its phase when the state machine changes state.
 
 Take-off, hold and landing references are built analytically (no inverse kinematics, no model
 calls beyond the hover speeds), so switching phase costs microseconds inside the control loop:
 the base moves vertically along a minimum-jerk profile at the held attitude and joint angles.
+
+Back-off: a trajectory whose last sample still asks for contact (i_c > 0, a writing task) is not
+left by holding that in-surface pose with no contact model. The hover that follows first moves
+the base ``backoff_m`` out of the surface along its normal e_n (minimum jerk over
+``backoff_s``) while the reference contact force and indicator ramp down to 0 along the same
+profile, then holds the backed-off pose.
 """
 
 from __future__ import annotations
@@ -41,6 +47,8 @@ class Mission:
         ground_z_m: float,
         climb_speed_mps: float = 0.4,
         land_speed_mps: float = 0.4,
+        backoff_m: float = 0.05,
+        backoff_s: float = 2.0,
     ):
         self.model = model
         self.table = trajectory
@@ -66,6 +74,10 @@ class Mission:
         self._ee_offset_key: tuple | None = None
         self._ee_offset_value: tuple[np.ndarray, np.ndarray] | None = None
         self.phase_was_trajectory = False
+        if not (np.isfinite(backoff_m) and backoff_m >= 0.0 and np.isfinite(backoff_s) and backoff_s > 0.0):
+            raise ValueError(f"backoff_m must be >= 0 m and backoff_s > 0 s, got {backoff_m}, {backoff_s}")
+        self.backoff_m, self.backoff_s = float(backoff_m), float(backoff_s)
+        self.backing_off = False  # the hover's back-off segment (module doc) is under way
 
     # -- states ---------------------------------------------------------------------------------
     def ground_state(self) -> np.ndarray:
@@ -96,12 +108,22 @@ class Mission:
         trajectory ended), or at ``x_now`` when given (after a hold)."""
         self.phase = Phase.HOVER
         self.t_phase_s = t_s
+        self.backing_off = False
         if x_now is not None:
             self._x_hold = self._rest(x_now)
         elif self.phase_was_trajectory:
             self._x_hold = self._rest(self.table.x_ref[-1])
+            self.backing_off = self.backoff_m > 0.0 and float(self.table.contact_indicator[-1]) > 0.0
         else:
             self._x_hold = self._rest(self.start_x)
+
+    def _backoff_profile(self, ts) -> tuple[np.ndarray, np.ndarray]:
+        """(s, ds/dt) of the back-off's minimum-jerk profile at the phase times ``ts``."""
+        T = self.backoff_s
+        u = np.clip(np.asarray(ts, dtype=float) / T, 0.0, 1.0)
+        s = u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
+        sd = np.where((u > 0) & (u < 1), 30 * u**2 * (1 - u) ** 2 / T, 0.0)
+        return s, sd
 
     def start_trajectory(self, t_s: float) -> None:
         self.phase = Phase.TRAJECTORY
@@ -130,6 +152,10 @@ class Mission:
         self._move_s = float(duration_s)
 
     # -- progress -------------------------------------------------------------------------------
+    def backoff_done(self, t_s: float) -> bool:
+        """The back-off segment is over (or there is none)."""
+        return not self.backing_off or t_s - self.t_phase_s >= self.backoff_s
+
     def trajectory_done(self, t_s: float) -> bool:
         return self.phase is Phase.TRAJECTORY and t_s - self.t_phase_s >= self.table.duration_s
 
@@ -142,6 +168,8 @@ class Mission:
             return self._from_table(t_s - self.t_phase_s)
         ts = (t_s - self.t_phase_s) + self.step_s * np.arange(self.n)
         x = np.repeat(self._x_hold[None, :], self.n, axis=0)
+        if self.phase is Phase.HOVER and self.backing_off:
+            return self._backoff_window(ts, x)
         if self.phase in (Phase.TAKEOFF, Phase.LAND):
             T = self._move_s
             u = np.clip(ts / T, 0.0, 1.0)  # before t_phase (spin-up): held at the start
@@ -174,6 +202,18 @@ class Mission:
             e_n=np.repeat(UP[None, :], self.n, axis=0),
         )
 
+    def _backoff_window(self, ts: np.ndarray, x: np.ndarray) -> NmpcReference:
+        """The back-off (module doc): the held pose moved out along e_n, the force ramped down."""
+        e_n = self.table.e_n_world[-1]
+        s, sd = self._backoff_profile(ts)
+        x[:, 0:3] += self.backoff_m * s[:, None] * e_n
+        x[:, 3:6] = self.backoff_m * sd[:, None] * e_n
+        ref = self._stationary_like(x)
+        ref.F_ref = (1.0 - s)[:, None] * self.table.f_ref_world_n[-1]
+        ref.p_c = np.repeat(self.table.p_c_world_m[-1][None, :], self.n, axis=0)
+        ref.e_n = np.repeat(e_n[None, :], self.n, axis=0)
+        return ref
+
     def _from_table(self, t_local_s: float) -> NmpcReference:
         return self._stages.window(t_local_s, self.n, self.step_s)
 
@@ -182,6 +222,9 @@ class Mission:
         if self.phase is Phase.TRAJECTORY:
             return self.table.base_position_at(t_s - self.t_phase_s)
         p = self._x_hold[0:3].copy()
+        if self.phase is Phase.HOVER and self.backing_off:
+            s, _ = self._backoff_profile(t_s - self.t_phase_s)
+            p += self.backoff_m * float(s) * self.table.e_n_world[-1]
         if self.phase in (Phase.TAKEOFF, Phase.LAND):
             p[2] = self._z_from + (self._z_to - self._z_from) * min_jerk(
                 (t_s - self.t_phase_s) / self._move_s
@@ -199,10 +242,14 @@ class Mission:
 
     def contact_reference_now(self, t_s: float) -> tuple[float, float]:
         """(reference normal force magnitude N, contact indicator 0..1) at t: the trajectory's
-        task during the trajectory phase, no contact outside it."""
+        task during the trajectory phase, ramping down during a back-off, no contact outside."""
         if self.phase is Phase.TRAJECTORY:
             task = self.table.task_at(t_s - self.t_phase_s)
             return float(task.f_n_ref_n), float(task.contact_indicator)
+        if self.phase is Phase.HOVER and self.backing_off:
+            s, _ = self._backoff_profile(t_s - self.t_phase_s)
+            down = 1.0 - float(s)
+            return down * float(self.table.f_n_ref_n[-1]), down * float(self.table.contact_indicator[-1])
         return 0.0, 0.0
 
     def _ee_offset(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

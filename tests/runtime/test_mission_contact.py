@@ -34,5 +34,5 @@ def test_in_the_trajectory_phase_the_tasks_force_and_indicator(wall_mission):
     want = np.array(
         [(table.task_at(t).f_n_ref_n, table.task_at(t).contact_indicator) for t in table.t_s[::40]]
     )
-    np.testing.assert_array_equal(got, want)
+    np.testing.assert_allclose(got, want, rtol=0.0, atol=1e-9)  # t_s - t_phase_s rounds
     assert got[:, 1].max() > 0.99 and got[:, 0].max() > 0.5  # the writing presses on the wall

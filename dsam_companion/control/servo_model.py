@@ -1,0 +1,102 @@
+"""An internal model of the arm's position servos: the joint acceleration the goals sent will
+produce, for the whole-body INDI laws (4-41, 4-50) in place of the PD arm model 4-37.
+
+Why: a position-servoed joint (Dynamixel-like: set-point slew, position loop, PI velocity loop,
+current limit) does not follow 4-37, so the whole-body laws' coupling terms
+M13 (eta_ddot_cmd - eta_ddot_f) and M23 (...) act on an acceleration the arm never has and make
+the whole-body laws worse than the decoupled ones when the arm moves fast.
+
+The model (parameters ``config.controller.ServoModelParams``, the servo's control table) runs
+each joint's cascade at the servo's own rate against the joint's inertia about its axis (from the
+vehicle's arm: I_yy + m |p_ra|^2 for joint 1, I_xx for joint 2), with no gravity and no base
+motion: the servo's integral holds those, and the goal's effect on the acceleration is what the
+whole-body terms need. Its joint angle and rate are pulled towards the measured ones by
+``observer_gain`` per tick, so it cannot drift away from the arm. Use: ``acceleration()`` before
+a tick's laws (the response to the goals sent up to the last tick, i.e. what the joint does
+now), ``step(goal, eta, eta_dot, dt_s)`` after it with the goal this tick sends.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..config.controller import ServoModelParams
+from ..config.vehicle import VehicleParams
+
+
+def joint_inertias_kgm2(vehicle: VehicleParams) -> np.ndarray:
+    """The arm's inertia about joint 1 (body y through the shoulder) and joint 2 (the arm's x)."""
+    arm = vehicle.arm
+    inertia = np.asarray(arm.inertia_arm_kgm2, dtype=float)
+    r = np.asarray(arm.p_ra_arm_m, dtype=float)
+    i1 = inertia[1, 1] + arm.mass_kg * float(r[0] ** 2 + r[2] ** 2)
+    i2 = inertia[0, 0] + arm.mass_kg * float(r[1] ** 2 + r[2] ** 2)
+    return np.array([i1, i2])
+
+
+class ServoModel:
+    """The two joints' servo cascades (module doc)."""
+
+    def __init__(self, params: ServoModelParams, vehicle: VehicleParams):
+        self.p = params
+        self.inertia_kgm2 = joint_inertias_kgm2(vehicle)
+        self.Ts = 1.0 / params.control_rate_hz
+        self._vel_alpha = 1.0 - math.exp(-2.0 * math.pi * params.velocity_filter_cutoff_hz * self.Ts)
+        self._torque_alpha = 1.0 - math.exp(-self.Ts / params.torque_time_constant_s)
+        self.kv = np.asarray(params.velocity_gain_nm_s_per_rad, dtype=float)
+        self.ki = np.asarray(params.velocity_integral_gain_nm_per_rad, dtype=float)
+        self.tlim = np.asarray(params.torque_limit_nm, dtype=float)
+        self.initialised = False
+
+    def reset(self, eta_rad: np.ndarray | None = None) -> None:
+        """At rest at ``eta_rad`` (None: at the first measured joints of :meth:`step`)."""
+        self.initialised = eta_rad is not None
+        e = np.zeros(2) if eta_rad is None else np.asarray(eta_rad, dtype=float).copy()
+        self.setpoint = e.copy()
+        self.eta = e.copy()
+        self.eta_dot = np.zeros(2)
+        self.vel_est = np.zeros(2)
+        self.integ = np.zeros(2)
+        self.torque = np.zeros(2)
+        self.eta_ddot = np.zeros(2)
+
+    def acceleration(self) -> np.ndarray:
+        """The joint acceleration (rad/s^2) the model's servos produce now."""
+        return self.eta_ddot if self.initialised else np.zeros(2)
+
+    def step(self, goal_rad, eta_rad, eta_dot_rad_s, dt_s: float) -> None:
+        """Advance by ``dt_s`` with ``goal_rad`` sent; pull towards the measured joints first."""
+        eta_m = np.asarray(eta_rad, dtype=float)
+        if not self.initialised:
+            self.reset(eta_m)
+        L = self.p.observer_gain
+        self.eta += L * (eta_m - self.eta)
+        self.eta_dot += L * (np.asarray(eta_dot_rad_s, dtype=float) - self.eta_dot)
+        goal = np.asarray(goal_rad, dtype=float)
+        n = max(1, int(round(dt_s / self.Ts)))
+        h = dt_s / n
+        acc_sum = np.zeros(2)
+        for _ in range(n):
+            acc_sum += self._substep(goal, h)
+        self.eta_ddot = acc_sum / n
+
+    def _substep(self, goal: np.ndarray, h: float) -> np.ndarray:
+        p = self.p
+        step = p.profile_velocity_rad_s * h
+        self.setpoint += np.clip(goal - self.setpoint, -step, step)
+        self.vel_est += self._vel_alpha * (self.eta_dot - self.vel_est)
+        w_des = np.clip(
+            p.position_gain_per_s * (self.setpoint - self.eta),
+            -p.velocity_limit_rad_s,
+            p.velocity_limit_rad_s,
+        )
+        e = w_des - self.vel_est
+        self.integ = np.clip(self.integ + self.ki * e * h, -self.tlim, self.tlim)
+        tau_cmd = np.clip(self.kv * e + self.integ, -self.tlim, self.tlim)
+        self.torque += self._torque_alpha * (tau_cmd - self.torque)
+        acc = self.torque / self.inertia_kgm2
+        self.eta = self.eta + h * self.eta_dot + 0.5 * h * h * acc
+        self.eta_dot = self.eta_dot + h * acc
+        return acc
