@@ -393,7 +393,14 @@ def arm_swing(
         p = p_b + Rz @ (p_br + Ry @ p_re)
         n = Rz @ Ry[:, 0]
         return EETarget(
-            p, n, float(eta1), psi_rad, 0.0, NO_SURFACE_P, NO_SURFACE_N, float(eta2_amplitude_rad * np.sin(ph))
+            p,
+            n,
+            float(eta1),
+            psi_rad,
+            0.0,
+            NO_SURFACE_P,
+            NO_SURFACE_N,
+            float(eta2_amplitude_rad * np.sin(ph)),
         )
 
     return at
