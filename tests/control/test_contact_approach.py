@@ -1,0 +1,171 @@
+"""Contact that a pen survives: the writing reference approaches the surface at a bounded normal
+speed and ramps the force up after the touch, so the first-touch force peak stays within twice
+the reference force; after a writing task the mission backs off the surface before it hovers."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+from dsam_companion.config.controller import load_controller
+from dsam_companion.config.core import ParameterWarning
+from dsam_companion.config.experiment import load_experiment
+from dsam_companion.config.sitl import load_sitl
+from dsam_companion.control.schemes import ControlInput, build_scheme
+from dsam_companion.model import DSAMModel
+from dsam_companion.model.so3 import quat_to_rot_np
+from dsam_companion.model.state import qv_from_x
+from dsam_companion.reference import build_reference, surface_writing
+from dsam_companion.runtime.mission import Mission, Phase
+from experiments.metrics import compute_metrics
+from experiments.runner import make_trajectory, quiet_load_vehicle, run_experiment
+from sitl.plant import Plant
+from sitl.run import fly
+
+APPROACH = dict(approach_standoff_m=0.02, approach_speed_mps=0.01, force_ramp_s=1.0, t_write_s=7.0)
+
+
+def _normal_state(traj, t):
+    g = traj(t)
+    return float((g.p_c_world_m - g.p_e_world_m) @ g.e_n_world), g.f_n_ref_n
+
+
+def test_the_approach_bounds_the_normal_speed_and_ramps_the_force():
+    traj = surface_writing(surface="vertical", **APPROACH)
+    t = np.arange(0.0, 8.0, 0.001)
+    d, f = np.array([_normal_state(traj, tk) for tk in t]).T
+    speed = np.gradient(d, t)
+    near = d > -0.02 + 1e-4  # past the stand-off: the reference approaches at the bounded speed
+    assert near.any() and speed[near].max() <= 0.01 * 1.001
+    assert d[t < 3.0].max() < -0.0195  # the move stops at the stand-off (0.2 mm overshoot)
+    assert d[-1] == pytest.approx(0.01, abs=1e-9)  # then 1 cm behind the surface, as printed
+    touch = t[np.argmax(d >= 0.0)]
+    assert f[t < touch].max() == 0.0  # no force asked before the reference reaches the surface
+    assert f[t >= touch + 1.0].min() == pytest.approx(1.0)  # full force one ramp later
+    assert np.all(np.diff(f) >= -1e-12)  # rising only
+
+
+def test_a_writing_start_inside_the_approach_is_refused():
+    with pytest.raises(ValueError, match="t_write_s"):
+        surface_writing(surface="vertical", **{**APPROACH, "t_write_s": 5.0})
+    with pytest.raises(ValueError, match="approach_speed_mps"):
+        surface_writing(surface="vertical", approach_speed_mps=-1.0)
+
+
+def test_the_retreat_leaves_the_surface_with_the_force_ramped_down():
+    traj = surface_writing(
+        surface="vertical", **APPROACH, write_duration_s=2.0, retreat_m=0.05, retreat_s=2.0
+    )
+    d_end, f_end = _normal_state(traj, 7.0 + 2.0 + 2.0)
+    assert d_end == pytest.approx(0.01 - 0.05) and f_end == 0.0
+    assert 0.0 < _normal_state(traj, 10.0)[1] < 1.0  # ramping down
+
+
+def test_first_touch_peak_within_twice_the_reference_force_on_the_vertical_wall():
+    """Truth feedback, NMPC-FF-CINDI, up to 2.2 s after the touch (the metric's window is 1 s)."""
+    exp = load_experiment("writing_vertical")
+    res = run_experiment(exp, "nmpc-ff-cindi", plots=False, duration_s=7.5)
+    m = res.metrics
+    assert not m["diverged"]
+    assert 0.5 < m["force_first_touch_peak_n"] <= 2.0 * 1.0
+    fn = np.linalg.norm(res.record["f_normal_world_n"], axis=1)
+    t = res.record["t_s"]
+    assert t[np.argmax(fn > 1e-6)] > 4.5  # the touch comes with the approach, not the move
+
+
+def test_the_first_touch_peak_metric_is_the_largest_force_of_the_first_second():
+    t = np.arange(0.0, 3.0, 0.01)
+    f = np.where(t >= 1.0, 1.0, 0.0)
+    f[(t > 1.2) & (t < 1.3)] = 5.0
+    f[t > 2.5] = 9.0  # after the transient: not the first touch
+    n = len(t)
+    rec = {
+        "t_s": t,
+        "p_e_world_m": np.zeros((n, 3)),
+        "p_e_ref_world_m": np.zeros((n, 3)),
+        "n_e_world": np.tile([1.0, 0.0, 0.0], (n, 1)),
+        "n_e_ref_world": np.tile([1.0, 0.0, 0.0], (n, 1)),
+        "f_normal_world_n": np.c_[np.zeros(n), f, np.zeros(n)],
+        "contact_indicator_ref": np.ones(n),
+        "f_n_ref_n": np.ones(n),
+        "rotor_cmd_rad_s": np.full((n, 4), 500.0),
+    }
+    m = compute_metrics(rec, speed_min_rad_s=0.0, speed_max_rad_s=1000.0, contact_transient_s=1.0)
+    assert m["force_first_touch_peak_n"] == 5.0
+    rec["f_normal_world_n"][:] = 0.0
+    m = compute_metrics(rec, speed_min_rad_s=0.0, speed_max_rad_s=1000.0)
+    assert math.isnan(m["force_first_touch_peak_n"])
+
+
+@pytest.fixture(scope="module")
+def wall_setup():
+    exp = load_experiment("writing_vertical")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ParameterWarning)
+        vehicle = quiet_load_vehicle(exp.vehicle)
+    controller = load_controller(exp.controller)
+    gains = (controller.arm_model.kp_arm_per_s2, controller.arm_model.kd_arm_per_s)
+    table = build_reference(  # ends pressing on the wall: the writing task cut short
+        make_trajectory(exp), vehicle, 7.0, transition_width_m=controller.contact.transition_width_m,
+        arm_model_gains=gains,
+    )  # fmt: skip
+    return exp, vehicle, controller, table
+
+
+def test_the_mission_backs_off_the_surface_before_it_hovers(wall_setup):
+    _, vehicle, controller, table = wall_setup
+    assert table.contact_indicator[-1] > 0.99  # the trajectory ends in contact
+    mission = Mission(
+        DSAMModel(vehicle), table, controller.nmpc.horizon_steps, controller.nmpc.step_s, ground_z_m=-1.0
+    )
+    mission.start_trajectory(0.0)
+    mission.hover(7.0)
+    e_n = table.e_n_world[-1]
+    assert mission.backing_off and not mission.backoff_done(7.5)
+    assert mission.contact_reference_now(7.0) == pytest.approx((1.0, table.contact_indicator[-1]))
+    moved = mission.base_reference_now(7.0 + mission.backoff_s) - table.x_ref[-1, 0:3]
+    np.testing.assert_allclose(moved, mission.backoff_m * e_n, atol=1e-12)
+    assert mission.contact_reference_now(7.0 + mission.backoff_s) == (0.0, 0.0)
+    ref = mission(7.0)
+    assert np.all(np.diff(ref.F_ref @ e_n) <= 1e-12) and ref.F_ref[0] @ e_n == pytest.approx(1.0, rel=0.02)
+    assert mission.backoff_done(7.0 + mission.backoff_s)
+
+
+def test_after_a_writing_task_the_vehicle_leaves_the_wall_and_hovers_clear(wall_setup):
+    """Closed loop on the plant (truth feedback): the trajectory phase ends pressing on the wall;
+    the hover that follows backs off: no contact force 1 s after the back-off, EE clear of the
+    wall, no divergence."""
+    exp, vehicle, controller, table = wall_setup
+    mission = Mission(
+        DSAMModel(vehicle), table, controller.nmpc.horizon_steps, controller.nmpc.step_s, ground_z_m=-1.0
+    )
+    scheme = build_scheme(
+        "nmpc-ff-cindi", vehicle, controller, mission, exp.scheme.variant(), deadline_s=math.inf
+    )
+    plant = Plant(vehicle, load_sitl(exp.sitl), seed=exp.seed, sample_sensors=False)
+    plant.reset(*qv_from_x(table.x_ref[0]))
+    mission.start_trajectory(0.0)
+    dt = 1.0 / controller.rates.inner_rate_hz
+    g_I = np.array([0.0, 0.0, -vehicle.gravity_mps2])
+    t_end = table.duration_s + mission.backoff_s + 1.5
+    log = []
+
+    def step(_k, t):
+        if mission.phase is Phase.TRAJECTORY and mission.trajectory_done(t):
+            mission.hover(t)
+        st = plant.state
+        f_body = quat_to_rot_np(st.q[3:7]).T @ (st.v_dot[0:3] - g_I)
+        cmd = scheme.tick(t, ControlInput(st.q, st.v, f_body, st.v[3:6], st.rotor_speed_rad_s))
+        log.append((t, float(np.linalg.norm(st.contact.normal_force_world_n)), st.contact.p_ee_world_m[1]))
+        return cmd.rotor_speeds_rad_s, cmd.joint_positions_rad
+
+    n = int(round(t_end / dt))
+    assert fly(plant, step, n, dt) == n
+    t, fn, y_e = np.array(log).T
+    assert fn[(t > 6.0) & (t < table.duration_s)].mean() > 0.5  # it was writing on the wall
+    after = t > table.duration_s + mission.backoff_s + 1.0
+    assert fn[after].max() == 0.0
+    assert y_e[after].max() < 0.95 - 0.03  # at least 3 cm clear of the wall (y = 0.95)
