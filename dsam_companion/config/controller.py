@@ -156,6 +156,39 @@ class ServoModelParams(ParamsBase):
 
 
 @dataclass(frozen=True)
+class SurfaceTrackingParams(ParamsBase):
+    """Where the surface really is (:mod:`dsam_companion.control.surface`): the contact
+    reference's penetration is capped relative to the surface the end effector touches, and a
+    surface not found where expected is searched for deeper."""
+
+    _section: ClassVar[str] = "surface_tracking"
+    enabled: bool = spec("bool", doc="adjust contact references to the touched surface")
+    detect_force_n: float = spec(
+        "float", gt=0.0, unit="N", doc="contact: external-force estimate along e_n above this"
+    )
+    max_penetration_m: float = spec(
+        "float", ge=0.0, le=0.1, unit="m", doc="deepest reference behind the touched surface"
+    )
+    search_speed_mps: float = spec("float", gt=0.0, le=0.1, unit="m/s", doc="deeper search speed")
+    max_surface_error_m: float = spec(
+        "float", ge=0.0, le=0.2, unit="m", doc="largest surface-position error searched or accepted"
+    )
+    surface_filter_s: float = spec(
+        "float", gt=0.0, unit="s", doc="low-pass time constant of the surface depth"
+    )
+    contact_overdue_m: float = spec(
+        "float",
+        gt=0.0,
+        le=0.05,
+        unit="m",
+        doc="reference this far past the expected surface without contact: overdue",
+    )
+    force_ramp_s: float = spec(
+        "float", gt=0.0, unit="s", doc="the expected contact force ramps up this long after the first contact"
+    )
+
+
+@dataclass(frozen=True)
 class ContactModelParams(ParamsBase):
     _section: ClassVar[str] = "contact"
     k_p_contact_n_per_m: float = spec(
@@ -209,6 +242,7 @@ class ControllerParams(ParamsBase):
     arm_model: ArmModelParams = section()
     servo_model: ServoModelParams = section()
     contact: ContactModelParams = section()
+    surface_tracking: SurfaceTrackingParams = section()
     attitude: AttitudeParams = section()
     filters: FilterParams = section()
     allocation: AllocationParams = section()

@@ -98,6 +98,7 @@ from .scheme_io import (
     _HoverPlan,
 )
 from .servo_model import ServoModel
+from .surface import SurfaceTracker
 from .tilt import TiltPrioritizedAttitude
 
 __all__ = [
@@ -211,6 +212,12 @@ class Scheme:
             transition_width_m=float(controller.contact.transition_width_m),
             p_be_body=EndEffectorOffsetBody(vehicle),
         )
+        self.surface = SurfaceTracker(
+            controller.surface_tracking,
+            EndEffectorOffsetBody(vehicle),
+            self.ticks_per_nmpc / self.inner_rate_hz,
+            self.step_s,
+        )
         self.reset()
 
     def _inner_constants(self) -> InnerConstants:
@@ -264,6 +271,7 @@ class Scheme:
         self.inner.reset()
         self.clock.reset()
         self.disturbance.reset()
+        self.surface.reset()
         self.plan = None
         self._vi = VirtualInputs(np.zeros(3), np.zeros(3), np.zeros(2))
         self._rejected = False
@@ -355,6 +363,7 @@ class Scheme:
             raise TypeError(
                 f"reference(t_s) must return an NmpcReference (with F_hat), got {type(ref).__name__}"
             )
+        ref = self.surface.adjust(ref, t_s, inp.q, self._wrench.force_world_n)
         self.disturbance.read_reference(ref)
         ref = self.disturbance.nmpc_reference(ref, inp.q, self._wrench, self.name)
         if lead:  # deferred: flown from tick + 1 (= the solve's tick + delay)

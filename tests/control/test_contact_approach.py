@@ -169,3 +169,81 @@ def test_after_a_writing_task_the_vehicle_leaves_the_wall_and_hovers_clear(wall_
     after = t > table.duration_s + mission.backoff_s + 1.0
     assert fn[after].max() == 0.0
     assert y_e[after].max() < 0.95 - 0.03  # at least 3 cm clear of the wall (y = 0.95)
+
+
+def _wall_reference(n=5, depth_m=0.01):
+    """A stationary NMPC reference pressing 1 N on the wall y = 0.95 (e_n = -y), the EE
+    ``depth_m`` behind it; the base 0.2 m in front of the EE."""
+    from dsam_companion.reference.window import NmpcReference
+
+    e_n = np.array([0.0, -1.0, 0.0])
+    p_c = np.array([0.0, 0.95, 0.0])
+    p_E = p_c - depth_m * e_n
+    x = np.zeros((n, 17))
+    x[:, 0:3] = p_E + 0.2 * e_n
+    x[:, 6] = 1.0
+    return NmpcReference(
+        x_ref=x, u_ref=np.zeros((n, 6)), p_E_ref=np.tile(p_E, (n, 1)), n_E_ref=np.tile([0.0, 1.0, 0.0], (n, 1)),
+        F_ref=np.tile(1.0 * e_n, (n, 1)), p_c=np.tile(p_c, (n, 1)), e_n=np.tile(e_n, (n, 1)),
+    )  # fmt: skip
+
+
+def _tracker():
+    from dsam_companion.control.indi import EndEffectorOffsetBody
+    from dsam_companion.control.surface import SurfaceTracker
+
+    vehicle = quiet_load_vehicle("sim_nominal")
+    return SurfaceTracker(
+        load_controller("sim").surface_tracking, EndEffectorOffsetBody(vehicle), 0.01, 0.05
+    ), vehicle
+
+
+def _q_with_ee_at(vehicle, y_e):
+    """q (9,) of a level base with the arm straight (eta = 0), its EE at y = y_e (heading +y)."""
+    from dsam_companion.control.indi import EndEffectorOffsetBody
+
+    q = np.zeros(9)
+    q[3:7] = [np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4)]  # yaw pi/2: body x along world y
+    p_be = quat_to_rot_np(q[3:7]) @ EndEffectorOffsetBody(vehicle)(q)
+    q[0:3] = np.array([0.0, y_e, 0.0]) - p_be
+    return q
+
+
+def test_surface_tracking_caps_the_penetration_at_a_closer_wall_and_searches_a_farther_one():
+    tracker, vehicle = _tracker()
+    ref = _wall_reference()
+    push = np.array([0.0, -1.0, 0.0])  # the wall pushes the vehicle along e_n: 1 N
+    closer = tracker.adjust(ref, 0.0, _q_with_ee_at(vehicle, 0.93), push)  # touching 2 cm early
+    assert tracker.in_contact and tracker.depth_m == pytest.approx(-0.02, abs=1e-9)
+    np.testing.assert_allclose(closer.p_E_ref[:, 1], 0.93 + 0.01, atol=1e-9)  # 1 cm behind the real wall
+    np.testing.assert_allclose(closer.x_ref[:, 1] - ref.x_ref[:, 1], closer.p_E_ref[:, 1] - ref.p_E_ref[:, 1])
+    np.testing.assert_allclose(closer.p_c[:, 1], 0.93, atol=1e-9)
+    np.testing.assert_allclose(closer.F_ref, ref.F_ref)  # contact came in time: the force as asked
+    tracker.reset()
+    for _ in range(100):  # 1 s without contact although the reference presses: search deeper
+        farther = tracker.adjust(ref, 0.0, _q_with_ee_at(vehicle, 0.955), np.zeros(3))
+    assert not tracker.in_contact and tracker.search_m == pytest.approx(0.01)
+    np.testing.assert_allclose(farther.p_E_ref[:, 1], 0.96 + 0.01, atol=1e-9)
+    assert tracker.overdue and not farther.F_ref.any()  # no force expected from a surface not found
+    found = tracker.adjust(ref, 2.0, _q_with_ee_at(vehicle, 0.97), push)  # touched at t = 2 s
+    f_n = found.F_ref @ np.array([0.0, -1.0, 0.0])  # the expected force ramps from the touch on
+    assert f_n[0] == 0.0 and 0.0 < f_n[-1] < 1.0 and np.all(np.diff(f_n) > 0.0)
+    assert tracker.depth_m == pytest.approx(0.02, abs=1e-9)
+    np.testing.assert_allclose(found.p_E_ref[:, 1], 0.97 + 0.01, atol=1e-9)
+    for _ in range(1000):
+        tracker.adjust(ref, 0.0, _q_with_ee_at(vehicle, 0.955), np.zeros(3))
+    assert tracker.search_m == pytest.approx(0.03)  # bounded by max_surface_error_m
+    tracker.reset()
+    free = _wall_reference()
+    free.F_ref[:] = 0.0
+    assert tracker.adjust(free, 0.0, _q_with_ee_at(vehicle, 0.93), push) is free  # no force asked: as it is
+
+
+@pytest.mark.parametrize("where", ["closer", "farther"])
+def test_a_wall_2cm_off_still_gets_the_reference_force_within_20_percent(where):
+    """The real wall 2 cm closer / farther than the task's (truth feedback, NMPC-FF-CINDI, the
+    first 4 s of the writing): surface tracking keeps the mean normal force within 20 %."""
+    exp = load_experiment(f"writing_vertical_wall_2cm_{where}")
+    m = run_experiment(exp, "nmpc-ff-cindi", plots=False, duration_s=11.0).metrics
+    assert not m["diverged"]
+    assert 0.8 <= m["force_normal_mean_n"] <= 1.2
