@@ -79,9 +79,10 @@ class SurfaceTracker:
 
     def adjust(self, ref: Any, t_s: float, q: np.ndarray, f_hat_world_n: np.ndarray) -> Any:
         """``ref`` for a surface where it was found (module doc); unchanged without contact force."""
-        F_ref = np.asarray(ref.F_ref, dtype=float)
-        if not self.p.enabled or not F_ref.any():
+        F_ref = getattr(ref, "F_ref", None)  # (a test's stand-in reference may have none)
+        if not self.p.enabled or F_ref is None or not np.any(F_ref):
             return ref
+        F_ref = np.asarray(F_ref, dtype=float)
         p_c, e_n, p_E = (np.asarray(a, dtype=float) for a in (ref.p_c, ref.e_n, ref.p_E_ref))
         e0 = e_n[0]
         p_e = q[0:3] + quat_to_rot_np(q[3:7]) @ self._p_be_body(q)
@@ -106,7 +107,7 @@ class SurfaceTracker:
             surface = est
         shift = (d_ref - depth)[:, None] * e_n  # along e_n: positive moves towards the vehicle
         x = np.array(ref.x_ref, dtype=float)
-        x[:, 0:3] += shift
+        x[..., 0:3] += shift if x.ndim == 2 else shift[0]  # (a stand-in reference: one state)
         F = F_ref * self.force_scale(t_s, len(F_ref))[:, None]
         return dataclasses.replace(ref, x_ref=x, p_E_ref=p_E + shift, p_c=p_c - surface * e_n, F_ref=F)
 

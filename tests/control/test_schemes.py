@@ -674,7 +674,11 @@ def test_disturbance_model_is_gated_out_where_the_reference_asks_for_contact(
     1 for the reference 1 cm inside the surface, 0.5 on it)."""
     ref = contact_ref(model, controller.contact.transition_width_m, depth_m)
     nmpc = StandInNmpc(np.r_[w_hover, ETA])
-    scheme = Scheme("nmpc-ff", vehicle, controller, nmpc, lambda t: ref, disturbance_model=True)
+    # the reference as it is: surface tracking would hold its force back (no contact is felt)
+    untracked = dataclasses.replace(
+        controller, surface_tracking=dataclasses.replace(controller.surface_tracking, enabled=False)
+    )
+    scheme = Scheme("nmpc-ff", vehicle, untracked, nmpc, lambda t: ref, disturbance_model=True)
     inp = pushed_input(vehicle, w_hover)
     run(scheme, inp, 6)
     sent = nmpc.calls[-1][1]
