@@ -1,20 +1,21 @@
 """The live view: a flight served over the Foxglove WebSocket protocol (``foxglove-sdk``, the
 optional ``live`` extra) for the Foxglove app: a 3-D scene, frame transforms and plot channels.
 
-    view = LiveView(vehicle, port=8765, reference=table)   # starts the server and publisher
-    view.offer(LiveSnapshot(...))     # an in-process flight, every tick: one store, newest wins
+    view = LiveView(vehicle, port=8765, reference=table)   # starts the publisher process
+    view.offer(LiveSnapshot(...))     # an in-process flight, every tick
     view.offer_tick(t, out, rotor_speed_rad_s, latency_s, causes)   # the companion's tick
     view.close()
 
-How it is kept off the control loop: the control thread only stores a reference to
-numbers the tick already computed (a :class:`LiveSnapshot`, or one tuple of the companion's
-tick output: one attribute store, no lock, no copy, nothing sent); a publisher thread of its
-own (off the control thread's CPU when that is pinned; SCHED_FIFO 1 under a real-time loop,
-see :meth:`LiveView._schedule`) wakes at fixed rates, takes the newest snapshot and converts
-and sends it (the WebSocket server itself runs in the SDK's native threads). A slow
-viewer loses messages in the server's per-client queue, never a tick. What it still costs:
-the publisher shares the interpreter lock with the loop (docs/live-view.md has the measured
-tick latency with and without it).
+How it is kept off the control loop: the control thread writes the numbers its tick already
+computed into one fixed record of float64s in shared memory (:class:`TickRecord`, under a
+seqlock: a few stores, no lock, no pickling, no system call, never waits); a publisher process
+of its own (``python -m dsam_companion.runtime.live_publisher``, a fresh interpreter: it shares
+no interpreter lock with the loop) reads the newest record at fixed rates, converts and sends
+it, and runs the WebSocket server. It runs SCHED_OTHER, niced, on the CPUs not given to the
+control thread. It gets the static parts (geometry, reference path, surfaces) once, as its
+first line of input, and answers the port it bound. It ends when the companion closes the
+view or dies (its stdin's EOF), and the shared memory is unlinked either way. A slow viewer
+loses messages in the server's per-client queue, never a tick.
 
 Channels (every rate is in the channel's advertised metadata ``rate_hz``; a channel is sent only
 once a snapshot exists, the newest one again if none came since):
@@ -38,21 +39,27 @@ boundary (:func:`fox_quat`), and nowhere else. Non-finite numbers go out as JSON
 
 from __future__ import annotations
 
+import atexit
 import json
 import math
-import threading
-import time
+import os
+import secrets
+import select
+import subprocess
+import sys
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..model.so3 import quat_mul_np, quat_to_rot_np, rot_to_quat_np
+from ..model.so3 import quat_mul_np, quat_to_rot_np
 
 LIVE_PORT = 8765
 SCENE_RATE_HZ = 30.0
 PLOT_RATE_HZ = 50.0
 STATIC_RATE_HZ = 1.0
-PUBLISHER_RT_PRIORITY = 1  # SCHED_FIFO of the publisher thread under a real-time control loop
+PUBLISHER_NICE = 10  # the publisher process's niceness (added), SCHED_OTHER under any control loop
+PUBLISHER_START_S = 60.0  # the publisher's time to listen (a fresh interpreter importing foxglove)
+PUBLISHER_STOP_S = 3.0  # its time to end once told
 FORCE_ARROW_M_PER_N = 0.05  # the contact force arrow's length per newton
 SURFACE_HALF_EXTENT_M = 0.5  # a surface known only from the reference: drawn this big
 MISSING_HINT = "pip install 'dsam_companion[live]'"
@@ -179,12 +186,214 @@ PLOT_SCHEMAS = {
 }
 
 
+class Seqlock:
+    """One record of float64s in shared memory under a sequence counter (a seqlock): one writer
+    that never waits, readers that retry a torn read. The counter (uint64, the first 8 bytes) is
+    odd while the writer is inside a record, and counts two per record; a reader copies the
+    record between two reads of an equal even counter, else tries again. Newest wins: a reader
+    sees the latest complete record, never a mix of two. (Ordering: the writer's stores and the
+    reader's loads stay in program order on x86-64 (TSO), the machines this runs on.)"""
+
+    HEADER_BYTES = 8
+
+    def __init__(self, buf, n: int):
+        self._seq = np.ndarray((1,), dtype=np.uint64, buffer=buf, offset=0)
+        self.data = np.ndarray((n,), dtype=np.float64, buffer=buf, offset=self.HEADER_BYTES)
+
+    @classmethod
+    def nbytes(cls, n: int) -> int:
+        return cls.HEADER_BYTES + 8 * n
+
+    def begin(self) -> None:
+        """Enter a record (the counter odd): then write into :attr:`data`, then :meth:`end`."""
+        self._seq[0] += 1
+
+    def end(self) -> None:
+        self._seq[0] += 1
+
+    def write(self, values) -> None:
+        self.begin()
+        self.data[:] = values
+        self.end()
+
+    def read(self, out: np.ndarray, after: int = 0, tries: int = 1000) -> int | None:
+        """Copy the newest complete record into ``out``; its sequence number, or None when there
+        is none newer than ``after`` (or the writer kept it busy for ``tries`` attempts)."""
+        for _ in range(tries):
+            s1 = int(self._seq[0])
+            if s1 == after:
+                return None
+            if s1 & 1:
+                continue
+            out[:] = self.data
+            if int(self._seq[0]) == s1:
+                return s1
+        return None
+
+
+def record_fields(n_rotors: int) -> dict[str, slice]:
+    """The tick record's layout (float64s): name -> slice. Vectors as the snapshot's fields
+    (q = [p_b, q_IB [w, x, y, z], eta]); ``state`` an index into the state names, ``causes`` a
+    bit mask over the sorted cause names, ``present`` a bit mask of the optional fields."""
+    sizes = [
+        ("t_s", 1), ("state", 1), ("causes", 1), ("present", 1), ("q", 9), ("p_e_ref_world_m", 3),
+        ("f_world_n", 3), ("f_n_ref_n", 1), ("contact_indicator_ref", 1), ("rotor_cmd_rad_s", n_rotors),
+        ("rotor_speed_rad_s", n_rotors), ("joint_cmd_rad", 2), ("latency_s", 1), ("p_e_world_m", 3),
+    ]  # fmt: skip
+    out, i = {}, 0
+    for name, k in sizes:
+        out[name], i = slice(i, i + k), i + k
+    return out
+
+
+OPTIONAL = ("rotor_cmd_rad_s", "rotor_speed_rad_s", "joint_cmd_rad", "p_e_world_m")
+
+
+def state_names() -> list[str]:
+    from .statemachine import State
+
+    return [s.value for s in State] + ["SIM"]
+
+
+def cause_names() -> list[str]:
+    from .statemachine import CAUSES
+
+    return sorted(CAUSES)
+
+
+class TickRecord:
+    """The live view's tick record in a ``multiprocessing.shared_memory`` block (a
+    :class:`Seqlock` of :func:`record_fields`): the companion writes it every tick, the
+    publisher process reads it."""
+
+    def __init__(self, shm, n_rotors: int, states: list[str], causes: list[str], owner: bool):
+        self.shm, self.owner = shm, owner
+        self.fields = record_fields(n_rotors)
+        self.n = max(s.stop for s in self.fields.values())
+        self.lock = Seqlock(shm.buf, self.n)
+        self.states, self.causes = states, causes
+        self._state_code = {s: float(i) for i, s in enumerate(states)}
+        self._cause_bit = {c: 1 << i for i, c in enumerate(causes)}
+        self._f = [(self.fields[k], k) for k in self.fields]
+        self._buf = np.empty(self.n)
+
+    @classmethod
+    def create(cls, n_rotors: int) -> TickRecord:
+        from multiprocessing import shared_memory
+
+        n = max(s.stop for s in record_fields(n_rotors).values())
+        name = f"dsam_live_{os.getpid()}_{secrets.token_hex(4)}"
+        shm = shared_memory.SharedMemory(name=name, create=True, size=Seqlock.nbytes(n))
+        _untrack(shm)
+        shm.buf[:] = bytes(len(shm.buf))
+        return cls(shm, n_rotors, state_names(), cause_names(), owner=True)
+
+    @classmethod
+    def attach(cls, name: str, n_rotors: int, states: list[str], causes: list[str]) -> TickRecord:
+        from multiprocessing import shared_memory
+
+        shm = shared_memory.SharedMemory(name=name)
+        _untrack(shm)
+        return cls(shm, n_rotors, states, causes, owner=False)
+
+    def write(self, t_s, state, q, p_e_ref, f, f_n_ref, ci_ref, rotor_cmd, rotor_speed, joint_cmd,
+              latency_s, causes, p_e=None) -> None:  # fmt: skip
+        """One tick into the record (the control thread: a few slice stores, never blocks)."""
+        d, F = self.lock.data, self.fields
+        present = 0
+        self.lock.begin()
+        d[0] = t_s
+        d[1] = self._state_code.get(state, -1.0)
+        mask = 0
+        for c in causes:
+            mask |= self._cause_bit.get(c, 0)
+        d[2] = mask
+        d[F["q"]] = q
+        d[F["p_e_ref_world_m"]] = p_e_ref
+        d[F["f_world_n"]] = f
+        d[F["f_n_ref_n"].start] = f_n_ref
+        d[F["contact_indicator_ref"].start] = ci_ref
+        for bit, (key, v) in enumerate(
+            (("rotor_cmd_rad_s", rotor_cmd), ("rotor_speed_rad_s", rotor_speed), ("joint_cmd_rad", joint_cmd),
+             ("p_e_world_m", p_e))
+        ):  # fmt: skip
+            if v is not None:
+                d[F[key]] = v
+                present |= 1 << bit
+        d[3] = present
+        d[F["latency_s"].start] = latency_s
+        self.lock.end()
+
+    def read_snapshot(self, after: int = 0) -> tuple[int, LiveSnapshot] | None:
+        """The newest record as (its sequence number, a :class:`LiveSnapshot` of copies), None
+        when there is none newer than ``after``."""
+        seq = self.lock.read(self._buf, after)
+        if seq is None or seq == 0:
+            return None
+        b, F = self._buf, self.fields
+        present = int(b[3])
+        opt = {k: (b[F[k]].copy() if present >> i & 1 else None) for i, k in enumerate(OPTIONAL)}
+        code, mask = int(b[1]), int(b[2])
+        snap = LiveSnapshot(
+            t_s=float(b[0]),
+            state=self.states[code] if 0 <= code < len(self.states) else "?",
+            q=b[F["q"]].copy(),
+            p_e_ref_world_m=b[F["p_e_ref_world_m"]].copy(),
+            f_world_n=b[F["f_world_n"]].copy(),
+            f_n_ref_n=float(b[F["f_n_ref_n"].start]),
+            contact_indicator_ref=float(b[F["contact_indicator_ref"].start]),
+            rotor_cmd_rad_s=opt["rotor_cmd_rad_s"],
+            rotor_speed_rad_s=opt["rotor_speed_rad_s"],
+            joint_cmd_rad=opt["joint_cmd_rad"],
+            latency_s=float(b[F["latency_s"].start]),
+            causes=tuple(c for i, c in enumerate(self.causes) if mask >> i & 1),
+            p_e_world_m=opt["p_e_world_m"],
+        )
+        return seq, snap
+
+    def close(self, unlink: bool) -> None:
+        """Detach; ``unlink``: remove the segment too (a second unlink is harmless)."""
+        self.lock = None
+        try:
+            self.shm.close()
+        except BufferError:  # a view still alive: the mapping goes with the process
+            pass
+        if unlink:
+            _unlink(self.shm)
+
+
+def _unlink(shm) -> None:
+    """Remove the segment (not ``shm.unlink()``: that would tell the resource tracker, which
+    no longer knows it, see :func:`_untrack`); already gone is fine."""
+    import _posixshmem
+
+    try:
+        _posixshmem.shm_unlink(shm._name)
+    except FileNotFoundError:
+        pass
+
+
+def _untrack(shm) -> None:
+    """Not the multiprocessing resource tracker's: the view unlinks its segment itself (the
+    companion on close, the publisher when the companion is gone), and an attaching process
+    must not unlink it at its own exit."""
+    from multiprocessing import resource_tracker
+
+    try:
+        resource_tracker.unregister(shm._name, "shared_memory")
+    except Exception:  # noqa: BLE001 - not tracked: nothing to undo
+        pass
+
+
 class LiveView:
-    """The live view's server and publisher thread (see the module doc). ``vehicle``: the
-    vehicle's parameters (geometry, rotor bounds), ``reference`` a ReferenceTable (the EE reference path;
-    its contact surface unless ``surfaces`` are given), ``deadline_s`` the tick deadline shown
-    beside the latency, ``cpus`` the CPUs the publisher may use (None: any), ``rt_priority`` the
-    control loop's SCHED_FIFO priority (0: none; see :meth:`_schedule`)."""
+    """The live view: its tick record in shared memory and its publisher process (see the
+    module doc). ``vehicle``: the vehicle's parameters (geometry, rotor bounds), ``reference``
+    a ReferenceTable (the EE reference path; its contact surface unless ``surfaces`` are given),
+    ``deadline_s`` the tick deadline shown beside the latency, ``cpus`` the CPUs the publisher
+    may use (None: as inherited), ``rt_priority`` the control loop's SCHED_FIFO priority (the
+    publisher runs SCHED_OTHER, niced ``PUBLISHER_NICE``, whatever it is). Starting returns
+    once the publisher listens (``.port``, the bound port); a publisher that cannot start is a
+    RuntimeError with its one line, and nothing is left behind."""
 
     def __init__(
         self,
@@ -199,325 +408,115 @@ class LiveView:
         rt_priority: int = 0,
         name: str = "dsam_companion",
     ):
-        import foxglove
-        from foxglove import messages
-
-        self._fg, self._msg = foxglove, messages
-        self.vehicle = vehicle
-        self.deadline_s = deadline_s
-        self.cpus, self.rt_priority = cpus, rt_priority
-        self.schedule_problems: list[str] = []
-        self._path = [] if reference is None else np.asarray(reference.p_e_ref_world_m, dtype=float)[::10]
+        self.rt_priority = rt_priority
         if surfaces is None:
             surfaces = [] if reference is None else surfaces_from_reference(reference)
-        self._surfaces = surfaces
-        self._rigid = self._rigid_entities()
-        self._static = self._static_update()
-        self._ctx = foxglove.Context()
-        self._server = foxglove.start_server(name=name, host=host, port=port, context=self._ctx)
-        self.port = self._server.port
-        self._channels = self._open_channels()
-        # the newest snapshot, or a tick's (t, out, rotor speeds, latency, causes): one store, newest wins
-        self._slot: LiveSnapshot | tuple | None = None
-        self.published: dict[str, int] = {topic: 0 for topic in self._channels}
-        self.errors = 0
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="live-view", daemon=True)
-        self._thread.start()
+        path = [] if reference is None else np.asarray(reference.p_e_ref_world_m, dtype=float)[::10]
+        self._record = TickRecord.create(len(vehicle.rotors.tilt_rad))
+        self._proc = None
+        try:
+            cfg = self._config(vehicle, host, port, name, path, surfaces, deadline_s, cpus)
+            self._proc, hello = _start_publisher(cfg)
+        except BaseException:
+            self.close()
+            raise
+        self.port = int(hello["port"])
+        self.schedule_problems: list[str] = list(hello.get("problems", []))
+        atexit.register(self.close)
 
-    def _open_channels(self) -> dict:
-        from foxglove.channels import FrameTransformsChannel, SceneUpdateChannel
+    def _config(self, vehicle, host, port, name, path, surfaces, deadline_s, cpus) -> dict:
+        """The publisher's one line of input: everything static, sent once."""
+        r, arm, rec = vehicle.rotors, vehicle.arm, self._record
+        return {
+            "shm": rec.shm.name, "n_rotors": len(r.tilt_rad), "states": rec.states, "causes": rec.causes,
+            "parent_pid": os.getpid(), "host": host, "port": int(port), "name": name,
+            "deadline_s": float(deadline_s) if math.isfinite(deadline_s) else None,
+            "cpus": sorted(cpus) if cpus else None, "nice": PUBLISHER_NICE,
+            "vehicle": {
+                "rotor_position_body_m": np.asarray(r.position_body_m, dtype=float).tolist(),
+                "rotor_tilt_rad": np.asarray(r.tilt_rad, dtype=float).tolist(),
+                "speed_min_rad_s": float(r.speed_min_rad_s), "speed_max_rad_s": float(r.speed_max_rad_s),
+                "p_br_body_m": np.asarray(arm.p_br_body_m, dtype=float).tolist(),
+                "p_re_arm_m": np.asarray(arm.p_re_arm_m, dtype=float).tolist(),
+            },
+            "path": np.asarray(path, dtype=float).reshape(-1, 3).tolist(),
+            "surfaces": [
+                {"point_world_m": np.asarray(s.point_world_m, dtype=float).tolist(),
+                 "normal_world": np.asarray(s.normal_world, dtype=float).tolist(),
+                 "u_world": np.asarray(s.u_world, dtype=float).tolist(),
+                 "half_extent_m": [float(h) for h in s.half_extent_m]}
+                for s in surfaces
+            ],
+        }  # fmt: skip
 
-        ctx = self._ctx
+    @property
+    def shm_name(self) -> str:
+        return self._record.shm.name
 
-        def meta(rate_hz: float, what: str) -> dict[str, str]:
-            return {"rate_hz": f"{rate_hz:g}", "what": what}
-
-        ch = {
-            "/tf": FrameTransformsChannel(
-                "/tf", context=ctx, metadata=meta(SCENE_RATE_HZ, "world -> base -> arm -> ee")
-            ),
-            "/dsam/scene": SceneUpdateChannel(
-                "/dsam/scene", context=ctx, metadata=meta(SCENE_RATE_HZ, "vehicle, arm, EE, force")
-            ),
-            "/dsam/scene_static": SceneUpdateChannel(
-                "/dsam/scene_static",
-                context=ctx,
-                metadata=meta(STATIC_RATE_HZ, "EE reference path, surfaces"),
-            ),
-        }
-        for topic, schema in PLOT_SCHEMAS.items():
-            fs = self._fg.Schema(
-                name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode()
-            )
-            ch[topic] = self._fg.Channel(
-                topic, schema=fs, message_encoding="json", context=ctx, metadata=meta(PLOT_RATE_HZ, topic)
-            )
-        return ch
+    @property
+    def publisher_pid(self) -> int | None:
+        return None if self._proc is None else self._proc.pid
 
     # -- the control thread's side ------------------------------------------------------------
-    def offer(self, snapshot: LiveSnapshot) -> None:
-        """The newest tick's snapshot (the control thread: one attribute store, never blocks)."""
-        self._slot = snapshot
+    def offer(self, s: LiveSnapshot) -> None:
+        """The newest tick's snapshot (an in-process flight): written into the record."""
+        rec = self._record
+        if rec.lock is not None:
+            rec.write(s.t_s, s.state, s.q, s.p_e_ref_world_m, s.f_world_n, s.f_n_ref_n,
+                      s.contact_indicator_ref, s.rotor_cmd_rad_s, s.rotor_speed_rad_s, s.joint_cmd_rad,
+                      s.latency_s, s.causes, s.p_e_world_m)  # fmt: skip
 
     def offer_tick(self, t_s: float, out, rotor_speed_rad_s, latency_s: float, causes=()) -> None:
-        """The companion's tick output ``out`` (a :class:`~.frames.TickOutput`, a new one every
-        tick) with the frame's measured rotor speeds: stored as it is (one tuple), the publisher
-        makes the snapshot of it."""
-        self._slot = (t_s, out, rotor_speed_rad_s, latency_s, causes)
-
-    @staticmethod
-    def _snapshot(slot) -> LiveSnapshot:
-        if isinstance(slot, LiveSnapshot):
-            return slot
-        t_s, out, rotor_speed_rad_s, latency_s, causes = slot
-        return LiveSnapshot(
-            t_s,
-            out.state.value,
-            out.q_est,
-            out.p_e_ref_world_m,
-            out.f_ext_world_n,
-            out.f_n_ref_n,
-            out.contact_indicator_ref,
-            out.rotor_speed_cmd_rad_s,
-            rotor_speed_rad_s,
-            out.joint_cmd_rad,
-            latency_s,
-            causes,
-        )
-
-    # -- the publisher thread -----------------------------------------------------------------
-    def _run(self) -> None:
-        self._schedule()
-        groups = [
-            [1.0 / PLOT_RATE_HZ, self._publish_plots],
-            [1.0 / SCENE_RATE_HZ, self._publish_scene],
-            [1.0 / STATIC_RATE_HZ, self._publish_static],
-        ]
-        t0 = time.monotonic()
-        due = [t0] * len(groups)
-        while not self._stop.is_set():
-            now = time.monotonic()
-            slot = self._slot
-            snap = None if slot is None else self._snapshot(slot)
-            for i, (period, publish) in enumerate(groups):
-                if now < due[i]:
-                    continue
-                # fixed rate: the next one a period after the last due time (never a burst to
-                # catch up after a stall: at most one period late)
-                due[i] = max(due[i] + period, now)
-                if snap is None:
-                    continue
-                try:
-                    publish(snap)
-                except Exception:  # noqa: BLE001 - a bad snapshot costs one message, never the view
-                    self.errors += 1
-            self._stop.wait(max(min(due) - time.monotonic(), 0.0))
-
-    def _schedule(self) -> None:
-        """The publisher shares the interpreter lock with the control loop: a publisher that
-        other work preempts while it holds the lock would stall the loop until it runs again.
-        So it is never given a lower priority than the loop's neighbours: with a real-time
-        control loop (``rt_priority`` > 0) it runs SCHED_FIFO at ``PUBLISHER_RT_PRIORITY``
-        (below the loop, above everything SCHED_OTHER, ~3 % of a core), else at the process's
-        own priority; off the control thread's CPU when that is pinned (``cpus``)."""
-        from ..sched import set_thread_policy
-
-        prio = PUBLISHER_RT_PRIORITY if self.rt_priority > 0 else 0
-        self.schedule_problems = set_thread_policy(min(prio, max(self.rt_priority - 1, 0)), self.cpus)
-
-    def _log(self, topic: str, msg) -> None:
-        self._channels[topic].log(msg)
-        self.published[topic] += 1
-
-    def _ee(self, snap: LiveSnapshot) -> np.ndarray:
-        if snap.p_e_world_m is not None:
-            return np.asarray(snap.p_e_world_m, dtype=float)
-        return ee_position(snap.q, self.vehicle)
-
-    def _publish_plots(self, snap: LiveSnapshot) -> None:
-        t = _num(snap.t_s)
-        p_e = self._ee(snap)
-        err = p_e - np.asarray(snap.p_e_ref_world_m, dtype=float)
-        f = np.asarray(snap.f_world_n, dtype=float)
-        r = self.vehicle.rotors
-        msgs = {
-            "/dsam/ee_error": {
-                "ee_pos_error_m": _num(np.linalg.norm(err)),
-                "ee_error_world_m": _xyz(err),
-                "p_e_world_m": _xyz(p_e),
-                "p_e_ref_world_m": _xyz(snap.p_e_ref_world_m),
-            },
-            "/dsam/force": {
-                "f_world_n": _xyz(f),
-                "f_norm_n": _num(np.linalg.norm(f)),
-                "f_n_ref_n": _num(snap.f_n_ref_n),
-                "contact_indicator_ref": _num(snap.contact_indicator_ref),
-            },
-            "/dsam/rotors": {
-                "cmd_rad_s": _vec(snap.rotor_cmd_rad_s),
-                "measured_rad_s": _vec(snap.rotor_speed_rad_s),
-                "speed_min_rad_s": float(r.speed_min_rad_s),
-                "speed_max_rad_s": float(r.speed_max_rad_s),
-            },
-            "/dsam/joints": {"eta_rad": _vec(snap.q[7:9]), "joint_cmd_rad": _vec(snap.joint_cmd_rad)},
-            "/dsam/state": {"state": snap.state, "failsafe_causes": sorted(snap.causes)},
-            "/dsam/latency": {
-                "tick_latency_ms": _num(snap.latency_s * 1e3),
-                "deadline_ms": _num(self.deadline_s * 1e3),
-            },
-        }
-        for topic, body in msgs.items():
-            self._log(topic, {"t_s": t, **body})
-
-    def _publish_scene(self, snap: LiveSnapshot) -> None:
-        m = self._msg
-        q = np.asarray(snap.q, dtype=float)
-        arm = self.vehicle.arm
-        tfs = [
-            m.FrameTransform(
-                parent_frame_id="world",
-                child_frame_id="base",
-                translation=m.Vector3(x=q[0], y=q[1], z=q[2]),
-                rotation=fox_quat(q[3:7], m),
-            ),
-            m.FrameTransform(
-                parent_frame_id="base",
-                child_frame_id="arm",
-                translation=m.Vector3(**_xyz(arm.p_br_body_m)),
-                rotation=fox_quat(arm_quat(q[7:9]), m),
-            ),
-            m.FrameTransform(
-                parent_frame_id="arm",
-                child_frame_id="ee",
-                translation=m.Vector3(**_xyz(arm.p_re_arm_m)),
-                rotation=m.Quaternion(w=1.0),
-            ),
-        ]
-        self._log("/tf", m.FrameTransforms(transforms=tfs))
-        ents = [*self._rigid, self._force_entity(snap)]
-        self._log("/dsam/scene", m.SceneUpdate(entities=ents))
-
-    def _rigid_entities(self) -> list:
-        """The vehicle, the arm and the EE, each in its own frame (moved by ``/tf`` alone: built
-        once)."""
-        m = self._msg
-        ident = m.Quaternion(w=1.0)
-        grey, orange, blue = (
-            m.Color(r=0.6, g=0.6, b=0.65, a=1.0),
-            m.Color(r=1.0, g=0.5, b=0.0, a=1.0),
-            m.Color(r=0.2, g=0.4, b=1.0, a=0.8),
-        )
-        r = self.vehicle.rotors
-        rotors = [
-            m.CylinderPrimitive(
-                pose=m.Pose(position=m.Vector3(**_xyz(p)), orientation=fox_quat(_x_quat(tilt), m)),
-                size=m.Vector3(x=0.2, y=0.2, z=0.01),
-                top_scale=1.0,
-                bottom_scale=1.0,
-                color=blue,
-            )
-            for p, tilt in zip(r.position_body_m, r.tilt_rad, strict=True)
-        ]
-        body = m.CubePrimitive(
-            pose=m.Pose(position=m.Vector3(), orientation=ident),
-            size=m.Vector3(x=0.15, y=0.15, z=0.06),
-            color=grey,
-        )
-        p_re = self.vehicle.arm.p_re_arm_m
-        arm_line = m.LinePrimitive(
-            thickness=0.015,
-            points=[m.Point3(), m.Point3(**_xyz(p_re))],
-            color=grey,
-            pose=m.Pose(orientation=ident),
-        )
-        ee = m.SpherePrimitive(
-            pose=m.Pose(orientation=ident), size=m.Vector3(x=0.03, y=0.03, z=0.03), color=orange
-        )
-        ents = [
-            m.SceneEntity(frame_id="base", id="vehicle", frame_locked=True, cubes=[body], cylinders=rotors),
-            m.SceneEntity(frame_id="arm", id="arm", frame_locked=True, lines=[arm_line]),
-            m.SceneEntity(frame_id="ee", id="ee", frame_locked=True, spheres=[ee]),
-        ]
-        return ents
-
-    def _force_entity(self, snap: LiveSnapshot):
-        """The contact force arrow at the EE, along the force, ``FORCE_ARROW_M_PER_N`` long per N."""
-        m = self._msg
-        f = np.asarray(snap.f_world_n, dtype=float)
-        f_norm = float(np.linalg.norm(f))
-        arrows = []
-        if math.isfinite(f_norm) and f_norm > 1e-3:
-            length = f_norm * FORCE_ARROW_M_PER_N
-            arrows.append(
-                m.ArrowPrimitive(
-                    pose=m.Pose(
-                        position=m.Vector3(**_xyz(self._ee(snap))), orientation=fox_quat(_x_to(f), m)
-                    ),
-                    shaft_length=0.8 * length,
-                    shaft_diameter=0.01,
-                    head_length=0.2 * length,
-                    head_diameter=0.025,
-                    color=m.Color(r=1.0, g=0.1, b=0.1, a=1.0),
-                )
-            )
-        return m.SceneEntity(frame_id="world", id="contact_force", arrows=arrows)
-
-    def _publish_static(self, _snap: LiveSnapshot) -> None:
-        self._log("/dsam/scene_static", self._static)
-
-    def _static_update(self):
-        """The EE reference path and the surfaces (built once)."""
-        m = self._msg
-        ents = []
-        if len(self._path):
-            ents.append(
-                m.SceneEntity(
-                    frame_id="world",
-                    id="ee_reference_path",
-                    lines=[
-                        m.LinePrimitive(
-                            thickness=0.006,
-                            points=[m.Point3(**_xyz(p)) for p in self._path],
-                            color=m.Color(r=0.1, g=0.8, b=0.2, a=1.0),
-                            pose=m.Pose(orientation=m.Quaternion(w=1.0)),
-                        )
-                    ],
-                )
-            )
-        for i, s in enumerate(self._surfaces):
-            v = np.cross(s.normal_world, s.u_world)
-            R = np.column_stack((s.u_world, v, s.normal_world))
-            ents.append(
-                m.SceneEntity(
-                    frame_id="world",
-                    id=f"surface_{i}",
-                    cubes=[
-                        m.CubePrimitive(
-                            pose=m.Pose(
-                                position=m.Vector3(**_xyz(s.point_world_m)),
-                                orientation=fox_quat(rot_to_quat_np(R), m),
-                            ),
-                            size=m.Vector3(x=2 * s.half_extent_m[0], y=2 * s.half_extent_m[1], z=0.005),
-                            color=m.Color(r=0.8, g=0.8, b=0.5, a=0.5),
-                        )
-                    ],
-                )
-            )
-        return m.SceneUpdate(entities=ents)
+        """The companion's tick output ``out`` (a :class:`~.frames.TickOutput`) with the frame's
+        measured rotor speeds: its numbers written into the record (the control thread: a few
+        stores into shared memory, no lock, no pickling, nothing sent)."""
+        rec = self._record
+        if rec.lock is not None:
+            rec.write(t_s, out.state.value, out.q_est, out.p_e_ref_world_m, out.f_ext_world_n,
+                      out.f_n_ref_n, out.contact_indicator_ref, out.rotor_speed_cmd_rad_s,
+                      rotor_speed_rad_s, out.joint_cmd_rad, latency_s, causes)  # fmt: skip
 
     # -- end ----------------------------------------------------------------------------------
     def close(self) -> None:
-        """Stop the publisher and the server (idempotent)."""
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=2.0)
-        if self._server is not None:
+        """Stop the publisher (its stdin closed: it ends itself) and unlink the record
+        (idempotent)."""
+        proc, self._proc = self._proc, None
+        if proc is not None:
             try:
-                self._server.stop()
-            except Exception:  # noqa: BLE001 - closing never fails the run
+                proc.stdin.close()
+            except OSError:
                 pass
-            self._server = None
+            try:
+                proc.wait(PUBLISHER_STOP_S)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+            proc.stdout.close()
+        if self._record.lock is not None:
+            self._record.close(unlink=True)
+
+
+def _start_publisher(cfg: dict):
+    """Start ``python -m dsam_companion.runtime.live_publisher`` (a fresh interpreter, in a
+    session of its own, so that a signal to the companion's process group leaves it to clean
+    up), send it ``cfg`` and wait for its first line (the bound port)."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "dsam_companion.runtime.live_publisher"],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, start_new_session=True, close_fds=True,
+    )  # fmt: skip
+    try:
+        proc.stdin.write((json.dumps(cfg) + "\n").encode())
+        proc.stdin.flush()
+        ready, _, _ = select.select([proc.stdout], [], [], PUBLISHER_START_S)
+        line = proc.stdout.readline() if ready else b""
+        hello = json.loads(line) if line.strip() else {"error": f"no answer within {PUBLISHER_START_S:g} s"}
+        if "error" in hello:
+            raise RuntimeError(f"--live: the publisher did not start: {hello['error']}")
+    except BaseException:
+        proc.kill()
+        proc.wait()
+        raise
+    return proc, hello
 
 
 def ee_position(q, vehicle) -> np.ndarray:

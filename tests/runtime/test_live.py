@@ -394,3 +394,141 @@ def test_the_layout_file_shows_only_what_the_view_advertises():
             node = node["properties"][part]
         if path in plotted:  # a plot shows numbers: an array's element, never the array
             assert ("[" in field) == ("array" in node["type"]), path
+
+
+def _pids_of_publishers(shm_name: str) -> list[int]:
+    """The publisher processes serving ``shm_name`` (from ``ps``, as an operator would look)."""
+    ps = subprocess.run(
+        ["ps", "-ww", "-eo", "pid=,stat=,args="], capture_output=True, text=True, check=True
+    ).stdout
+    out = []
+    for line in ps.splitlines():
+        pid, stat, args = line.split(None, 2)
+        if "live_publisher" in args and not stat.startswith("Z"):
+            env = Path(f"/proc/{pid}/fd")
+            try:  # the one holding this segment mapped or open
+                maps = Path(f"/proc/{pid}/maps").read_text()
+            except OSError:
+                continue
+            if shm_name in maps or any(shm_name in os.readlink(env / f) for f in os.listdir(env)):
+                out.append(int(pid))
+    return out
+
+
+def _segments(pid: int) -> list[str]:
+    return sorted(p.name for p in Path("/dev/shm").glob(f"dsam_live_{pid}_*"))
+
+
+def test_sigkilled_companion_leaves_no_shared_memory_and_no_publisher(tmp_path):
+    """``fly --live`` (waiting for its FC) SIGKILLed: seen from outside (``ps``, ``/dev/shm``),
+    its publisher process ends and its shared-memory segment is gone within seconds."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "dsam_companion.runtime.cli", "fly", "--campaign", "sitl_eight_short",
+         "--log-dir", str(tmp_path / "logs"), "--live", "--live-port", "0", "--max-duration", "120"],
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        port = int(_wait_line(proc, r"live view on ws://127\.0\.0\.1:(\d+)", 120).group(1))
+        segs = _segments(proc.pid)
+        assert len(segs) == 1, segs
+        pubs = _pids_of_publishers(segs[0])
+        assert len(pubs) == 1, pubs
+        with socket.create_connection(("127.0.0.1", port), timeout=5):
+            pass  # the publisher serves the port the companion printed
+        os.kill(proc.pid, signal.SIGKILL)  # the companion alone: no chance to clean up
+        proc.wait(10)
+        deadline = time.monotonic() + 15
+        while (_segments(proc.pid) or _pids_of_publishers(segs[0])) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert _segments(proc.pid) == [] and _pids_of_publishers(segs[0]) == []
+        with pytest.raises(OSError):
+            socket.create_connection(("127.0.0.1", port), timeout=2).close()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+_HAMMER = """
+import sys, numpy as np
+from multiprocessing import shared_memory
+from dsam_companion.runtime.live import Seqlock, _untrack
+shm = shared_memory.SharedMemory(name=sys.argv[1]); _untrack(shm)
+lock, n, k = Seqlock(shm.buf, int(sys.argv[2])), int(sys.argv[2]), 0
+rec = np.empty(n)
+while True:  # until killed
+    k += 1
+    lock.begin(); rec.fill(k); lock.data[:] = rec; lock.end()
+"""
+
+
+def test_seqlock_reader_never_sees_a_mixed_record():
+    """A writer process hammering records (every float of record k equals k) while this process
+    reads: an unguarded copy does tear (the test can fail), the seqlock's read never does, and
+    its records only ever get newer."""
+    from multiprocessing import shared_memory
+
+    from dsam_companion.runtime.live import Seqlock, _unlink, _untrack
+
+    n = 4000  # big enough that a copy spans many of the writer's stores
+    shm = shared_memory.SharedMemory(create=True, size=Seqlock.nbytes(n))
+    _untrack(shm)
+    writer = subprocess.Popen([sys.executable, "-c", _HAMMER, shm.name, str(n)], cwd=ROOT)
+    try:
+        lock, out = Seqlock(shm.buf, n), np.empty(n)
+        torn_raw, good, last_k, last_seq = 0, 0, 0.0, 0
+        deadline = time.monotonic() + 20
+        while (torn_raw == 0 or good < 50) and time.monotonic() < deadline:
+            raw = lock.data.copy()
+            torn_raw += int(raw.min() != raw.max())
+            seq = lock.read(out, after=last_seq)
+            if seq is None:
+                continue
+            assert seq % 2 == 0 and seq > last_seq
+            assert out.min() == out.max(), (out.min(), out.max())  # never a mix
+            assert out[0] >= last_k
+            good, last_k, last_seq = good + 1, out[0], seq
+        assert torn_raw > 0 and good >= 50, (torn_raw, good)
+    finally:
+        writer.kill()
+        writer.wait(10)
+        del lock
+        shm.close()
+        _unlink(shm)
+
+
+def test_tick_record_carries_every_field_of_a_tick():
+    """What the companion writes is what the publisher reads: numbers, the state, the causes,
+    absent optional fields as None."""
+    from dsam_companion.runtime.live import TickRecord
+
+    rec = TickRecord.create(4)
+    reader = TickRecord.attach(rec.shm.name, 4, rec.states, rec.causes)
+    try:
+        assert reader.read_snapshot() is None  # nothing written yet
+        q = np.arange(9.0)
+        rec.write(1.5, State.TRAJECTORY.value, q, [1, 2, 3], [0, 0, -4.0], 5.0, 1.0, [400.0] * 4, None,
+                  [0.1, -0.2], 0.0012, ("mocap_lost", "fc_link"))  # fmt: skip
+        seq, s = reader.read_snapshot()
+        assert seq == 2 and reader.read_snapshot(after=seq) is None
+        assert (s.t_s, s.state, s.f_n_ref_n, s.contact_indicator_ref, s.latency_s) == (
+            1.5, State.TRAJECTORY.value, 5.0, 1.0, 0.0012,
+        )  # fmt: skip
+        np.testing.assert_array_equal(s.q, q)
+        np.testing.assert_array_equal(s.p_e_ref_world_m, [1, 2, 3])
+        np.testing.assert_array_equal(s.f_world_n, [0, 0, -4.0])
+        np.testing.assert_array_equal(s.rotor_cmd_rad_s, [400.0] * 4)
+        np.testing.assert_array_equal(s.joint_cmd_rad, [0.1, -0.2])
+        assert s.rotor_speed_rad_s is None and s.p_e_world_m is None
+        assert sorted(s.causes) == ["fc_link", "mocap_lost"]
+        rec.write(
+            2.0, "SIM", q, [0, 0, 0], [0, 0, 0], 0.0, 0.0, None, [1.0] * 4, None, math.nan, (), [7, 8, 9]
+        )
+        seq2, s2 = reader.read_snapshot(after=seq)
+        assert seq2 == 4 and s2.state == "SIM" and s2.causes == () and s2.rotor_cmd_rad_s is None
+        np.testing.assert_array_equal(s2.p_e_world_m, [7, 8, 9])
+        assert math.isnan(s2.latency_s)
+    finally:
+        reader.close(unlink=False)
+        rec.close(unlink=True)
+    assert not Path(f"/dev/shm/{rec.shm.name}").exists()
