@@ -257,7 +257,7 @@ def run_closed_loop(
 
 
 def _offer_live(live, t: float, st, p_e, ref, cmd) -> None:
-    """The plant's truth of this tick to the live view (copies: the view reads them later)."""
+    """The plant's truth of this tick to the live view (written into its shared-memory record)."""
     from dsam_companion.runtime.live import LiveSnapshot
 
     live.offer(

@@ -57,6 +57,7 @@ def cmd_fly(args) -> int:
     first_new = _first_missing(Path(args.log_root if args.log_root is not None else args.log_dir))
     log_dir = args.log_dir
     before = set() if first_new is not None or log_dir is None else set(Path(log_dir).iterdir())
+    publisher = spawn_live_publisher(args)  # ahead of the links (see live.spawn_publisher)
     try:
         if args.log_root is not None:  # the service: one run directory per start
             from ..io.log import new_run_dir
@@ -72,8 +73,10 @@ def cmd_fly(args) -> int:
             log_root=args.log_root,
         )
         if args.live:
-            comp.live = start_live_view(args, comp, "dsam-companion")
+            comp.live = start_live_view(args, comp, "dsam-companion", publisher)
     except BaseException:
+        if publisher is not None:
+            publisher.kill()
         if first_new is not None:
             shutil.rmtree(first_new, ignore_errors=True)
         elif args.log_root is not None:
@@ -331,7 +334,16 @@ def live_refusal(args) -> str | None:
     return live_unavailable(args.live_host, args.live_port)
 
 
-def start_live_view(args, comp, name: str):
+def spawn_live_publisher(args):
+    """The live view's publisher process, spawned ahead (``--live``), else None."""
+    if not getattr(args, "live", False):
+        return None
+    from .live import spawn_publisher
+
+    return spawn_publisher()
+
+
+def start_live_view(args, comp, name: str, publisher=None):
     """The companion's live view (``--live``): its estimate, its mission's EE reference path and
     contact surface; the publisher off the control thread's CPU when that is pinned. Prints
     where it listens."""
@@ -348,6 +360,7 @@ def start_live_view(args, comp, name: str):
         cpus=other_cpus({args.cpu}) if args.cpu is not None else None,
         rt_priority=args.rt_priority,
         name=name,
+        publisher=publisher,
     )
     print(f"{name}: live view on ws://{args.live_host}:{view.port}", file=sys.stderr, flush=True)
     return view

@@ -407,7 +407,7 @@ class Companion:
             self._statustext(ev.text, int(ev.severity))
         self._after_state_change()
         self._status(out, latency)
-        if self.live is not None:  # a store into the view's slot: its thread converts and sends
+        if self.live is not None:  # a record into shared memory: the view's process converts, sends
             self.live.offer_tick(t, out, s.rotor_speed_rad_s, latency, self._live_causes)
         if out.state in (State.BOOT, State.SENSORS_ALIVE, State.READY, State.DISARMED):
             if t < self._next_idle_log_t:  # on the ground, not armed: the tick log at a lower rate

@@ -393,7 +393,8 @@ class LiveView:
     may use (None: as inherited), ``rt_priority`` the control loop's SCHED_FIFO priority (the
     publisher runs SCHED_OTHER, niced ``PUBLISHER_NICE``, whatever it is). Starting returns
     once the publisher listens (``.port``, the bound port); a publisher that cannot start is a
-    RuntimeError with its one line, and nothing is left behind."""
+    RuntimeError with its one line, and nothing is left behind. ``publisher``: one from
+    :func:`spawn_publisher` (None: spawned now)."""
 
     def __init__(
         self,
@@ -407,6 +408,7 @@ class LiveView:
         cpus: set[int] | None = None,
         rt_priority: int = 0,
         name: str = "dsam_companion",
+        publisher: subprocess.Popen | None = None,
     ):
         self.rt_priority = rt_priority
         if surfaces is None:
@@ -416,8 +418,10 @@ class LiveView:
         self._proc = None
         try:
             cfg = self._config(vehicle, host, port, name, path, surfaces, deadline_s, cpus)
-            self._proc, hello = _start_publisher(cfg)
+            self._proc, hello = _start_publisher(cfg, publisher)
         except BaseException:
+            if publisher is not None:
+                publisher.kill()
             self.close()
             raise
         self.port = int(hello["port"])
@@ -496,14 +500,24 @@ class LiveView:
             self._record.close(unlink=True)
 
 
-def _start_publisher(cfg: dict):
+def spawn_publisher() -> subprocess.Popen:
     """Start ``python -m dsam_companion.runtime.live_publisher`` (a fresh interpreter, in a
     session of its own, so that a signal to the companion's process group leaves it to clean
-    up), send it ``cfg`` and wait for its first line (the bound port)."""
-    proc = subprocess.Popen(
+    up). It imports what it needs, then waits for its config: spawned before the companion
+    opens its links, the view then starts in milliseconds (no backlog of frames piles up while
+    an interpreter starts). Give it to :class:`LiveView` (``publisher=``); killing it is the way
+    to drop it unused."""
+    return subprocess.Popen(
         [sys.executable, "-m", "dsam_companion.runtime.live_publisher"],
         stdin=subprocess.PIPE, stdout=subprocess.PIPE, start_new_session=True, close_fds=True,
+        env={**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"},  # no thread before its nice
     )  # fmt: skip
+
+
+def _start_publisher(cfg: dict, proc: subprocess.Popen | None):
+    """Send ``cfg`` to the publisher (spawned now if ``proc`` is None) and wait for its first
+    line (the bound port)."""
+    proc = spawn_publisher() if proc is None else proc
     try:
         proc.stdin.write((json.dumps(cfg) + "\n").encode())
         proc.stdin.flush()

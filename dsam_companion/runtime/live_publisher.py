@@ -383,7 +383,12 @@ def _reply(obj: dict) -> None:
 
 
 def main() -> int:
-    cfg = json.loads(sys.stdin.buffer.readline())
+    import foxglove  # noqa: F401 - imported before the config comes: then the server starts at once
+
+    line = sys.stdin.buffer.readline()
+    if not line.strip():  # spawned ahead and dropped unused
+        return 0
+    cfg = json.loads(line)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
