@@ -57,7 +57,7 @@ def cmd_fly(args) -> int:
     first_new = _first_missing(Path(args.log_root if args.log_root is not None else args.log_dir))
     log_dir = args.log_dir
     before = set() if first_new is not None or log_dir is None else set(Path(log_dir).iterdir())
-    publisher = spawn_live_publisher(args)  # ahead of the links (see live.spawn_publisher)
+    publisher = spawn_live_publisher(args)  # ahead of the links (see live.PublisherProcess)
     try:
         if args.log_root is not None:  # the service: one run directory per start
             from ..io.log import new_run_dir
@@ -334,13 +334,16 @@ def live_refusal(args) -> str | None:
     return live_unavailable(args.live_host, args.live_port)
 
 
-def spawn_live_publisher(args):
-    """The live view's publisher process, spawned ahead (``--live``), else None."""
+def spawn_live_publisher(args, name: str = "dsam-companion"):
+    """The live view's publisher process listening (``--live``; before the links open), else None."""
     if not getattr(args, "live", False):
         return None
-    from .live import spawn_publisher
+    from ..sched import other_cpus
+    from .live import PublisherProcess
 
-    return spawn_publisher()
+    return PublisherProcess(
+        args.live_host, args.live_port, name, other_cpus({args.cpu}) if args.cpu is not None else None
+    )
 
 
 def start_live_view(args, comp, name: str, publisher=None):

@@ -393,8 +393,8 @@ class LiveView:
     may use (None: as inherited), ``rt_priority`` the control loop's SCHED_FIFO priority (the
     publisher runs SCHED_OTHER, niced ``PUBLISHER_NICE``, whatever it is). Starting returns
     once the publisher listens (``.port``, the bound port); a publisher that cannot start is a
-    RuntimeError with its one line, and nothing is left behind. ``publisher``: one from
-    :func:`spawn_publisher` (None: spawned now)."""
+    RuntimeError with its one line, and nothing is left behind. ``publisher``: a
+    :class:`PublisherProcess` started ahead on ``host:port`` (None: started now)."""
 
     def __init__(
         self,
@@ -408,34 +408,36 @@ class LiveView:
         cpus: set[int] | None = None,
         rt_priority: int = 0,
         name: str = "dsam_companion",
-        publisher: subprocess.Popen | None = None,
+        publisher: PublisherProcess | None = None,
     ):
         self.rt_priority = rt_priority
         if surfaces is None:
             surfaces = [] if reference is None else surfaces_from_reference(reference)
         path = [] if reference is None else np.asarray(reference.p_e_ref_world_m, dtype=float)[::10]
-        self._record = TickRecord.create(len(vehicle.rotors.tilt_rad))
         self._proc = None
+        self._record = None
         try:
-            cfg = self._config(vehicle, host, port, name, path, surfaces, deadline_s, cpus)
-            self._proc, hello = _start_publisher(cfg, publisher)
+            publisher = publisher or PublisherProcess(host, port, name, cpus)
+            self._proc = publisher.proc
+            self._record = TickRecord.create(len(vehicle.rotors.tilt_rad))
+            cfg = self._config(vehicle, path, surfaces, deadline_s)
+            self._proc.stdin.write((json.dumps(cfg) + "\n").encode())
+            self._proc.stdin.flush()
         except BaseException:
             if publisher is not None:
                 publisher.kill()
             self.close()
             raise
-        self.port = int(hello["port"])
-        self.schedule_problems: list[str] = list(hello.get("problems", []))
+        self.port = publisher.port
+        self.schedule_problems: list[str] = publisher.problems
         atexit.register(self.close)
 
-    def _config(self, vehicle, host, port, name, path, surfaces, deadline_s, cpus) -> dict:
-        """The publisher's one line of input: everything static, sent once."""
+    def _config(self, vehicle, path, surfaces, deadline_s) -> dict:
+        """The publisher's second line of input: everything static, sent once."""
         r, arm, rec = vehicle.rotors, vehicle.arm, self._record
         return {
             "shm": rec.shm.name, "n_rotors": len(r.tilt_rad), "states": rec.states, "causes": rec.causes,
-            "parent_pid": os.getpid(), "host": host, "port": int(port), "name": name,
             "deadline_s": float(deadline_s) if math.isfinite(deadline_s) else None,
-            "cpus": sorted(cpus) if cpus else None, "nice": PUBLISHER_NICE,
             "vehicle": {
                 "rotor_position_body_m": np.asarray(r.position_body_m, dtype=float).tolist(),
                 "rotor_tilt_rad": np.asarray(r.tilt_rad, dtype=float).tolist(),
@@ -496,41 +498,46 @@ class LiveView:
                 proc.kill()
                 proc.wait()
             proc.stdout.close()
-        if self._record.lock is not None:
+        if self._record is not None and self._record.lock is not None:
             self._record.close(unlink=True)
 
 
-def spawn_publisher() -> subprocess.Popen:
-    """Start ``python -m dsam_companion.runtime.live_publisher`` (a fresh interpreter, in a
-    session of its own, so that a signal to the companion's process group leaves it to clean
-    up). It imports what it needs, then waits for its config: spawned before the companion
-    opens its links, the view then starts in milliseconds (no backlog of frames piles up while
-    an interpreter starts). Give it to :class:`LiveView` (``publisher=``); killing it is the way
-    to drop it unused."""
-    return subprocess.Popen(
-        [sys.executable, "-m", "dsam_companion.runtime.live_publisher"],
-        stdin=subprocess.PIPE, stdout=subprocess.PIPE, start_new_session=True, close_fds=True,
-        env={**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"},  # no thread before its nice
-    )  # fmt: skip
+class PublisherProcess:
+    """``python -m dsam_companion.runtime.live_publisher`` started and listening on
+    ``host:port`` (``.port``: the bound port; ``.problems``: what of its scheduling could not be
+    applied). A fresh interpreter, in a session of its own (a signal to the companion's process
+    group leaves it to clean up), SCHED_OTHER, niced ``PUBLISHER_NICE``, on ``cpus``. Started
+    before the companion opens its links, so that no backlog of frames piles up while an
+    interpreter starts; :class:`LiveView` (``publisher=``) then only sends it the rest. A
+    publisher that cannot listen is a RuntimeError with its one line; ``kill`` drops it."""
 
+    def __init__(self, host: str, port: int, name: str, cpus: set[int] | None = None):
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "dsam_companion.runtime.live_publisher"],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, start_new_session=True, close_fds=True,
+            env={**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"},  # no thread before its nice
+        )  # fmt: skip
+        first = {"host": host, "port": int(port), "name": name, "cpus": sorted(cpus) if cpus else None,
+                 "nice": PUBLISHER_NICE, "parent_pid": os.getpid()}  # fmt: skip
+        try:
+            self.proc.stdin.write((json.dumps(first) + "\n").encode())
+            self.proc.stdin.flush()
+            ready, _, _ = select.select([self.proc.stdout], [], [], PUBLISHER_START_S)
+            line = self.proc.stdout.readline() if ready else b""
+            hello = (
+                json.loads(line) if line.strip() else {"error": f"no answer within {PUBLISHER_START_S:g} s"}
+            )
+            if "error" in hello:
+                raise RuntimeError(f"--live: the publisher did not start: {hello['error']}")
+        except BaseException:
+            self.kill()
+            raise
+        self.port, self.problems = int(hello["port"]), list(hello.get("problems", []))
 
-def _start_publisher(cfg: dict, proc: subprocess.Popen | None):
-    """Send ``cfg`` to the publisher (spawned now if ``proc`` is None) and wait for its first
-    line (the bound port)."""
-    proc = spawn_publisher() if proc is None else proc
-    try:
-        proc.stdin.write((json.dumps(cfg) + "\n").encode())
-        proc.stdin.flush()
-        ready, _, _ = select.select([proc.stdout], [], [], PUBLISHER_START_S)
-        line = proc.stdout.readline() if ready else b""
-        hello = json.loads(line) if line.strip() else {"error": f"no answer within {PUBLISHER_START_S:g} s"}
-        if "error" in hello:
-            raise RuntimeError(f"--live: the publisher did not start: {hello['error']}")
-    except BaseException:
-        proc.kill()
-        proc.wait()
-        raise
-    return proc, hello
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait()
 
 
 def ee_position(q, vehicle) -> np.ndarray:

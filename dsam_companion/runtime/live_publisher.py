@@ -71,7 +71,7 @@ def vehicle_from_config(v: dict) -> SimpleNamespace:
 class Publisher:
     """The server, its channels and the messages of one snapshot (see :mod:`.live`)."""
 
-    def __init__(self, cfg: dict):
+    def __init__(self, ctx, server, cfg: dict):
         import foxglove
         from foxglove import messages
 
@@ -82,11 +82,7 @@ class Publisher:
         self._surfaces = cfg["surfaces"]
         self._rigid = self._rigid_entities()
         self._static = self._static_update()
-        self._ctx = foxglove.Context()
-        self._server = foxglove.start_server(
-            name=cfg["name"], host=cfg["host"], port=int(cfg["port"]), context=self._ctx
-        )
-        self.port = self._server.port
+        self._ctx, self._server = ctx, server
         self._channels = self._open_channels()
         self.errors = 0
 
@@ -147,12 +143,6 @@ class Publisher:
                 except Exception:  # noqa: BLE001 - a bad snapshot costs one message, never the view
                     self.errors += 1
             stop.wait(max(min(due) - time.monotonic(), 0.0))
-
-    def close(self) -> None:
-        try:
-            self._server.stop()
-        except Exception:  # noqa: BLE001 - closing never fails
-            pass
 
     def _log(self, topic: str, msg) -> None:
         self._channels[topic].log(msg)
@@ -382,32 +372,52 @@ def _reply(obj: dict) -> None:
     sys.stdout.flush()
 
 
-def main() -> int:
-    import foxglove  # noqa: F401 - imported before the config comes: then the server starts at once
+def _serve(first: dict, stop: threading.Event):
+    """Phase one: lower the priority, bind the server, answer the port (or the error)."""
+    import foxglove
 
-    line = sys.stdin.buffer.readline()
-    if not line.strip():  # spawned ahead and dropped unused
-        return 0
-    cfg = json.loads(line)
+    problems = lower_priority(first.get("cpus"), int(first["nice"]))
+    ctx = foxglove.Context()
+    try:
+        server = foxglove.start_server(
+            name=first["name"], host=first["host"], port=int(first["port"]), context=ctx
+        )
+    except Exception as exc:  # noqa: BLE001 - reported to the companion as its one line
+        _reply({"error": str(exc)})
+        return None
+    _reply({"port": server.port, "problems": problems})
+    return ctx, server
+
+
+def main() -> int:
+    """Two lines in: the address (the server binds and answers its port at once), then the
+    static parts with the shared memory's name (an empty line: dropped unused)."""
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
-    record = TickRecord.attach(cfg["shm"], cfg["n_rotors"], cfg["states"], cfg["causes"])
+    first = json.loads(sys.stdin.buffer.readline() or b"null")
+    if not first:
+        return 0
+    served = _serve(first, stop)
+    if served is None:
+        return 1
+    ctx, server = served
     try:
-        problems = lower_priority(cfg.get("cpus"), int(cfg["nice"]))
-        _watch_parent(int(cfg["parent_pid"]), stop)
+        line = sys.stdin.buffer.readline()
+        if not line.strip():
+            return 0
+        cfg = json.loads(line)
+        _watch_parent(int(first["parent_pid"]), stop)
+        record = TickRecord.attach(cfg["shm"], cfg["n_rotors"], cfg["states"], cfg["causes"])
         try:
-            pub = Publisher(cfg)
-        except Exception as exc:  # noqa: BLE001 - reported to the companion as its one line
-            _reply({"error": str(exc)})
-            return 1
-        _reply({"port": pub.port, "problems": problems})
-        try:
-            pub.run(record, stop)
+            Publisher(ctx, server, cfg).run(record, stop)
         finally:
-            pub.close()
+            record.close(unlink=True)
     finally:
-        record.close(unlink=True)
+        try:
+            server.stop()
+        except Exception:  # noqa: BLE001 - closing never fails
+            pass
     return 0
 
 
