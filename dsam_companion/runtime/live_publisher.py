@@ -6,15 +6,16 @@ sends the newest tick at fixed rates (the channels of :mod:`.live`).
 
 Why a process of its own: building protobuf scenes and JSON plots in Python takes the
 interpreter lock for long stretches; in the control loop's process that lock would stall the
-loop. Here it costs the loop nothing but the one record it writes per tick.
+loop. Here the loop's own part is the one record it writes per tick (what the view costs a
+flight, measured: docs/live-view.md).
 
-Its input is one JSON line on stdin (the static parts, sent once: the shared-memory name, the
-record's layout, the vehicle geometry, the reference path, the surfaces, the address; see
-:meth:`~.live.LiveView._config`); its first line on stdout is ``{"port": N, "problems": [...]}``
-once the server listens (or ``{"error": "..."}``). It runs SCHED_OTHER at a lower priority
-(nice) on the CPUs it was given, and ends, unlinking the shared memory, when its stdin reaches
-EOF (the companion closed the view, or died: the parent-death check), when its parent changes,
-or on SIGTERM/SIGINT.
+Its input is two JSON lines on stdin: the address, CPUs and niceness (it lowers its priority,
+binds the server and answers ``{"port": N, "problems": [...]}`` or ``{"error": "..."}`` as its
+first line on stdout, before the companion opens its links), then the static parts, sent once:
+the shared-memory name, the record's layout, the vehicle geometry, the reference path, the
+surfaces (:meth:`~.live.LiveView._config`). It runs SCHED_OTHER at a lower priority (nice) on
+the CPUs it was given, and ends, unlinking the shared memory, when its stdin reaches EOF (the
+companion closed the view, or died: the parent-death check), when its parent changes, or on SIGTERM/SIGINT.
 """
 
 from __future__ import annotations
