@@ -191,8 +191,9 @@ class Seqlock:
     that never waits, readers that retry a torn read. The counter (uint64, the first 8 bytes) is
     odd while the writer is inside a record, and counts two per record; a reader copies the
     record between two reads of an equal even counter, else tries again. Newest wins: a reader
-    sees the latest complete record, never a mix of two. (Ordering: the writer's stores and the
-    reader's loads stay in program order on x86-64 (TSO), the machines this runs on.)"""
+    sees the latest complete record, never a mix of two. (Ordering: this relies on the writer's
+    stores and the reader's loads staying in program order, which x86-64 (TSO) guarantees; on
+    aarch64 (the Pi) numpy issues no memory barriers, so a torn record there is not excluded.)"""
 
     HEADER_BYTES = 8
 
