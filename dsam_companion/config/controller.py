@@ -120,6 +120,7 @@ class ArmModelParams(ParamsBase):
 
 
 ARM_ACCELERATION_MODELS = ("pd_model", "servo")
+SERVO_GOALS = ("plan_lead", "plan_inverse", "reference_inverse")
 
 
 @dataclass(frozen=True)
@@ -133,7 +134,16 @@ class ServoModelParams(ParamsBase):
     point - eta), +-velocity_limit_rad_s); a PI velocity loop on the low-passed velocity gives
     the torque (clipped, with a first-order current lag) that accelerates the joint's own
     inertia. Give the servo's own values (its control table), not the plant's: the flight package
-    never reads the simulator's parameters."""
+    never reads the simulator's parameters.
+
+    ``goal`` (the joint command ``planned_position``, either coupling): ``"plan_lead"`` sends the
+    plan's joint angle the scheme's ``servo_lead_s`` ahead (``sim.toml``); the inverse
+    goals send what makes these servos follow a joint trajectory, its angle plus its rate /
+    ``position_gain_per_s`` (that lead bounded by ``velocity_limit_rad_s`` / ``position_gain_per_s``,
+    :func:`dsam_companion.control.servo_model.inverse_goal`): ``"plan_inverse"`` of the plan's joint
+    trajectory, ``"reference_inverse"`` of the joint reference the plan was solved for (the arm then
+    follows the reference the end-effector error is measured against; the NMPC still plans the
+    base with the joints it measures)."""
 
     _section: ClassVar[str] = "servo_model"
     arm_acceleration: str = spec(
@@ -152,6 +162,9 @@ class ServoModelParams(ParamsBase):
     torque_time_constant_s: float = spec("float", gt=0.0, unit="s", doc="current loop lag")
     observer_gain: float = spec(
         "float", ge=0.0, le=1.0, doc="per-tick pull of the model's joint angle and rate to the measured ones"
+    )
+    goal: str = spec(
+        "str", choices=SERVO_GOALS, doc="joint goal under planned_position (plan lead or servo inverse)"
     )
 
 

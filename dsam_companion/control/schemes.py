@@ -35,7 +35,9 @@ state (4-3-3), and the NMPC input u0 is held. The wrench estimate is refreshed o
 
 Joint goal: under ``planned_position`` the plan's joint angle one inner period plus
 ``servo_lead_s`` ahead (a position servo that lags its goal by about that time then follows the
-plan on time); under ``pd_reference`` the NMPC's eta_r, the set point of its PD arm model 4-13.
+plan on time), or with controller ``[servo_model] goal = "inverse"`` the goal the servo model's
+inverse gives for the plan (:func:`.servo_model.inverse_goal`);
+under ``pd_reference`` the NMPC's eta_r, the set point of its PD arm model 4-13.
 
 Signals and filters (one :class:`~dsam_companion.estimation.lowpass.FilterBank` at the inner rate,
 stepped in the compiled inner step, :mod:`.inner`). Every rotor-speed measurement is first held
@@ -97,7 +99,7 @@ from .scheme_io import (
     ReferenceProvider,
     _HoverPlan,
 )
-from .servo_model import ServoModel
+from .servo_model import ServoModel, inverse_goal
 from .surface import SurfaceTracker
 from .tilt import TiltPrioritizedAttitude
 
@@ -203,6 +205,9 @@ class Scheme:
         self.inner = InnerStep(self.inner_constants)  # filters, laws and allocation, compiled (every tick)
         self._in_slices = self.inner.inp.slices
         self._servo_lead_stages = variant.servo_lead_s / controller.nmpc.step_s
+        goal = controller.servo_model.goal  # the joint goal under planned_position (_servo_goal)
+        self._servo_inverse = goal != "plan_lead"
+        self._servo_goal_from_reference = goal == "reference_inverse"
         self.clock = PlanClock(variant.schedule, self.inner_rate_hz, self.ticks_per_nmpc)
         self.disturbance = DisturbanceHandling(
             consistent_nmpc_state=self.consistent_nmpc_state,
@@ -279,6 +284,8 @@ class Scheme:
         self._w_hist = collections.deque(maxlen=self.controller.filters.rotor_speed_delay_ticks + 1)
         if self.servo_model is not None:
             self.servo_model.reset()
+        self._joint_refs: dict[int, np.ndarray] = {}  # tick -> x_ref of the solve from that tick
+        self._joint_ref = None  # the x_ref of the plan in use
 
     @property
     def wrench(self) -> WrenchEstimate:
@@ -363,6 +370,9 @@ class Scheme:
             raise TypeError(
                 f"reference(t_s) must return an NmpcReference (with F_hat), got {type(ref).__name__}"
             )
+        if self._servo_goal_from_reference:  # the joint references of the plan solved from this tick
+            key = self.clock.last_solve_k if tick is None else tick
+            self._joint_refs[key] = np.asarray(ref.x_ref, dtype=float)
         ref = self.surface.adjust(ref, t_s, inp.q, self._wrench.force_world_n)
         self.disturbance.read_reference(ref)
         ref = self.disturbance.nmpc_reference(ref, inp.q, self._wrench, self.name)
@@ -393,6 +403,11 @@ class Scheme:
         x = np.asarray(plan.x_traj, dtype=float)
         self.plan = plan
         self.clock.plan_tick = tick  # the tick whose state the plan starts from
+        if self._servo_goal_from_reference:
+            refs = self._joint_refs
+            self._joint_ref = refs.get(tick, self._joint_ref)
+            for key in [key for key in refs if key <= tick]:
+                del refs[key]
         self._vi = virtual_inputs_from_plan(x, self.step_s)
         self._u0 = np.array(plan.u0, dtype=float)
         self._q_ref = x[1, X_QUAT].copy()  # q_b^r, omega_b^r: the plan's second state (4-3-3)
@@ -419,6 +434,11 @@ class Scheme:
         if x is None or len(x) < 2:
             return u0[4:6]
         age = k - self.clock.plan_tick
+        if self._servo_inverse:  # the goal under which the servos follow the plan / its reference
+            ahead_s = (age + 1) / self.inner_rate_hz
+            if self._servo_goal_from_reference and self._joint_ref is not None:
+                x = self._joint_ref
+            return inverse_goal(self.controller.servo_model, x, ahead_s, self.step_s)
         return planned_joint_goal(x, age, self.inner_rate_hz, self.step_s, self._servo_lead_stages)
 
     def _inner_step(self, inp: ControlInput, w_meas: np.ndarray, k: int, *, commit: bool = True) -> dict:

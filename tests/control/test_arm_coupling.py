@@ -1,6 +1,8 @@
 """Arm coupling that helps: the whole-body laws with the joint acceleration the position servos
 produce (the servo model, controller ``[servo_model] arm_acceleration = "servo"``) instead of the
-PD arm model 4-37, on the arm-swing experiments (truth feedback, Dynamixel-like servos)."""
+PD arm model 4-37, and the servos sent the goal under which they follow the joint reference
+(``goal = "reference_inverse"``), on the arm-swing experiments (truth feedback, Dynamixel-like
+servos)."""
 
 from __future__ import annotations
 
@@ -14,11 +16,12 @@ from dsam_companion.config.core import ParameterWarning
 from dsam_companion.config.experiment import load_experiment
 from dsam_companion.config.sitl import load_sitl
 from dsam_companion.config.vehicle import load_vehicle
-from dsam_companion.control.servo_model import ServoModel, joint_inertias_kgm2
+from dsam_companion.control.servo_model import ServoModel, inverse_goal, joint_inertias_kgm2, plan_joints_at
 from experiments.runner import apply_case, run_experiment
 from sitl.servos import ServoPair
 
 PREFIX_S = 5.0  # four swing periods at 1 Hz after the 1 s ramp
+STEP_S = 0.05  # the plan's (and its reference's) stage spacing, params/controller/sim.toml
 
 
 def _vehicle(name="sim_nominal"):
@@ -59,10 +62,88 @@ def test_the_servo_model_predicts_the_plants_servo_on_a_free_joint():
         assert np.sqrt(np.mean((a[:, j] - m[:, j]) ** 2)) < 0.3 * np.sqrt(np.mean(a[:, j] ** 2))
 
 
+def _sinusoid_states(t0_s, amplitude_rad, freq_hz, n=21):
+    """(n, 17) states STEP_S apart whose joints follow amplitude sin(2 pi f t) from t0_s."""
+    w = 2 * np.pi * freq_hz
+    t = t0_s + STEP_S * np.arange(n)
+    x = np.zeros((n, 17))
+    x[:, 13:15] = (amplitude_rad * np.sin(w * t))[:, None]
+    x[:, 15:17] = (amplitude_rad * w * np.cos(w * t))[:, None]
+    return x
+
+
+def test_plan_joints_between_stages_are_the_cubic_through_angle_and_rate():
+    x = _sinusoid_states(0.0, 0.3, 1.0)
+    x[:, 13] = 2.0 * np.arange(21) ** 3 * STEP_S**3 - np.arange(21) * STEP_S  # a cubic in t on joint 1
+    x[:, 15] = 6.0 * (np.arange(21) * STEP_S) ** 2 - 1.0
+    eta, eta_dot = plan_joints_at(x, np.array([2.37, 20.0]), STEP_S)
+    t = 2.37 * STEP_S
+    assert eta[0] == pytest.approx(2.0 * t**3 - t, abs=1e-12)
+    assert eta_dot[0] == pytest.approx(6.0 * t**2 - 1.0, abs=1e-9)
+    assert eta[1] == pytest.approx(x[20, 14]) and eta_dot[1] == pytest.approx(x[20, 16])  # held at the end
+
+
+def _servo_tracking_error(goal_of_time, vehicle, amplitude_rad, freq_hz):
+    """RMS error (rad, per joint) of the SITL's servo (sitl/servos.py) on a free joint following
+    amplitude sin(2 pi f t), fed goal_of_time(t) every 2 ms, after the first 2 s."""
+    servo = ServoPair(load_sitl("default").servos, vehicle)
+    inertia = joint_inertias_kgm2(vehicle)
+    h, dt = 1e-3, 2e-3
+    eta, eta_dot = np.zeros(2), np.zeros(2)
+    servo.reset(eta, [0.0, 0.0])
+    errors = []
+    for k in range(3000):
+        t = k * dt
+        servo.set_goal(goal_of_time(t))
+        for _ in range(2):
+            servo.control(eta)
+            servo.advance_torque(h)
+            a = np.array(servo.joint_torque(eta, eta_dot)) / inertia
+            eta, eta_dot = eta + h * eta_dot + 0.5 * h * h * a, eta_dot + h * a
+        if t >= 2.0:
+            errors.append(eta - amplitude_rad * np.sin(2 * np.pi * freq_hz * (t + dt)))
+    return np.sqrt(np.mean(np.square(errors), axis=0))
+
+
+def test_the_inverse_goal_makes_the_servo_follow_the_swing_the_lead_leaves_behind():
+    """+-45 deg at 1 Hz asks 4.93 rad/s of a 4.8 rad/s servo: the inverse goal (angle + rate /
+    k_pos) follows it within 0.01 rad RMS, under a third of the 40 ms plan lead's error."""
+    vehicle = _vehicle()
+    params = load_controller("sim_thesis_servo").servo_model
+    assert params.goal == "reference_inverse"
+    amplitude, f = np.pi / 4, 1.0
+
+    def inverse(t):
+        return inverse_goal(params, _sinusoid_states(t, amplitude, f), 2e-3, STEP_S)
+
+    def lead(t):
+        return np.full(2, amplitude * np.sin(2 * np.pi * f * (t + 2e-3 + 0.04)))
+
+    e_inverse = _servo_tracking_error(inverse, vehicle, amplitude, f)
+    e_lead = _servo_tracking_error(lead, vehicle, amplitude, f)
+    assert np.all(e_inverse < 0.01)
+    assert np.all(e_inverse < e_lead / 3)
+
+
 def test_the_servo_model_is_parameters_of_the_controller_file():
     c = load_controller("sim_thesis_servo")
     assert c.servo_model.arm_acceleration == "servo"
     assert load_controller("sim").servo_model.arm_acceleration == "pd_model"  # the thesis
+    assert load_controller("sim").servo_model.goal == "plan_lead"
+
+
+def test_a_bad_servo_goal_is_one_error_naming_file_and_key(tmp_path):
+    f = tmp_path / "bad.toml"
+    f.write_text('extends = "%s"\n[servo_model]\ngoal = "ahead"\n' % _shipped("sim_thesis_servo"))
+    with pytest.raises(Exception) as err:
+        load_controller(str(f))
+    assert "bad.toml" in str(err.value) and "servo_model.goal" in str(err.value)
+
+
+def _shipped(name):
+    from dsam_companion.config.search import params_dir
+
+    return str(params_dir() / "controller" / f"{name}.toml")
 
 
 @pytest.fixture(scope="module")
