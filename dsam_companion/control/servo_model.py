@@ -120,7 +120,9 @@ def plan_joints_at(x_traj: np.ndarray, stage: np.ndarray, step_s: float) -> tupl
         p0, p1 = x[i, X_ETA][j], x[i + 1, X_ETA][j]
         m0, m1 = step_s * x[i, X_ETA_DOT][j], step_s * x[i + 1, X_ETA_DOT][j]
         s2, s3 = s * s, s * s * s
-        eta[j] = (2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * m0 + (-2 * s3 + 3 * s2) * p1 + (s3 - s2) * m1
+        eta[j] = (
+            (2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * m0 + (-2 * s3 + 3 * s2) * p1 + (s3 - s2) * m1
+        )
         d = (6 * s2 - 6 * s) * p0 + (3 * s2 - 4 * s + 1) * m0 + (-6 * s2 + 6 * s) * p1 + (3 * s2 - 2 * s) * m1
         eta_dot[j] = d / step_s
     return eta, eta_dot

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from dsam_companion.config.controller import load_controller
-from dsam_companion.config.core import ParameterWarning
+from dsam_companion.config.core import ParameterError, ParameterWarning
 from dsam_companion.config.experiment import load_experiment
 from dsam_companion.config.sitl import load_sitl
 from dsam_companion.config.vehicle import load_vehicle
@@ -134,8 +134,9 @@ def test_the_servo_model_is_parameters_of_the_controller_file():
 
 def test_a_bad_servo_goal_is_one_error_naming_file_and_key(tmp_path):
     f = tmp_path / "bad.toml"
-    f.write_text('extends = "%s"\n[servo_model]\ngoal = "ahead"\n' % _shipped("sim_thesis_servo"))
-    with pytest.raises(Exception) as err:
+    shipped = _shipped("sim_thesis_servo")
+    f.write_text(f'extends = "{shipped}"\n[servo_model]\ngoal = "ahead"\n')
+    with pytest.raises(ParameterError) as err:
         load_controller(str(f))
     assert "bad.toml" in str(err.value) and "servo_model.goal" in str(err.value)
 
