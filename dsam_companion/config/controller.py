@@ -143,7 +143,10 @@ class ServoModelParams(ParamsBase):
     :func:`dsam_companion.control.servo_model.inverse_goal`): ``"plan_inverse"`` of the plan's joint
     trajectory, ``"reference_inverse"`` of the joint reference the plan was solved for (the arm then
     follows the reference the end-effector error is measured against; the NMPC still plans the
-    base with the joints it measures)."""
+    base with the joints it measures). A reference window whose joint rate exceeds
+    ``followable_rate_rad_s`` anywhere is not followable by these servos: sent in open loop it
+    would swing the arm at the servo's limit ahead of the plan, so its plan is flown with the plan
+    lead instead."""
 
     _section: ClassVar[str] = "servo_model"
     arm_acceleration: str = spec(
@@ -165,6 +168,9 @@ class ServoModelParams(ParamsBase):
     )
     goal: str = spec(
         "str", choices=SERVO_GOALS, doc="joint goal under planned_position (plan lead or servo inverse)"
+    )
+    followable_rate_rad_s: float = spec(
+        "float", gt=0.0, unit="rad/s", doc="reference_inverse: fastest joint reference rate followed"
     )
 
 

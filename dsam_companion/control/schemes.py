@@ -35,9 +35,10 @@ state (4-3-3), and the NMPC input u0 is held. The wrench estimate is refreshed o
 
 Joint goal: under ``planned_position`` the plan's joint angle one inner period plus
 ``servo_lead_s`` ahead (a position servo that lags its goal by about that time then follows the
-plan on time), or with controller ``[servo_model] goal = "inverse"`` the goal the servo model's
-inverse gives for the plan (:func:`.servo_model.inverse_goal`);
-under ``pd_reference`` the NMPC's eta_r, the set point of its PD arm model 4-13.
+plan on time); with controller ``[servo_model] goal = "plan_inverse"`` / ``"reference_inverse"``
+the goal under which the servos follow the plan's joints / the joint reference the plan was
+solved for (:func:`.servo_model.inverse_goal`; a reference faster than the servo follows flies
+the plan lead); under ``pd_reference`` the NMPC's eta_r, the set point of its PD arm model 4-13.
 
 Signals and filters (one :class:`~dsam_companion.estimation.lowpass.FilterBank` at the inner rate,
 stepped in the compiled inner step, :mod:`.inner`). Every rotor-speed measurement is first held
@@ -85,7 +86,7 @@ from ..config.vehicle import VehicleParams
 from ..estimation.lowpass import FilterBank, FilterGroup
 from ..estimation.wrench import WrenchEstimate
 from ..model.rotors import rotor_maps
-from ..model.state import NX, X_ETA, X_OMEGA, X_QUAT
+from ..model.state import NX, X_ETA, X_ETA_DOT, X_OMEGA, X_QUAT
 from .allocation import NewtonAllocator
 from .disturbance import CONTACT_LOOKAHEAD_S, DisturbanceHandling
 from .indi import EndEffectorOffsetBody, VirtualInputs, virtual_inputs_from_plan
@@ -284,7 +285,7 @@ class Scheme:
         self._w_hist = collections.deque(maxlen=self.controller.filters.rotor_speed_delay_ticks + 1)
         if self.servo_model is not None:
             self.servo_model.reset()
-        self._joint_refs: dict[int, np.ndarray] = {}  # tick -> x_ref of the solve from that tick
+        self._joint_refs: dict[int, np.ndarray | None] = {}  # tick -> x_ref of the solve from that tick
         self._joint_ref = None  # the x_ref of the plan in use
 
     @property
@@ -372,7 +373,9 @@ class Scheme:
             )
         if self._servo_goal_from_reference:  # the joint references of the plan solved from this tick
             key = self.clock.last_solve_k if tick is None else tick
-            self._joint_refs[key] = np.asarray(ref.x_ref, dtype=float)
+            x_ref = np.asarray(ref.x_ref, dtype=float)  # None: too fast to follow, the plan's lead instead
+            fast = np.max(np.abs(x_ref[:, X_ETA_DOT])) > self.controller.servo_model.followable_rate_rad_s
+            self._joint_refs[key] = None if fast else x_ref
         ref = self.surface.adjust(ref, t_s, inp.q, self._wrench.force_world_n)
         self.disturbance.read_reference(ref)
         ref = self.disturbance.nmpc_reference(ref, inp.q, self._wrench, self.name)
@@ -405,7 +408,7 @@ class Scheme:
         self.clock.plan_tick = tick  # the tick whose state the plan starts from
         if self._servo_goal_from_reference:
             refs = self._joint_refs
-            self._joint_ref = refs.get(tick, self._joint_ref)
+            self._joint_ref = refs.get(tick)
             for key in [key for key in refs if key <= tick]:
                 del refs[key]
         self._vi = virtual_inputs_from_plan(x, self.step_s)
@@ -436,9 +439,10 @@ class Scheme:
         age = k - self.clock.plan_tick
         if self._servo_inverse:  # the goal under which the servos follow the plan / its reference
             ahead_s = (age + 1) / self.inner_rate_hz
-            if self._servo_goal_from_reference and self._joint_ref is not None:
-                x = self._joint_ref
-            return inverse_goal(self.controller.servo_model, x, ahead_s, self.step_s)
+            if not self._servo_goal_from_reference:
+                return inverse_goal(self.controller.servo_model, x, ahead_s, self.step_s)
+            if self._joint_ref is not None:
+                return inverse_goal(self.controller.servo_model, self._joint_ref, ahead_s, self.step_s)
         return planned_joint_goal(x, age, self.inner_rate_hz, self.step_s, self._servo_lead_stages)
 
     def _inner_step(self, inp: ControlInput, w_meas: np.ndarray, k: int, *, commit: bool = True) -> dict:

@@ -163,20 +163,26 @@ def swing_02kg():
     return out
 
 
-def test_arm_swing_02kg_1hz_the_servo_model_makes_whole_body_help(swing_02kg):
+def test_arm_swing_02kg_1hz_whole_body_is_20_percent_below_decoupled(swing_02kg):
+    """The target: with the servos sent the reference inverse (both couplings) the joints follow
+    the swing, and the whole-body laws' base coupling puts the EE RMSE >= 20 % below the
+    decoupled laws', neither saturating a rotor; and below the PD arm model's whole-body laws."""
     servo = swing_02kg["whole-body", "sim_thesis_servo"]
     pd = swing_02kg["whole-body", "sim_thesis"]
     decoupled = swing_02kg["decoupled", "sim_thesis_servo"]
     for m in (servo, pd, decoupled):
         assert not m["diverged"] and m["rotor_saturation_fraction"] == 0.0
-    assert servo["ee_pos_rmse_m"] <= 0.8 * pd["ee_pos_rmse_m"]  # >= 20 % below the PD arm model's
-    assert servo["ee_pos_rmse_m"] < decoupled["ee_pos_rmse_m"]  # and below the decoupled laws'
+    assert servo["ee_pos_rmse_m"] <= 0.8 * decoupled["ee_pos_rmse_m"]
+    assert servo["ee_pos_rmse_m"] <= 0.8 * pd["ee_pos_rmse_m"]
     assert servo["ee_pos_max_m"] < decoupled["ee_pos_max_m"]
 
 
-def test_arm_swing_05kg_2hz_whole_body_with_the_servo_model_does_not_diverge():
+@pytest.mark.parametrize("coupling", ["whole-body", "decoupled"])
+def test_arm_swing_05kg_2hz_does_not_diverge(coupling):
+    """+-45 deg at 2 Hz asks 9.9 rad/s of a 4.8 rad/s servo: no goal makes the joints follow, but
+    neither coupling may diverge."""
     exp = load_experiment("arm_swing_05kg_2hz")
-    case = apply_case(exp, {"scheme.coupling": "whole-body", "controller": "sim_thesis_servo"})
+    case = apply_case(exp, {"scheme.coupling": coupling, "controller": "sim_thesis_servo"})
     m = run_experiment(case, "nmpc-ff-cindi", plots=False, duration_s=PREFIX_S).metrics
     assert not m["diverged"]
     assert m["ee_pos_max_m"] < 0.3
