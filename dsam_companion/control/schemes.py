@@ -35,7 +35,10 @@ state (4-3-3), and the NMPC input u0 is held. The wrench estimate is refreshed o
 
 Joint goal: under ``planned_position`` the plan's joint angle one inner period plus
 ``servo_lead_s`` ahead (a position servo that lags its goal by about that time then follows the
-plan on time); under ``pd_reference`` the NMPC's eta_r, the set point of its PD arm model 4-13.
+plan on time); with controller ``[servo_model] goal = "plan_inverse"`` / ``"reference_inverse"``
+the goal under which the servos follow the plan's joints / the joint reference the plan was
+solved for (:func:`.servo_model.inverse_goal`; a reference faster than the servo follows flies
+the plan lead); under ``pd_reference`` the NMPC's eta_r, the set point of its PD arm model 4-13.
 
 Signals and filters (one :class:`~dsam_companion.estimation.lowpass.FilterBank` at the inner rate,
 stepped in the compiled inner step, :mod:`.inner`). Every rotor-speed measurement is first held
@@ -83,7 +86,7 @@ from ..config.vehicle import VehicleParams
 from ..estimation.lowpass import FilterBank, FilterGroup
 from ..estimation.wrench import WrenchEstimate
 from ..model.rotors import rotor_maps
-from ..model.state import NX, X_ETA, X_OMEGA, X_QUAT
+from ..model.state import NX, X_ETA, X_ETA_DOT, X_OMEGA, X_QUAT
 from .allocation import NewtonAllocator
 from .disturbance import CONTACT_LOOKAHEAD_S, DisturbanceHandling
 from .indi import EndEffectorOffsetBody, VirtualInputs, virtual_inputs_from_plan
@@ -97,7 +100,7 @@ from .scheme_io import (
     ReferenceProvider,
     _HoverPlan,
 )
-from .servo_model import ServoModel
+from .servo_model import ServoModel, inverse_goal
 from .surface import SurfaceTracker
 from .tilt import TiltPrioritizedAttitude
 
@@ -203,6 +206,9 @@ class Scheme:
         self.inner = InnerStep(self.inner_constants)  # filters, laws and allocation, compiled (every tick)
         self._in_slices = self.inner.inp.slices
         self._servo_lead_stages = variant.servo_lead_s / controller.nmpc.step_s
+        goal = controller.servo_model.goal  # the joint goal under planned_position (_servo_goal)
+        self._servo_inverse = goal != "plan_lead"
+        self._servo_goal_from_reference = goal == "reference_inverse"
         self.clock = PlanClock(variant.schedule, self.inner_rate_hz, self.ticks_per_nmpc)
         self.disturbance = DisturbanceHandling(
             consistent_nmpc_state=self.consistent_nmpc_state,
@@ -279,6 +285,8 @@ class Scheme:
         self._w_hist = collections.deque(maxlen=self.controller.filters.rotor_speed_delay_ticks + 1)
         if self.servo_model is not None:
             self.servo_model.reset()
+        self._joint_refs: dict[int, np.ndarray | None] = {}  # tick -> x_ref of the solve from that tick
+        self._joint_ref = None  # the x_ref of the plan in use
 
     @property
     def wrench(self) -> WrenchEstimate:
@@ -363,6 +371,11 @@ class Scheme:
             raise TypeError(
                 f"reference(t_s) must return an NmpcReference (with F_hat), got {type(ref).__name__}"
             )
+        if self._servo_goal_from_reference:  # the joint references of the plan solved from this tick
+            key = self.clock.last_solve_k if tick is None else tick
+            x_ref = np.asarray(ref.x_ref, dtype=float)  # None: too fast to follow, the plan's lead instead
+            fast = np.max(np.abs(x_ref[:, X_ETA_DOT])) > self.controller.servo_model.followable_rate_rad_s
+            self._joint_refs[key] = None if fast else x_ref
         ref = self.surface.adjust(ref, t_s, inp.q, self._wrench.force_world_n)
         self.disturbance.read_reference(ref)
         ref = self.disturbance.nmpc_reference(ref, inp.q, self._wrench, self.name)
@@ -393,6 +406,11 @@ class Scheme:
         x = np.asarray(plan.x_traj, dtype=float)
         self.plan = plan
         self.clock.plan_tick = tick  # the tick whose state the plan starts from
+        if self._servo_goal_from_reference:
+            refs = self._joint_refs
+            self._joint_ref = refs.get(tick)
+            for key in [key for key in refs if key <= tick]:
+                del refs[key]
         self._vi = virtual_inputs_from_plan(x, self.step_s)
         self._u0 = np.array(plan.u0, dtype=float)
         self._q_ref = x[1, X_QUAT].copy()  # q_b^r, omega_b^r: the plan's second state (4-3-3)
@@ -419,6 +437,12 @@ class Scheme:
         if x is None or len(x) < 2:
             return u0[4:6]
         age = k - self.clock.plan_tick
+        if self._servo_inverse:  # the goal under which the servos follow the plan / its reference
+            ahead_s = (age + 1) / self.inner_rate_hz
+            if not self._servo_goal_from_reference:
+                return inverse_goal(self.controller.servo_model, x, ahead_s, self.step_s)
+            if self._joint_ref is not None:
+                return inverse_goal(self.controller.servo_model, self._joint_ref, ahead_s, self.step_s)
         return planned_joint_goal(x, age, self.inner_rate_hz, self.step_s, self._servo_lead_stages)
 
     def _inner_step(self, inp: ControlInput, w_meas: np.ndarray, k: int, *, commit: bool = True) -> dict:
