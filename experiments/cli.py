@@ -43,6 +43,8 @@ TABLE_KEYS = (
     ("ee_att_max_rad", "EE dir max [deg]", 180.0 / math.pi),
     ("force_normal_mean_n", "F_n mean [N]", 1.0),
     ("force_normal_rmse_n", "F_n RMSE [N]", 1.0),
+    ("force_first_touch_peak_n", "first-touch peak [N]", 1.0),
+    ("contact_fraction", "in contact [%]", 100.0),
     ("rotor_saturation_fraction", "rotor sat. [%]", 100.0),
     ("diverged", "diverged", None),
     ("wall_time_s", "wall [s]", 1.0),

@@ -14,6 +14,9 @@ Evaluation window: samples with t >= ``t_eval_start_s`` (default 0).
 - ``force_first_touch_peak_n``: the largest true contact normal-force magnitude |F_n| from the
   first true contact to ``contact_transient_s`` after it (the impact the force metrics above
   leave out; with an approach phase it stays near the reference force). NaN without contact.
+- ``contact_fraction``: fraction of the samples in the window where the reference expects contact
+  (i_c >= 0.99) at which the end effector truly touches (|F_n| > 0); the impact transient is not
+  left out (a late first contact counts against it). NaN when the reference never expects contact.
 - ``rotor_saturation_fraction``: fraction of ticks at which any rotor command is within
   0.5 rad/s of its bound.
 - ``diverged``: the run produced a non-finite state, an end-effector error above 1 m, or a tilt
@@ -75,6 +78,8 @@ def compute_metrics(
     else:
         csel = np.zeros_like(sel)
         peak = float("nan")
+    expects = sel & (rec["contact_indicator_ref"] >= 0.99)
+    contact_fraction = float(np.mean(touching[expects])) if np.any(expects) else float("nan")
     cmd = rec["rotor_cmd_rad_s"]
     sat = np.any(
         (cmd <= speed_min_rad_s + SATURATION_MARGIN_RAD_S)
@@ -89,6 +94,7 @@ def compute_metrics(
         "force_normal_mean_n": float(fn[csel].mean()) if np.any(csel) else float("nan"),
         "force_normal_rmse_n": rms(fn[csel] - rec["f_n_ref_n"][csel]) if np.any(csel) else float("nan"),
         "force_first_touch_peak_n": peak,
+        "contact_fraction": contact_fraction,
         "rotor_saturation_fraction": float(np.mean(sat[sel])) if np.any(sel) else float("nan"),
         "diverged": bool(diverged),
         "sim_time_s": float(t[-1] - t[0]) if t.size else 0.0,

@@ -313,24 +313,37 @@ def blackboard_line(
     x_right_m: float = 0.2,
     leg_s: float = 3.0,
     hold_s: float = 10.0,
+    approach_standoff_m: float = 0.0,
+    approach_speed_mps: float = 0.0,
+    force_ramp_s: float = 0.0,
 ) -> Trajectory:
     """Horizontal line on a vertical blackboard (5-2-4): approach the board (y = 0.95, e_n = -y)
     like 5-3, then slide along x: 0 -> x_left (min-jerk over leg_s), hold hold_s (the thesis's
     "10 seconds where x_E = -0.2"), x_left -> x_right over 2 leg_s, hold 5 s. The thesis gives no
-    timing beyond that: these legs are assumptions."""
+    timing beyond that: these legs are assumptions. ``approach_speed_mps`` > 0: the contact
+    approach and force ramp of :func:`surface_writing` (:class:`_ContactApproach`, 1 cm deep);
+    the line must start (``t_write_s``) after them. No retreat: the mission's hover backs off."""
     e_n = np.array([0.0, -1.0, 0.0])
     p_c = np.array([0.0, 0.95, 0.0])
     n_e = np.array([0.0, 1.0, 0.0])
+    approach = _ContactApproach(
+        t_move_s, 0.01, approach_standoff_m, approach_speed_mps, force_ramp_s, 0.0, 2.0
+    )
+    approach.check_writing_start(t_write_s)
 
     def at(t: float) -> EETarget:
-        y = 0.96 * np.sin(0.5 * np.pi * min_jerk(t / t_move_s))
+        s_move = min_jerk(t / t_move_s)
+        y = 0.96 * np.sin(0.5 * np.pi * s_move)
+        if approach.enabled:
+            y -= approach.normal_offset_m(t, s_move, np.inf)  # e_n = -y
         t1 = t_write_s
         t2 = t1 + leg_s + hold_s
         if t < t2:
             x = x_left_m * min_jerk((t - t1) / leg_s)
         else:
             x = x_left_m + (x_right_m - x_left_m) * min_jerk((t - t2) / (2 * leg_s))
-        return EETarget(np.array([x, y, 0.0]), n_e, 0.0, np.pi / 2, f_n_ref_n, p_c, e_n)
+        f_n = f_n_ref_n * approach.force_scale(t, np.inf) if approach.enabled else f_n_ref_n
+        return EETarget(np.array([x, y, 0.0]), n_e, 0.0, np.pi / 2, f_n, p_c, e_n)
 
     return at
 

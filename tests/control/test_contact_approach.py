@@ -18,13 +18,14 @@ from dsam_companion.control.schemes import ControlInput, build_scheme
 from dsam_companion.model import DSAMModel
 from dsam_companion.model.so3 import quat_to_rot_np
 from dsam_companion.model.state import qv_from_x
-from dsam_companion.reference import build_reference, surface_writing
+from dsam_companion.reference import blackboard_line, build_reference, surface_writing
 from dsam_companion.runtime.mission import Mission, Phase
 from experiments.metrics import compute_metrics
 from experiments.runner import make_trajectory, quiet_load_vehicle, run_experiment
 from sitl.plant import Plant
 from sitl.run import fly
 
+T_CUT_S = 8.5  # writing_vertical cut short: the approach is over (8 s), it presses on the wall
 APPROACH = dict(approach_standoff_m=0.02, approach_speed_mps=0.01, force_ramp_s=1.0, t_write_s=7.0)
 
 
@@ -64,16 +65,18 @@ def test_the_retreat_leaves_the_surface_with_the_force_ramped_down():
     assert 0.0 < _normal_state(traj, 10.0)[1] < 1.0  # ramping down
 
 
-def test_first_touch_peak_within_twice_the_reference_force_on_the_vertical_wall():
-    """Truth feedback, NMPC-FF-CINDI, up to 2.2 s after the touch (the metric's window is 1 s)."""
-    exp = load_experiment("writing_vertical")
-    res = run_experiment(exp, "nmpc-ff-cindi", plots=False, duration_s=7.5)
+@pytest.mark.parametrize("name", ["writing_vertical", "writing_horizontal", "writing_inclined"])
+def test_first_touch_peak_within_twice_the_reference_force_on_every_writing_surface(name):
+    """Truth feedback, NMPC-FF-CINDI, through the touch (reference at 6.75 s), the metric's 1 s
+    window after it and the first of the writing."""
+    exp = load_experiment(name)
+    res = run_experiment(exp, "nmpc-ff-cindi", plots=False, duration_s=9.0)
     m = res.metrics
     assert not m["diverged"]
     assert 0.5 < m["force_first_touch_peak_n"] <= 2.0 * 1.0
     fn = np.linalg.norm(res.record["f_normal_world_n"], axis=1)
     t = res.record["t_s"]
-    assert t[np.argmax(fn > 1e-6)] > 4.5  # the touch comes with the approach, not the move
+    assert t[np.argmax(fn > 1e-6)] > 5.5  # the touch comes with the approach, not the move
 
 
 def test_the_first_touch_peak_metric_is_the_largest_force_of_the_first_second():
@@ -100,6 +103,46 @@ def test_the_first_touch_peak_metric_is_the_largest_force_of_the_first_second():
     assert math.isnan(m["force_first_touch_peak_n"])
 
 
+def test_the_contact_fraction_counts_the_expected_contact_ticks_that_touch():
+    t = np.arange(0.0, 4.0, 0.01)
+    n = len(t)
+    i_c = np.where(t >= 1.0, 1.0, 0.0)
+    f = np.where(t >= 1.5, 1.0, 0.0)  # touches 0.5 s late, then lifts off for 0.5 s
+    f[(t >= 3.0) & (t < 3.5)] = 0.0
+    rec = {
+        "t_s": t,
+        "p_e_world_m": np.zeros((n, 3)),
+        "p_e_ref_world_m": np.zeros((n, 3)),
+        "n_e_world": np.tile([1.0, 0.0, 0.0], (n, 1)),
+        "n_e_ref_world": np.tile([1.0, 0.0, 0.0], (n, 1)),
+        "f_normal_world_n": np.c_[np.zeros(n), f, np.zeros(n)],
+        "contact_indicator_ref": i_c,
+        "f_n_ref_n": np.ones(n),
+        "rotor_cmd_rad_s": np.full((n, 4), 500.0),
+    }
+    m = compute_metrics(rec, speed_min_rad_s=0.0, speed_max_rad_s=1000.0)
+    assert m["contact_fraction"] == pytest.approx(2.0 / 3.0)  # 2 s of the 3 s expected
+    rec["contact_indicator_ref"][:] = 0.0
+    m = compute_metrics(rec, speed_min_rad_s=0.0, speed_max_rad_s=1000.0)
+    assert math.isnan(m["contact_fraction"])
+
+
+def test_the_blackboard_line_approaches_at_the_bounded_speed_and_ramps_the_force():
+    traj = blackboard_line(
+        t_write_s=8.0, approach_standoff_m=0.035, approach_speed_mps=0.01, force_ramp_s=1.0
+    )
+    t = np.arange(0.0, 9.0, 0.001)
+    d, f = np.array([_normal_state(traj, tk) for tk in t]).T
+    speed = np.gradient(d, t)
+    assert d[t < 3.0].max() < -0.034  # the move stops at the stand-off
+    assert speed[d > -0.035 + 1e-4].max() <= 0.01 * 1.001
+    assert d[-1] == pytest.approx(0.01, abs=1e-9)
+    touch = t[np.argmax(d >= 0.0)]
+    assert f[t < touch].max() == 0.0 and f[t >= touch + 1.0].min() == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="t_write_s"):
+        blackboard_line(t_write_s=5.0, approach_standoff_m=0.035, approach_speed_mps=0.01, force_ramp_s=1.0)
+
+
 @pytest.fixture(scope="module")
 def wall_setup():
     exp = load_experiment("writing_vertical")
@@ -109,7 +152,7 @@ def wall_setup():
     controller = load_controller(exp.controller)
     gains = (controller.arm_model.kp_arm_per_s2, controller.arm_model.kd_arm_per_s)
     table = build_reference(  # ends pressing on the wall: the writing task cut short
-        make_trajectory(exp), vehicle, 7.0, transition_width_m=controller.contact.transition_width_m,
+        make_trajectory(exp), vehicle, T_CUT_S, transition_width_m=controller.contact.transition_width_m,
         arm_model_gains=gains,
     )  # fmt: skip
     return exp, vehicle, controller, table
@@ -122,16 +165,16 @@ def test_the_mission_backs_off_the_surface_before_it_hovers(wall_setup):
         DSAMModel(vehicle), table, controller.nmpc.horizon_steps, controller.nmpc.step_s, ground_z_m=-1.0
     )
     mission.start_trajectory(0.0)
-    mission.hover(7.0)
+    mission.hover(T_CUT_S)
     e_n = table.e_n_world[-1]
-    assert mission.backing_off and not mission.backoff_done(7.5)
-    assert mission.contact_reference_now(7.0) == pytest.approx((1.0, table.contact_indicator[-1]))
-    moved = mission.base_reference_now(7.0 + mission.backoff_s) - table.x_ref[-1, 0:3]
+    assert mission.backing_off and not mission.backoff_done(T_CUT_S + 0.5)
+    assert mission.contact_reference_now(T_CUT_S) == pytest.approx((1.0, table.contact_indicator[-1]))
+    moved = mission.base_reference_now(T_CUT_S + mission.backoff_s) - table.x_ref[-1, 0:3]
     np.testing.assert_allclose(moved, mission.backoff_m * e_n, atol=1e-12)
-    assert mission.contact_reference_now(7.0 + mission.backoff_s) == (0.0, 0.0)
-    ref = mission(7.0)
+    assert mission.contact_reference_now(T_CUT_S + mission.backoff_s) == (0.0, 0.0)
+    ref = mission(T_CUT_S)
     assert np.all(np.diff(ref.F_ref @ e_n) <= 1e-12) and ref.F_ref[0] @ e_n == pytest.approx(1.0, rel=0.02)
-    assert mission.backoff_done(7.0 + mission.backoff_s)
+    assert mission.backoff_done(T_CUT_S + mission.backoff_s)
 
 
 def test_after_a_writing_task_the_vehicle_leaves_the_wall_and_hovers_clear(wall_setup):
@@ -165,7 +208,7 @@ def test_after_a_writing_task_the_vehicle_leaves_the_wall_and_hovers_clear(wall_
     n = int(round(t_end / dt))
     assert fly(plant, step, n, dt) == n
     t, fn, y_e = np.array(log).T
-    assert fn[(t > 6.0) & (t < table.duration_s)].mean() > 0.5  # it was writing on the wall
+    assert fn[(t > 7.5) & (t < table.duration_s)].mean() > 0.5  # it was writing on the wall
     after = t > table.duration_s + mission.backoff_s + 1.0
     assert fn[after].max() == 0.0
     assert y_e[after].max() < 0.95 - 0.03  # at least 3 cm clear of the wall (y = 0.95)
@@ -242,8 +285,11 @@ def test_surface_tracking_caps_the_penetration_at_a_closer_wall_and_searches_a_f
 @pytest.mark.parametrize("where", ["closer", "farther"])
 def test_a_wall_2cm_off_still_gets_the_reference_force_within_20_percent(where):
     """The real wall 2 cm closer / farther than the task's (truth feedback, NMPC-FF-CINDI, the
-    first 4 s of the writing): surface tracking keeps the mean normal force within 20 %."""
+    first 4 s of the writing): the stand-off (3.5 cm) is larger than the wall's error, so even the
+    closer wall is touched at the approach speed (first-touch peak within 2 N), and surface
+    tracking keeps the mean normal force within 20 %."""
     exp = load_experiment(f"writing_vertical_wall_2cm_{where}")
-    m = run_experiment(exp, "nmpc-ff-cindi", plots=False, duration_s=11.0).metrics
+    m = run_experiment(exp, "nmpc-ff-cindi", plots=False, duration_s=12.0).metrics
     assert not m["diverged"]
     assert 0.8 <= m["force_normal_mean_n"] <= 1.2
+    assert m["force_first_touch_peak_n"] <= 2.0
