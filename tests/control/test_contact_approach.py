@@ -19,6 +19,7 @@ from dsam_companion.model import DSAMModel
 from dsam_companion.model.so3 import quat_to_rot_np
 from dsam_companion.model.state import qv_from_x
 from dsam_companion.reference import blackboard_line, build_reference, surface_writing
+from dsam_companion.reference.trajectories import NO_SURFACE_N, NO_SURFACE_P
 from dsam_companion.runtime.mission import Mission, Phase
 from experiments.metrics import compute_metrics
 from experiments.runner import make_trajectory, quiet_load_vehicle, run_experiment
@@ -77,6 +78,19 @@ def test_first_touch_peak_within_twice_the_reference_force_on_every_writing_surf
     fn = np.linalg.norm(res.record["f_normal_world_n"], axis=1)
     t = res.record["t_s"]
     assert t[np.argmax(fn > 1e-6)] > 5.5  # the touch comes with the approach, not the move
+
+
+def test_on_the_estimate_the_vertical_wall_is_touched_gently_and_kept():
+    """The companion core's EKF on the SITL's sensors (NMPC-FF-CINDI), through the touch and the
+    first 2 s of the writing: first-touch peak within 2 N, in contact wherever the reference
+    expects it, the force within 15 %, the EE within 5 cm."""
+    exp = load_experiment("writing_vertical")
+    m = run_experiment(exp, "nmpc-ff-cindi", plots=False, duration_s=10.0, feedback="estimate").metrics
+    assert not m["diverged"]
+    assert 0.5 < m["force_first_touch_peak_n"] <= 2.0
+    assert m["contact_fraction"] >= 0.95
+    assert 0.85 <= m["force_normal_mean_n"] <= 1.15
+    assert m["ee_pos_max_m"] <= 0.05
 
 
 def test_the_first_touch_peak_metric_is_the_largest_force_of_the_first_second():
@@ -261,7 +275,8 @@ def test_surface_tracking_caps_the_penetration_at_a_closer_wall_and_searches_a_f
     np.testing.assert_allclose(closer.p_E_ref[:, 1], 0.93 + 0.01, atol=1e-9)  # 1 cm behind the real wall
     np.testing.assert_allclose(closer.x_ref[:, 1] - ref.x_ref[:, 1], closer.p_E_ref[:, 1] - ref.p_E_ref[:, 1])
     np.testing.assert_allclose(closer.p_c[:, 1], 0.93, atol=1e-9)
-    np.testing.assert_allclose(closer.F_ref, ref.F_ref)  # contact came in time: the force as asked
+    f_closer = closer.F_ref @ np.array([0.0, -1.0, 0.0])  # the expected force ramps from the touch on
+    assert f_closer[0] == 0.0 and np.all(np.diff(f_closer) > 0.0) and f_closer[-1] < 1.0
     tracker.reset()
     for _ in range(100):  # 1 s without contact although the reference presses: search deeper
         farther = tracker.adjust(ref, 0.0, _q_with_ee_at(vehicle, 0.955), np.zeros(3))
@@ -272,14 +287,29 @@ def test_surface_tracking_caps_the_penetration_at_a_closer_wall_and_searches_a_f
     f_n = found.F_ref @ np.array([0.0, -1.0, 0.0])  # the expected force ramps from the touch on
     assert f_n[0] == 0.0 and 0.0 < f_n[-1] < 1.0 and np.all(np.diff(f_n) > 0.0)
     assert tracker.depth_m == pytest.approx(0.02, abs=1e-9)
-    np.testing.assert_allclose(found.p_E_ref[:, 1], 0.97 + 0.01, atol=1e-9)
+    # pressed in with the force ramp: from the touched wall, no step in the position reference
+    np.testing.assert_allclose(found.p_E_ref[:, 1], 0.97 + 0.01 * f_n, atol=1e-9)
     for _ in range(1000):
         tracker.adjust(ref, 0.0, _q_with_ee_at(vehicle, 0.955), np.zeros(3))
     assert tracker.search_m == pytest.approx(0.03)  # bounded by max_surface_error_m
     tracker.reset()
+    early = _wall_reference(depth_m=-0.005)  # still approaching, 5 mm short of the expected wall
+    early.F_ref[:] = 0.0
+    assert tracker.adjust(early, 0.0, _q_with_ee_at(vehicle, 0.96), np.zeros(3)) is early  # untouched
+    held = tracker.adjust(early, 0.0, _q_with_ee_at(vehicle, 0.93), push)  # the wall 2 cm closer
+    assert tracker.in_contact and tracker.depth_m == pytest.approx(-0.02, abs=1e-9)
+    np.testing.assert_allclose(held.p_E_ref[:, 1], 0.93, atol=1e-9)  # held at the touched wall
+    np.testing.assert_allclose(held.x_ref[:, 1] - early.x_ref[:, 1], held.p_E_ref[:, 1] - early.p_E_ref[:, 1])
+    assert not held.F_ref.any()  # no force asked yet: none added
+    pressing = _wall_reference()  # the reference asks its force (1 cm behind the expected wall)
+    np.testing.assert_allclose(
+        tracker.adjust(pressing, 1.0, _q_with_ee_at(vehicle, 0.93), push).p_E_ref[:, 1], 0.94
+    )
+    tracker.reset()
     free = _wall_reference()
     free.F_ref[:] = 0.0
-    assert tracker.adjust(free, 0.0, _q_with_ee_at(vehicle, 0.93), push) is free  # no force asked: as it is
+    free.p_c[:], free.e_n[:] = NO_SURFACE_P, NO_SURFACE_N  # free flight: never adjusted
+    assert tracker.adjust(free, 0.0, _q_with_ee_at(vehicle, 0.93), push) is free
 
 
 @pytest.mark.parametrize("where", ["closer", "farther"])
