@@ -90,7 +90,10 @@ def test_the_estimate_is_what_is_fed_back(tmp, nominal):
 
 
 def test_sensor_noise_changes_the_flight_on_the_estimate(tmp, nominal):
-    """IMU noise x10 (the EKF still believes the datasheet's): the EE flies measurably worse."""
+    """IMU noise x10 (the EKF still believes the datasheet's): the flight changes. The EKF's
+    innovations go inconsistent with what it believes (the mocap noise it can learn, the IMU's it
+    cannot), and its health holds the vehicle: the run ends with the estimator's warning and
+    hold, before the end effector is a few centimetres off."""
     sitl = _sitl(
         tmp,
         "noisy_imu",
@@ -99,8 +102,12 @@ def test_sensor_noise_changes_the_flight_on_the_estimate(tmp, nominal):
         accel_noise_density_mps2_sqrt_hz=4.0e-2,
     )
     noisy = _fly(_experiment(tmp, "eight_noisy_imu", sitl, "estimate"))
-    assert noisy.metrics["diverged"] is False, noisy.events
-    assert noisy.metrics["ee_pos_rmse_m"] > 1.5 * nominal.metrics["ee_pos_rmse_m"]
+    assert nominal.metrics["diverged"] is False, nominal.events
+    assert noisy.metrics["diverged"] is True  # ended by the failsafe, not flown to the end
+    assert any("estimator warning" in e for e in noisy.events), noisy.events
+    assert any("EKF HOLD" in e for e in noisy.events), noisy.events
+    assert noisy.metrics["sim_time_s"] < nominal.metrics["sim_time_s"] - 0.1  # ended early
+    assert noisy.metrics["ee_pos_max_m"] < 0.03
 
 
 def test_the_truth_runs_see_default_sensors_only():
