@@ -57,10 +57,11 @@ def test_default_servo_gains_limit_cycle_on_the_light_arm():
 
 
 def test_cindi_presses_on_the_blackboard_with_about_the_reference_force():
-    """Approach (3 s), contact and the hold before the line: no divergence, EE within a few cm,
-    true normal force near the 1 N reference once the impact transient is over."""
+    """The move (3 s), the approach from the 3.5 cm stand-off at 1 cm/s (touch at about 6.5 s),
+    the force ramp and the hold before the line (at 8 s): no divergence, EE within a few cm, true normal
+    force near the 1 N reference once the impact transient is over."""
     exp = load_experiment("blackboard_line")
-    res = run_experiment(exp, "nmpc-ff-cindi", duration_s=5.0)
+    res = run_experiment(exp, "nmpc-ff-cindi", duration_s=8.0)
     m = res.metrics
     assert not m["diverged"]
     assert m["ee_pos_max_m"] < 0.05
