@@ -117,7 +117,12 @@ def fly_core(
 
 
 def _append(record: FlightRecord, core: CompanionCore, t: float, st, out: TickOutput, rotor_cmd, joint_cmd):
+    """One row: the plant's state, its end-effector pose from the core's kinematics."""
     p_e, n_e = _ee(core, st.q)
+    _append_row(record, t, st, p_e, n_e, out, rotor_cmd, joint_cmd)
+
+
+def _append_row(record: FlightRecord, t: float, st, p_e, n_e, out: TickOutput, rotor_cmd, joint_cmd) -> None:
     record.append(
         t_s=t,
         p_b_world_m=st.q[0:3],
@@ -243,23 +248,4 @@ def _read_frame(batch, frame: dict, fc, core: CompanionCore) -> None:
 def _append_truth_ee(rec: FlightRecord, t: float, st, out: TickOutput, rotor_cmd, joint_cmd) -> None:
     """One row: the plant's truth (its own end-effector pose, as the truth runs record it)
     beside the core's references and commands."""
-    rec.append(
-        t_s=t,
-        p_b_world_m=st.q[0:3],
-        q_IB_wxyz=st.q[3:7],
-        eta_rad=st.q[7:9],
-        p_e_world_m=st.contact.p_ee_world_m,
-        n_e_world=st.contact.n_ee_world,
-        p_e_ref_world_m=out.p_e_ref_world_m,
-        n_e_ref_world=out.n_e_ref_world,
-        f_n_ref_n=out.f_n_ref_n,
-        contact_indicator_ref=out.contact_indicator_ref,
-        f_normal_world_n=st.contact.normal_force_world_n,
-        f_friction_world_n=st.contact.friction_force_world_n,
-        f_disturbance_world_n=st.disturbance_force_world_n,
-        rotor_cmd_rad_s=rotor_cmd,
-        rotor_speed_rad_s=st.rotor_speed_rad_s,
-        joint_cmd_rad=joint_cmd,
-        nmpc_ok=float(out.nmpc_ok),
-        f_ext_est_world_n=out.f_ext_world_n,
-    )
+    _append_row(rec, t, st, st.contact.p_ee_world_m, st.contact.n_ee_world, out, rotor_cmd, joint_cmd)

@@ -449,24 +449,7 @@ def _main_external(args, plant, in_air, mocap_params, say) -> int:
     port = sock.getsockname()[1]
     say(f"plant for an outside FC on udp 127.0.0.1:{port}, mocap {mocap_params.key_expr}")
     print(json.dumps({"ready": True, "plant_port": port}), flush=True)  # the FC may connect now
-
-    def on_signal(signum, frame) -> None:
-        server.request_stop()
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    from dsam_companion.sched import pin_process, set_thread_policy
-
-    for problem in ([] if args.cpus is None else pin_process(args.cpus)) + set_thread_policy(
-        args.rt_priority
-    ):
-        say(problem)
-    summary = None
-    try:
-        summary = server.run()
-    finally:
-        server.close(summary)
-        for s, h in old.items():
-            signal.signal(s, h)
+    summary = _serve(server, args, say)
     say(
         f"t = {summary['sim_time_s']:.3f} s, {summary['frames']} frames, {summary['mocap_published']} mocap poses"
     )
