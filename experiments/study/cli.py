@@ -1,6 +1,6 @@
 """The ``dsam-sim`` subcommands of the study engine: ``study``, ``study-report``, ``tune``.
 
-dsam-sim study FILE --out DIR [--scheduler ADDRESS] [--workers N] [--cache-dir DIR]
+dsam-sim study FILE --out DIR [--samples N] [--scheduler ADDRESS] [--workers N] [--cache-dir DIR]
 dsam-sim study-report DIR
 dsam-sim tune FILE --out DIR --trials N [--scheduler ADDRESS] [--workers N]
 """
@@ -8,6 +8,7 @@ dsam-sim tune FILE --out DIR --trials N [--scheduler ADDRESS] [--workers N]
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 
 
@@ -48,6 +49,13 @@ def add_study_commands(sub) -> dict:
     p.add_argument("study", help="study name (params/studies/) or file")
     p.add_argument("--out", required=True, type=output_dir_arg, help="output directory (created; resumed)")
     _cluster_args(p)
+    p.add_argument(
+        "--samples",
+        type=positive_int_arg,
+        default=None,
+        help="fly the first N samples of the file's draws (the same draws: sample i does not depend on N; "
+        "a later run with more grows the table); default: the file's samples",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--no-report", action="store_true", help="do not write the summary at the end")
     r = sub.add_parser("study-report", help="a study's summary (Markdown) and figures")
@@ -73,6 +81,8 @@ def cmd_study(args) -> int:
     from .engine import run_study
 
     study = load_study(args.study)
+    if args.samples is not None:
+        study = dataclasses.replace(study, samples=args.samples)
     res = run_study(
         study, args.out, scheduler=args.scheduler, workers=args.workers, progress=not args.quiet,
         cache_dir=args.cache_dir,

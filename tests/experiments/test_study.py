@@ -256,6 +256,18 @@ def test_more_samples_keep_the_first_samples_draws(small, tmp_path):
     assert len(b) == 10 and b[: len(a)] == a
 
 
+def test_samples_option_flies_the_first_samples_of_the_file(small, two_workers, tmp_path):
+    out = tmp_path / "one"
+    assert (
+        dsam_sim(["study", str(small), "--out", str(out), "--samples", "1", "--workers", "1", "--quiet"]) == 0
+    )
+    first = rows(out)
+    full = {r["task_id"]: r for r in rows(two_workers)}
+    assert len(first) == 2 and len(full) == 4  # one sample x two schemes, of two samples
+    for r in first:
+        assert r == full[r["task_id"]]  # the same draws, the same flight, the same metrics
+
+
 def test_rows_of_a_changed_study_are_kept_aside(small, two_workers, tmp_path):
     """Resume keys are the tasks' contents (a grown study keeps its rows: see the plan test); rows of tasks a
     changed file no longer has are kept in results_superseded.csv, never lost."""
