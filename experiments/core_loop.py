@@ -16,15 +16,18 @@ holding the plant's true end-effector pose (``experiments.metrics`` applies unch
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from dsam_companion.config.sitl import load_sitl
 from dsam_companion.io.mavlink import SensorSample
 from dsam_companion.runtime.core import CompanionCore, TickOutput
 from dsam_companion.runtime.statemachine import Command, Severity, State
+from sitl.plant import Plant
 from sitl.run import fly
 
 from .record import FlightRecord
@@ -176,7 +179,7 @@ class ExperimentFlight:
 
 
 def fly_experiment(
-    core: CompanionCore, plant, duration_s: float, fc, *, dt_s: float, stop=None
+    core: CompanionCore, plant, duration_s: float, fc, *, dt_s: float, stop=None, rest_s: float | None = None
 ) -> ExperimentFlight:
     """Fly an experiment on the estimate for ``duration_s``: ``core`` (built by
     ``runtime.build.build_experiment_core``) on ``plant``'s sensors, started in flight
@@ -195,6 +198,9 @@ def fly_experiment(
         "joints": hold[1].copy(),
     }
     flight = ExperimentFlight(rec, False, float("nan"))
+    rest_s = rest_duration_s(core, plant) if rest_s is None else rest_s
+    if rest_s > 0.0:
+        flight.events.extend(settle_at_rest(core, plant, fc, rest_s, dt_s=dt_s))
     # the records' references are the trajectory's from t = 0 (the state machine waits for the
     # estimator, the mission's reference does not)
     core.mission.start_trajectory(0.0)
@@ -226,6 +232,60 @@ def fly_experiment(
     flown = fly(plant, step, n_ticks, dt_s)
     flight.diverged = flight.diverged or flown < n_ticks
     return flight
+
+
+REST_MARGIN_S = 1.0  # beyond the two windows: the biases converging, a start-up re-anchor leaving the window
+
+
+def rest_duration_s(core: CompanionCore, plant) -> float:
+    """How long the vehicle rests before an experiment on the estimate (:func:`settle_at_rest`):
+    the adaptation's window of poses (the mocap noise learnt), then a NIS window of poses judged
+    on it (the health's verdict on the learnt noise), at the SITL's mocap rate, plus
+    ``REST_MARGIN_S``. 3 s with the default sets (120 + 120 poses at 120 Hz)."""
+    est = core.estimation
+    poses = est.adaptation.window_poses + est.health.nis_window_poses
+    return poses / plant.params.mocap.rate_hz + REST_MARGIN_S
+
+
+def settle_at_rest(core: CompanionCore, plant, fc, rest_s: float, *, dt_s: float) -> list:
+    """Feed ``core`` for the ``rest_s`` before t = 0 the sensors of the vehicle held at rest at
+    ``plant``'s initial pose, as a vehicle rests before it arms: its EKF converges (biases
+    included), learns the mocap noise and fills its health windows, and its state machine
+    reaches READY (the pre-arm check: estimator converged and consistent) if the estimator
+    allows it. Returns the core's events (at negative times). A WARNING is recorded when the core is
+    not READY at the end (the experiment then starts on an estimator a vehicle would not have
+    armed on: its health holds or lands it).
+
+    The rest is flown by a twin of ``plant`` (same vehicle, mismatch, sensors and seed) reset at
+    the initial pose at t = -``rest_s``, held there in trim (its own hover rotor speeds, the
+    servos holding the initial joint angles) without the world's disturbances and faults (a
+    vehicle at rest feels no wind). ``plant`` itself is not touched: the experiment from t = 0
+    is the plant run it is without the rest. The core's commands are not applied (not armed,
+    it sends none). The WARNING comes with the core's next events (the start's)."""
+    calm = load_sitl("default")  # all disturbances and faults off
+    params = dataclasses.replace(plant.params, disturbances=calm.disturbances, faults=calm.faults)
+    twin = Plant(plant.nominal_vehicle, params, seed=plant.seed)
+    q0 = plant.state.q
+    twin.reset(q0, np.zeros(8), None, t0_s=-rest_s)  # None: the twin's own hover speeds (trim)
+    rotors, joints = twin.state.rotor_speed_rad_s.copy(), q0[7:9].copy()
+    frame = {"gyro": np.zeros(3), "f": np.array([0.0, 0.0, 9.81]), "rotors": rotors.copy(), "joints": joints}
+    events = []
+    t = -rest_s
+    for k in range(int(round(rest_s / dt_s))):
+        t = -rest_s + k * dt_s
+        _read_frame(twin.sensors(t), frame, fc, core)
+        out = core.tick(SensorSample.at(t, frame["gyro"], frame["f"], frame["rotors"], frame["joints"]))
+        core.after_command()
+        events.extend(out.events)
+        twin.step(rotors, joints, dt_s=dt_s)
+    if core.sm.state is not State.READY:
+        mon = core.ekf.monitor
+        why = mon.reason or ("estimator not converged" if not core.ekf.converged else "sensors not alive")
+        # (returned with the core's next events: those of the start)
+        core.sm.report(
+            t, Severity.WARNING, f"not ready to arm after {rest_s:g} s at rest: {why}; {mon.counts_text()}"
+        )
+    return events
 
 
 def _read_frame(batch, frame: dict, fc, core: CompanionCore) -> None:

@@ -92,8 +92,8 @@ def test_the_estimate_is_what_is_fed_back(tmp, nominal):
 def test_sensor_noise_changes_the_flight_on_the_estimate(tmp, nominal):
     """IMU noise x10 (the EKF still believes the datasheet's): the flight changes. The EKF's
     innovations go inconsistent with what it believes (the mocap noise it can learn, the IMU's it
-    cannot), and its health holds the vehicle: the run ends with the estimator's warning and
-    hold, before the end effector is a few centimetres off."""
+    cannot), and its health keeps the vehicle from being ready at its rest before the start;
+    started anyway, it is held or landed before the end effector is a few centimetres off."""
     sitl = _sitl(
         tmp,
         "noisy_imu",
@@ -105,18 +105,28 @@ def test_sensor_noise_changes_the_flight_on_the_estimate(tmp, nominal):
     assert nominal.metrics["diverged"] is False, nominal.events
     assert noisy.metrics["diverged"] is True  # ended by the failsafe, not flown to the end
     assert any("estimator warning" in e for e in noisy.events), noisy.events
-    assert any("EKF HOLD" in e for e in noisy.events), noisy.events
+    # not ready to arm after the rest before the start; started anyway, it is held or landed
+    assert any("not ready to arm after" in e for e in noisy.events), noisy.events
+    assert any("EKF HOLD" in e or "EKF LAND" in e for e in noisy.events), noisy.events
     assert noisy.metrics["sim_time_s"] < nominal.metrics["sim_time_s"] - 0.1  # ended early
-    assert noisy.metrics["ee_pos_max_m"] < 0.03
+    assert not noisy.metrics["ee_pos_max_m"] >= 0.03  # (NaN: not flown at all)
 
 
 def test_the_truth_runs_see_default_sensors_only():
-    """Every shipped experiment's SITL set keeps the default sensors, so each flies on the truth
-    as its file says; a changed key is listed with its section."""
+    """Every shipped experiment on the truth keeps the default sensors, so each flies as its file
+    says (the one on the estimate changes the mocap's noise); a changed key is listed with its
+    section."""
+    on_estimate = {}
     for path in sorted((params_dir() / "experiments").glob("*.toml")):
         exp = load_experiment(path)
+        if exp.scheme.state_feedback == "estimate":
+            on_estimate[exp.name] = sensor_settings_changed(load_sitl(exp.sitl))
+            continue
         assert exp.scheme.state_feedback == "truth"
         assert sensor_settings_changed(load_sitl(exp.sitl)) == [], exp.name
+    assert on_estimate == {
+        "eight_disturbed_noisy_mocap": ["mocap.position_noise_std_m", "mocap.attitude_noise_std_rad"]
+    }
     assert sensor_settings_changed(load_sitl("physical_like")) == [
         "mocap.calibration_roll_offset_deg",
         "mocap.calibration_pitch_offset_deg",
