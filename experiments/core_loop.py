@@ -8,22 +8,21 @@ encoder values) + every mocap pose that has arrived -> core ->
 commands held for one inner period. No command (the core's choice outside flight) stops the
 rotors, as the flight controller does when disarmed.
 
-:func:`fly_experiment` flies an experiment on the estimate: the same core, started in the air
-at the experiment's initial pose (:func:`start_in_flight`), the frame built as the SITL's
+:func:`fly_experiment` flies an experiment on the estimate: the same core, rested at the
+experiment's initial pose (:func:`settle_at_rest`) and started in the air there
+(:func:`start_in_flight`), the frame built as the SITL's
 flight controller builds it (``flight_controller.imu_output``, the sensor ranges), the record
 holding the plant's true end-effector pose (``experiments.metrics`` applies unchanged).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from dsam_companion.config.sitl import load_sitl
 from dsam_companion.io.mavlink import SensorSample
 from dsam_companion.runtime.core import CompanionCore, TickOutput
 from dsam_companion.runtime.statemachine import Command, Severity, State
@@ -182,8 +181,10 @@ def fly_experiment(
     core: CompanionCore, plant, duration_s: float, fc, *, dt_s: float, stop=None, rest_s: float | None = None
 ) -> ExperimentFlight:
     """Fly an experiment on the estimate for ``duration_s``: ``core`` (built by
-    ``runtime.build.build_experiment_core``) on ``plant``'s sensors, started in flight
-    (:func:`start_in_flight`) at the first tick after its estimator took a pose; until then the
+    ``runtime.build.build_experiment_core``) on ``plant``'s sensors, after ``rest_s`` at rest at
+    the initial pose before t = 0 (:func:`settle_at_rest`; None: :func:`rest_duration_s`, 0: no
+    rest), started in flight (:func:`start_in_flight`) at the first tick at which its estimator
+    has a pose (t = 0 after a rest); until then the
     rotors hold their initial speeds and the servos the initial joint angles (as a flight
     controller holds its last command). ``fc``: the SITL's ``flight_controller`` section (the
     frame: ``imu_output`` mean or latest, each IMU sample clipped at the sensor's range).
@@ -235,40 +236,48 @@ def fly_experiment(
 
 
 REST_MARGIN_S = 1.0  # beyond the two windows: the biases converging, a start-up re-anchor leaving the window
+AT_REST_SPEED = 1e-3  # m/s, rad/s: an initial state slower than this in every velocity is at rest
 
 
 def rest_duration_s(core: CompanionCore, plant) -> float:
     """How long the vehicle rests before an experiment on the estimate (:func:`settle_at_rest`):
     the adaptation's window of poses (the mocap noise learnt), then a NIS window of poses judged
     on it (the health's verdict on the learnt noise), at the SITL's mocap rate, plus
-    ``REST_MARGIN_S``. 3 s with the default sets (120 + 120 poses at 120 Hz)."""
+    ``REST_MARGIN_S``: 3 s with the default sets (120 + 120 poses at 120 Hz). 0 when ``plant``
+    does not start at rest (a reference that starts in motion, as the wall approaches do): a
+    vehicle cannot rest in motion, its EKF starts on the first pose with its initial velocity
+    uncertainty."""
+    if float(np.abs(plant.state.v).max()) > AT_REST_SPEED:
+        return 0.0
     est = core.estimation
     poses = est.adaptation.window_poses + est.health.nis_window_poses
     return poses / plant.params.mocap.rate_hz + REST_MARGIN_S
 
 
 def settle_at_rest(core: CompanionCore, plant, fc, rest_s: float, *, dt_s: float) -> list:
-    """Feed ``core`` for the ``rest_s`` before t = 0 the sensors of the vehicle held at rest at
+    """Feed ``core`` for the ``rest_s`` before t = 0 the sensors of the vehicle held still at
     ``plant``'s initial pose, as a vehicle rests before it arms: its EKF converges (biases
     included), learns the mocap noise and fills its health windows, and its state machine
     reaches READY (the pre-arm check: estimator converged and consistent) if the estimator
-    allows it. Returns the core's events (at negative times). A WARNING is recorded when the core is
-    not READY at the end (the experiment then starts on an estimator a vehicle would not have
-    armed on: its health holds or lands it).
+    allows it. Returns the core's events (at negative times). When the core is not READY at the
+    end a WARNING with the health's reason and counts is recorded (it comes with the core's
+    next events, the start's): the experiment then starts on an estimator a vehicle would not
+    have armed on, and its health holds or lands it.
 
-    The rest is flown by a twin of ``plant`` (same vehicle, mismatch, sensors and seed) reset at
-    the initial pose at t = -``rest_s``, held there in trim (its own hover rotor speeds, the
-    servos holding the initial joint angles) without the world's disturbances and faults (a
-    vehicle at rest feels no wind). ``plant`` itself is not touched: the experiment from t = 0
-    is the plant run it is without the rest. The core's commands are not applied (not armed,
-    it sends none). The WARNING comes with the core's next events (the start's)."""
-    calm = load_sitl("default")  # all disturbances and faults off
-    params = dataclasses.replace(plant.params, disturbances=calm.disturbances, faults=calm.faults)
-    twin = Plant(plant.nominal_vehicle, params, seed=plant.seed)
-    q0 = plant.state.q
-    twin.reset(q0, np.zeros(8), None, t0_s=-rest_s)  # None: the twin's own hover speeds (trim)
-    rotors, joints = twin.state.rotor_speed_rad_s.copy(), q0[7:9].copy()
-    frame = {"gyro": np.zeros(3), "f": np.array([0.0, 0.0, 9.81]), "rotors": rotors.copy(), "joints": joints}
+    The rest is a twin of ``plant`` (same vehicle, mismatch, sensors and seed) reset at the
+    initial pose and rotor speeds at t = -``rest_s`` and held still there
+    (``Plant.hold_still``: no dynamics, as on a stand). ``plant`` itself is not touched: the
+    experiment from t = 0 is the plant run it is without the rest. The core's commands are not
+    applied (not armed, it sends none)."""
+    twin = Plant(plant.nominal_vehicle, plant.params, seed=plant.seed)
+    st = plant.state
+    twin.reset(st.q, np.zeros(8), st.rotor_speed_rad_s, t0_s=-rest_s)
+    frame = {
+        "gyro": np.zeros(3),
+        "f": np.array([0.0, 0.0, 9.81]),
+        "rotors": st.rotor_speed_rad_s,
+        "joints": st.q[7:9],
+    }
     events = []
     t = -rest_s
     for k in range(int(round(rest_s / dt_s))):
@@ -277,7 +286,7 @@ def settle_at_rest(core: CompanionCore, plant, fc, rest_s: float, *, dt_s: float
         out = core.tick(SensorSample.at(t, frame["gyro"], frame["f"], frame["rotors"], frame["joints"]))
         core.after_command()
         events.extend(out.events)
-        twin.step(rotors, joints, dt_s=dt_s)
+        twin.hold_still(dt_s)
     if core.sm.state is not State.READY:
         mon = core.ekf.monitor
         why = mon.reason or ("estimator not converged" if not core.ekf.converged else "sensors not alive")

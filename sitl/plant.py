@@ -380,6 +380,27 @@ class Plant:
         for _ in range(n):
             sub()
 
+    def hold_still(self, dt_s: float) -> None:
+        """Advance the clock by ``dt_s`` (a whole number of physics steps) with the vehicle held
+        still at its pose, as on a stand: velocity and acceleration zero, rotor speeds and joint
+        angles as they are, no dynamics, no contact, no disturbance. The sensors sample that pose
+        (the IMU reads gravity's reaction with its noise and bias). Used to let an estimator
+        settle before an experiment that starts in the air
+        (``experiments.core_loop.settle_at_rest``)."""
+        x = float(dt_s) / self.h
+        n = round(x)
+        if n < 1 or abs(x - n) > 1e-6 * max(1.0, x):
+            raise ValueError(
+                f"dt_s = {dt_s} must be a positive whole multiple of the physics step {self.h:g} s"
+            )
+        self._v = [0.0] * 8
+        self._vdot = [0.0] * 8
+        kin = self.dyn.kin(self._q)
+        for _ in range(n):
+            if self.sample_sensors:
+                self._sample_sensors(self._t0 + self._k * self.h, self._vdot, kin[0], kin[6])
+            self._k += 1
+
     def _servo_and_forces(self, t: float):
         """Servo tick (if due), joint torques at the start of the step, disturbances."""
         sv = self.servos

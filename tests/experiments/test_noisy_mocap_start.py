@@ -42,8 +42,8 @@ NAME = "eight_disturbed_noisy_mocap"
 PREFIX_S = 3.0  # the eight's hover (1 s) and the first 2 s of its ramp
 
 
-def _sets(estimation: str | None = None):
-    exp = load_experiment(NAME)
+def _sets(estimation: str | None = None, name: str = NAME):
+    exp = load_experiment(name)
     if estimation is not None:
         exp = dataclasses.replace(exp, estimation=estimation)
     sets = load_param_sets(exp)
@@ -136,6 +136,16 @@ def test_the_rest_learns_the_noise_and_leaves_the_plant_run_as_it_is():
     assert mon.nis_mean < mon.nis_upper and mon.level.name == "OK"
     assert plant.t_s == 0.0 and np.array_equal(plant.state.q, q0)  # the flight's plant untouched
     assert np.linalg.norm(core.ekf.output().p_b_world - q0[0:3]) < 0.003  # the estimate where it rests
+
+
+def test_a_reference_that_starts_in_motion_gets_no_rest():
+    """A vehicle cannot rest in motion: the wall approach starts at 3.4 cm/s (its EKF starts on
+    the first pose, with its initial velocity uncertainty); the eight starts at rest."""
+    for name, moving in (("writing_vertical", True), (NAME, False)):
+        exp, sets, reference = _sets(name=name)
+        core, plant = _core_and_plant(exp, sets, reference, "nmpc-ff-cindi", sets.sitl)
+        assert (float(np.abs(plant.state.v).max()) > 0.01) is moving
+        assert (rest_duration_s(core, plant) == 0.0) is moving
 
 
 def test_a_marker_set_degrading_at_the_start_without_adaptation_is_held_and_landed_in_the_air(tmp_path):
