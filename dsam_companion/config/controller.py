@@ -164,7 +164,7 @@ class ServoModelParams(ParamsBase):
     torque_limit_nm: np.ndarray = spec("array", shape=(2,), gt=0.0, unit="N m", doc="torque limit")
     torque_time_constant_s: float = spec("float", gt=0.0, unit="s", doc="current loop lag")
     observer_gain: float = spec(
-        "float", ge=0.0, le=1.0, doc="per-tick pull of the model's joint angle and rate to the measured ones"
+        "float", ge=0.0, le=1.0, doc="per-tick pull of the model's joint angle to the measured one"
     )
     goal: str = spec(
         "str", choices=SERVO_GOALS, doc="joint goal under planned_position (plan lead or servo inverse)"

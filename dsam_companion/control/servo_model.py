@@ -10,10 +10,17 @@ The model (parameters ``config.controller.ServoModelParams``, the servo's contro
 each joint's cascade at the servo's own rate against the joint's inertia about its axis (from the
 vehicle's arm: I_yy + m |p_ra|^2 for joint 1, I_xx for joint 2), with no gravity and no base
 motion: the servo's integral holds those, and the goal's effect on the acceleration is what the
-whole-body terms need. Its joint angle and rate are pulled towards the measured ones by
-``observer_gain`` per tick, so it cannot drift away from the arm. Use: ``acceleration()`` before
-a tick's laws (the response to the goals sent up to the last tick, i.e. what the joint does
-now), ``step(goal, eta, eta_dot, dt_s)`` after it with the goal this tick sends.
+whole-body terms need. Its joint angle is pulled towards the measured one by
+``observer_gain`` per tick, so it cannot drift away from the arm; its joint rate is its own
+(the cascade's position loop brings it back with the angle). The measured rate is not used: on
+the vehicle it is the companion's tracker on the encoders (200 Hz, held between samples, a few ms
+late), which lags the joint by about 24 ms with errors of 0.5 rad/s RMS at +-45 deg, 1 Hz, and
+the velocity loop turns a rate error into acceleration (k_v / inertia, about 50 /s on the
+nominal arm): pulled towards that rate, the model's acceleration was off by more than the
+joint's own (RMS), and the whole-body laws flew worse than the decoupled ones on the estimate.
+Use: ``acceleration()`` before a tick's laws (the response to the goals sent up to the last
+tick, i.e. what the joint does now), ``step(goal, eta, eta_dot, dt_s)`` after it with the goal
+this tick sends.
 
 The same cascade inverted gives the servo goal (controller ``[servo_model] goal``,
 :func:`inverse_goal`): the goal under which the servos follow a joint trajectory (the plan's or
@@ -73,13 +80,14 @@ class ServoModel:
         return self.eta_ddot if self.initialised else np.zeros(2)
 
     def step(self, goal_rad, eta_rad, eta_dot_rad_s, dt_s: float) -> None:
-        """Advance by ``dt_s`` with ``goal_rad`` sent; pull towards the measured joints first."""
+        """Advance by ``dt_s`` with ``goal_rad`` sent; pull the model's angle towards the
+        measured joints first. ``eta_dot_rad_s`` (the measured rate) sets the rate only at the
+        first step (module doc: why not after)."""
         eta_m = np.asarray(eta_rad, dtype=float)
         if not self.initialised:
             self.reset(eta_m)
-        L = self.p.observer_gain
-        self.eta += L * (eta_m - self.eta)
-        self.eta_dot += L * (np.asarray(eta_dot_rad_s, dtype=float) - self.eta_dot)
+            self.eta_dot = np.asarray(eta_dot_rad_s, dtype=float).copy()
+        self.eta += self.p.observer_gain * (eta_m - self.eta)
         goal = np.asarray(goal_rad, dtype=float)
         n = max(1, int(round(dt_s / self.Ts)))
         h = dt_s / n

@@ -1,0 +1,93 @@
+"""The arm's servo model and the whole-body laws fed back what the companion measures of the
+joints: the encoders (200 Hz, 5 ms late, 12-bit, held between samples at the 500 Hz frames) through
+the core's joint tracker, not the plant's joints."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from dsam_companion.config.controller import load_controller
+from dsam_companion.config.core import ParameterWarning
+from dsam_companion.config.experiment import load_experiment
+from dsam_companion.config.sitl import load_sitl
+from dsam_companion.config.vehicle import load_vehicle
+from dsam_companion.control.servo_model import ServoModel, joint_inertias_kgm2
+from dsam_companion.runtime.frames import JointTracker
+from experiments.runner import apply_case, run_experiment
+from sitl.servos import ServoPair
+
+PREFIX_S = 3.5  # two and a half swing periods at 1 Hz after the 1 s ramp
+
+
+def _vehicle(name="sim_nominal"):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ParameterWarning)
+        return load_vehicle(name)
+
+
+def test_the_servo_model_on_encoder_joints_predicts_the_servos_acceleration():
+    """A free joint of the nominal arm on the SITL's servo, +-45 deg at 1 Hz sent with the inverse
+    lead; the model is given the joints as the core measures them (the SITL's encoder: 200 Hz,
+    5 ms late, 4096 ticks a turn; held at the 500 Hz frames; the core's alpha-beta tracker). Its
+    acceleration must still follow the servo's: the tracker's rate lags the joint by about 24 ms,
+    and pulled towards it the model's acceleration error exceeded the acceleration itself."""
+    vehicle = _vehicle()
+    sitl = load_sitl("default")
+    model = ServoModel(load_controller("sim").servo_model, vehicle)
+    servo = ServoPair(sitl.servos, vehicle)
+    inertia = joint_inertias_kgm2(vehicle)
+    enc = sitl.joint_encoders
+    tick_rad = sitl.servos.tick_rad
+    every = round(1.0 / (enc.rate_hz * 1e-3))  # plant steps between encoder samples
+    h, dt = 1e-3, 2e-3
+    w = 2 * np.pi * 1.0
+    eta, eta_dot = np.zeros(2), np.zeros(2)
+    servo.reset(eta, [0.0, 0.0])
+    model.reset(eta)
+    tracker = JointTracker()
+    samples: list[tuple[float, np.ndarray]] = []  # (arrival time, quantised angles)
+    held = eta.copy()
+    true_acc, model_acc = [], []
+    for k in range(2500):
+        t = k * dt
+        model_acc.append(model.acceleration().copy())
+        goal = np.full(2, 0.785 * np.sin(w * t) + 0.785 * w * np.cos(w * t) / 25.0)
+        servo.set_goal(goal)
+        acc = np.zeros(2)
+        for i in range(2):
+            if (2 * k + i) % every == 0:  # an encoder sample
+                samples.append((t + i * h + enc.delay_s, tick_rad * np.round(eta / tick_rad)))
+            servo.control(eta)
+            servo.advance_torque(h)
+            a = np.array(servo.joint_torque(eta, eta_dot)) / inertia
+            eta, eta_dot = eta + h * eta_dot + 0.5 * h * h * a, eta_dot + h * a
+            acc += a / 2
+        true_acc.append(acc)
+        while samples and samples[0][0] <= t + dt + 1e-9:  # arrived by the next frame
+            held = samples.pop(0)[1]
+        tracker.update(t + dt, held)
+        model.step(goal, tracker.eta, tracker.eta_dot, dt)
+    a, m = np.array(true_acc)[500:], np.array(model_acc)[500:]
+    for j in range(2):
+        assert np.corrcoef(a[:, j], m[:, j])[0, 1] > 0.9
+        assert np.sqrt(np.mean((a[:, j] - m[:, j]) ** 2)) < 0.4 * np.sqrt(np.mean(a[:, j] ** 2))
+
+
+def test_arm_swing_02kg_1hz_on_the_estimate_whole_body_is_20_percent_below_decoupled():
+    """The target on the companion core and its EKF (the SITL's IMU, mocap, encoders): over a
+    3.5 s prefix of the +-45 deg, 1 Hz swing the whole-body laws with the servo model fly the end
+    effector >= 20 % closer to its reference than the decoupled laws, neither saturating a rotor.
+    (With the model's rate pulled towards the tracker's, whole-body flew 2.17 cm against 1.36.)"""
+    exp = load_experiment("arm_swing_02kg_1hz")
+    out = {}
+    for coupling in ("whole-body", "decoupled"):
+        case = apply_case(exp, {"scheme.coupling": coupling, "controller": "sim_thesis_servo"})
+        m = run_experiment(
+            case, "nmpc-ff-cindi", plots=False, duration_s=PREFIX_S, feedback="estimate"
+        ).metrics
+        assert not m["diverged"] and m["rotor_saturation_fraction"] == 0.0, coupling
+        out[coupling] = m
+    assert out["whole-body"]["ee_pos_rmse_m"] <= 0.8 * out["decoupled"]["ee_pos_rmse_m"]
+    assert out["whole-body"]["ee_pos_max_m"] < out["decoupled"]["ee_pos_max_m"]
