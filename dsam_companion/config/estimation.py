@@ -30,6 +30,13 @@ class EkfImuParams(ParamsBase):
     max_dt_s: float = spec(
         "float", gt=0.0, le=1.0, unit="s", doc="a gap between IMU samples longer than this is counted"
     )
+    delay_s: float = spec(
+        "float",
+        ge=0.0,
+        le=0.02,
+        unit="s",
+        doc="how much older a frame's IMU sample is than the frame's stamp (sensor latency + half the frame's averaging); the estimator takes it at stamp - delay_s, on the mocap's time base",
+    )
 
 
 @dataclass(frozen=True)

@@ -426,8 +426,8 @@ class CompanionCore:
         self.skipped_frames += 1
 
     def _take_frame(self, t: float, s: SensorSample) -> None:
-        """A frame's IMU sample into the estimator, its joints into the tracker, its armed flag."""
-        if self.ekf.predict(t, s.gyro_body_rad_s, s.specific_force_body_mps2):
+        """A frame's IMU sample into the estimator (at stamp - [imu] delay_s), its joints into the tracker, its armed flag."""
+        if self.ekf.predict(t - self.estimation.imu.delay_s, s.gyro_body_rad_s, s.specific_force_body_mps2):
             self._t_imu = t
         if _finite(s.joint_angle_rad):
             self.joints.update(t, np.asarray(s.joint_angle_rad, dtype=float))
