@@ -197,9 +197,9 @@ class Scheme:
         self.allocator = NewtonAllocator.from_params(vehicle, controller.allocation)
         self.tilt = TiltPrioritizedAttitude(controller.attitude)
         self.filters = _filter_bank(controller)
-        self.servo_model = (  # the whole-body laws' joint acceleration (:mod:`.servo_model`)
-            ServoModel(controller.servo_model, vehicle)
-            if variant.whole_body and controller.servo_model.arm_acceleration == "servo"
+        self.servo_model = (  # the whole-body laws' joint acceleration, the NMPC's joint rate
+            ServoModel(controller.servo_model, vehicle)  # (:mod:`.servo_model`)
+            if controller.servo_model.arm_acceleration == "servo"
             else None
         )
         self.inner_constants = self._inner_constants()
@@ -328,8 +328,14 @@ class Scheme:
     def nmpc_initial_state(self, inp: ControlInput) -> np.ndarray:
         """x0 given to the NMPC: the measured state; for ``nmpc-ff-cindi`` with
         ``consistent_nmpc_state`` the disturbance tilt d of the position INDI taken out
-        (:mod:`.disturbance`): q_b -> q_b (x) exp(-d), eta1 -> eta1 + the realised arm shift."""
-        return self.disturbance.initial_state(inp.nmpc_state())
+        (:mod:`.disturbance`): q_b -> q_b (x) exp(-d), eta1 -> eta1 + the realised arm shift.
+        With the servo model (controller ``[servo_model] arm_acceleration = "servo"``) the joint
+        rates are the model's, not the measured ones (:mod:`.servo_model`: why)."""
+        x = inp.nmpc_state()
+        servo = self.servo_model
+        if servo is not None and servo.initialised:
+            x[X_ETA_DOT] = servo.eta_dot
+        return self.disturbance.initial_state(x)
 
     @property
     def has_deferred_solve(self) -> bool:

@@ -18,6 +18,9 @@ late), which lags the joint by about 24 ms with errors of 0.5 rad/s RMS at +-45 
 the velocity loop turns a rate error into acceleration (k_v / inertia, about 50 /s on the
 nominal arm): pulled towards that rate, the model's acceleration was off by more than the
 joint's own (RMS), and the whole-body laws flew worse than the decoupled ones on the estimate.
+For the same reason the model's joint rate (``eta_dot``) is the NMPC's x0 joint rate, under
+either coupling (``Scheme.nmpc_initial_state``): planned from the tracker's late rate, NMPC-FF
+(no inner loops) lost the 0.5 kg arm's 2 Hz swing on the estimate within 2.4 s.
 Use: ``acceleration()`` before a tick's laws (the response to the goals sent up to the last
 tick, i.e. what the joint does now), ``step(goal, eta, eta_dot, dt_s)`` after it with the goal
 this tick sends.

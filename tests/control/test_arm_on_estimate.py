@@ -94,13 +94,15 @@ def test_arm_swing_02kg_1hz_on_the_estimate_whole_body_is_20_percent_below_decou
     assert out["whole-body"]["ee_pos_max_m"] < out["decoupled"]["ee_pos_max_m"]
 
 
-@pytest.mark.parametrize("scheme", ["nmpc-ff-cindi", "nmpc-ff-indi"])
+@pytest.mark.parametrize("scheme", ["nmpc-ff-cindi", "nmpc-ff-indi", "nmpc-ff"])
 def test_arm_swing_05kg_2hz_on_the_estimate_does_not_diverge(scheme):
     """+-45 deg at 2 Hz with the 0.5 kg arm pitches the base at 1-2 rad/s RMS: with the frame's
     IMU sample taken at its stamp (1.5 ms late) the EKF's attitude innovations grew with the rate
     and its health test held the vehicle at about 2 s (CINDI 1.93 s, INDI 2.25 s). The
-    experiment's estimation set (``imu_timed``) takes it at its own time: no hold, no divergence
-    over the first 3 s, the whole-body laws' EE error within 15 cm."""
+    experiment's estimation set (``imu_timed``) takes it at its own time. NMPC-FF, without inner
+    loops, also needs the servo model's joint rate in its x0: planned from the tracker's rate
+    (about 24 ms late) it swung the base 41 cm off by 2.4 s. No hold, no divergence over the
+    first 3 s, the EE error within 15 cm."""
     exp = load_experiment("arm_swing_05kg_2hz")
     case = apply_case(exp, {"scheme.coupling": "whole-body", "controller": "sim_thesis_servo"})
     r = run_experiment(case, scheme, plots=False, duration_s=3.0, feedback="estimate")
