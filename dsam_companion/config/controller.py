@@ -134,7 +134,8 @@ class ServoModelParams(ParamsBase):
     point - eta), +-velocity_limit_rad_s); a PI velocity loop on the low-passed velocity gives
     the torque (clipped, with a first-order current lag) that accelerates the joint's own
     inertia. Give the servo's own values (its control table), not the plant's: the flight package
-    never reads the simulator's parameters.
+    never reads the simulator's parameters. With ``"servo"`` the NMPC also plans from the model's
+    joint rate (either coupling): the encoders' tracked rate lags the joint.
 
     ``goal`` (the joint command ``planned_position``, either coupling): ``"plan_lead"`` sends the
     plan's joint angle the scheme's ``servo_lead_s`` ahead (``sim.toml``); the inverse
