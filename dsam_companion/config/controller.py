@@ -134,7 +134,8 @@ class ServoModelParams(ParamsBase):
     point - eta), +-velocity_limit_rad_s); a PI velocity loop on the low-passed velocity gives
     the torque (clipped, with a first-order current lag) that accelerates the joint's own
     inertia. Give the servo's own values (its control table), not the plant's: the flight package
-    never reads the simulator's parameters.
+    never reads the simulator's parameters. With ``"servo"`` the NMPC also plans from the model's
+    joint rate (either coupling): the encoders' tracked rate lags the joint.
 
     ``goal`` (the joint command ``planned_position``, either coupling): ``"plan_lead"`` sends the
     plan's joint angle the scheme's ``servo_lead_s`` ahead (``sim.toml``); the inverse
@@ -164,7 +165,7 @@ class ServoModelParams(ParamsBase):
     torque_limit_nm: np.ndarray = spec("array", shape=(2,), gt=0.0, unit="N m", doc="torque limit")
     torque_time_constant_s: float = spec("float", gt=0.0, unit="s", doc="current loop lag")
     observer_gain: float = spec(
-        "float", ge=0.0, le=1.0, doc="per-tick pull of the model's joint angle and rate to the measured ones"
+        "float", ge=0.0, le=1.0, doc="per-tick pull of the model's joint angle to the measured one"
     )
     goal: str = spec(
         "str", choices=SERVO_GOALS, doc="joint goal under planned_position (plan lead or servo inverse)"
