@@ -338,6 +338,35 @@ def load_param_sets(exp: ExperimentParams) -> ParamSets:
     return ParamSets(vehicle, load_controller(exp.controller), load_sitl(exp.sitl), vehicle)
 
 
+def reference_spec(exp: ExperimentParams, sets: ParamSets, duration_s: float) -> dict[str, Any]:
+    """Everything the reference of ``exp`` flown ``duration_s`` with ``sets`` depends on: the
+    trajectory (kind and arguments), the controller's vehicle model, the table's length (the
+    flight, the NMPC horizon and 0.1 s more) and the controller's contact and arm-model options.
+    The plant's vehicle and the SITL world are not in it. :func:`experiment_reference` builds
+    from it, so a cache keyed by its content (a study's worker) reuses only equal references."""
+    c = sets.controller
+    return {
+        "trajectory": exp.trajectory.kind,
+        "args": dict(exp.trajectory.args),
+        "vehicle": sets.vehicle.to_mapping(),
+        "length_s": duration_s + c.nmpc.horizon_steps * c.nmpc.step_s + 0.1,
+        "transition_width_m": c.contact.transition_width_m,
+        "arm_model_gains": (c.arm_model.kp_arm_per_s2, c.arm_model.kd_arm_per_s),
+    }
+
+
+def experiment_reference(exp: ExperimentParams, sets: ParamSets, duration_s: float) -> ReferenceTable:
+    """The sampled reference :func:`run_experiment` flies (built from :func:`reference_spec`)."""
+    spec = reference_spec(exp, sets, duration_s)
+    return build_reference(
+        make_trajectory(exp),
+        sets.vehicle,
+        spec["length_s"],
+        transition_width_m=spec["transition_width_m"],
+        arm_model_gains=spec["arm_model_gains"],
+    )
+
+
 def run_experiment(
     exp: ExperimentParams,
     scheme_name: str | None = None,
@@ -351,6 +380,7 @@ def run_experiment(
     feedback: str | None = None,
     sets: ParamSets | None = None,
     nmpc=None,
+    reference: ReferenceTable | None = None,
 ) -> RunResult:
     """Run one experiment case (no sweep) with one scheme; write the record, metrics.json and the figures
     to ``out_dir`` when given. ``duration_s`` flies only the first ``duration_s`` seconds of the
@@ -363,7 +393,8 @@ def run_experiment(
     there, on ``live_host`` (:mod:`dsam_companion.runtime.live`; needs the ``live`` extra; truth feedback
     only). ``sets``: the parameter sets to fly, default :func:`load_param_sets` of ``exp`` (a study varies
     them); ``nmpc``: an already built NMPC for them (reset, tuned to ``sets.controller``; a study's worker
-    reuses one), default: built here."""
+    reuses one), default: built here; ``reference``: the :func:`experiment_reference` of ``exp``,
+    ``sets`` and ``duration_s``, already built (a study's worker reuses one), default: built here."""
     if exp.sweep:
         raise ValueError("run_experiment runs one case; expand the sweep with sweep_cases/apply_case")
     if duration_s is None:
@@ -374,16 +405,8 @@ def run_experiment(
         )
     scheme_name = scheme_name or exp.default_scheme
     sets = sets or load_param_sets(exp)
-    vehicle, controller, sitl = sets.vehicle, sets.controller, sets.sitl
-    traj = make_trajectory(exp)
-    horizon_s = controller.nmpc.horizon_steps * controller.nmpc.step_s
-    reference = build_reference(
-        traj,
-        vehicle,
-        duration_s + horizon_s + 0.1,
-        transition_width_m=controller.contact.transition_width_m,
-        arm_model_gains=(controller.arm_model.kp_arm_per_s2, controller.arm_model.kd_arm_per_s),
-    )
+    vehicle, sitl = sets.vehicle, sets.sitl
+    reference = experiment_reference(exp, sets, duration_s) if reference is None else reference
     feedback = check_state_feedback(exp, sitl, feedback)
     t0 = time.perf_counter()
     rec, diverged, events = _fly_case(
@@ -538,8 +561,10 @@ __all__ = [
     "RunResult",
     "apply_case",
     "case_label",
+    "experiment_reference",
     "load_param_sets",
     "make_trajectory",
+    "reference_spec",
     "run_closed_loop",
     "run_experiment",
     "run_on_estimate",

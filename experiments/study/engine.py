@@ -16,8 +16,8 @@ The output directory:
   collected metrics, ``failed``, ``log``). Rows are appended as tasks finish; at the end the
   table is rewritten in task order, so that the same study and seed give the same file
   whatever the number of workers. Floats are written with ``repr`` (they read back exactly).
-* ``timing.csv``: per task the worker, its wall time and whether it built a solver (machine
-  facts, kept out of the result table).
+* ``timing.csv``: per task the worker, its wall time, whether it built a solver or a reference,
+  and its flight time alone (``flight_s``; machine facts, kept out of the result table).
 * ``study.json``: the study file, its task count, varied parameters and metrics; a directory
   holding the results of another study (by name) is refused.
 * ``runs/<task_id>/``: each flight's ``record.npz`` and ``metrics.json``.
@@ -47,7 +47,17 @@ from .worker import fly_task
 
 RESULT_HEAD = ("index", "task_id", "experiment", "case", "sample", "scheme", "seed")
 RESULT_TAIL = ("status", "error", "failed", "log")
-TIMING_COLUMNS = ("task_id", "worker", "wall_s", "solver_built", "worker_solver_builds", "worker_tasks")
+TIMING_COLUMNS = (
+    "task_id",
+    "worker",
+    "wall_s",
+    "solver_built",
+    "worker_solver_builds",
+    "worker_tasks",
+    "reference_built",
+    "worker_reference_builds",
+    "flight_s",
+)
 
 
 @dataclass

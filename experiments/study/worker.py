@@ -8,6 +8,18 @@ content: a sample pays the reset, not the build. The compiled library itself com
 codegen cache (``$DSAM_CACHE_DIR``, or the task's ``cache_dir``: a directory every worker can
 read, for a cluster), so a worker on a warm cache does not call the compiler either.
 
+The sampled reference is kept the same way, per content of what it depends on
+(``runner.reference_spec``: the trajectory, the controller's vehicle model, the flight's length
+with the horizon, the contact and arm-model options; not the plant or the SITL world a study
+varies): a study whose samples vary the plant builds it once per worker. Its arrays are made
+read-only, so a flight cannot change what the next one flies. The last ``REFERENCES_KEPT``
+references are kept.
+
+``row["timing"]`` tells, per task, whether it built a solver (``solver_built``) or a reference
+(``reference_built``), this worker's counts so far, and the task's flight time (``flight_s``,
+the metrics' ``wall_time_s``: the scheme's build and the closed loop): ``wall_s - flight_s`` is
+the rest of the task (loading, the NMPC, the reference, the metrics, the record).
+
 A task that raises is returned as a row with ``status = "failed"`` and its error: the study
 goes on.
 """
@@ -24,13 +36,37 @@ import traceback
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from dsam_companion.config.experiment import load_experiment
 
-from ..runner import ParamSets, apply_case, load_param_sets, run_experiment
+from ..runner import (
+    ParamSets,
+    apply_case,
+    experiment_reference,
+    load_param_sets,
+    reference_spec,
+    run_experiment,
+)
 from .plan import Task, apply_overrides
 
+REFERENCES_KEPT = 8
 _NMPC: dict[str, Any] = {}
-_STATS = {"solver_builds": 0, "tasks": 0}
+_REFERENCES: dict[str, Any] = {}
+_STATS = {"solver_builds": 0, "reference_builds": 0, "tasks": 0}
+
+
+def _plain(v: Any) -> Any:
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, np.generic):
+        return v.item()
+    raise TypeError(f"not content: {type(v).__name__}")
+
+
+def content_hash(content: Any) -> str:
+    """SHA-256 of ``content`` as JSON (floats exactly, by repr; numpy values as plain ones)."""
+    return hashlib.sha256(json.dumps(content, sort_keys=True, default=_plain).encode()).hexdigest()
 
 
 def solver_key(sets: ParamSets, force_in_dynamics: bool, force_in_cost: bool) -> str:
@@ -43,7 +79,29 @@ def solver_key(sets: ParamSets, force_in_dynamics: bool, force_in_cost: bool) ->
         "nmpc_rate_hz": c.rates.nmpc_rate_hz,
         "force": [bool(force_in_dynamics), bool(force_in_cost)],
     }
-    return hashlib.sha256(json.dumps(content, sort_keys=True, default=str).encode()).hexdigest()
+    return content_hash(content)
+
+
+def reference_key(exp, sets: ParamSets, duration_s: float) -> str:
+    """Content hash of what the reference of ``exp`` flown ``duration_s`` depends on."""
+    return content_hash(reference_spec(exp, sets, duration_s))
+
+
+def cached_reference(exp, sets: ParamSets, duration_s: float):
+    """This process's reference for ``exp``, ``sets`` and ``duration_s`` (built on first use;
+    its arrays read-only)."""
+    key = reference_key(exp, sets, duration_s)
+    table = _REFERENCES.pop(key, None)
+    if table is None:
+        table = experiment_reference(exp, sets, duration_s)
+        for value in vars(table).values():
+            if isinstance(value, np.ndarray):
+                value.flags.writeable = False
+        _STATS["reference_builds"] += 1
+        while len(_REFERENCES) >= REFERENCES_KEPT:
+            _REFERENCES.pop(next(iter(_REFERENCES)))
+    _REFERENCES[key] = table  # the most recently used last
+    return table
 
 
 def cached_nmpc(sets: ParamSets, force_in_dynamics: bool, force_in_cost: bool):
@@ -78,13 +136,14 @@ def fly_task(task: Task, out_dir: str | None, cache_dir: str | None = None) -> d
     if cache_dir and os.environ.get("DSAM_CACHE_DIR") != cache_dir:
         os.environ["DSAM_CACHE_DIR"] = cache_dir
     t0 = time.perf_counter()
-    builds0 = _STATS["solver_builds"]
+    builds0, refs0 = _STATS["solver_builds"], _STATS["reference_builds"]
     log = task.log or f"runs/{task.task_id}"
     row: dict[str, Any] = {"task_id": task.task_id, "status": "ok", "error": "", "metrics": {}, "log": log}
     try:
         exp = apply_case(load_experiment(task.experiment), dict(task.case))
         sets = apply_overrides(load_param_sets(exp), task.overrides)
         nmpc = cached_nmpc(sets, exp.scheme.force_in_dynamics, exp.scheme.force_in_cost)
+        reference = cached_reference(exp, sets, task.duration_s)
         res = run_experiment(
             exp,
             task.scheme,
@@ -93,6 +152,7 @@ def fly_task(task: Task, out_dir: str | None, cache_dir: str | None = None) -> d
             duration_s=task.duration_s,
             sets=sets,
             nmpc=nmpc,
+            reference=reference,
         )
         row["metrics"] = res.metrics
     except Exception as exc:  # recorded in the table; the study goes on
@@ -106,8 +166,11 @@ def fly_task(task: Task, out_dir: str | None, cache_dir: str | None = None) -> d
         "solver_built": _STATS["solver_builds"] - builds0,
         "worker_solver_builds": _STATS["solver_builds"],
         "worker_tasks": _STATS["tasks"],
+        "reference_built": _STATS["reference_builds"] - refs0,
+        "worker_reference_builds": _STATS["reference_builds"],
+        "flight_s": float(row["metrics"].get("wall_time_s", float("nan"))),
     }
     return row
 
 
-__all__ = ["cached_nmpc", "fly_task", "solver_key"]
+__all__ = ["cached_nmpc", "cached_reference", "content_hash", "fly_task", "reference_key", "solver_key"]
