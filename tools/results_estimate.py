@@ -5,8 +5,10 @@ estimate table in ``docs/results.md``.
     python tools/results_estimate.py eight_disturbed hover_disturbed --jobs 2
     python tools/results_estimate.py eight_disturbed --duration 6 --estimate-only
 
-Each run is ``experiments.runner.run_experiment`` with ``feedback="truth"`` and
-``feedback="estimate"`` (the companion core and its EKF on the SITL's sensors); the metrics
+Each run is a task of the study engine (``experiments.study.engine.fly_tasks``, which calls
+``experiments.runner.run_experiment``) with ``feedback="truth"`` and ``feedback="estimate"``
+(the companion core and its EKF on the SITL's sensors); ``--jobs N`` flies them on N Dask
+workers (each builds its NMPC and references once; one: in this process). The metrics
 are the plant's truth either way (``experiments/metrics.py``). The three schemes fly the
 experiments compared across schemes; an ablation (``ablation_*``) or a sweep (``sweep_*``)
 flies its own ``default_scheme``, each sweep case a row. One Markdown row per run is printed
@@ -20,7 +22,6 @@ import argparse
 import math
 import sys
 import warnings
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -55,21 +56,49 @@ def jobs_for(names: list[str]) -> list[tuple[str, dict, str, str]]:
     return out
 
 
-def fly(job: tuple, feedback: str, duration_s: float | None) -> dict:
-    _setup()
+def tasks_for(jobs: list[tuple], duration_s: float | None, estimate_only: bool) -> list:
+    """The study engine's tasks of ``jobs``: per job its truth flight (unless ``estimate_only``)
+    and its estimate flight, each the first ``duration_s`` seconds (None: the whole experiment)."""
+    import dataclasses
+
     from dsam_companion.config.experiment import load_experiment
-    from experiments.runner import apply_case, run_experiment
+    from experiments.study.plan import experiment_task
 
-    source, case, _, scheme = job
-    exp = apply_case(load_experiment(source), case)
-    d = None if duration_s is None else min(duration_s, exp.duration_s)
-    return run_experiment(exp, scheme, plots=False, duration_s=d, feedback=feedback).metrics
+    feedbacks = ("estimate",) if estimate_only else ("truth", "estimate")
+    tasks = []
+    for source, case, _, scheme in jobs:
+        full_s = load_experiment(source).duration_s
+        d = full_s if duration_s is None else min(duration_s, full_s)
+        for fb in feedbacks:
+            task = experiment_task(source, case, scheme, "", len(tasks), feedback=fb)
+            tasks.append(dataclasses.replace(task, duration_s=d, plots=False))  # no record written
+    return tasks
 
 
-def _one(args: tuple) -> tuple[dict | None, dict]:
-    job, duration_s, estimate_only = args
-    truth = None if estimate_only else fly(job, "truth", duration_s)
-    return truth, fly(job, "estimate", duration_s)
+def fly_jobs(jobs: list[tuple], duration_s: float | None, estimate_only: bool, n_workers: int, show) -> None:
+    """Fly ``jobs`` on the study engine (``experiments.study.engine.fly_tasks``: in this process
+    for one worker, else on a Dask LocalCluster whose workers each build an NMPC once) and call
+    ``show(job, truth_metrics or None, estimate_metrics)`` per job, in the jobs' order, as soon as
+    it and every job before it are done. A failed flight raises its error (after the others)."""
+    from experiments.study.engine import fly_tasks
+
+    tasks = tasks_for(jobs, duration_s, estimate_only)
+    per_job = len(tasks) // len(jobs) if jobs else 1
+    done: dict[int, dict] = {}
+    shown = [0]
+
+    def on_done(i: int, result: dict) -> None:
+        done[i] = result
+        while shown[0] < len(jobs):
+            mine = [done.get(per_job * shown[0] + k) for k in range(per_job)]
+            if any(r is None or r["status"] != "ok" for r in mine):
+                return
+            metrics = [r["metrics"] for r in mine]
+            show(jobs[shown[0]], None if estimate_only else metrics[0], metrics[-1])
+            shown[0] += 1
+
+    if tasks:
+        fly_tasks(tasks, workers=n_workers, on_done=on_done)
 
 
 def _cm(m: dict | None) -> str:
@@ -104,20 +133,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--estimate-only", action="store_true", help="skip the truth runs (docs/results.md has them)"
     )
-    ap.add_argument("--jobs", type=int, default=1, help="parallel processes (default 1)")
+    ap.add_argument(
+        "--jobs", type=int, default=1, help="parallel workers of the study engine (default 1: this process)"
+    )
     args = ap.parse_args(argv)
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         ap.error(f"--duration must be a positive number of seconds, got {args.duration}")
     names = args.experiments or list(available_param_sets("experiments"))
     jobs = jobs_for(names)
     print(HEAD, flush=True)
-    work = [(j, args.duration, args.estimate_only) for j in jobs]
-    if args.jobs <= 1:
-        results = map(_one, work)
-    else:
-        results = ProcessPoolExecutor(max_workers=args.jobs).map(_one, work)
-    for job, (truth, est) in zip(jobs, results, strict=True):
+
+    def show(job: tuple, truth: dict | None, est: dict) -> None:
         print(row(job[2], job[3], truth, est), flush=True)
+
+    try:
+        fly_jobs(jobs, args.duration, args.estimate_only, max(args.jobs, 1), show)
+    except RuntimeError as exc:  # a flight failed: the rows before it are printed
+        print(f"results_estimate: {exc}", file=sys.stderr)
+        return 1
     return 0
 
 
