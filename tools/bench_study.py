@@ -11,10 +11,12 @@ build); ``fixed`` is the median of those tasks' fixed cost (the task's wall time
 closed loop's, ``timing.csv`` ``wall_s - flight_s``: loading the parameter sets, the NMPC's
 reset, the reference, the metrics and the record; the scheme's build is inside the closed loop);
 ``builds/worker`` is the most NMPC / reference builds any worker made (1 / 1 when they are
-built once per worker, not per sample). The 2-core target: 2 workers >= 1.8 x the samples/min of 1.
-The load average is printed beside each figure: other processes on the machine lower both.
-Exit 1 when the tables differ, or when the speed-up of the second worker count over the first
-is below ``--min-speedup`` (default: 0, report only).
+built once per worker, not per sample); ``CPU`` the median CPU time of a steady task (its
+worker process's: the figure a loaded machine changes least, to compare code changes). The
+2-core target: 2 workers >= 1.8 x the samples/min of 1. The load average is printed beside
+each figure: other processes on the machine lower both. Exit 1 when the tables differ, or when
+the speed-up of the second worker count over the first is below ``--min-speedup`` (default: 0,
+report only).
 """
 
 from __future__ import annotations
@@ -54,6 +56,7 @@ def bench(study, n_workers: int, out: Path) -> dict:
     later = [t for ts in per_worker.values() for t in ts if int(t["worker_tasks"]) > 1]
     steady = [float(t["wall_s"]) for t in later]
     fixed = [float(t["wall_s"]) - float(t["flight_s"]) for t in later]
+    cpu = [float(t["cpu_s"]) for t in later]
     return {
         "workers": n_workers,
         "samples": samples,
@@ -62,6 +65,7 @@ def bench(study, n_workers: int, out: Path) -> dict:
         "samples_per_min": 60.0 * samples / wall,
         "steady_task_s": statistics.median(steady) if steady else float("nan"),
         "fixed_task_s": statistics.median(fixed) if fixed else float("nan"),
+        "cpu_task_s": statistics.median(cpu) if cpu else float("nan"),
         "builds_per_worker": (
             f"{max(int(t['worker_solver_builds']) for t in timing)} / "
             f"{max(int(t['worker_reference_builds']) for t in timing)}"
@@ -95,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     root = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench_study_"))
     print(f"study {study.name}: {study.samples} samples x {len(study.schemes)} scheme(s); outputs in {root}")
     print(
-        f"{'workers':>7} {'samples/min':>11} {'wall [s]':>9} {'steady task [s]':>15} {'fixed [s]':>9} "
+        f"{'workers':>7} {'samples/min':>11} {'wall [s]':>9} {'steady task [s]':>15} {'fixed [s]':>9} {'CPU [s]':>7} "
         f"{'builds/worker':>13} {'failed':>6}  load 1-min (start, end)"
     )
     results = []
@@ -104,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
         results.append(r)
         print(
             f"{n:>7} {r['samples_per_min']:>11.2f} {r['wall_s']:>9.1f} {r['steady_task_s']:>15.2f} "
-            f"{r['fixed_task_s']:>9.2f} "
+            f"{r['fixed_task_s']:>9.2f} {r['cpu_task_s']:>7.2f} "
             f"{r['builds_per_worker']:>13} {r['failed']:>6}  {r['load'][0]:.2f}, {r['load'][1]:.2f}"
         )
     same = all(r["table"] == results[0]["table"] for r in results)

@@ -16,7 +16,7 @@ The output directory:
   collected metrics, ``failed``, ``log``). Rows are appended as tasks finish; at the end the
   table is rewritten in task order, so that the same study and seed give the same file
   whatever the number of workers. Floats are written with ``repr`` (they read back exactly).
-* ``timing.csv``: per task the worker, its wall time, whether it built a solver or a reference,
+* ``timing.csv``: per task the worker, its wall and CPU time, whether it built a solver or a reference,
   and its flight time alone (``flight_s``; machine facts, kept out of the result table).
 * ``study.json``: the study file, its task count, varied parameters and metrics; a directory
   holding the results of another study (by name) is refused.
@@ -51,6 +51,7 @@ TIMING_COLUMNS = (
     "task_id",
     "worker",
     "wall_s",
+    "cpu_s",
     "solver_built",
     "worker_solver_builds",
     "worker_tasks",

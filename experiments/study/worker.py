@@ -16,7 +16,8 @@ read-only, so a flight cannot change what the next one flies. The last ``REFEREN
 references are kept.
 
 ``row["timing"]`` tells, per task, whether it built a solver (``solver_built``) or a reference
-(``reference_built``), this worker's counts so far, and the task's flight time (``flight_s``,
+(``reference_built``), this worker's counts so far, its CPU time (``cpu_s``, this process's:
+a figure a loaded machine changes less than ``wall_s``) and its flight time (``flight_s``,
 the metrics' ``wall_time_s``: the scheme's build and the closed loop): ``wall_s - flight_s`` is
 the rest of the task (loading, the NMPC, the reference, the metrics, the record).
 
@@ -135,7 +136,7 @@ def fly_task(task: Task, out_dir: str | None, cache_dir: str | None = None) -> d
     the task's own ``log`` directory; none without either."""
     if cache_dir and os.environ.get("DSAM_CACHE_DIR") != cache_dir:
         os.environ["DSAM_CACHE_DIR"] = cache_dir
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     builds0, refs0 = _STATS["solver_builds"], _STATS["reference_builds"]
     log = task.log or f"runs/{task.task_id}"
     row: dict[str, Any] = {"task_id": task.task_id, "status": "ok", "error": "", "metrics": {}, "log": log}
@@ -163,6 +164,7 @@ def fly_task(task: Task, out_dir: str | None, cache_dir: str | None = None) -> d
     row["timing"] = {
         "worker": worker_name(),
         "wall_s": time.perf_counter() - t0,
+        "cpu_s": time.process_time() - cpu0,  # this process's CPU time: less sensitive to the load
         "solver_built": _STATS["solver_builds"] - builds0,
         "worker_solver_builds": _STATS["solver_builds"],
         "worker_tasks": _STATS["tasks"],

@@ -71,3 +71,21 @@ def test_estimate_only_leaves_the_truth_out(one_worker):
     for mine, full in zip(rows, one_worker[2:], strict=True):
         cells, full_cells = mine.split(" | "), full.split(" | ")
         assert cells[2] == "–" and cells[3] == full_cells[3]  # no truth; the same estimate
+
+
+def test_a_failing_flight_is_one_line_and_exit_1(tmp_path):
+    shipped = ROOT / "dsam_companion" / "params" / "experiments" / "hover_disturbed.toml"
+    bad = tmp_path / "bad.toml"
+    bad.write_text(shipped.read_text().replace("args = {}", "args = { bogus_m = 1.0 }", 1))
+    done = subprocess.run(
+        [sys.executable, str(TOOL), str(bad), "--duration", "1", "--estimate-only"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=600,
+    )
+    assert done.returncode == 1
+    assert done.stdout.strip() == _tool().HEAD  # no row for a flight that did not fly
+    assert "Traceback" not in done.stderr
+    last = done.stderr.strip().splitlines()[-1]
+    assert last.startswith("results_estimate: hover_disturbed") and "unknown argument of hover" in last

@@ -91,6 +91,7 @@ def test_warm_caches_fly_the_row_of_a_fresh_process(tmp_path):
     assert (_STATS["reference_builds"], _STATS["solver_builds"]) == (refs, solvers)
     assert second["timing"]["worker_reference_builds"] == refs
     assert 0.0 < second["timing"]["flight_s"] < second["timing"]["wall_s"]
+    assert second["timing"]["cpu_s"] > 0.0
 
     fresh = tmp_path / "fresh"
     out_json = tmp_path / "fresh.json"
