@@ -188,9 +188,6 @@ def _parallel(jobs: list[tuple], n_jobs: int | None) -> list[dict]:
     progress.close(finished[0])
     return [r["metrics"] for r in results]
 
-    tasks = [experiment_task(src, case, scheme, out, i) for i, (src, case, scheme, out, _) in enumerate(jobs)]
-    return [r["metrics"] for r in fly_tasks(tasks, workers=n_jobs or min(len(jobs), os.cpu_count() or 1))]
-
 
 def _live_refused(args) -> bool:
     """``--live`` that cannot run: one line, before anything is created or flown."""
