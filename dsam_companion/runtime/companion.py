@@ -248,11 +248,12 @@ class Companion:
             self.core.on_mocap(r, t_fc_s)
 
     def _wait_for_mocap(self) -> None:
-        """Lockstep: block (bounded, 1 s) until the announced mocap frame has arrived."""
+        """Lockstep: block (bounded, 1 s) until the announced mocap frame has come (``seen_frame``:
+        no hostile pose can make it wait for a frame that never comes)."""
         if self._announced_mocap < 0:
             return
         deadline = time.monotonic() + 1.0
-        while self.mocap.newest_frame_number < self._announced_mocap:
+        while not self.mocap.seen_frame(self._announced_mocap):
             if time.monotonic() > deadline:
                 self.mocap_wait_timeouts += 1
                 return
@@ -553,6 +554,7 @@ class Companion:
         still feed the estimator): commands never queue up behind a backlog. In lockstep every
         frame is ticked and acknowledged. Without a sensor frame the failsafes run on the clock."""
         msgs = self.fc.poll(service=False)  # heartbeat/TIMESYNC after the command
+        t_read = max(t_read, time.monotonic())  # frames in hand: the clock guard's time (fc_clock)
         # latency counts from the frame's arrival (the kernel's receive timestamp of the
         # batch's first datagram): time spent queued while we were busy is counted
         t_rx = self.fc.rx_time_monotonic_s
