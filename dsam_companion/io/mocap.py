@@ -43,11 +43,20 @@ has not run ahead of the arrival clock by more than ``stream.max_capture_lead_s`
 newest (capture and arrival clocks tick at the same rate). A frame number not newer is dropped
 as out of order; a later frame number with a capture time that does not fit is dropped as
 inconsistent (a duplicated frame, a pose stamped in the future): so no single payload, however
-numbered or stamped, can make the genuine stream look old. The stream re-anchors on a pose
-that does not continue it only when it is far enough behind to mean the publisher restarted, or
-when no pose continued the stream for ``stream.stale_timeout_s``. The poses are not
-authenticated: a publisher that imitates the stream exactly is not told apart here (run Zenoh
-with TLS and access control where the network is not trusted).
+numbered or stamped, can make the genuine stream look old. The stream re-anchors on poses that
+do not continue it only when they are far enough behind to mean the publisher restarted
+(``stream.restart_gap_frames``), or when no pose continued the stream for
+``stream.stale_timeout_s``, and only once ``RESTART_CONFIRM_POSES`` (3) of them in a row form a
+stream of their own (frame numbers and capture times rising, as a stream's do) with no pose of
+the old stream in between: a garbage pose numbered 0, or any number of them interleaved with
+the genuine stream, never re-anchors it. The poses are not authenticated: a publisher that
+imitates the stream exactly is not told apart here (run Zenoh with TLS and access control where
+the network is not trusted).
+
+A lockstep companion waits for the frame the SITL announced: :meth:`MocapReceiver.seen_frame`
+is true once a well-formed payload with that frame number has arrived, whatever its verdict, or
+the stream has moved past it, so that no hostile payload can make it wait for a frame that
+never comes.
 
 :class:`MocapSubscriber` runs no Python on Zenoh's threads: Zenoh queues the samples in a
 ring channel (``SUBSCRIBER_QUEUE`` poses; when full, the oldest is dropped: latest-wins, and
@@ -84,6 +93,8 @@ _NAN3 = (math.nan,) * 3
 _NAN4 = (math.nan,) * 4
 SUBSCRIBER_QUEUE = 64  # poses Zenoh holds for the reader: 0.5 s of a 120 Hz stream
 NEW_POSES_KEPT = 64  # poses take_new() can return: the reader takes them every 2 ms
+RESTART_CONFIRM_POSES = 3  # poses of a new stream in a row before the receiver re-anchors on it
+ARRIVALS_KEPT = 256  # frame numbers of the newest well-formed payloads, for seen_frame()
 
 
 def key_expr_for(subject: str) -> str:
@@ -212,6 +223,7 @@ class MocapCounters:
     out_of_order: int = 0
     inconsistent: int = 0  # a later frame number whose capture time does not fit the stream
     restarts: int = 0
+    restart_candidates: int = 0  # poses that did not continue the stream, held for a re-anchor
     malformed: dict[str, int] = field(default_factory=dict)
 
     @property
@@ -236,6 +248,11 @@ class MocapReceiver:
         self._newest_capture_s = -math.inf
         self._newest_arrival_s = -math.inf  # of the newest frame (occluded ones included)
         self._last_valid_arrival_s: float | None = None
+        # a candidate new stream (a restart not yet confirmed): its last pose's frame number,
+        # capture and arrival time, and its length
+        self._cand: tuple[int, float, float] | None = None
+        self._cand_n = 0
+        self._arrived: deque[int] = deque(maxlen=ARRIVALS_KEPT)
         self.counters = MocapCounters()
 
     def handle_payload(self, payload: bytes, t_arrival_s: float | None = None) -> bool:
@@ -255,16 +272,17 @@ class MocapReceiver:
             except MalformedPayload as exc:
                 self._count_malformed(exc.reason)
                 return False
+            self._arrived.append(pose.frame_number)
             newest = self._newest_frame
             if newest is not None:
                 behind = newest - pose.frame_number
-                later = pose.t_capture_s > self._newest_capture_s and (
-                    pose.t_capture_s - self._newest_capture_s
-                    <= t_arr - self._newest_arrival_s + self._stream.max_capture_lead_s
-                )
-                if behind < 0 and later:
-                    pass  # continues the stream
+                if behind < 0 and self._continues(
+                    pose, (newest, self._newest_capture_s, self._newest_arrival_s), t_arr
+                ):
+                    self._cand, self._cand_n = None, 0  # continues the stream
                 elif behind >= self._stream.restart_gap_frames or self._is_stale_locked(t_arr):
+                    if not self._restart_confirmed(pose, t_arr):
+                        return False
                     self.counters.restarts += 1
                 elif behind >= 0:
                     self.counters.out_of_order += 1
@@ -286,6 +304,32 @@ class MocapReceiver:
             self.counters.accepted += 1
             return True
 
+    def _continues(self, pose: MocapPose, last: tuple[int, float, float], t_arr: float) -> bool:
+        """Whether ``pose`` (arrived at ``t_arr``) can follow the pose ``last`` = (frame number,
+        capture time, arrival time) in one stream: a later frame number and a later capture
+        time, ahead by no more than the arrival time since plus ``stream.max_capture_lead_s``."""
+        frame, t_capture, t_arrival = last
+        return (
+            pose.frame_number > frame
+            and pose.t_capture_s > t_capture
+            and pose.t_capture_s - t_capture <= t_arr - t_arrival + self._stream.max_capture_lead_s
+        )
+
+    def _restart_confirmed(self, pose: MocapPose, t_arr: float) -> bool:
+        """A pose that may begin a new stream: held (counted in ``restart_candidates``) until
+        ``RESTART_CONFIRM_POSES`` of them in a row continue one another; True at the one that
+        confirms the restart."""
+        self.counters.restart_candidates += 1
+        if self._cand is not None and self._continues(pose, self._cand, t_arr):
+            self._cand_n += 1
+        else:
+            self._cand_n = 1
+        self._cand = (pose.frame_number, pose.t_capture_s, t_arr)
+        if self._cand_n < RESTART_CONFIRM_POSES:
+            return False
+        self._cand, self._cand_n = None, 0
+        return True
+
     def _count_malformed(self, reason: str) -> None:
         self.counters.malformed[reason] = self.counters.malformed.get(reason, 0) + 1
 
@@ -295,6 +339,16 @@ class MocapReceiver:
         what a lockstep companion waits on."""
         with self._lock:
             return -1 if self._newest_frame is None else self._newest_frame
+
+    def seen_frame(self, frame_number: int) -> bool:
+        """Whether the frame ``frame_number`` has come: a well-formed payload with that number
+        arrived (among the newest ``ARRIVALS_KEPT``, whatever its verdict), or the stream's
+        newest frame is at or past it (a frame lost on the way). What a lockstep companion waits
+        on: a hostile payload can end the wait early (by guessing the number) but never hold it."""
+        with self._lock:
+            if self._newest_frame is not None and self._newest_frame >= frame_number:
+                return True
+            return frame_number in self._arrived
 
     def latest(self) -> MocapReading | None:
         """The newest valid (visible) pose with its arrival time, or None before the first."""
@@ -318,8 +372,6 @@ class MocapReceiver:
     def _is_stale_locked(self, now_s: float) -> bool:
         last = self._last_valid_arrival_s
         return last is None or now_s - last > self._stream.stale_timeout_s
-
-
 
 
 class MocapSubscriber(MocapReceiver):
@@ -360,6 +412,10 @@ class MocapSubscriber(MocapReceiver):
     def newest_frame_number(self) -> int:
         self.poll()
         return super().newest_frame_number
+
+    def seen_frame(self, frame_number: int) -> bool:
+        self.poll()
+        return super().seen_frame(frame_number)
 
     def latest(self) -> MocapReading | None:
         self.poll()

@@ -21,6 +21,7 @@ from dsam_companion.config.core import ParameterError, vary
 from dsam_companion.config.mocap import load_mocap
 from dsam_companion.io.mocap import (
     PAYLOAD_SIZE,
+    RESTART_CONFIRM_POSES,
     SCHEMA_VERSION,
     MalformedPayload,
     MocapReceiver,
@@ -176,15 +177,19 @@ def test_publisher_restart_is_accepted_not_dropped_forever():
     rx = MocapReceiver(PARAMS)
     gap = PARAMS.stream.restart_gap_frames
     rx.handle_payload(_payload(gap + 500), t_arrival_s=1.0)
-    # Far behind: a restarted publisher even while the stream is fresh.
-    assert rx.handle_payload(_payload(3), t_arrival_s=1.001)
-    assert rx.latest().frame_number == 3 and rx.counters.restarts == 1
+    # Far behind: a restarted publisher even while the stream is fresh, once RESTART_CONFIRM_POSES
+    # of its poses in a row form a stream
+    got = [rx.handle_payload(_payload(k), t_arrival_s=1.001 + 0.01 * (k - 3)) for k in range(3, 6)]
+    assert got == [False] * (RESTART_CONFIRM_POSES - 1) + [True]
+    assert rx.latest().frame_number == 5 and rx.counters.restarts == 1
+    assert rx.counters.restart_candidates == RESTART_CONFIRM_POSES
     # Slightly behind but after the stream went stale: also a restart.
-    late = 1.001 + 2 * PARAMS.stream.stale_timeout_s
-    assert rx.handle_payload(_payload(1), t_arrival_s=late)
-    assert rx.latest().frame_number == 1 and rx.counters.restarts == 2
+    late = 1.021 + 2 * PARAMS.stream.stale_timeout_s
+    got = [rx.handle_payload(_payload(k), t_arrival_s=late + 0.01 * k) for k in range(0, 3)]
+    assert got == [False, False, True]
+    assert rx.latest().frame_number == 2 and rx.counters.restarts == 2
     # Slightly behind while fresh: out of order.
-    assert not rx.handle_payload(_payload(0), t_arrival_s=late + 0.001)
+    assert not rx.handle_payload(_payload(0), t_arrival_s=late + 0.021)
     assert rx.counters.out_of_order == 1
 
 
