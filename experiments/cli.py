@@ -232,7 +232,8 @@ def cmd_loopback(args) -> int:
 
 
 def _add_loopback(sub) -> None:
-    from dsam_companion.runtime.cli import CPU_LATENCY_HELP, add_live_args, microseconds_arg, output_dir_arg
+    from dsam_companion.config.args import output_dir_arg
+    from dsam_companion.runtime.cli import CPU_LATENCY_HELP, add_live_args, microseconds_arg
 
     lb = sub.add_parser(
         "loopback", help="the main job: SITL + companion loopback flight, logs, metrics, plots"
@@ -277,7 +278,7 @@ def _add_live(p) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from dsam_companion.runtime.cli import ArgumentParser, output_dir_arg
+    from dsam_companion.config.args import ArgumentParser, output_dir_arg
 
     if hasattr(signal, "SIGPIPE"):  # `dsam-sim list | head`: end quietly, as a Unix tool does
         signal.signal(signal.SIGPIPE, signal.SIG_DFL)

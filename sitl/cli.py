@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shutil
 import signal
 import sys
 import time
@@ -30,6 +31,8 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+
+from dsam_companion.config.args import ArgumentParser, output_dir_arg, positive_seconds_arg
 
 EXIT_OK = 0
 EXIT_USAGE = 2
@@ -48,18 +51,8 @@ def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
     return vals
 
 
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number of seconds, got {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text!r}")
-    return v
-
-
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    ap = ArgumentParser(
         prog="dsam-sitl",
         description="SITL of the DSAM: plant + flight-controller emulator (MAVLink, DSAM dialect) "
         "+ mocap over Zenoh, in real time or in lockstep with the companion.",
@@ -122,7 +115,10 @@ def _add_setup_arguments(ap: argparse.ArgumentParser) -> None:
         help="clock mode (default %(default)s)",
     )
     ap.add_argument(
-        "--duration", type=_positive, default=None, help="simulated seconds to run (default: until stopped)"
+        "--duration",
+        type=positive_seconds_arg,
+        default=None,
+        help="simulated seconds to run (default: until stopped)",
     )
     ap.add_argument(
         "--start",
@@ -143,23 +139,25 @@ def _add_setup_arguments(ap: argparse.ArgumentParser) -> None:
 
 def _add_timing_arguments(ap: argparse.ArgumentParser) -> None:
     """Log directory, lockstep and connection timeouts, scheduling, verbosity."""
-    ap.add_argument("--log-dir", default=None, help="run directory (default runs/sitl/<UTC time>)")
+    ap.add_argument(
+        "--log-dir", type=output_dir_arg, default=None, help="run directory (default runs/sitl/<UTC time>)"
+    )
     ap.add_argument(
         "--lockstep-timeout",
-        type=_positive,
+        type=positive_seconds_arg,
         default=30.0,
         help="lockstep: wall seconds to wait for each LS_ACK (default %(default)s)",
     )
     ap.add_argument(
         "--lockstep-resend",
-        type=_positive,
+        type=positive_seconds_arg,
         default=0.25,
         help="lockstep: wall seconds after which a frame without its LS_ACK is sent again "
         "(default %(default)s)",
     )
     ap.add_argument(
         "--connect-timeout",
-        type=_positive,
+        type=positive_seconds_arg,
         default=60.0,
         help="wall seconds to wait for the companion at start (default %(default)s)",
     )
@@ -218,6 +216,16 @@ def start_state(plant, start, joints):
     except ValueError as exc:
         raise ValueError(f"no level hover at --start-joints {e1:g},{e2:g}: {exc}") from None
     return q, w, True
+
+
+def _first_missing(path: Path) -> Path | None:
+    """The outermost directory of ``path`` that does not exist yet (None: it exists)."""
+    missing = None
+    for p in (path.absolute(), *path.absolute().parents):
+        if p.exists():
+            break
+        missing = p
+    return missing
 
 
 def _cpu_set(text: str) -> set[int]:
@@ -297,10 +305,11 @@ def _arena_publisher(args):
 
     from .arena_stream import ArenaStreamPublisher
 
+    setup = load_mocap_bridge(args.mocap_arena)  # a bad file: its ParameterError as it is
     try:
-        return ArenaStreamPublisher(load_mocap_bridge(args.mocap_arena))
-    except ValueError as exc:
-        raise ParameterError(str(exc)) from None
+        return ArenaStreamPublisher(setup)
+    except ValueError as exc:  # not a SITL arena's bridge file
+        raise ParameterError(setup.bridge.source, "capture.backend", str(exc).split(": ", 1)[-1]) from None
 
 
 def _meta(args, argv, vehicle, sitl, link_params, mocap_params, q0, w0, in_air) -> dict:
@@ -388,10 +397,13 @@ def main(argv: list[str] | None = None) -> int:
         else Path("runs") / "sitl" / time.strftime("%Y%m%d-%H%M%S", time.gmtime())
     )
     opts = _server_options(args)
+    created = _first_missing(run_dir)
     log = FlightLog(run_dir)
     try:
         link, publisher = _open_transports(args, plant, log, link_params, mocap_params)
     except (OSError, ParameterError) as exc:
+        if created is not None:  # a refused start leaves nothing behind
+            shutil.rmtree(created, ignore_errors=True)
         print(f"dsam-sitl: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     server = SitlServer(plant, fc, link, publisher, log, opts)

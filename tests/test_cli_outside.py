@@ -17,6 +17,8 @@ ROOT = Path(__file__).resolve().parents[1]
 SCRIPTS = {
     "dsam-companion": "dsam_companion.runtime.cli",
     "dsam-sim": "experiments.cli",
+    "dsam-sitl": "sitl.cli",
+    "dsam-mocap-bridge": "dsam_companion.io.mocap_bridge",
 }
 
 
@@ -130,3 +132,52 @@ def test_a_bad_experiment_file(tmp_path):
     bad.write_text(f'extends = "{params_dir() / "experiments" / "eight_disturbed.toml"}"\nduration_s = -3\n')
     line = refused(tmp_path, "dsam-sim", "run", str(bad), "--out", "out")
     assert "exp.toml" in line and "duration_s" in line
+
+
+@pytest.mark.parametrize(
+    "args,says",
+    [
+        (("--duration", "-1"), "a finite number of seconds > 0"),
+        (("--lockstep-timeout", "nan"), "a finite number of seconds > 0"),
+        (("--start", "1,2"), "--start must be 4 finite"),
+        (("--clock", "sometimes"), "invalid choice"),
+        (("--log-dir", "results.txt"), "results.txt exists and is not a directory"),
+        (("--no-such-option",), "unrecognized arguments"),
+    ],
+    ids=["duration", "lockstep-timeout", "start", "clock", "log-dir-file", "unknown-option"],
+)
+def test_dsam_sitl_refuses_a_bad_argument_in_one_line(tmp_path, a_file, args, says):
+    line = refused(tmp_path, "dsam-sitl", *args)
+    assert line.startswith("dsam-sitl: error:") and says in line and "(see dsam-sitl --help)" in line
+
+
+@pytest.mark.parametrize(
+    "args,says",
+    [
+        (("--sitl", "no_such_set"), "no_such_set"),
+        (("--mocap-arena", "no_such_bridge"), "no_such_bridge"),  # after the log is opened
+        (("--mocap-arena", "bridge_mock"), "capture.backend"),  # not a SITL arena's bridge file
+    ],
+    ids=["sitl-set", "arena-file", "arena-backend"],
+)
+def test_dsam_sitl_refuses_a_bad_parameter_set_and_leaves_no_run_directory(tmp_path, args, says):
+    line = refused(tmp_path, "dsam-sitl", *args, "--log-dir", "new/run")
+    assert line.startswith("dsam-sitl: error:") and says in line
+    line = refused(tmp_path, "dsam-sitl", *args)  # the default run directory (runs/sitl/<time>)
+    assert says in line
+
+
+@pytest.mark.parametrize(
+    "args,says",
+    [
+        (("--config", "bridge_mock", "--duration-s", "-2"), "a finite number of seconds > 0"),
+        (("--config", "bridge_mock", "--duration-s", "inf"), "a finite number of seconds > 0"),
+        (("--duration-s", "1"), "the following arguments are required: --config"),
+        (("--config", "bridge_mock", "--log-level", "LOUD"), "invalid choice"),
+        (("--config", "no_such_bridge"), "no_such_bridge"),
+    ],
+    ids=["negative-duration", "infinite-duration", "no-config", "log-level", "unknown-bridge"],
+)
+def test_dsam_mocap_bridge_refuses_a_bad_argument_in_one_line(tmp_path, args, says):
+    line = refused(tmp_path, "dsam-mocap-bridge", *args)
+    assert line.startswith("dsam-mocap-bridge:") and says in line

@@ -42,7 +42,6 @@ restarted, which reconnects.
 
 from __future__ import annotations
 
-import argparse
 import logging
 import math
 import os
@@ -58,6 +57,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import zenoh
 
+from ..config.args import ArgumentParser, positive_seconds_arg
 from ..config.core import ParameterError
 from ..config.mocap import (
     MOTIONCAPTURE_BACKENDS,
@@ -363,12 +363,14 @@ def open_source(setup: MocapBridgeSetup) -> PoseSource:
 # dsam-mocap-bridge
 # --------------------------------------------------------------------------------------------
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
+    ap = ArgumentParser(
         prog="dsam-mocap-bridge",
         description="Publish a motion-capture system's rigid bodies as the project's Zenoh mocap poses.",
     )
     ap.add_argument("--config", required=True, help="bridge file: params/mocap/<name>.toml name, or a path")
-    ap.add_argument("--duration-s", type=float, default=None, help="stop after this long (default: run)")
+    ap.add_argument(
+        "--duration-s", type=positive_seconds_arg, default=None, help="stop after this long, s (default: run)"
+    )
     ap.add_argument(
         "--log-level",
         default="INFO",

@@ -25,6 +25,7 @@ import sys
 import time
 from pathlib import Path
 
+from ..config.args import ArgumentParser, output_dir_arg, positive_seconds_arg
 from ..config.core import ParameterError
 from . import calibrate
 
@@ -223,15 +224,6 @@ def _refuse(reason: str) -> int:
     return 2
 
 
-class ArgumentParser(argparse.ArgumentParser):
-    """argparse's parser with a refusal in one line on stderr, ``prog: error: what (see prog
-    --help)``, exit status 2 (argparse's own prints the whole usage first). Its subcommands'
-    parsers are of this class too."""
-
-    def error(self, message: str):
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = ArgumentParser(
         prog="dsam-companion", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -370,37 +362,6 @@ def start_live_view(args, comp, name: str, publisher=None):
 
 
 LINK_HELP = "the ground station's link set: a name or a file (default %(default)s)"
-
-
-def positive_seconds_arg(text: str) -> float:
-    """argparse type of a duration in seconds: a finite number > 0."""
-    try:
-        v = float(text)
-    except ValueError:
-        v = float("nan")
-    if not (v > 0 and v != float("inf")):
-        raise argparse.ArgumentTypeError(f"a finite number of seconds > 0 is needed, got {text!r}")
-    return v
-
-
-def output_dir_arg(text: str) -> str:
-    """argparse type of an output directory: an existing directory, or one that can be created
-    (checked before anything is flown, so that no run is lost to a bad path)."""
-    import os
-
-    p = Path(text)
-    if p.exists():
-        if not p.is_dir():
-            raise argparse.ArgumentTypeError(f"{text} exists and is not a directory")
-        if not os.access(p, os.W_OK | os.X_OK):
-            raise argparse.ArgumentTypeError(f"{text} is not writable")
-        return text
-    parent = p.absolute().parent
-    while not parent.exists():
-        parent = parent.parent
-    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
-        raise argparse.ArgumentTypeError(f"cannot create {text}: {parent} is not a writable directory")
-    return text
 
 
 def microseconds_arg(text: str) -> int:

@@ -42,7 +42,7 @@ def _cluster_args(p) -> None:
 
 def add_study_commands(sub) -> dict:
     """Register the subcommands on ``sub``; returns {name: function}."""
-    from dsam_companion.runtime.cli import output_dir_arg
+    from dsam_companion.config.args import output_dir_arg
 
     p = sub.add_parser("study", help="fly a study (a campaign of varied flights) on Dask; resumable")
     p.add_argument("study", help="study name (params/studies/) or file")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import pytest
 
+from dsam_companion.config.args import output_dir_arg
 from dsam_companion.runtime import cli
 from experiments import cli as sim_cli
 
@@ -29,8 +30,8 @@ def test_an_existing_file_is_no_output_directory(tmp_path, capsys):
 
 
 def test_a_new_directory_under_a_writable_one_is_fine(tmp_path):
-    assert cli.output_dir_arg(str(tmp_path / "a" / "b")) == str(tmp_path / "a" / "b")
-    assert cli.output_dir_arg(str(tmp_path)) == str(tmp_path)
+    assert output_dir_arg(str(tmp_path / "a" / "b")) == str(tmp_path / "a" / "b")
+    assert output_dir_arg(str(tmp_path)) == str(tmp_path)
 
 
 @pytest.mark.parametrize("bad", ["-1", "0", "nan", "inf", "soon"])
