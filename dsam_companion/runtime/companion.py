@@ -122,6 +122,7 @@ class Companion:
         self._connect(campaign, lockstep_mode)
         fs = campaign.failsafe
         self.fc_clock = FcClockGuard(frame_period_s=fs.deadline_s)
+        self._clock_reset = False  # a reset in hand (until ready or disarmed): FC_CLOCK_RESET flag
         self.timing = TickTiming()
         self.tick_errors = 0
         self._last_frame_mono: float | None = None  # when the last accepted sensor frame was read
@@ -228,7 +229,7 @@ class Companion:
         flags = 0
         if self.fc.state is LinkState.LOST:
             flags |= dialect.DSAM_FAILSAFE_FLAGS_LINK_LOST
-        if self.fc_clock.counters.resets:
+        if self._clock_reset:
             flags |= dialect.DSAM_FAILSAFE_FLAGS_FC_CLOCK_RESET
         if self.live is not None:
             self._live_causes = tuple(self.core.active_causes())
@@ -259,15 +260,12 @@ class Companion:
                 return
             time.sleep(0.0002)
 
-    def _handle_gcs(self, msgs) -> None:
-        """Operator commands from the ground-station link (:class:`.operator_input.OperatorInput`)."""
-        self.operator.handle(msgs)
-
     def _after_state_change(self) -> None:
         new = self.core.sm.state
         if new is self._state:
             return
         old, self._state = self._state, new
+        self._clock_reset = self._clock_reset and new not in (State.READY, State.DISARMED)
         self.telemetry.heartbeat(new, announce=True)  # at once, not at the next 1 Hz beat
         if new is State.ARMED:
             if self.log_root is not None:
@@ -315,7 +313,7 @@ class Companion:
         t = t_us * 1e-6
         if verdict is Verdict.RESET:
             why = "flight controller clock reset (reboot?): handled as a link fault"
-            self._t_fc = t
+            self._t_fc, self._clock_reset = t, True
             self.core.fc_link_fault(t, why)
         if verdict in (Verdict.TICK, Verdict.RESET):
             self._last_frame_mono = t_read
@@ -581,7 +579,7 @@ class Companion:
         if self.gcs is None:
             return
         try:
-            self._handle_gcs(self.gcs.poll())
+            self.operator.handle(self.gcs.poll())  # operator commands (.operator_input)
         except Exception as exc:  # noqa: BLE001 - a ground station never ends the loop
             self.tick_errors += 1
             self._statustext(f"ground-station input failed: {exc}", Severity.ERROR)
