@@ -11,10 +11,10 @@ every 71.6 min. The control core needs a time that only moves forward; a frame c
     (the one read soonest after it was sent), not from the last: a frame that waited in the socket
     while the companion was descheduled, or a gap where a full socket buffer dropped frames, then
     the live frames behind it, are all ticks (the IMU-loss failsafe judges the gap, not this
-    guard). The largest lead decays by ``LEAD_DECAY`` (1000 ppm, ten times any crystal's drift),
-    so the bound follows an FC clock slower than the wall clock; the step from the last accepted
-    frame is allowed the wall time since its read plus ``max_jump_s`` in any case (a link silent
-    for minutes resumes). The frame is ticked on its unwrapped time. The caller passes the wall
+    guard). The largest lead decays by ``LEAD_DECAY`` (1000 ppm, well above a crystal's drift of
+    tens of ppm), so the bound follows an FC clock slower than the wall clock; the step from the
+    last accepted frame is allowed the wall time since its read plus ``max_jump_s`` in any case
+    (a link silent for minutes resumes). The frame is ticked on its unwrapped time. The caller passes the wall
     time at which the frame was in its hands (after the read), never an earlier one.
 ``repeat``
     the same ``sample_time_us`` as the last accepted frame: a lockstep SITL re-sending a frame it
@@ -27,8 +27,9 @@ every 71.6 min. The control core needs a time that only moves forward; a frame c
     the rejected frames have formed a consistent timeline of their own for ``confirm_frames``
     frames in a row with no accepted frame in between: the FC rebooted (its clock restarted) or
     jumped for good. The guard re-anchors on the new timeline and the runtime handles it as a
-    link fault (``CompanionCore.fc_link_fault``). A single spoofed frame, or spoofed frames mixed
-    with the genuine stream, never re-anchor it.
+    link fault (``CompanionCore.fc_link_fault``): in flight the FC-link failsafe; on the ground
+    back to BOOT, and ready to arm again once the sensors and the estimator are. A single spoofed
+    frame, or spoofed frames mixed with the genuine stream, never re-anchor it.
 
 The unwrapped time the core sees stays monotonic across a reset and goes on at the wall clock's
 pace: the new timeline's first frame is placed after the last accepted time by the wall time
