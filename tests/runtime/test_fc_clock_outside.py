@@ -160,7 +160,8 @@ def test_an_fc_clock_restart_in_flight_is_the_fc_link_failsafe(tmp_path):
         assert op.wait_for({State.TAKEOFF, State.HOVER}, 30, pair.alive) is not None
         assert op.sim_s < reset_at_s - 1.0, f"airborne only at {op.sim_s:.1f} s: start-up too slow"
         assert op.wait_for({State.FC_FAILSAFE}, 60, sitl_alive) is State.FC_FAILSAFE, op.texts
-        op.pump(5.0, lambda: any("-> fc_failsafe" in t for t in op.texts))  # the text after the heartbeat
+        # the text (in chunks) comes after the heartbeat
+        op.pump(5.0, lambda: any("-> fc_failsafe" in t and RESET_TEXT in t for t in op.texts))
         failsafe = [t for t in op.texts if "-> fc_failsafe" in t]
         assert len(failsafe) == 1 and RESET_TEXT in failsafe[0], failsafe
         assert op.wait_for({State.DISARMED}, 60, sitl_alive) is State.DISARMED, op.texts[-10:]
