@@ -30,6 +30,14 @@ class EkfImuParams(ParamsBase):
     max_dt_s: float = spec(
         "float", gt=0.0, le=1.0, unit="s", doc="a gap between IMU samples longer than this is counted"
     )
+    delay_s: float = spec(
+        "float",
+        ge=0.0,
+        le=0.05,
+        unit="s",
+        doc="the age of a sensor frame's IMU data at the frame's stamp (the sensor's delay plus half the "
+        "window the flight controller averages into a frame): the EKF places each sample this much earlier",
+    )
 
 
 @dataclass(frozen=True)

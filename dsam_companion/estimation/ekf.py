@@ -22,7 +22,12 @@ specialised prediction); the tests pin it against ``KalmanFilter.predict``. The 
 gain for carrying an update forward come from one Cholesky factorisation of S
 (:func:`.ekf_math.innovation_gain`).
 
-Latency and the ring buffer: see :mod:`.ekf_buffer`.
+Latency and the ring buffer: see :mod:`.ekf_buffer`. The IMU's own delay: a frame stamped t
+carries IMU data measured ``imu.delay_s`` earlier (the sensor's delay, half the window the FC
+averages); the sample is placed there, on the mocap's time base, and :meth:`output` carries the
+estimate on to t with that sample held (:func:`.ekf_math.step`). Unplaced, the estimate's
+attitude lags by omega * delay: at 4 rad/s and 1.5 ms a 6 mrad innovation against 2 mrad mocap
+noise, and the health monitor's NIS test fails in a fast oscillation the vehicle rides out.
 
 A mocap orientation offset is not estimated (``dsam-companion calibrate-mocap`` measures it, the
 core removes it). Consistency and the adapted mocap noise: ``monitor`` (:mod:`.ekf_health`).
@@ -39,8 +44,6 @@ non-unit quaternion, time going backwards) are counted and dropped, never raised
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from enum import StrEnum
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
@@ -66,66 +69,13 @@ from .ekf_math import (  # noqa: F401 - the model's names are part of this modul
     step,
     transition_matrix,
 )
+from .ekf_results import EkfCounters, EkfOutput, MocapUpdate  # noqa: F401 - part of this module's API
 
 _step = step  # the name the compiled-path tests import
 _D6 = np.arange(6)
 
 
-# ----------------------------------------------------------------------------------------------
-# Results, counters, outputs
-# ----------------------------------------------------------------------------------------------
-class MocapUpdate(StrEnum):
-    """What :meth:`ErrorStateEkf.update_mocap` did with a pose."""
-
-    ACCEPTED = "accepted"
-    INITIALIZED = "initialized"
-    REANCHORED = "reanchored"
-    GATED = "gated"
-    PENDING = "pending"
-    TOO_OLD = "too_old"
-    OUT_OF_ORDER = "out_of_order"
-    INVALID = "invalid"
-    OCCLUDED = "occluded"
-
-
 _JUDGED = frozenset({MocapUpdate.ACCEPTED, MocapUpdate.GATED, MocapUpdate.REANCHORED})
-
-
-@dataclass
-class EkfCounters:
-    imu_samples: int = 0
-    imu_invalid: int = 0
-    imu_out_of_order: int = 0
-    imu_gaps: int = 0
-    mocap: dict[str, int] = field(default_factory=lambda: {m.value: 0 for m in MocapUpdate})
-    pending_replaced: int = 0
-    repropagated_steps: int = 0
-
-
-@dataclass(slots=True)
-class EkfOutput:
-    """The estimate for the controller at ``t_s`` (the newest IMU sample time).
-
-    p_b_world (m), v_b_world (m/s), q_IB (w, x, y, z), omega_b_body (rad/s, bias-corrected gyro
-    of the newest sample), specific_force_body (m/s^2, bias-corrected), accel_bias_body (m/s^2)
-    and gyro_bias_body (rad/s), covariance (15 x 15 in the error-state order dp, dv, dtheta,
-    db_g, db_a). Flags: initialized, stale (no recent pose), converged, healthy.
-    """
-
-    t_s: float
-    p_b_world: np.ndarray
-    v_b_world: np.ndarray
-    q_IB: np.ndarray
-    omega_b_body: np.ndarray
-    specific_force_body: np.ndarray
-    accel_bias_body: np.ndarray
-    gyro_bias_body: np.ndarray
-    covariance: np.ndarray
-    initialized: bool
-    stale: bool
-    converged: bool
-    healthy: bool
-    t_last_mocap_s: float
 
 
 # ----------------------------------------------------------------------------------------------
@@ -150,6 +100,7 @@ class ErrorStateEkf(DelayBuffer):
         self._max_rejections = params.gating.max_consecutive_rejections
         self._stale_after = params.mocap.stale_after_s
         self._max_dt = params.imu.max_dt_s
+        self._imu_delay = params.imu.delay_s
         self._linear = params.buffer.repropagation == "linear"
         m = params.mocap
         kf = KalmanFilter(dim_x=15, dim_z=6)
@@ -215,6 +166,7 @@ class ErrorStateEkf(DelayBuffer):
         self._xc = np.zeros(16)
         self._Pc = np.zeros((15, 15))
         self._Phic = np.eye(15)
+        self._Phio = np.eye(15)  # (written by the output's step, never read)
         self._Bt = np.zeros((16, 6))
         self._S = np.zeros((6, 6))
         self._Gr = np.eye(15)
@@ -223,11 +175,13 @@ class ErrorStateEkf(DelayBuffer):
 
     # -- inputs ---------------------------------------------------------------------------------
     def predict(self, t_s: float, gyro_rad_s_body, specific_force_mps2_body) -> bool:
-        """Add one IMU sample (raw gyro rad/s and specific force m/s^2, body axes) at ``t_s`` and
-        propagate to it. False (and counted) if the sample is invalid or not after the last."""
+        """Add one IMU sample (raw gyro rad/s and specific force m/s^2, body axes) of the frame
+        stamped ``t_s`` and propagate to it. The sample is placed at ``t_s - imu.delay_s``, when
+        it was measured (the estimate's time ``t_s`` is then that), so that it lines up with the
+        mocap's capture times. False (and counted) if the sample is invalid or not after the last."""
         u = self._uin
         try:
-            t = float(t_s)
+            t = float(t_s) - self._imu_delay
             if np.shape(gyro_rad_s_body) != (3,) or np.shape(specific_force_mps2_body) != (3,):
                 raise ValueError("shape")
             u[0:3] = gyro_rad_s_body
@@ -368,8 +322,11 @@ class ErrorStateEkf(DelayBuffer):
         x = self._x.copy()
         u = self._u_last
         stale, healthy, converged = self._flags()
+        d = self._imu_delay
+        if d > 0.0 and self.initialized:  # to the frame's time on the newest sample (module doc)
+            step(self._x, u, u, d, self._g, x, self._Phio)
         return EkfOutput(
-            t_s=self._t,
+            t_s=self._t + d,
             p_b_world=x[0:3],
             v_b_world=x[3:6],
             q_IB=x[6:10],

@@ -184,7 +184,10 @@ def default_sitl(**changes) -> SitlParams:
 
 
 def default_estimation(**changes) -> EstimationParams:
-    return vary(load_estimation("default"), **changes) if changes else load_estimation("default")
+    """The default set, its IMU delay the SITL IMU's: :func:`sensor_events` delivers each 1 kHz
+    sample as measured, stamped ``imu.delay_s`` late (the default set's delay also covers the
+    averaging of two samples into a 500 Hz frame)."""
+    return vary(load_estimation("default"), **{"imu.delay_s": default_sitl().imu.delay_s, **changes})
 
 
 @dataclass
@@ -267,7 +270,7 @@ def simulate(
         if e.imu is not None:
             ekf.predict_imu(e.imu)
             if ekf.initialized:
-                ts[k] = e.imu.t_s
+                ts[k] = ekf.t_s  # the estimate's time: the sample's measurement time
                 xs[k] = ekf.state
                 Pd[k] = np.diagonal(ekf.kf.P)
                 stale[k] = ekf.stale

@@ -33,7 +33,7 @@ from dsam_companion.model.so3 import so3_exp_np as so3_exp
 
 from .test_ekf_trajectory import GRAVITY, rotmat, truth
 
-PARAMS = load_estimation("default")
+PARAMS = vary(load_estimation("default"), **{"imu.delay_s": 0.0})  # samples stamped when measured
 RNG = np.random.default_rng(12345)
 
 
@@ -385,7 +385,7 @@ def test_gravity_must_be_valid():
 # ------------------------------------------------------------------------------------------
 def test_default_parameters_and_their_rules():
     assert PARAMS.gating.chi2_threshold == pytest.approx(27.856, abs=1e-3)  # chi2(6) at 0.9999
-    assert set(PARAMS.assumptions) >= {"imu.gyro_noise_density_rad_s_sqrt_hz", "gating.confidence"}
+    assert set(load_estimation("default").assumptions) >= {"imu.gyro_noise_density_rad_s_sqrt_hz", "gating.confidence", "imu.delay_s"}
     with pytest.raises(ParameterError, match="converged_attitude_std_rad"):
         vary(PARAMS, **{"health.converged_attitude_std_rad": 1.0})
     with pytest.raises(ParameterError, match="max_position_std_m"):
