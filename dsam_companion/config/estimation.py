@@ -35,7 +35,8 @@ class EkfImuParams(ParamsBase):
         ge=0.0,
         le=0.02,
         unit="s",
-        doc="how much older a frame's IMU sample is than the frame's stamp (sensor latency + half the frame's averaging); the estimator takes it at stamp - delay_s, on the mocap's time base",
+        doc="the age of a sensor frame's IMU data at the frame's stamp (the sensor's delay plus half the "
+        "window the flight controller averages into a frame): the EKF places each sample this much earlier",
     )
 
 
