@@ -155,6 +155,7 @@ def _check_dir(out: Path, study: StudyParams, tasks: list[Task]) -> None:
         "description": study.description,
         "tasks": n_tasks,
         "parameters": value_columns(tasks),
+        "scaled": [v.key for v in study.vary if v.apply == "scale"],  # values are factors of the nominal
         "metrics": list(study.metrics),
     }
     if marker.is_file():

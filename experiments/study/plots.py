@@ -35,8 +35,15 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-def plot_study(rows: list[dict[str, str]], params: list[str], metrics: list[str], out: Path) -> list[Path]:
-    """Every figure of the module's docstring into ``out``; returns their paths."""
+def plot_study(
+    rows: list[dict[str, str]], params: list[str], metrics: list[str], out: Path, scaled=()
+) -> list[Path]:
+    """Every figure of the module's docstring into ``out``; returns their paths. A parameter in
+    ``scaled`` was varied as a factor of its nominal value: its axis says so."""
+
+    def label(p: str) -> str:
+        return f"{p}: factor of the nominal" if p in scaled else p
+
     schemes = list(dict.fromkeys(r["scheme"] for r in rows))
     ok = [r for r in rows if r["failed"] != "true"]
     numeric = [m for m in metrics if m != "diverged" and any(math.isfinite(_num(r[m])) for r in ok)]
@@ -56,7 +63,7 @@ def plot_study(rows: list[dict[str, str]], params: list[str], metrics: list[str]
                 pts = np.array([(_num(r[p]), _num(r[m])) for r in ok if r["scheme"] == s])
                 if pts.size:
                     ax.plot(pts[:, 0], pts[:, 1], ".", color=c, label=s, alpha=0.7)
-            ax.set_xlabel(p)
+            ax.set_xlabel(label(p))
             ax.set_ylabel(m)
             ax.legend(fontsize=8)
             paths.append(_save(fig, out / f"{_slug(m)}_vs_{_slug(p)}.png"))
@@ -78,8 +85,8 @@ def plot_study(rows: list[dict[str, str]], params: list[str], metrics: list[str]
                         ms=7 if failed else 4,
                         label=f"{s} {'failed' if failed else 'ok'}",
                     )
-        ax.set_xlabel(px)
-        ax.set_ylabel(py or "scheme")
+        ax.set_xlabel(label(px))
+        ax.set_ylabel(label(py) if py else "scheme")
         ax.set_title("Failures (x) over the varied parameters")
         ax.legend(fontsize=7)
         paths.append(_save(fig, out / "failures.png"))

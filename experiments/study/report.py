@@ -89,13 +89,14 @@ def write_report(out_dir: str | Path, *, plots: bool = True) -> Path:
     out = Path(out_dir)
     rows, params, metrics = load_results(out)
     marker = out / "study.json"
-    title = json.loads(marker.read_text()).get("name", out.name) if marker.is_file() else out.name
+    meta = json.loads(marker.read_text()) if marker.is_file() else {}
+    title = meta.get("name", out.name)
     path = out / "summary.md"
     path.write_text(summary_markdown(rows, metrics, title))
     if plots:
         from .plots import plot_study
 
-        plot_study(rows, params, metrics, out / "figures")
+        plot_study(rows, params, metrics, out / "figures", scaled=set(meta.get("scaled", ())))
     return path
 
 

@@ -200,6 +200,30 @@ def test_report_writes_summary_and_figures(two_workers, capsys):
     assert "ee_pos_rmse_m_vs_truth_base_mass_kg.png" in figures
 
 
+def test_a_scaled_parameter_is_plotted_as_a_factor_of_the_nominal(two_workers, monkeypatch, tmp_path):
+    """The base mass is varied as a factor (0.85-1.15), not in kg: its axis says so; the wind,
+    set in newtons, keeps its name."""
+    import json
+
+    from experiments.study import plots
+    from experiments.study.report import load_results
+
+    assert json.loads((two_workers / "study.json").read_text())["scaled"] == ["truth.base.mass_kg"]
+    labels = {}
+
+    def save(fig, path):
+        labels[path.name] = fig.axes[0].get_xlabel()
+        plots.plt.close(fig)
+        return path
+
+    monkeypatch.setattr(plots, "_save", save)
+    table, params, metrics = load_results(two_workers)
+    plots.plot_study(table, params, metrics, tmp_path, scaled={"truth.base.mass_kg"})
+    assert labels["ee_pos_rmse_m_vs_truth_base_mass_kg.png"] == "truth.base.mass_kg: factor of the nominal"
+    assert labels["ee_pos_rmse_m_vs_sitl_disturbances_wind_force_world_n_0.png"] == "sitl.disturbances.wind_force_world_n[0]"
+    assert labels["failures.png"] == "truth.base.mass_kg: factor of the nominal"
+
+
 @pytest.mark.parametrize(
     "edit, key, rule",
     [
