@@ -201,3 +201,17 @@ def test_an_adaptation_that_cannot_reach_the_noise_is_never_ready_and_lands_at_t
     assert land and land[0].t_s == 0.0, texts
     assert len(flight.record) <= 1  # nothing flown on that estimator
     assert math.isclose(core.ekf.monitor.noise_std[0], 0.00075, rel_tol=1e-6)
+
+
+@pytest.mark.parametrize("scheme", ["nmpc-ff", "nmpc-ff-indi", "nmpc-ff-cindi"])
+def test_on_the_nominal_eight_every_scheme_stays_within_2_5_cm_on_the_noisy_mocap(scheme):
+    """``eight_noisy_mocap``: the nominal eight (no mismatch, no pulses) on the same 2 mm / 5 mrad
+    mocap the EKF is not told. After the rest, every scheme flies the hover and the ramp into the
+    eight (the first 6 s) unheld and within 2.5 cm RMSE; over the whole 24 s (measured, not
+    asserted here: ``tools/results_estimate.py eight_noisy_mocap``) 0.41 / 1.12 / 0.52 cm."""
+    res = run_experiment(load_experiment("eight_noisy_mocap"), scheme, duration_s=6.0, plots=False)
+    m = res.metrics
+    assert m["diverged"] is False, res.events
+    assert m["sim_time_s"] == pytest.approx(6.0, abs=0.01)
+    assert not any("hold" in e or "land" in e for e in res.events), res.events
+    assert m["ee_pos_rmse_m"] < 0.025
