@@ -156,6 +156,7 @@ def cmd_status(args) -> int:
         station.link.send_heartbeat()
         end = time.monotonic() + args.seconds
         seen = False
+        next_status = 0.0  # DSAM_CONTROLLER_STATUS comes at 10 Hz: one line a second
         while time.monotonic() < end:
             for m in station.poll():
                 if m.get_msgId() == dialect.MAVLINK_MSG_ID_HEARTBEAT:
@@ -166,6 +167,17 @@ def cmd_status(args) -> int:
                     )
                 elif m.get_msgId() == dialect.MAVLINK_MSG_ID_STATUSTEXT:
                     print(f"STATUSTEXT [{m.severity}] {m.text}")
+                elif (
+                    m.get_msgId() == dialect.MAVLINK_MSG_ID_DSAM_CONTROLLER_STATUS
+                    and time.monotonic() >= next_status
+                ):
+                    next_status = time.monotonic() + 1.0
+                    print(
+                        f"STATUS t {m.time_boot_ms * 1e-3:.1f} s failsafe 0x{m.failsafe_flags:04x} "
+                        f"EE error {m.ee_pos_err_m * 100:.2f} cm latency {m.tick_latency_ms:.2f} ms "
+                        f"misses {m.deadline_misses} EKF rejected {m.ekf_rejected_poses} "
+                        f"re-anchored {m.ekf_reanchors} NIS {m.ekf_nis_mean:.2f}"
+                    )
             time.sleep(0.02)
         if not seen:
             print(

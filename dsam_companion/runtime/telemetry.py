@@ -166,6 +166,7 @@ class Telemetry:
         if out is not None and core.sm.flying and core.ekf.initialized:
             p_e, _ = core.model.ee_pose(out.q_est)
             ee_err = float(np.linalg.norm(np.asarray(p_e) - out.p_e_ref_world_m))
+        monitor = core.ekf.monitor
         msg = controller_status_msg(
             int(t_fc * 1e3),
             STATE_CODE[core.sm.state],
@@ -174,18 +175,9 @@ class Telemetry:
             latency_s * 1e3,
             core.last_nmpc_solve_s * 1e3,
             0 if self.lockstep else misses,
+            ekf_rejected_poses=monitor.rejected,
+            ekf_reanchors=monitor.reanchored,
+            ekf_nis_mean=monitor.nis_mean,
         )
         for link in self._links():
             link.send(msg)
-        self._estimator_counts(int(t_fc * 1e3) % 2**32, core.ekf.monitor)
-
-    def _estimator_counts(self, t_ms: int, monitor) -> None:
-        """The estimator's counts beside the status, to the ground station only (the FC's UART
-        budget stays as it is): NAMED_VALUE_INT ``ekf_rej`` (poses rejected: gated and
-        re-anchored), ``ekf_anch`` (re-anchors), NAMED_VALUE_FLOAT ``ekf_nis`` (the windowed
-        mean NIS; 6 when consistent, NaN until the window is full)."""
-        if self.gcs is None:
-            return
-        self.gcs.send(dialect.MAVLink_named_value_int_message(t_ms, b"ekf_rej", min(monitor.rejected, 2**31 - 1)))
-        self.gcs.send(dialect.MAVLink_named_value_int_message(t_ms, b"ekf_anch", min(monitor.reanchored, 2**31 - 1)))
-        self.gcs.send(dialect.MAVLink_named_value_float_message(t_ms, b"ekf_nis", float(monitor.nis_mean)))

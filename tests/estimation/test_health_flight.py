@@ -123,7 +123,7 @@ def test_without_adaptation_a_noisy_mocap_is_never_ready_to_arm(tmp_path):
     assert "estimator_inconsistent" in core.active_causes()
     ok, why = core.command(4.0, Command.ARM)
     assert not ok and "needs ready" in why
-    # the status: the flag, and the counts to the ground station (encoded as on the wire)
+    # the status: the flag and the estimator's counts (encoded as on the wire)
     from dsam_companion.io.mavlink import dialect
     from dsam_companion.runtime.telemetry import Telemetry
 
@@ -139,12 +139,9 @@ def test_without_adaptation_a_noisy_mocap_is_never_ready_to_arm(tmp_path):
     wire = dialect.MAVLink(None, srcSystem=1, srcComponent=191)
     status = [m for m in fc.sent if m.get_type() == "DSAM_CONTROLLER_STATUS"]
     assert len(status) == 1 and status[0].failsafe_flags & dialect.DSAM_FAILSAFE_FLAGS_ESTIMATOR_DIVERGED
-    assert not [m for m in fc.sent if m.get_type().startswith("NAMED_VALUE")]  # not on the FC's UART
-    named = {}
-    for m in gcs.sent:
-        if m.get_type().startswith("NAMED_VALUE"):
-            back = wire.decode(bytearray(m.pack(wire)))
-            named[back.name] = back.value
     mon = core.ekf.monitor
-    assert named["ekf_rej"] == mon.rejected > 0 and named["ekf_anch"] == mon.reanchored
-    assert named["ekf_nis"] == pytest.approx(mon.nis_mean, rel=1e-6) and named["ekf_nis"] > mon.nis_upper
+    for link in (fc, gcs):  # the counts in the status message itself, read back from the wire
+        (m,) = [m for m in link.sent if m.get_type() == "DSAM_CONTROLLER_STATUS"]
+        back = wire.decode(bytearray(m.pack(wire)))
+        assert back.ekf_rejected_poses == mon.rejected > 0 and back.ekf_reanchors == mon.reanchored
+        assert back.ekf_nis_mean == pytest.approx(mon.nis_mean, rel=1e-6) and back.ekf_nis_mean > mon.nis_upper

@@ -220,7 +220,10 @@ def test_a_scaled_parameter_is_plotted_as_a_factor_of_the_nominal(two_workers, m
     table, params, metrics = load_results(two_workers)
     plots.plot_study(table, params, metrics, tmp_path, scaled={"truth.base.mass_kg"})
     assert labels["ee_pos_rmse_m_vs_truth_base_mass_kg.png"] == "truth.base.mass_kg: factor of the nominal"
-    assert labels["ee_pos_rmse_m_vs_sitl_disturbances_wind_force_world_n_0.png"] == "sitl.disturbances.wind_force_world_n[0]"
+    assert (
+        labels["ee_pos_rmse_m_vs_sitl_disturbances_wind_force_world_n_0.png"]
+        == "sitl.disturbances.wind_force_world_n[0]"
+    )
     assert labels["failures.png"] == "truth.base.mass_kg: factor of the nominal"
 
 

@@ -140,6 +140,9 @@ def test_every_custom_field_carries_its_unit_or_is_an_id_or_bitmask() -> None:
         "state",
         "failsafe_flags",
         "deadline_misses",
+        "ekf_rejected_poses",  # counts
+        "ekf_reanchors",
+        "ekf_nis_mean",  # a normalised innovation squared: dimensionless
     }
     for name, msg in _xml_messages().items():
         for f in msg.iter("field"):

@@ -74,3 +74,27 @@ def test_the_station_reads_state_texts_status_and_acks():
     assert ok and text == "accepted" and link.sent[0][0] == dialect.MAV_CMD_NAV_TAKEOFF
     assert link.sent[0][2] == {"target_system": 1, "target_component": 191}
     assert [n for _, n in st.sent] == ["takeoff"]
+
+
+def test_status_prints_the_state_and_the_estimators_counts(monkeypatch, capsys):
+    """``dsam-companion status``: the heartbeat's state by name and, once a second, the
+    controller status with the estimator's counts (its MAVLink 2 extension fields, through the
+    wire codec)."""
+    import math
+
+    from dsam_companion.io.mavlink.messages import controller_status_msg
+    from dsam_companion.runtime import cli, gcs
+
+    link = FakeLink()
+    link.send_heartbeat = lambda: None
+    link.put(heartbeat(State.HOLD))
+    link.put(controller_status_msg(4200, STATE_CODE[State.HOLD], 0x40, 0.031, 0.8, 2.5, 3, 1234, 7, 9.5))
+    link.put(controller_status_msg(4300, STATE_CODE[State.HOLD], 0x40, 0.031, 0.8, 2.5, 3, 1240, 7, 9.6))
+    monkeypatch.setattr(gcs, "GroundStation", lambda name: GroundStation(link=link))
+    assert cli.main(["status", "--seconds", "0.2"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("HEARTBEAT sys 1 comp 191 state FAILSAFE")
+    (status,) = [x for x in out if x.startswith("STATUS")]  # the second one within the second: not printed
+    assert "failsafe 0x0040" in status and "EE error 3.10 cm" in status and "misses 3" in status
+    assert "EKF rejected 1234 re-anchored 7 NIS 9.50" in status
+    assert math.isnan(controller_status_msg(0, 0, 0, 0, 0, 0, 0).ekf_nis_mean)  # unknown until a window

@@ -159,6 +159,10 @@
       <field type="float" name="tick_latency_ms" units="ms">Latency of the last control tick (sensor frame in to command out), ms.</field>
       <field type="float" name="nmpc_solve_ms" units="ms">Duration of the last NMPC solve, ms.</field>
       <field type="uint16_t" name="deadline_misses">Control ticks that missed their deadline since start.</field>
+      <extensions/>
+      <field type="uint16_t" name="ekf_rejected_poses">Mocap poses the estimator rejected since start (gated and re-anchored; saturates at 65535).</field>
+      <field type="uint16_t" name="ekf_reanchors">Times the estimator re-anchored on the mocap since start (saturates at 65535).</field>
+      <field type="float" name="ekf_nis_mean">Mean normalised innovation squared of the estimator's window of mocap poses (6 when consistent; NaN until the window is full).</field>
     </message>
   </messages>
 </mavlink>

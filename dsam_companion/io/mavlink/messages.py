@@ -122,7 +122,11 @@ def controller_status_msg(
     tick_latency_ms: float,
     nmpc_solve_ms: float,
     deadline_misses: int,
+    ekf_rejected_poses: int = 0,
+    ekf_reanchors: int = 0,
+    ekf_nis_mean: float = math.nan,
 ) -> MAVLink_message:
+    """DSAM_CONTROLLER_STATUS; the estimator's counts (MAVLink 2 extension fields) saturate at 65535."""
     return dialect.MAVLink_dsam_controller_status_message(
         int(time_boot_ms) % UINT32_WRAP,
         int(state),
@@ -131,6 +135,9 @@ def controller_status_msg(
         float(tick_latency_ms),
         float(nmpc_solve_ms),
         min(int(deadline_misses), 65535),
+        min(int(ekf_rejected_poses), 65535),
+        min(int(ekf_reanchors), 65535),
+        float(ekf_nis_mean),
     )
 
 

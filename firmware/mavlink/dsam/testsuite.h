@@ -225,7 +225,7 @@ static void mavlink_test_dsam_controller_status(uint8_t system_id, uint8_t compo
         uint8_t buffer[MAVLINK_MAX_PACKET_LEN];
         uint16_t i;
     mavlink_dsam_controller_status_t packet_in = {
-        963497464,45.0,73.0,101.0,18067,18171,65
+        963497464,45.0,73.0,101.0,18067,18171,65,18327,18431,192.0
     };
     mavlink_dsam_controller_status_t packet1, packet2;
         memset(&packet1, 0, sizeof(packet1));
@@ -236,6 +236,9 @@ static void mavlink_test_dsam_controller_status(uint8_t system_id, uint8_t compo
         packet1.failsafe_flags = packet_in.failsafe_flags;
         packet1.deadline_misses = packet_in.deadline_misses;
         packet1.state = packet_in.state;
+        packet1.ekf_rejected_poses = packet_in.ekf_rejected_poses;
+        packet1.ekf_reanchors = packet_in.ekf_reanchors;
+        packet1.ekf_nis_mean = packet_in.ekf_nis_mean;
         
         
 #ifdef MAVLINK_STATUS_FLAG_OUT_MAVLINK1
@@ -250,12 +253,12 @@ static void mavlink_test_dsam_controller_status(uint8_t system_id, uint8_t compo
         MAVLINK_ASSERT(memcmp(&packet1, &packet2, sizeof(packet1)) == 0);
 
         memset(&packet2, 0, sizeof(packet2));
-    mavlink_msg_dsam_controller_status_pack(system_id, component_id, &msg , packet1.time_boot_ms , packet1.state , packet1.failsafe_flags , packet1.ee_pos_err_m , packet1.tick_latency_ms , packet1.nmpc_solve_ms , packet1.deadline_misses );
+    mavlink_msg_dsam_controller_status_pack(system_id, component_id, &msg , packet1.time_boot_ms , packet1.state , packet1.failsafe_flags , packet1.ee_pos_err_m , packet1.tick_latency_ms , packet1.nmpc_solve_ms , packet1.deadline_misses , packet1.ekf_rejected_poses , packet1.ekf_reanchors , packet1.ekf_nis_mean );
     mavlink_msg_dsam_controller_status_decode(&msg, &packet2);
         MAVLINK_ASSERT(memcmp(&packet1, &packet2, sizeof(packet1)) == 0);
 
         memset(&packet2, 0, sizeof(packet2));
-    mavlink_msg_dsam_controller_status_pack_chan(system_id, component_id, MAVLINK_COMM_0, &msg , packet1.time_boot_ms , packet1.state , packet1.failsafe_flags , packet1.ee_pos_err_m , packet1.tick_latency_ms , packet1.nmpc_solve_ms , packet1.deadline_misses );
+    mavlink_msg_dsam_controller_status_pack_chan(system_id, component_id, MAVLINK_COMM_0, &msg , packet1.time_boot_ms , packet1.state , packet1.failsafe_flags , packet1.ee_pos_err_m , packet1.tick_latency_ms , packet1.nmpc_solve_ms , packet1.deadline_misses , packet1.ekf_rejected_poses , packet1.ekf_reanchors , packet1.ekf_nis_mean );
     mavlink_msg_dsam_controller_status_decode(&msg, &packet2);
         MAVLINK_ASSERT(memcmp(&packet1, &packet2, sizeof(packet1)) == 0);
 
@@ -268,7 +271,7 @@ static void mavlink_test_dsam_controller_status(uint8_t system_id, uint8_t compo
         MAVLINK_ASSERT(memcmp(&packet1, &packet2, sizeof(packet1)) == 0);
         
         memset(&packet2, 0, sizeof(packet2));
-    mavlink_msg_dsam_controller_status_send(MAVLINK_COMM_1 , packet1.time_boot_ms , packet1.state , packet1.failsafe_flags , packet1.ee_pos_err_m , packet1.tick_latency_ms , packet1.nmpc_solve_ms , packet1.deadline_misses );
+    mavlink_msg_dsam_controller_status_send(MAVLINK_COMM_1 , packet1.time_boot_ms , packet1.state , packet1.failsafe_flags , packet1.ee_pos_err_m , packet1.tick_latency_ms , packet1.nmpc_solve_ms , packet1.deadline_misses , packet1.ekf_rejected_poses , packet1.ekf_reanchors , packet1.ekf_nis_mean );
     mavlink_msg_dsam_controller_status_decode(last_msg, &packet2);
         MAVLINK_ASSERT(memcmp(&packet1, &packet2, sizeof(packet1)) == 0);
 

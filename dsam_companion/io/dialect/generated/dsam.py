@@ -6747,22 +6747,22 @@ class MAVLink_dsam_controller_status_message(MAVLink_message):
 
     id = MAVLINK_MSG_ID_DSAM_CONTROLLER_STATUS
     msgname = "DSAM_CONTROLLER_STATUS"
-    fieldnames = ["time_boot_ms", "state", "failsafe_flags", "ee_pos_err_m", "tick_latency_ms", "nmpc_solve_ms", "deadline_misses"]
-    ordered_fieldnames = ["time_boot_ms", "ee_pos_err_m", "tick_latency_ms", "nmpc_solve_ms", "failsafe_flags", "deadline_misses", "state"]
-    fieldtypes = ["uint32_t", "uint8_t", "uint16_t", "float", "float", "float", "uint16_t"]
+    fieldnames = ["time_boot_ms", "state", "failsafe_flags", "ee_pos_err_m", "tick_latency_ms", "nmpc_solve_ms", "deadline_misses", "ekf_rejected_poses", "ekf_reanchors", "ekf_nis_mean"]
+    ordered_fieldnames = ["time_boot_ms", "ee_pos_err_m", "tick_latency_ms", "nmpc_solve_ms", "failsafe_flags", "deadline_misses", "state", "ekf_rejected_poses", "ekf_reanchors", "ekf_nis_mean"]
+    fieldtypes = ["uint32_t", "uint8_t", "uint16_t", "float", "float", "float", "uint16_t", "uint16_t", "uint16_t", "float"]
     fielddisplays_by_name: Dict[str, str] = {"failsafe_flags": "bitmask"}
     fieldenums_by_name: Dict[str, str] = {"state": "DSAM_COMPANION_STATE", "failsafe_flags": "DSAM_FAILSAFE_FLAGS"}
     fieldunits_by_name: Dict[str, str] = {"time_boot_ms": "ms", "ee_pos_err_m": "m", "tick_latency_ms": "ms", "nmpc_solve_ms": "ms"}
-    native_format = bytearray(b"<IfffHHB")
-    orders = [0, 6, 4, 1, 2, 3, 5]
-    lengths = [1, 1, 1, 1, 1, 1, 1]
-    array_lengths = [0, 0, 0, 0, 0, 0, 0]
+    native_format = bytearray(b"<IfffHHBHHf")
+    orders = [0, 6, 4, 1, 2, 3, 5, 7, 8, 9]
+    lengths = [1, 1, 1, 1, 1, 1, 1, 1, 1, 1]
+    array_lengths = [0, 0, 0, 0, 0, 0, 0, 0, 0, 0]
     crc_extra = 26
-    unpacker = struct.Struct("<IfffHHB")
+    unpacker = struct.Struct("<IfffHHBHHf")
     instance_field = None
     instance_offset = -1
 
-    def __init__(self, time_boot_ms: int, state: int, failsafe_flags: int, ee_pos_err_m: float, tick_latency_ms: float, nmpc_solve_ms: float, deadline_misses: int):
+    def __init__(self, time_boot_ms: int, state: int, failsafe_flags: int, ee_pos_err_m: float, tick_latency_ms: float, nmpc_solve_ms: float, deadline_misses: int, ekf_rejected_poses: int = 0, ekf_reanchors: int = 0, ekf_nis_mean: float = 0):
         MAVLink_message.__init__(self, MAVLink_dsam_controller_status_message.id, MAVLink_dsam_controller_status_message.msgname)
         self._fieldnames = MAVLink_dsam_controller_status_message.fieldnames
         self._instance_field = MAVLink_dsam_controller_status_message.instance_field
@@ -6774,9 +6774,12 @@ class MAVLink_dsam_controller_status_message(MAVLink_message):
         self.tick_latency_ms = tick_latency_ms
         self.nmpc_solve_ms = nmpc_solve_ms
         self.deadline_misses = deadline_misses
+        self.ekf_rejected_poses = ekf_rejected_poses
+        self.ekf_reanchors = ekf_reanchors
+        self.ekf_nis_mean = ekf_nis_mean
 
     def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
-        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_boot_ms, self.ee_pos_err_m, self.tick_latency_ms, self.nmpc_solve_ms, self.failsafe_flags, self.deadline_misses, self.state), force_mavlink1=force_mavlink1)
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_boot_ms, self.ee_pos_err_m, self.tick_latency_ms, self.nmpc_solve_ms, self.failsafe_flags, self.deadline_misses, self.state, self.ekf_rejected_poses, self.ekf_reanchors, self.ekf_nis_mean), force_mavlink1=force_mavlink1)
 
 
 # Define name on the class for backwards compatibility (it is now msgname).
@@ -17555,7 +17558,7 @@ class MAVLink(object):
         """
         self.send(self.dsam_sensor_encode(sample_time_us, gyro_body_rad_s, specific_force_body_m_s2, rotor_speed_decirad_s, joint_angle_rad, status_flags), force_mavlink1=force_mavlink1)
 
-    def dsam_controller_status_encode(self, time_boot_ms: int, state: int, failsafe_flags: int, ee_pos_err_m: float, tick_latency_ms: float, nmpc_solve_ms: float, deadline_misses: int) -> MAVLink_dsam_controller_status_message:
+    def dsam_controller_status_encode(self, time_boot_ms: int, state: int, failsafe_flags: int, ee_pos_err_m: float, tick_latency_ms: float, nmpc_solve_ms: float, deadline_misses: int, ekf_rejected_poses: int = 0, ekf_reanchors: int = 0, ekf_nis_mean: float = 0) -> MAVLink_dsam_controller_status_message:
         """
         Compact controller status, companion to flight controller and ground
         station, low rate (10 Hz).
@@ -17567,11 +17570,14 @@ class MAVLink(object):
         tick_latency_ms           : Latency of the last control tick (sensor frame in to command out), ms. [ms] (type:float)
         nmpc_solve_ms             : Duration of the last NMPC solve, ms. [ms] (type:float)
         deadline_misses           : Control ticks that missed their deadline since start. (type:uint16_t)
+        ekf_rejected_poses        : Mocap poses the estimator rejected since start (gated and re-anchored; saturates at 65535). (type:uint16_t)
+        ekf_reanchors             : Times the estimator re-anchored on the mocap since start (saturates at 65535). (type:uint16_t)
+        ekf_nis_mean              : Mean normalised innovation squared of the estimator's window of mocap poses (6 when consistent; NaN until the window is full). (type:float)
 
         """
-        return MAVLink_dsam_controller_status_message(time_boot_ms, state, failsafe_flags, ee_pos_err_m, tick_latency_ms, nmpc_solve_ms, deadline_misses)
+        return MAVLink_dsam_controller_status_message(time_boot_ms, state, failsafe_flags, ee_pos_err_m, tick_latency_ms, nmpc_solve_ms, deadline_misses, ekf_rejected_poses, ekf_reanchors, ekf_nis_mean)
 
-    def dsam_controller_status_send(self, time_boot_ms: int, state: int, failsafe_flags: int, ee_pos_err_m: float, tick_latency_ms: float, nmpc_solve_ms: float, deadline_misses: int, force_mavlink1: bool = False) -> None:
+    def dsam_controller_status_send(self, time_boot_ms: int, state: int, failsafe_flags: int, ee_pos_err_m: float, tick_latency_ms: float, nmpc_solve_ms: float, deadline_misses: int, ekf_rejected_poses: int = 0, ekf_reanchors: int = 0, ekf_nis_mean: float = 0, force_mavlink1: bool = False) -> None:
         """
         Compact controller status, companion to flight controller and ground
         station, low rate (10 Hz).
@@ -17583,9 +17589,12 @@ class MAVLink(object):
         tick_latency_ms           : Latency of the last control tick (sensor frame in to command out), ms. [ms] (type:float)
         nmpc_solve_ms             : Duration of the last NMPC solve, ms. [ms] (type:float)
         deadline_misses           : Control ticks that missed their deadline since start. (type:uint16_t)
+        ekf_rejected_poses        : Mocap poses the estimator rejected since start (gated and re-anchored; saturates at 65535). (type:uint16_t)
+        ekf_reanchors             : Times the estimator re-anchored on the mocap since start (saturates at 65535). (type:uint16_t)
+        ekf_nis_mean              : Mean normalised innovation squared of the estimator's window of mocap poses (6 when consistent; NaN until the window is full). (type:float)
 
         """
-        self.send(self.dsam_controller_status_encode(time_boot_ms, state, failsafe_flags, ee_pos_err_m, tick_latency_ms, nmpc_solve_ms, deadline_misses), force_mavlink1=force_mavlink1)
+        self.send(self.dsam_controller_status_encode(time_boot_ms, state, failsafe_flags, ee_pos_err_m, tick_latency_ms, nmpc_solve_ms, deadline_misses, ekf_rejected_poses, ekf_reanchors, ekf_nis_mean), force_mavlink1=force_mavlink1)
 
     def sys_status_encode(self, onboard_control_sensors_present: int, onboard_control_sensors_enabled: int, onboard_control_sensors_health: int, load: int, voltage_battery: int, current_battery: int, battery_remaining: int, drop_rate_comm: int, errors_comm: int, errors_count1: int, errors_count2: int, errors_count3: int, errors_count4: int, onboard_control_sensors_present_extended: int = 0, onboard_control_sensors_enabled_extended: int = 0, onboard_control_sensors_health_extended: int = 0) -> MAVLink_sys_status_message:
         """
