@@ -114,7 +114,7 @@ def test_sensor_noise_changes_the_flight_on_the_estimate(tmp, nominal):
 
 def test_the_truth_runs_see_default_sensors_only():
     """Every shipped experiment on the truth keeps the default sensors, so each flies as its file
-    says (the one on the estimate changes the mocap's noise); a changed key is listed with its
+    says (the two on the estimate change the mocap's noise); a changed key is listed with its
     section."""
     on_estimate = {}
     for path in sorted((params_dir() / "experiments").glob("*.toml")):
@@ -124,9 +124,8 @@ def test_the_truth_runs_see_default_sensors_only():
             continue
         assert exp.scheme.state_feedback == "truth"
         assert sensor_settings_changed(load_sitl(exp.sitl)) == [], exp.name
-    assert on_estimate == {
-        "eight_disturbed_noisy_mocap": ["mocap.position_noise_std_m", "mocap.attitude_noise_std_rad"]
-    }
+    noisy = ["mocap.position_noise_std_m", "mocap.attitude_noise_std_rad"]
+    assert on_estimate == {"eight_disturbed_noisy_mocap": noisy, "eight_noisy_mocap": noisy}
     assert sensor_settings_changed(load_sitl("physical_like")) == [
         "mocap.calibration_roll_offset_deg",
         "mocap.calibration_pitch_offset_deg",

@@ -431,7 +431,9 @@ def test_sigkilled_companion_leaves_no_shared_memory_and_no_publisher(tmp_path):
         port = int(_wait_line(proc, r"live view on ws://127\.0\.0\.1:(\d+)", 120).group(1))
         segs = _segments(proc.pid)
         assert len(segs) == 1, segs
-        pubs = _pids_of_publishers(segs[0])
+        deadline = time.monotonic() + 15  # the publisher maps the segment once told its name
+        while not (pubs := _pids_of_publishers(segs[0])) and time.monotonic() < deadline:
+            time.sleep(0.1)
         assert len(pubs) == 1, pubs
         with socket.create_connection(("127.0.0.1", port), timeout=5):
             pass  # the publisher serves the port the companion printed
