@@ -426,7 +426,8 @@ def flight_hold_land_nmpc_crash(
         res.problems.append(str(exc))
     if t_takeoff is not None:
         u = f.injected_unix(t_takeoff, nmpc_after_s)
-        hit = st.first_text("NMPC fallback", after=u - 0.5)
+        # its own text: a loaded machine's late plans are reported as "NMPC fallback: ... (late)"
+        hit = st.first_text("(injected)", after=u - 0.5)
         res.rows.append(Row(
             f"NMPC failure (injected {nmpc_after_s:g} s after the take-off command)", "'NMPC fallback' STATUSTEXT",
             NMPC_PERIOD_S + 2 * TICK_S + WATCH_S + OUTSIDE_S,

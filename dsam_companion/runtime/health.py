@@ -65,8 +65,11 @@ class PlanMonitor:
     solver's wall time of the newest (``last_solve_s``), each plan's compiled-call wall and CPU
     time (``calls_s``, the newest ``NMPC_CALLS_KEPT``; the runtime takes them out), and the
     fallbacks: ``failing_s`` since the first of the plans failing in a row, and the fallbacks
-    reported through ``report(t_s, severity, text)`` as one event a second at most (the first
-    at once): a failing solver makes ~100 fallback plans a second, each a STATUSTEXT otherwise."""
+    reported through ``report(t_s, severity, text)`` as one event a second at most per cause
+    (the plan's fallback and status, e.g. "shifted (late)"; a cause not reported in the last
+    second at once): a failing solver makes ~100 fallback plans a second, each a STATUSTEXT
+    otherwise, and a solver that fails while a loaded machine's late plans are being reported
+    is said at once, not a second later."""
 
     def __init__(self, report: Callable[[float, Severity, str], None]):
         self.report = report
@@ -81,6 +84,7 @@ class PlanMonitor:
         self._fallbacks = 0  # fallback plans not reported yet
         self._fallback_text = ""
         self._next_report_s = -math.inf
+        self._reported_s: dict[str, float] = {}  # each cause's last report
 
     def check(self, t_s: float, scheme) -> None:
         """Take a new plan of ``scheme`` (solved in the tick or after the command), if any."""
@@ -105,17 +109,20 @@ class PlanMonitor:
         if self._bad_since is None:
             self._bad_since = t_s
         self._fallbacks += 1
-        self._fallback_text = f"{getattr(plan, 'fallback_used', None)} ({getattr(plan, 'status_str', getattr(plan, 'status', None))})"
-        self._report(t_s)
+        cause = f"{getattr(plan, 'fallback_used', None)} ({getattr(plan, 'status_str', getattr(plan, 'status', None))})"
+        new_cause = t_s >= self._reported_s.get(cause, -math.inf) + 1.0
+        self._fallback_text = cause
+        self._report(t_s, force=new_cause, ended=False)
 
     def failing_s(self, t_s: float) -> float:
         return 0.0 if self._bad_since is None else max(t_s - self._bad_since, 0.0)
 
-    def _report(self, t_s: float, force: bool = False) -> None:
+    def _report(self, t_s: float, force: bool = False, ended: bool = True) -> None:
         if not self._fallbacks or (t_s < self._next_report_s and not force):
             return
         n, self._fallbacks = self._fallbacks, 0
         more = f", {n} fallback plans since the last report" if n > 1 else ""
-        ended = "; plans good again" if force else ""
-        self.report(t_s, Severity.WARNING, f"NMPC fallback: {self._fallback_text}{more}{ended}")
+        good = "; plans good again" if force and ended else ""
+        self.report(t_s, Severity.WARNING, f"NMPC fallback: {self._fallback_text}{more}{good}")
         self._next_report_s = t_s + 1.0
+        self._reported_s[self._fallback_text] = t_s

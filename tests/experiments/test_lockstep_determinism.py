@@ -9,10 +9,6 @@ command, and the progress is plain lines to 100 % (stderr is a pipe here)."""
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
@@ -20,8 +16,8 @@ from dsam_companion.io.log import iter_tlog, read_structured_log
 from dsam_companion.io.mavlink import dialect
 from dsam_companion.runtime.ticklog import read_events
 
-ROOT = Path(__file__).resolve().parents[2]
-CAMPAIGN = "sitl_eight_short"
+from .shared_flight import LOOPBACK_GROUP, fly_loopback
+
 # measured on the wall clock: the only fields that may differ between two lockstep runs
 WALL_CLOCK_METRICS = {
     "wall_time_s",
@@ -36,20 +32,15 @@ WALL_CLOCK_METRICS = {
 WALL_CLOCK_TICK_FIELDS = {"latency_s", "queued_s", "core_tick_s", "after_command_s"}
 
 
+pytestmark = LOOPBACK_GROUP
+
+
 @pytest.fixture(scope="module")
-def two_runs(tmp_path_factory):
+def two_runs(loopback_flight, tmp_path_factory):
     """(exit status, output directory, stdout, stderr) of two runs, one after the other (at
     the same time, on a loaded 2-core machine, a companion's start can outlast the SITL's
-    60 s handshake)."""
-    base = tmp_path_factory.mktemp("determinism")
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    runs = []
-    for name in ("a", "b"):
-        cmd = [sys.executable, "-m", "experiments.cli", "loopback", "--campaign", CAMPAIGN]
-        cmd += ["--free-ports", "--out", str(base / name)]
-        r = subprocess.run(cmd, cwd=base, env=env, capture_output=True, text=True, timeout=1200)
-        runs.append((r.returncode, base / name, r.stdout, r.stderr))
-    return runs
+    60 s handshake): the suite's shared loopback flight and one more."""
+    return [tuple(loopback_flight), tuple(fly_loopback(tmp_path_factory.mktemp("determinism") / "b"))]
 
 
 def test_both_runs_complete(two_runs):

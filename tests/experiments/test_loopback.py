@@ -23,18 +23,20 @@ from dsam_companion.io.dialect import install_dialect
 from dsam_companion.runtime.companion import build_core
 from dsam_companion.runtime.statemachine import Command, State
 from experiments.core_loop import fly_core
-from experiments.loopback import run_loopback
 from experiments.metrics import compute_metrics
 from sitl.plant import Plant
+
+from .shared_flight import LOOPBACK_GROUP
 
 CAMPAIGN = "sitl_eight_short"
 
 
+pytestmark = LOOPBACK_GROUP
+
+
 @pytest.fixture(scope="module")
-def loopback_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("loopback")
-    code = run_loopback(out_dir=str(out), campaign=CAMPAIGN, clock="lockstep", isolated=True)
-    return code, out
+def loopback_run(loopback_flight):
+    return loopback_flight.code, loopback_flight.out
 
 
 def test_loopback_flight_completes_and_writes_everything(loopback_run):

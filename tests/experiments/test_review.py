@@ -21,7 +21,8 @@ from dsam_companion.io.log import iter_tlog, read_structured_log
 from dsam_companion.model import DSAMModel
 from dsam_companion.runtime.companion import STATE_CODE
 from dsam_companion.runtime.statemachine import State
-from experiments.loopback import run_loopback
+
+from .shared_flight import LOOPBACK_GROUP
 
 CAMPAIGN = "sitl_eight_short"
 BIN = Path(sys.executable).parent
@@ -30,11 +31,13 @@ BIN = Path(sys.executable).parent
 NOT_FROM_LOGS = ("wall_time_s",)
 
 
+pytestmark = LOOPBACK_GROUP
+
+
 @pytest.fixture(scope="module")
-def flight(tmp_path_factory):
-    out = tmp_path_factory.mktemp("review_flight")
-    assert run_loopback(out_dir=str(out), campaign=CAMPAIGN, clock="lockstep", isolated=True) == 0
-    return out
+def flight(loopback_flight):
+    assert loopback_flight.code == 0, loopback_flight.stderr[-2000:]
+    return loopback_flight.out
 
 
 def _run(*args, **kw) -> subprocess.CompletedProcess:

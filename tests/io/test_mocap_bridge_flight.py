@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from dsam_companion.config.campaign import load_campaign
 from dsam_companion.config.mocap import load_mocap_bridge
@@ -164,6 +165,8 @@ def _fly_through_bridge(out: Path, clock: str = "realtime") -> tuple[int, dict, 
     return code, metrics, summary, bridge_err
 
 
+# the bridge paces the poses by the wall clock, the SITL does not wait for them: load-sensitive
+@pytest.mark.xdist_group("realtime")
 def test_a_loopback_flight_whose_mocap_comes_through_the_bridge(tmp_path):
     code, m_bridge, sitl, bridge_err = _fly_through_bridge(tmp_path / "bridge", "lockstep")
     assert code == 0, bridge_err[-2000:]

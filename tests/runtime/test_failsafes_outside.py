@@ -49,10 +49,10 @@ sys.modules.setdefault("failsafe_times", ft)
 _spec.loader.exec_module(ft)
 
 
-@pytest.fixture(scope="module")
-def flights(tmp_path_factory):
-    out = tmp_path_factory.mktemp("failsafes_outside")
-    return {k: fn(out / f"flight{k}") for k, fn in ft.FLIGHTS.items()}
+def _fly(k: int, tmp_path):
+    """Flight ``k`` of ``tools/failsafe_times.py``, flown by its test (a failed real-time test
+    is flown again, tests/conftest.py)."""
+    return ft.FLIGHTS[k](tmp_path / f"flight{k}")
 
 
 def _rows(res) -> dict[str, object]:
@@ -76,8 +76,8 @@ def _assert_rows(res, n: int) -> None:
     )
 
 
-def test_mocap_loss_and_return_then_operator_abort_lands_and_disarms(flights):
-    res = flights[1]
+def test_mocap_loss_and_return_then_operator_abort_lands_and_disarms(tmp_path):
+    res = _fly(1, tmp_path)
     _assert_rows(res, 3)
     c = res.checks
     assert c["future_stamped_poses_sent"] == 1  # the SITL sent it; the mocap failsafe still fired
@@ -92,8 +92,8 @@ def test_mocap_loss_and_return_then_operator_abort_lands_and_disarms(flights):
     assert c["fc_disarms"] == 1 and c["fc_disarms_refused"] == 0
 
 
-def test_hold_timeout_lands_nmpc_failure_reported_crash_stops_motors(flights):
-    res = flights[2]
+def test_hold_timeout_lands_nmpc_failure_reported_crash_stops_motors(tmp_path):
+    res = _fly(2, tmp_path)
     _assert_rows(res, 4)
     c = res.checks
     assert c["mocap_flag"] and c["nmpc_flag"] and c["crash_flag"]
@@ -107,8 +107,8 @@ def test_hold_timeout_lands_nmpc_failure_reported_crash_stops_motors(flights):
     assert c["fc_disarmed_after_cause_s"] is not None and c["fc_disarmed_after_cause_s"] < 0.1
 
 
-def test_nonfinite_command_tracking_error_and_fc_link_loss(flights):
-    res = flights[3]
+def test_nonfinite_command_tracking_error_and_fc_link_loss(tmp_path):
+    res = _fly(3, tmp_path)
     _assert_rows(res, 3)
     c = res.checks
     assert c["nonfinite_flag"] and c["link_flag"]
@@ -117,8 +117,8 @@ def test_nonfinite_command_tracking_error_and_fc_link_loss(flights):
     assert c["state_before_kill"] is State.LAND
 
 
-def test_estimator_unhealthy_lands(flights):
-    res = flights[4]
+def test_estimator_unhealthy_lands(tmp_path):
+    res = _fly(4, tmp_path)
     _assert_rows(res, 1)
     c = res.checks
     assert c["estimator_flag"]

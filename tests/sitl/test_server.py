@@ -242,6 +242,7 @@ def test_command_timeout_failsafe_in_lockstep(tmp_path, hover):
     assert _summary(run_dir)["fc"]["failsafe_landings"] == 1
 
 
+@pytest.mark.xdist_group("realtime")
 def test_realtime_keeps_pace_with_the_wall_clock(tmp_path):
     lb = Loopback(tmp_path)
     proc, run_dir = lb.start("rt", "--duration", "1.5")
@@ -388,6 +389,7 @@ def test_codec_reads_what_the_sitl_writes(tmp_path):
     assert {m.get_type() for m in msgs} >= {"HEARTBEAT", "DSAM_SENSOR", "TIMESYNC"}
 
 
+@pytest.mark.xdist_group("realtime")
 def test_realtime_sends_each_frame_at_its_due_time_never_before_and_ahead_of_the_mocap(tmp_path):
     """In real time a physics step is computed when it begins and its outputs held until it
     ends: no sensor frame leaves before its due wall time (causal), and in a step that also
