@@ -6,28 +6,24 @@ servos)."""
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import pytest
 
 from dsam_companion.config.controller import load_controller
-from dsam_companion.config.core import ParameterError, ParameterWarning
+from dsam_companion.config.core import ParameterError
 from dsam_companion.config.experiment import load_experiment
 from dsam_companion.config.sitl import load_sitl
-from dsam_companion.config.vehicle import load_vehicle
 from dsam_companion.control.servo_model import ServoModel, inverse_goal, joint_inertias_kgm2, plan_joints_at
 from experiments.runner import apply_case, run_experiment
 from sitl.servos import ServoPair
+
+from .servo_joint import FRAME_S, quiet_vehicle, servo_frame
 
 PREFIX_S = 5.0  # four swing periods at 1 Hz after the 1 s ramp
 STEP_S = 0.05  # the plan's (and its reference's) stage spacing, params/controller/sim.toml
 
 
-def _vehicle(name="sim_nominal"):
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ParameterWarning)
-        return load_vehicle(name)
+_vehicle = quiet_vehicle
 
 
 def test_the_servo_model_predicts_the_plants_servo_on_a_free_joint():
@@ -37,7 +33,7 @@ def test_the_servo_model_predicts_the_plants_servo_on_a_free_joint():
     model = ServoModel(load_controller("sim").servo_model, vehicle)
     servo = ServoPair(load_sitl("default").servos, vehicle)
     inertia = joint_inertias_kgm2(vehicle)
-    h, dt = 1e-3, 2e-3
+    dt = FRAME_S
     eta, eta_dot = np.zeros(2), np.zeros(2)
     servo.reset(eta, [0.0, 0.0])
     model.reset(eta)
@@ -47,13 +43,7 @@ def test_the_servo_model_predicts_the_plants_servo_on_a_free_joint():
         goal = 0.6 * np.sin(2 * np.pi * 1.0 * t) * np.array([1.0, 1.0])
         model_acc.append(model.acceleration().copy())
         servo.set_goal(goal)
-        acc = np.zeros(2)
-        for _ in range(2):
-            servo.control(eta)
-            servo.advance_torque(h)
-            a = np.array(servo.joint_torque(eta, eta_dot)) / inertia
-            eta, eta_dot = eta + h * eta_dot + 0.5 * h * h * a, eta_dot + h * a
-            acc += a / 2
+        eta, eta_dot, acc = servo_frame(servo, eta, eta_dot, inertia)
         true_acc.append(acc)
         model.step(goal, eta, eta_dot, dt)
     a, m = np.array(true_acc)[500:], np.array(model_acc)[500:]
@@ -88,18 +78,14 @@ def _servo_tracking_error(goal_of_time, vehicle, amplitude_rad, freq_hz):
     amplitude sin(2 pi f t), fed goal_of_time(t) every 2 ms, after the first 2 s."""
     servo = ServoPair(load_sitl("default").servos, vehicle)
     inertia = joint_inertias_kgm2(vehicle)
-    h, dt = 1e-3, 2e-3
+    dt = FRAME_S
     eta, eta_dot = np.zeros(2), np.zeros(2)
     servo.reset(eta, [0.0, 0.0])
     errors = []
     for k in range(3000):
         t = k * dt
         servo.set_goal(goal_of_time(t))
-        for _ in range(2):
-            servo.control(eta)
-            servo.advance_torque(h)
-            a = np.array(servo.joint_torque(eta, eta_dot)) / inertia
-            eta, eta_dot = eta + h * eta_dot + 0.5 * h * h * a, eta_dot + h * a
+        eta, eta_dot, _ = servo_frame(servo, eta, eta_dot, inertia)
         if t >= 2.0:
             errors.append(eta - amplitude_rad * np.sin(2 * np.pi * freq_hz * (t + dt)))
     return np.sqrt(np.mean(np.square(errors), axis=0))

@@ -4,28 +4,23 @@ the core's joint tracker, not the plant's joints."""
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import pytest
 
 from dsam_companion.config.controller import load_controller
-from dsam_companion.config.core import ParameterWarning
 from dsam_companion.config.experiment import load_experiment
 from dsam_companion.config.sitl import load_sitl
-from dsam_companion.config.vehicle import load_vehicle
 from dsam_companion.control.servo_model import ServoModel, joint_inertias_kgm2
 from dsam_companion.runtime.frames import JointTracker
 from experiments.runner import apply_case, run_experiment
 from sitl.servos import ServoPair
 
+from .servo_joint import FRAME_S, SUBSTEP_S, quiet_vehicle, servo_frame
+
 PREFIX_S = 3.5  # two and a half swing periods at 1 Hz after the 1 s ramp
 
 
-def _vehicle(name="sim_nominal"):
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ParameterWarning)
-        return load_vehicle(name)
+_vehicle = quiet_vehicle
 
 
 def test_the_servo_model_on_encoder_joints_predicts_the_servos_acceleration():
@@ -42,7 +37,7 @@ def test_the_servo_model_on_encoder_joints_predicts_the_servos_acceleration():
     enc = sitl.joint_encoders
     tick_rad = sitl.servos.tick_rad
     every = round(1.0 / (enc.rate_hz * 1e-3))  # plant steps between encoder samples
-    h, dt = 1e-3, 2e-3
+    h, dt = SUBSTEP_S, FRAME_S
     w = 2 * np.pi * 1.0
     eta, eta_dot = np.zeros(2), np.zeros(2)
     servo.reset(eta, [0.0, 0.0])
@@ -56,15 +51,12 @@ def test_the_servo_model_on_encoder_joints_predicts_the_servos_acceleration():
         model_acc.append(model.acceleration().copy())
         goal = np.full(2, 0.785 * np.sin(w * t) + 0.785 * w * np.cos(w * t) / 25.0)
         servo.set_goal(goal)
-        acc = np.zeros(2)
-        for i in range(2):
+
+        def encoder(i, eta_now, k=k, t=t):
             if (2 * k + i) % every == 0:  # an encoder sample
-                samples.append((t + i * h + enc.delay_s, tick_rad * np.round(eta / tick_rad)))
-            servo.control(eta)
-            servo.advance_torque(h)
-            a = np.array(servo.joint_torque(eta, eta_dot)) / inertia
-            eta, eta_dot = eta + h * eta_dot + 0.5 * h * h * a, eta_dot + h * a
-            acc += a / 2
+                samples.append((t + i * h + enc.delay_s, tick_rad * np.round(eta_now / tick_rad)))
+
+        eta, eta_dot, acc = servo_frame(servo, eta, eta_dot, inertia, encoder)
         true_acc.append(acc)
         while samples and samples[0][0] <= t + dt + 1e-9:  # arrived by the next frame
             held = samples.pop(0)[1]
