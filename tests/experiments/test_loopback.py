@@ -26,10 +26,8 @@ from experiments.core_loop import fly_core
 from experiments.metrics import compute_metrics
 from sitl.plant import Plant
 
+from .shared_flight import LOOPBACK_CAMPAIGN as CAMPAIGN
 from .shared_flight import LOOPBACK_GROUP
-
-CAMPAIGN = "sitl_eight_short"
-
 
 pytestmark = LOOPBACK_GROUP
 

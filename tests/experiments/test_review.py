@@ -22,9 +22,9 @@ from dsam_companion.model import DSAMModel
 from dsam_companion.runtime.companion import STATE_CODE
 from dsam_companion.runtime.statemachine import State
 
+from .shared_flight import LOOPBACK_CAMPAIGN as CAMPAIGN
 from .shared_flight import LOOPBACK_GROUP
 
-CAMPAIGN = "sitl_eight_short"
 BIN = Path(sys.executable).parent
 # the metrics a review recomputes: all of the loopback's but its wall time and the companion's
 # own timing summary (tick_*, printed by the process, not in its logs)
